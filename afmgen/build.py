@@ -1,0 +1,142 @@
+"""Build stage: compile a scenario's generated C into a shared library, cached by content.
+
+A cache entry is a folder ``<cache>/<key>/`` holding the generated files, ``lib.so`` and
+``build.json`` (the compiler command, and the sha256 of ``lib.so``). The key hashes what
+determines the library: the model file's bytes, the scenario, afmgen's own source and
+templates, CasADi's version, the compiler and its flags. An unchanged description is
+neither regenerated nor recompiled. Entries are built in a temporary folder and renamed
+into place under a per-key file lock, so two processes building the same scenario wait
+for each other and never load a half-written library; an entry whose ``lib.so`` does not
+match its recorded hash is rebuilt.
+
+Compilation is strict IEEE (no -ffast-math, -ffp-contract=off) so results do not depend
+on the optimiser.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+
+from .config import ModelFile
+from .errors import BuildError
+from .paths import PACKAGE_DIR, TEMPLATE_DIR
+
+CFLAGS = ["-O2", "-std=c99", "-fPIC", "-ffp-contract=off"]
+
+
+def cache_root() -> Path:
+    """``$AFMGEN_CACHE_DIR``, else ``$XDG_CACHE_HOME/afmgen``, else ``~/.cache/afmgen``."""
+    if os.environ.get("AFMGEN_CACHE_DIR"):
+        return Path(os.environ["AFMGEN_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "afmgen"
+
+
+def compiler() -> str:
+    cc = os.environ.get("CC", "cc")
+    if shutil.which(cc) is None:
+        raise BuildError(f"build: C compiler {cc!r} not found (install gcc or clang, or set CC)")
+    return cc
+
+
+def _source_fingerprint() -> str:
+    h = hashlib.sha256()
+    for d, pattern in ((PACKAGE_DIR, "*.py"), (TEMPLATE_DIR, "*.j2")):
+        for f in sorted(d.glob(pattern)):
+            h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    h.update(metadata.version("casadi").encode())
+    return h.hexdigest()
+
+
+def cache_key(model: ModelFile, scenario: str) -> str:
+    cc = compiler()
+    parts = [model.sha256, scenario, _source_fingerprint(), cc, " ".join(CFLAGS)]
+    return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
+
+
+@dataclass(frozen=True)
+class Built:
+    """A valid cache entry: folder, library path, and the generated-code hash."""
+
+    path: Path
+    lib: Path
+    code_sha256: str
+    wrapper: Path
+    cached: bool
+
+
+def _file_sha(p: Path) -> str:
+    return hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+def _valid(entry: Path) -> Built | None:
+    try:
+        info = json.loads((entry / "build.json").read_text())
+        lib = entry / "lib.so"
+        if _file_sha(lib) != info["lib_sha256"]:
+            return None
+        return Built(entry, lib, info["code_sha256"], entry / info["wrapper"], True)
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def compile_tree(src: Path, files: dict[str, str], out: Path) -> list[str]:
+    """Compile the scenario's C sources in ``src`` into ``out``; returns the command."""
+    cc = compiler()
+    sources = sorted(n for n in files if n.endswith((".c",)) and not n.startswith("main_"))
+    cmd = [cc, *CFLAGS, "-shared", "-o", str(out), *sources, "-lm"]
+    try:
+        proc = subprocess.run(cmd, cwd=src, capture_output=True, text=True, timeout=600)
+    except OSError as exc:
+        raise BuildError(f"build: cannot run {cc!r} ({exc.strerror})") from None
+    if proc.returncode != 0:
+        first = next((l for l in proc.stderr.splitlines() if "error" in l), proc.stderr.strip()[:200])
+        (src / "compile.log").write_text(proc.stderr)
+        raise BuildError(f"build: {cc} failed: {first}")
+    return [cc, *CFLAGS, "-shared", "-o", out.name, *sources, "-lm"]
+
+
+def ensure_built(model: ModelFile, scenario: str) -> Built:
+    """Return the compiled scenario, generating and compiling it only on a cache miss."""
+    root = cache_root()
+    root.mkdir(parents=True, exist_ok=True)
+    key = cache_key(model, scenario)
+    entry = root / key
+    hit = _valid(entry)
+    if hit is not None:
+        return hit
+    with open(root / f"{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        hit = _valid(entry)  # another process may have built it while we waited
+        if hit is not None:
+            return hit
+        from .codegen import code_hash, generate  # noqa: PLC0415  (imports CasADi)
+
+        files = generate(model, scenario)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=root))
+        try:
+            for name, text in files.items():
+                (tmp / name).write_text(text)
+            cmd = compile_tree(tmp, files, tmp / "lib.so")
+            wrapper = next(n for n in files if n.endswith("_wrapper.py"))
+            info = {"command": cmd, "lib_sha256": _file_sha(tmp / "lib.so"), "code_sha256": code_hash(files), "wrapper": wrapper}
+            (tmp / "build.json").write_text(json.dumps(info, indent=1))
+            if entry.exists():
+                shutil.rmtree(entry)  # invalid entry (corrupted or half-written)
+            tmp.rename(entry)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+    built = _valid(entry)
+    if built is None:
+        raise BuildError(f"build: cache entry {key} is not valid after building")
+    return Built(built.path, built.lib, built.code_sha256, built.wrapper, False)

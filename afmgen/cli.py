@@ -1,0 +1,133 @@
+"""Command line: ``afmgen simulate`` and ``afmgen generate``.
+
+Exit codes: 0 success, 2 bad input (one line, no traceback, nothing written),
+3 numerical fault during simulation, 4 build failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .errors import AfmgenError, InputError, SimulationFault
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit code 2
+        self.exit(2, f"afmgen: error: {message}\n")
+
+
+def _positive_float(name):
+    def conv(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number > 0 (s), got {text!r}") from None
+        if not (v > 0 and v < float("inf")):
+            raise argparse.ArgumentTypeError(f"must be a finite number > 0 (s), got {text!r}")
+        return v
+
+    conv.__name__ = name
+    return conv
+
+
+def _positive_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return v
+
+
+def _parser() -> argparse.ArgumentParser:
+    from .config import INTEGRATORS  # noqa: PLC0415
+
+    p = _Parser(prog="afmgen", description="AFM near-optimal control: generate C, simulate, verify.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("simulate", help="run a scenario's closed loop in generated C")
+    s.add_argument("scenario", help="scenario name from the model file (linear, nonlinear, pd)")
+    s.add_argument("--model", help="model file (default: models/thesis.toml)")
+    s.add_argument("--reference", default="zero", choices=["zero", "raster"], help="reference trajectory")
+    s.add_argument("--t-end", type=_positive_float("t_end"), help="simulated time [s]")
+    s.add_argument("--dt", type=_positive_float("dt"), help="fixed step [s]")
+    s.add_argument("--integrator", choices=list(INTEGRATORS), help="fixed-step method")
+    s.add_argument("--record-every", type=_positive_int, help="record one row every K steps")
+    s.add_argument("--out", help="write the recorded rows to FILE.npz")
+    s.add_argument("--quiet", action="store_true", help="no summary")
+
+    g = sub.add_parser("generate", help="write generated/<scenario>/ for every scenario")
+    g.add_argument("--model", help="model file (default: models/thesis.toml)")
+    g.add_argument("--out", default=None, help="output folder (default: generated/)")
+    g.add_argument("scenarios", nargs="*", help="scenarios (default: all in the model file)")
+    return p
+
+
+def _simulate(args) -> int:
+    from .config import load_model  # noqa: PLC0415
+    from .runtime import simulate, summary, write_npz  # noqa: PLC0415
+
+    model = load_model(args.model)
+    if args.out is not None:
+        out = Path(args.out)
+        if out.suffix != ".npz":
+            raise InputError(f"--out: must end in .npz, got {out.name!r}")
+        if not out.parent.exists():
+            raise InputError(f"--out: folder {str(out.parent)!r} does not exist")
+    try:
+        res = simulate(
+            model,
+            args.scenario,
+            reference=args.reference,
+            t_end=args.t_end,
+            dt=args.dt,
+            integrator=args.integrator,
+            record_every=args.record_every,
+            progress=sys.stderr.isatty(),
+        )
+    except SimulationFault as fault:
+        if args.out is not None and fault.result is not None:
+            write_npz(fault.result, args.out)  # rows up to the fault, meta.truncated = true
+        raise
+    if args.out is not None:
+        write_npz(res, args.out)
+    if not args.quiet:
+        print(summary(res))
+    return 0
+
+
+def _generate(args) -> int:
+    from .codegen import generate, write_tree  # noqa: PLC0415
+    from .config import load_model  # noqa: PLC0415
+    from .paths import GENERATED_DIR  # noqa: PLC0415
+
+    model = load_model(args.model)
+    names = args.scenarios or list(model.scenarios)
+    for n in names:
+        if n not in model.scenarios:
+            raise InputError(f"scenario: must be one of {', '.join(model.scenarios)}, got {n!r}")
+    out = Path(args.out) if args.out else GENERATED_DIR
+    trees = {n: generate(model, n) for n in names}  # everything generated before anything is written
+    for n, files in trees.items():
+        write_tree(files, out / n)
+        print(f"generated {out.name}/{n}/ ({len(files)} files)")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return {"simulate": _simulate, "generate": _generate}[args.command](args)
+    except AfmgenError as exc:
+        print(f"afmgen: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("afmgen: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,284 @@
+"""Code generation: model + design -> C kernels (CasADi) + loop/API/main/wrapper (jinja2).
+
+``generate(model, scenario)`` returns the files of one scenario as ``{name: text}``; it is
+pure (no disk access) and deterministic, so ``make generate`` reproduces ``generated/``
+byte for byte. Parameters and gains are substituted here, at generation time: the C
+holds numbers, not symbols. The description that produced the code is written next to
+it as ``design.json``; ``manifest.json`` lists every file's sha256 and the code hash.
+
+Kernels (CasADi work-vector ABI, prefix = C name of the scenario):
+  <p>_f_ts(x1z) -> f_ts [N]                                    (2.4)
+  <p>_reference(t, p_ref) -> [x_1*(3) m, x_2*(3) m/s]          raster / zero reference
+  <p>_plant(x, u) -> dx/dt                                      (2.2)
+  <p>_control(t, x, p_ref) -> u [V]                             controller of the scenario
+  <p>_rhs(t, x, p_ref) -> dx/dt of the closed loop              (2.2) with u = control
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tempfile
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import casadi as cs
+import jinja2
+import numpy as np
+
+from . import __version__
+from .config import ModelFile
+from .design import Design, Ops, controller_input, design
+from .errors import InputError
+from .paths import TEMPLATE_DIR
+from .model import axes_from_model, f_ts, initial_state, plant_rhs, raster_reference
+
+N_X = 12  # x_t(3) m, v_t(3) m/s, x_p(3) m, v_p(3) m/s
+N_U = 3
+N_PREF = 3  # raster amplitude_x [m], line_period [s], line_step_y [m]
+
+CASADI_OPS = Ops(mat=lambda m: cs.sparsify(cs.DM(np.asarray(m, dtype=float))), vcat=lambda xs: cs.vertcat(*xs))
+
+
+@dataclass(frozen=True)
+class Tableau:
+    """Explicit Runge-Kutta method: nodes c, matrix a (lower triangular), weights b."""
+
+    name: str
+    order: int
+    c: tuple
+    a: tuple
+    b: tuple
+
+
+def _F(*xs):
+    return tuple(Fraction(x) for x in xs)
+
+
+F_ = Fraction
+INTEGRATORS = [
+    Tableau("euler", 1, _F(0), ((),), _F(1)),
+    Tableau("heun", 2, _F(0, 1), ((), _F(1)), _F(F_(1, 2), F_(1, 2))),
+    Tableau(
+        "rk4", 4, _F(0, F_(1, 2), F_(1, 2), 1), ((), _F(F_(1, 2)), _F(0, F_(1, 2)), _F(0, 0, 1)),
+        _F(F_(1, 6), F_(1, 3), F_(1, 3), F_(1, 6)),
+    ),
+    # Dormand-Prince 5(4), its 5th-order solution used at a fixed step.
+    Tableau(
+        "dopri5", 5,
+        _F(0, F_(1, 5), F_(3, 10), F_(4, 5), F_(8, 9), 1),
+        (
+            (),
+            _F(F_(1, 5)),
+            _F(F_(3, 40), F_(9, 40)),
+            _F(F_(44, 45), F_(-56, 15), F_(32, 9)),
+            _F(F_(19372, 6561), F_(-25360, 2187), F_(64448, 6561), F_(-212, 729)),
+            _F(F_(9017, 3168), F_(-355, 33), F_(46732, 5247), F_(49, 176), F_(-5103, 18656)),
+        ),
+        _F(F_(35, 384), 0, F_(500, 1113), F_(125, 192), F_(-2187, 6784), F_(11, 84)),
+    ),
+]
+INTEGRATOR_IDS = {m.name: i for i, m in enumerate(INTEGRATORS)}
+# Stability interval of each method on the negative real axis, |h lambda| <= bound.
+STABILITY_BOUND = {"euler": 2.0, "heun": 2.0, "rk4": 2.785293563405282, "dopri5": 3.306}
+
+
+def c_name(scenario: str) -> str:
+    """C identifier prefix of a scenario ("combined-hgo" -> "combined_hgo")."""
+    return scenario.replace("-", "_")
+
+
+def _c_frac(f: Fraction) -> str:
+    if f.denominator == 1:
+        return f"{f.numerator}.0"
+    return f"({f.numerator}.0/{f.denominator}.0)"
+
+
+def kernels(model: ModelFile, scenario: str) -> tuple[dict[str, cs.Function], Design]:
+    """CasADi Functions of a scenario and the design they embed."""
+    if scenario not in model.scenarios:
+        raise InputError(f"scenario: must be one of {', '.join(model.scenarios)}, got {scenario!r}")
+    v = model.values
+    p = c_name(scenario)
+    d = design(v, model.scenarios[scenario])
+    axes, tip = axes_from_model(v)
+    z_b = tip.z_b
+    opts = {"cse": True}
+
+    x1z = cs.SX.sym("x1z")
+    fun_fts = cs.Function(f"{p}_f_ts", [x1z], [f_ts(x1z, tip, z_b)], ["x1z"], ["f_ts"], opts)
+
+    t = cs.SX.sym("t")
+    pr = cs.SX.sym("p_ref", N_PREF)
+    amp, period, step = pr[0], pr[1], pr[2]
+    ref = cs.vertcat(*raster_reference(t, amp, period, step, cs))
+    fun_ref = cs.Function(f"{p}_reference", [t, pr], [ref], ["t", "p_ref"], ["ref"], opts)
+
+    x = cs.SX.sym("x", N_X)
+    u = cs.SX.sym("u", N_U)
+    F = [0, 0, f_ts(x[2], tip, z_b)]
+    dx = [plant_rhs(ax, x[i], x[3 + i], x[6 + i], x[9 + i], u[i], F[i]) for i, ax in enumerate(axes)]
+    xdot = cs.vertcat(*[dx[i][j] for j in range(4) for i in range(3)])
+    fun_plant = cs.Function(f"{p}_plant", [x, u], [xdot], ["x", "u"], ["xdot"], opts)
+
+    u_law = controller_input(CASADI_OPS, d, v, x, ref, lambda h: f_ts(h, tip, z_b))
+    fun_ctrl = cs.Function(f"{p}_control", [t, x, pr], [u_law], ["t", "x", "p_ref"], ["u"], opts)
+    fun_rhs = cs.Function(f"{p}_rhs", [t, x, pr], [fun_plant(x, u_law)], ["t", "x", "p_ref"], ["xdot"], opts)
+    fns = {"f_ts": fun_fts, "reference": fun_ref, "plant": fun_plant, "control": fun_ctrl, "rhs": fun_rhs}
+    return fns, d
+
+
+def _banner(model: ModelFile, scenario: str, comment: str = "c") -> str:
+    lines = [
+        f"Generated by afmgen {__version__} from model file {model.name}",
+        f"(sha256 {model.sha256}) for scenario '{scenario}'. Do not edit.",
+    ]
+    if comment == "py":
+        return "".join(f"# {l}\n" for l in lines)
+    return "/* " + "\n * ".join(lines) + " */\n"
+
+
+def _env() -> jinja2.Environment:
+    return jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(TEMPLATE_DIR)),
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        keep_trailing_newline=True,
+    )
+
+
+def _casadi_sources(fns: dict[str, cs.Function], p: str) -> dict[str, str]:
+    cg = cs.CodeGenerator(f"{p}_kernels", {"with_header": True})
+    for f in fns.values():
+        cg.add(f)
+    with tempfile.TemporaryDirectory() as tmp:
+        cg.generate(tmp + "/")
+        return {name: (Path(tmp) / name).read_text() for name in (f"{p}_kernels.c", f"{p}_kernels.h")}
+
+
+def _jsonable(a):
+    if isinstance(a, np.ndarray):
+        return a.tolist()
+    if isinstance(a, dict):
+        return {k: _jsonable(v) for k, v in a.items()}
+    if isinstance(a, (list, tuple)):
+        return [_jsonable(v) for v in a]
+    return a
+
+
+def description(model: ModelFile, scenario: str, d: Design) -> dict:
+    """The JSON description written next to the code: everything that produced it."""
+    return {
+        "afmgen_version": __version__,
+        "casadi_version": cs.__version__,
+        "model_file": model.name,
+        "model_sha256": model.sha256,
+        "scenario": scenario,
+        "controller": d.controller,
+        "controller_notes": d.notes,
+        "parameters": _jsonable(model.values),
+        "design_matrices": _jsonable(d.matrices),
+        "design_residuals": d.residuals,
+        "integrators": [m.name for m in INTEGRATORS],
+    }
+
+
+def generate(model: ModelFile, scenario: str) -> dict[str, str]:
+    """All files of ``generated/<scenario>/`` as ``{file name: text}`` (deterministic)."""
+    p = c_name(scenario)
+    fns, d = kernels(model, scenario)
+    files = {k: _banner(model, scenario) + v for k, v in _casadi_sources(fns, p).items()}
+    v = model.values
+    _, tip = axes_from_model(v)
+    sim = v["simulation"]
+    ras = v["reference"]["raster"]
+    sizes = {k: dict(arg=f.sz_arg(), res=f.sz_res(), iw=f.sz_iw(), w=f.sz_w()) for k, f in fns.items()}
+    ctx = dict(
+        p=p,
+        P=p.upper(),
+        scenario=scenario,
+        controller=d.controller,
+        banner=_banner(model, scenario),
+        py_banner=_banner(model, scenario, "py"),
+        n_x=N_X,
+        n_u=N_U,
+        n_pref=N_PREF,
+        sizes=sizes,
+        max_w=max(s["w"] for s in sizes.values()),
+        max_iw=max(s["iw"] for s in sizes.values()),
+        max_arg=max(s["arg"] for s in sizes.values()),
+        max_res=max(s["res"] for s in sizes.values()),
+        integrators=[
+            dict(
+                name=m.name,
+                id=i,
+                order=m.order,
+                stages=len(m.c),
+                c=[_c_frac(c) for c in m.c],
+                a=[[(j, _c_frac(a)) for j, a in enumerate(row) if a != 0] for row in m.a],
+                b=[(j, _c_frac(b)) for j, b in enumerate(m.b) if b != 0],
+            )
+            for i, m in enumerate(INTEGRATORS)
+        ],
+        z_b=repr(float(tip.z_b)),
+        x0=[repr(float(a)) for a in initial_state(v)],
+        dt=repr(float(sim["dt"])),
+        t_end=repr(float(sim["t_end"])),
+        record_every=sim["record_every"],
+        default_integrator=INTEGRATOR_IDS[sim["integrator"]],
+        p_raster=[repr(float(ras["amplitude_x"])), repr(float(ras["line_period"])), repr(float(ras["line_step_y"]))],
+        contact_gap=repr(float(sim["contact_gap"])),
+        state_bound=repr(float(sim["state_bound"])),
+    )
+    env = _env()
+    for tpl, out in [
+        ("sim.h.j2", f"{p}_sim.h"),
+        ("sim.c.j2", f"{p}_sim.c"),
+        ("main.c.j2", f"main_{p}.c"),
+        ("wrapper.py.j2", f"{p}_wrapper.py"),
+        ("Makefile.j2", "Makefile"),
+    ]:
+        files[out] = env.get_template(tpl).render(**ctx)
+    files["design.json"] = json.dumps(description(model, scenario, d), indent=1, sort_keys=True) + "\n"
+    files["manifest.json"] = json.dumps(manifest(files), indent=1, sort_keys=True) + "\n"
+    return files
+
+
+C_SOURCES = ("_kernels.c", "_sim.c")
+
+
+def code_hash(files: dict[str, str]) -> str:
+    """sha256 over every generated file except manifest.json, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(files):
+        if name == "manifest.json":
+            continue
+        h.update(name.encode() + b"\0" + files[name].encode() + b"\0")
+    return h.hexdigest()
+
+
+def manifest(files: dict[str, str]) -> dict:
+    return {
+        "code_sha256": code_hash(files),
+        "files": {n: hashlib.sha256(t.encode()).hexdigest() for n, t in sorted(files.items()) if n != "manifest.json"},
+    }
+
+
+def write_tree(files: dict[str, str], out_dir: Path) -> None:
+    """Write one scenario's files to ``out_dir`` atomically (temporary folder, then rename)."""
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    for name, text in files.items():
+        (tmp / name).write_text(text)
+    old = None
+    if out_dir.exists():
+        old = out_dir.with_name(f".{out_dir.name}.old.{tmp.name}")
+        out_dir.rename(old)
+    tmp.rename(out_dir)
+    if old is not None:
+        import shutil
+
+        shutil.rmtree(old)

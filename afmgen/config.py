@@ -1,0 +1,259 @@
+"""Model files: load a TOML parameter set, validate every key, return plain data.
+
+This is the first stage of the flow (model file -> model -> design -> codegen -> build ->
+runtime -> analysis). Nothing downstream starts from an inconsistent description: every
+key is checked here for presence, type, finiteness and physical range, and a violation
+raises :class:`~afmgen.errors.InputError` with one line naming the file, the key and the
+constraint.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .errors import InputError
+from .paths import DEFAULT_MODEL
+
+AXES = ("x", "y", "z")
+INTEGRATORS = ("euler", "heun", "rk4", "dopri5")
+CONTROLLERS = ("linear", "nonlinear", "pd")
+COMPOSITE_FORMS = ("derived", "printed")
+
+
+
+@dataclass(frozen=True)
+class Key:
+    """Schema entry of one key: its kind, unit and admissible range."""
+
+    kind: str  # "pos", "nonneg", "real", "unit_open", "int_pos", "choice"
+    unit: str = ""
+    per_axis: bool = False
+    choices: tuple[str, ...] = ()
+
+    def describe(self) -> str:
+        return {
+            "pos": "a finite number > 0",
+            "nonneg": "a finite number >= 0",
+            "real": "a finite number",
+            "unit_open": "a number in (0, 1)",
+            "int_pos": "an integer >= 1",
+            "choice": "one of " + ", ".join(repr(c) for c in self.choices),
+        }[self.kind]
+
+
+_PLANT = {
+    "m_t": Key("pos", "kg"),
+    "m_p": Key("pos", "kg", per_axis=True),
+    "k_t_star": Key("pos", "N/m", per_axis=True),
+    "k_p": Key("pos", "N/m", per_axis=True),
+    "c_t": Key("nonneg", "N s/m", per_axis=True),
+    "c_p": Key("nonneg", "N s/m", per_axis=True),
+    "T": Key("pos", "N/V", per_axis=True),
+    "r_t": Key("pos", "m"),
+    "A_H": Key("pos", "J"),
+    "R_H": Key("pos", "J m^6"),
+    "epsilon": Key("unit_open", "1"),
+}
+_INITIAL = {
+    "x_t": Key("real", "m", per_axis=True),
+    "v_t": Key("real", "m/s", per_axis=True),
+    "z_1": Key("real", "N", per_axis=True),
+    "z_2": Key("real", "N/s", per_axis=True),
+}
+
+
+def _weights(composite: bool) -> dict[str, Key]:
+    keys = {
+        "q_e1": Key("pos"),
+        "q_e2": Key("pos"),
+        "q_z1": Key("pos"),
+        "q_z2": Key("pos"),
+        "r": Key("pos", "V^-2", per_axis=True),
+    }
+    if composite:
+        keys["composite"] = Key("choice", choices=COMPOSITE_FORMS)
+    return keys
+
+
+_SCHEMA: dict[str, dict[str, Any]] = {
+    "plant": _PLANT,
+    "initial": _INITIAL,
+    "controller": {
+        "linear": _weights(True),
+        "nonlinear": _weights(True),
+        "pd": {"weights": Key("choice", choices=("nonlinear", "linear"))},
+    },
+    "reference": {
+        "raster": {
+            "amplitude_x": Key("nonneg", "m"),
+            "line_period": Key("pos", "s"),
+            "line_step_y": Key("real", "m"),
+        }
+    },
+    "simulation": {
+        "t_end": Key("pos", "s"),
+        "dt": Key("pos", "s"),
+        "integrator": Key("choice", choices=INTEGRATORS),
+        "record_every": Key("int_pos"),
+        "contact_gap": Key("pos", "m"),
+        "state_bound": Key("pos", "m"),
+    },
+}
+
+
+@dataclass(frozen=True)
+class ModelFile:
+    """A validated model file.
+
+    ``values`` mirrors the TOML tables with per-axis keys expanded to 3-tuples (x, y, z);
+    ``scenarios`` maps a scenario name to its controller name. ``sha256`` is the hash of
+    the file's bytes, ``name`` the file name used in banners (never a full path).
+    """
+
+    name: str
+    sha256: str
+    values: dict[str, Any]
+    scenarios: dict[str, str]
+
+    def section(self, dotted: str) -> dict[str, Any]:
+        node: Any = self.values
+        for part in dotted.split("."):
+            node = node[part]
+        return node
+
+
+def _check_number(where: str, key: Key, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{where}: must be {key.describe()}{_unit(key)}, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise InputError(f"{where}: must be {key.describe()}{_unit(key)}, got {value!r}")
+    ok = {
+        "pos": v > 0,
+        "nonneg": v >= 0,
+        "real": True,
+        "unit_open": 0 < v < 1,
+    }[key.kind]
+    if not ok:
+        raise InputError(f"{where}: must be {key.describe()}{_unit(key)}, got {value!r}")
+    return v
+
+
+def _unit(key: Key) -> str:
+    return f" [{key.unit}]" if key.unit else ""
+
+
+def _check_value(where: str, key: Key, value: Any) -> Any:
+    if key.kind == "choice":
+        if not isinstance(value, str) or value not in key.choices:
+            raise InputError(f"{where}: must be {key.describe()}, got {value!r}")
+        return value
+    if key.kind == "int_pos":
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise InputError(f"{where}: must be {key.describe()}, got {value!r}")
+        return value
+    if key.per_axis:
+        if isinstance(value, list):
+            if len(value) != 3:
+                raise InputError(
+                    f"{where}: must be one number or a list of 3 [x, y, z], got {len(value)} values"
+                )
+            return tuple(_check_number(f"{where}[{i}]", key, v) for i, v in enumerate(value))
+        v = _check_number(where, key, value)
+        return (v, v, v)
+    return _check_number(where, key, value)
+
+
+def _check_table(where: str, schema: dict[str, Any], table: Any) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise InputError(f"{where}: must be a table, got {type(table).__name__}")
+    for k in table:
+        if k not in schema:
+            raise InputError(f"{where}.{k}: unknown key (allowed: {', '.join(schema)})")
+    out = {}
+    for k, spec in schema.items():
+        path = f"{where}.{k}"
+        if k not in table:
+            raise InputError(f"{path}: missing key")
+        if isinstance(spec, Key):
+            out[k] = _check_value(path, spec, table[k])
+        else:
+            out[k] = _check_table(path, spec, table[k])
+    return out
+
+
+def _check_scenarios(where: str, table: Any) -> dict[str, str]:
+    if not isinstance(table, dict) or not table:
+        raise InputError(f"{where}: must be a non-empty table of scenarios")
+    out = {}
+    for name, spec in table.items():
+        path = f"{where}.{name}"
+        if not name.replace("-", "").replace("_", "").isalnum() or not name[0].isalpha():
+            raise InputError(f"{path}: scenario names must start with a letter and use [A-Za-z0-9_-]")
+        if not isinstance(spec, dict):
+            raise InputError(f"{path}: must be a table like {{ controller = \"nonlinear\" }}")
+        for k in spec:
+            if k != "controller":
+                raise InputError(f"{path}.{k}: unknown key (allowed: controller)")
+        if "controller" not in spec:
+            raise InputError(f"{path}.controller: missing key")
+        ctrl = spec["controller"]
+        if ctrl not in CONTROLLERS:
+            raise InputError(
+                f"{path}.controller: must be one of {', '.join(map(repr, CONTROLLERS))}, got {ctrl!r}"
+            )
+        out[name] = ctrl
+    return out
+
+
+def parse_model(text: str, name: str = "<string>") -> ModelFile:
+    """Validate a model given as TOML text; ``name`` prefixes every error message."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{name}: not valid TOML ({exc})") from None
+    for k in raw:
+        if k not in _SCHEMA and k != "scenarios":
+            raise InputError(f"{name}: {k}: unknown key (allowed: {', '.join([*_SCHEMA, 'scenarios'])})")
+    values = {}
+    for section, schema in _SCHEMA.items():
+        if section not in raw:
+            raise InputError(f"{name}: {section}: missing key")
+        try:
+            values[section] = _check_table(section, schema, raw[section])
+        except InputError as exc:
+            raise InputError(f"{name}: {exc}") from None
+    if "scenarios" not in raw:
+        raise InputError(f"{name}: scenarios: missing key")
+    try:
+        scenarios = _check_scenarios("scenarios", raw["scenarios"])
+        _check_consistency(values)
+    except InputError as exc:
+        raise InputError(f"{name}: {exc}") from None
+    digest = hashlib.sha256(text.encode()).hexdigest()
+    return ModelFile(name=name, sha256=digest, values=values, scenarios=scenarios)
+
+
+def _check_consistency(values: dict[str, Any]) -> None:
+    sim = values["simulation"]
+    if sim["dt"] > sim["t_end"]:
+        raise InputError(f"simulation.dt: must be <= simulation.t_end ({sim['t_end']} s), got {sim['dt']}")
+
+
+def load_model(path: str | Path | None = None) -> ModelFile:
+    """Read and validate a model file (default: ``models/thesis.toml``)."""
+    p = Path(path) if path is not None else DEFAULT_MODEL
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{p.name}: cannot read model file ({exc.strerror})") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputError(f"{p.name}: not a UTF-8 text file") from None
+    return parse_model(text, name=p.name)

@@ -1,0 +1,246 @@
+"""Numeric controller design (chapters 3 and 4, and the PD baseline (4.21)).
+
+Input: a validated model (``afmgen.config``). Output: a :class:`Design` holding the
+solved matrices (Riccati/Lyapunov solutions, gains), their relative residuals, and a
+``law`` that builds the control input u [V] from e, z and F_ts on any arithmetic (CasADi
+SX for code generation, numpy for reference integration). Every composite law is built
+from its definitions, u = u_s(e) + u_f(z - z_s(e)); the thesis' printed closed forms are
+available as ``composite = "printed"`` (see docs/design.md for the differences).
+
+Gains entering generated code are rounded to ``GAIN_DIGITS`` significant digits so that
+``generated/`` does not depend on the last bits a particular LAPACK build returns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from .errors import InputError
+from .linalg import care as _care, care_residual, lyap, lyap_residual
+from .model import Axis, Tip, axes_from_model, blocks, f_ts, stack_axes, stacked_blocks
+
+GAIN_DIGITS = 12
+
+
+def round_sig(a: np.ndarray, digits: int = GAIN_DIGITS) -> np.ndarray:
+    """Round every entry to ``digits`` significant digits (zeros stay zero)."""
+    a = np.asarray(a, dtype=float)
+    out = np.zeros_like(a)
+    nz = a != 0
+    mag = np.floor(np.log10(np.abs(a[nz])))
+    scale = 10.0 ** (digits - 1 - mag)
+    out[nz] = np.round(a[nz] * scale) / scale
+    return out
+
+
+@dataclass
+class Design:
+    """Result of one controller design.
+
+    ``matrices``: named numpy arrays (SI, thesis names); ``residuals``: relative residual
+    of each solved matrix equation; ``law(ops, e, z, F)``: control input u [V] from the
+    6-vectors e = [e_1; e_2], z = [z_1; z_2] and the 3-vector F_ts [N].
+    """
+
+    controller: str
+    matrices: dict[str, np.ndarray]
+    residuals: dict[str, float]
+    law: Callable[..., Any]
+    notes: dict[str, Any] = field(default_factory=dict)
+
+
+class Ops:
+    """The few vector operations a control law needs, for one arithmetic."""
+
+    def __init__(self, mat: Callable, vcat: Callable):
+        self.mat = mat
+        self.vcat = vcat
+
+
+NUMPY_OPS = Ops(mat=np.asarray, vcat=lambda xs: np.concatenate([np.atleast_1d(x) for x in xs]))
+
+
+def _weights(sec: dict, n_axes: int = 3):
+    q = [sec["q_e1"], sec["q_e2"], sec["q_z1"], sec["q_z2"]]
+    r = np.diag(sec["r"])
+    return q, r
+
+
+def linear_design(values: dict) -> Design:
+    """Linear near-optimal composite control of chapter 3.
+
+    Slow problem (3.10)-(3.18) with the cross term N_0' M_0, fast problem (3.19)-(3.25),
+    composite (3.26). ``M_1``, ``M_2`` are the 12x6 output maps of (3.4) (the thesis prints
+    them 4x4-blocked; y has 12 entries), so the weights enter the cost squared.
+    """
+    sec = values["controller"]["linear"]
+    axes, _ = axes_from_model(values)
+    b = stacked_blocks(axes)
+    (qe1, qe2, qz1, qz2), R = _weights(sec)
+    I3, Z3 = np.eye(3), np.zeros((3, 3))
+    M1 = np.block([[qe1 * I3, Z3], [Z3, qe2 * I3], [Z3, Z3], [Z3, Z3]])
+    M2 = np.block([[Z3, Z3], [Z3, Z3], [qz1 * I3, Z3], [Z3, qz2 * I3]])
+    A11, A12, A21, A22, A22s, B1, B2 = (b[k] for k in ("A11", "A12", "A21", "A22", "A22s", "B1", "B2"))
+    iA22s = np.linalg.inv(A22s)
+    A0 = A11 - A12 @ iA22s @ A21  # (3.10)
+    B0 = B1 - A12 @ iA22s @ B2
+    M0 = M1 - M2 @ iA22s @ A21
+    N0 = -M2 @ iA22s @ B2
+    R0 = R + N0.T @ N0  # (3.12)
+    Q_s, S_s = M0.T @ M0, M0.T @ N0
+    P_s = _care(A0, B0, Q_s, R0, S_s)  # (3.18)
+    G0 = -np.linalg.solve(R0, N0.T @ M0 + B0.T @ P_s)  # (3.17)
+    Q_f = M2.T @ M2
+    P_f = _care(A22, B2, Q_f, R)  # (3.25)
+    G2 = -np.linalg.solve(R, B2.T @ P_f)  # (3.24)
+    G1_derived = G0 + G2 @ iA22s @ (A21 + B2 @ G0)  # u_s + u_f(z - z_s), z_s from (3.9)
+    G1_printed = (np.eye(3) - G2 @ np.linalg.inv(A22) @ B2) @ G0 + G2 @ np.linalg.inv(A22) @ A21  # (3.26) as printed
+    residuals = {"P_s (3.18)": care_residual(P_s, A0, B0, Q_s, R0, S_s), "P_f (3.25)": care_residual(P_f, A22, B2, Q_f, R)}
+
+    form = sec["composite"]
+    G0r, G2r = round_sig(G0), round_sig(G2)
+    Ar = round_sig(iA22s @ A21)
+    Br = round_sig(iA22s @ B2)
+    G1pr = round_sig(G1_printed)
+
+    def law(ops: Ops, e, z, F):
+        if form == "printed":
+            return ops.mat(G1pr) @ e + ops.mat(G2r) @ z  # (3.26) as printed: G_1 e + G_2 z
+        u_s = ops.mat(G0r) @ e  # (3.17)
+        z_s = -(ops.mat(Ar) @ e + ops.mat(Br) @ u_s)  # (3.9)
+        return u_s + ops.mat(G2r) @ (z - z_s)  # (3.24), (3.26)
+
+    mats = dict(A0=A0, B0=B0, M0=M0, N0=N0, R0=R0, P_s=P_s, G0=G0, P_f=P_f, G2=G2, G1_derived=G1_derived, G1_printed=G1_printed)
+    return Design("linear", mats, residuals, law, notes={"composite": form})
+
+
+def nonlinear_design(values: dict) -> Design:
+    """Nonlinear near-optimal composite control of chapter 4 with s(e) = 0.
+
+    P_s from the Lyapunov equation (4.9), u_s (4.10) with s_0 (4.5), z_s (4.3),
+    P_f from the Riccati equation (4.16), u_f (4.15), composite (4.18).
+    """
+    sec = values["controller"]["nonlinear"]
+    axes, _ = axes_from_model(values)
+    b = stacked_blocks(axes)
+    (qe1, qe2, qz1, qz2), R = _weights(sec)
+    Q_e = np.diag([qe1] * 3 + [qe2] * 3)
+    Q_z = np.diag([qz1] * 3 + [qz2] * 3)
+    A11, A12, A21, A2, A2s, B2 = (b[k] for k in ("A11", "A12", "A21", "A22", "A22s", "B2"))
+    f2 = b["f2"]
+    iA2s = np.linalg.inv(A2s)
+    A0 = A11 - A12 @ iA2s @ A21  # linear part of a_0 (4.4)
+    B0 = -A12 @ iA2s @ B2  # (4.4)
+    P_s = lyap(A0, Q_e)  # (4.9)
+    S0 = B2.T @ iA2s.T @ Q_z @ iA2s  # s_0(e) = S0 a_2(e) (4.5), s = 0
+    R0 = R + S0 @ B2  # (4.5)
+    P_f = _care(A2, B2, Q_z, R)  # (4.16)
+    K_f = -np.linalg.solve(R, B2.T @ P_f)  # (4.15)
+    residuals = {"P_s (4.9)": lyap_residual(P_s, A0, Q_e), "P_f (4.16)": care_residual(P_f, A2, B2, Q_z, R)}
+
+    form = sec["composite"]
+    iA = iA2s if form == "derived" else np.linalg.inv(A2)  # (4.18) prints A_2^-1
+    A21r, f2r = round_sig(A21), round_sig(f2)
+    S0r = round_sig(S0)
+    Hs = round_sig(np.linalg.solve(R0, 0.5 * B0.T @ P_s))
+    iR0 = round_sig(np.linalg.inv(R0))
+    iAr, B2r, K_fr = round_sig(iA), round_sig(B2), round_sig(K_f)
+
+    def law(ops: Ops, e, z, F):
+        a_2 = ops.mat(A21r) @ e + ops.mat(f2r) @ F  # a_2(e) (2.11)
+        u_s = -(ops.mat(iR0) @ (ops.mat(S0r) @ a_2) + ops.mat(Hs) @ e)  # (4.10)
+        z_s = -(ops.mat(iAr) @ (a_2 + ops.mat(B2r) @ u_s))  # (4.3)
+        return u_s + ops.mat(K_fr) @ (z - z_s)  # (4.15), (4.18)
+
+    mats = dict(A0=A0, B0=B0, Q_e=Q_e, Q_z=Q_z, R=R, R0=R0, S0=S0, P_s=P_s, P_f=P_f, K_f=K_f)
+    return Design("nonlinear", mats, residuals, law, notes={"composite": form})
+
+
+def linearised_axis(ax: Axis, k_F: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of one axis of (2.11) linearised at the origin, in x = [e_1, e_2, z_1, z_2].
+
+    ``k_F`` is the slope of the interaction force seen by the linearisation [N/m]
+    (f_ts'(0) on the z axis; 0 where the force is left out).
+    """
+    bl = {k: np.asarray(v, dtype=float) for k, v in blocks(ax).items()}
+    C1 = np.array([[1.0, 0.0]])
+    top = np.hstack([bl["A11"] + k_F * bl["f1"] @ C1, bl["A12"]])
+    bot = np.hstack([bl["A21"] + k_F * bl["f2"] @ C1, bl["A22"]]) / ax.eps
+    A = np.vstack([top, bot])
+    B = np.vstack([bl["B1"], bl["B2"] / ax.eps])
+    return A, B
+
+
+def fts_slope(tip: Tip) -> float:
+    """d f_ts / d x_1z at x_1z = 0 [N/m], in closed form from (2.4)."""
+    zb = tip.z_b
+    return -8 * tip.R_H * tip.r_t / (180 * zb**9) + 2 * tip.A_H * tip.r_t / (6 * zb**3)
+
+
+def pd_design(values: dict) -> Design:
+    """PD baseline (4.21): u = K_pe e_1 + K_de e_2 + K_pz z_1 + K_dz z_2, diagonal gains.
+
+    Tuning (the thesis gives no gains): on each axis the four gains act on all four states
+    of (2.11), so the PD is a static state feedback, and the gains minimising the cost
+    (4.19) J = int e'Q_e e + z'Q_z z + u'R u dt of a linear model, for every initial
+    state, are that model's LQR gains. The PD does not know F_ts, so it is tuned on the
+    mechanics alone ((2.11) linearised with F_ts = 0); tuning on f_ts'(0) instead gives a
+    positive z position gain that leans on the linearised 5.7 N/m force spring, which the
+    real force does not provide 3 nm away, and the loop diverges from Table 3.2. The
+    weights are those of the section named by ``controller.pd.weights``. See docs/design.md.
+    """
+    src = values["controller"]["pd"]["weights"]
+    sec = values["controller"][src]
+    (qe1, qe2, qz1, qz2), R = _weights(sec)
+    axes, _ = axes_from_model(values)
+    Q = np.diag([qe1, qe2, qz1, qz2])
+    gains, residuals, Ps = [], {}, []
+    for i, ax in enumerate(axes):
+        A, B = linearised_axis(ax)
+        Ri = R[i : i + 1, i : i + 1]
+        P = _care(A, B, Q, Ri)
+        residuals[f"P_{'xyz'[i]} (PD tuning)"] = care_residual(P, A, B, Q, Ri)
+        gains.append((-np.linalg.solve(Ri, B.T @ P)).ravel())
+        Ps.append(P)
+    g = np.array(gains)  # rows: axes; columns: K_pe, K_de, K_pz, K_dz
+    K_pe, K_de, K_pz, K_dz = (np.diag(round_sig(g[:, j])) for j in range(4))
+
+    def law(ops: Ops, e, z, F):
+        u_s = ops.mat(K_pe) @ e[0:3] + ops.mat(K_de) @ e[3:6]  # (4.21)
+        u_f = ops.mat(K_pz) @ z[0:3] + ops.mat(K_dz) @ z[3:6]
+        return u_s + u_f
+
+    mats = dict(K_pe=K_pe, K_de=K_de, K_pz=K_pz, K_dz=K_dz)
+    for i, P in enumerate(Ps):
+        mats[f"P_{'xyz'[i]}"] = P
+    return Design("pd", mats, residuals, law, notes={"weights": src})
+
+
+DESIGNERS = {"linear": linear_design, "nonlinear": nonlinear_design, "pd": pd_design}
+
+
+def design(values: dict, controller: str) -> Design:
+    """Design the named controller ("linear", "nonlinear" or "pd") for a validated model."""
+    try:
+        return DESIGNERS[controller](values)
+    except KeyError:
+        raise InputError(f"controller: must be one of {', '.join(DESIGNERS)}, got {controller!r}") from None
+
+
+def controller_input(ops: Ops, d: Design, values: dict, x, ref, fts_fn: Callable):
+    """u [V] of design ``d`` at physical state x (12) and reference ref = [x_1*(3), x_2*(3)].
+
+    Maps the physical state to the controllers' coordinates (2.5)/(2.11) and evaluates the
+    law; ``fts_fn(x1z)`` supplies f_ts (2.4) on the same arithmetic.
+    """
+    axes, _ = axes_from_model(values)
+    k_t = ops.mat(stack_axes([[[ax.k_t]] for ax in axes]))
+    ek_t = ops.mat(stack_axes([[[ax.eps * ax.k_t]] for ax in axes]))
+    x_t, v_t, x_p, v_p = x[0:3], x[3:6], x[6:9], x[9:12]
+    e = ops.vcat([x_t - ref[0:3], v_t - ref[3:6]])
+    z = ops.vcat([k_t @ (x_p - x_t), ek_t @ (v_p - v_t)])
+    F = ops.vcat([0 * x_t[0:1], 0 * x_t[1:2], fts_fn(x_t[2:3] - ref[2:3])])
+    return d.law(ops, e, z, F)

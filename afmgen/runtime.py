@@ -1,0 +1,226 @@
+"""Run stage: call the generated C loop once per chunk of steps and collect SI arrays.
+
+The loop records every k-th step (decimation) in C, so a 1e8-step run needs only
+1e8/k rows of memory. Long runs are cut into chunks of whole recording periods so that a
+progress bar can advance; the chunking does not change the result (same steps, same
+recorded rows).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .build import Built, ensure_built
+from .config import INTEGRATORS, ModelFile
+from .errors import InputError, SimulationFault
+from .model import axes_from_model, initial_state, raster_reference
+
+REFERENCES = ("zero", "raster")
+CHUNK_STEPS = 10_000_000
+STATUS_TEXT = {
+    1: "non-finite state (NaN or inf)",
+    2: "jump-to-contact: the tip-sample gap z_b + x_tz fell below simulation.contact_gap",
+    3: "divergence: |x_t| or |x_p| exceeded simulation.state_bound",
+    4: "bad argument to the C loop",
+}
+
+
+@dataclass
+class Result:
+    """Recorded rows of one run (SI) and its metadata."""
+
+    t: np.ndarray  # (N,) s
+    x: np.ndarray  # (N, 12): x_t, v_t, x_p, v_p
+    u: np.ndarray  # (N, 3) V
+    f_ts: np.ndarray  # (N,) N
+    ref: np.ndarray  # (N, 6): x_1* (m), x_2* (m/s)
+    meta: dict = field(default_factory=dict)
+    wall_s: float = 0.0
+    steps: int = 0
+
+    @property
+    def x_t(self):
+        return self.x[:, 0:3]
+
+    @property
+    def v_t(self):
+        return self.x[:, 3:6]
+
+    @property
+    def x_p(self):
+        return self.x[:, 6:9]
+
+    @property
+    def v_p(self):
+        return self.x[:, 9:12]
+
+    @property
+    def e1(self):
+        """Tip position error e_1 = x_t - x_1* (N, 3) [m]."""
+        return self.x_t - self.ref[:, 0:3]
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"t": self.t, "x_t": self.x_t, "v_t": self.v_t, "x_p": self.x_p, "v_p": self.v_p, "u": self.u, "f_ts": self.f_ts}
+
+
+def _load_wrapper(built: Built):
+    name = f"afmgen_wrapper_{built.path.name}"
+    if name in sys.modules:
+        mod = sys.modules[name]
+    else:
+        spec = importlib.util.spec_from_file_location(name, built.wrapper)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        sys.modules[name] = mod
+    return mod.Simulator(built.lib)
+
+
+def reference_parameters(model: ModelFile, reference: str) -> np.ndarray:
+    """p_ref = [amplitude_x m, line_period s, line_step_y m] of a named reference."""
+    ras = model.values["reference"]["raster"]
+    if reference == "raster":
+        return np.array([ras["amplitude_x"], ras["line_period"], ras["line_step_y"]])
+    if reference == "zero":
+        return np.array([0.0, ras["line_period"], 0.0])
+    raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
+
+
+def simulator(model: ModelFile, scenario: str):
+    """The compiled closed loop of ``scenario`` (built on first use) and its build info."""
+    if scenario not in model.scenarios:
+        raise InputError(f"scenario: must be one of {', '.join(model.scenarios)}, got {scenario!r}")
+    built = ensure_built(model, scenario)
+    return _load_wrapper(built), built
+
+
+def simulate(
+    model: ModelFile,
+    scenario: str,
+    reference: str = "zero",
+    t_end: float | None = None,
+    dt: float | None = None,
+    integrator: str | None = None,
+    record_every: int | None = None,
+    x0: np.ndarray | None = None,
+    progress: bool = False,
+) -> Result:
+    """Simulate the physical plant (2.2) in closed loop with the scenario's controller.
+
+    Defaults come from the model file's [simulation] table. Raises InputError for bad
+    arguments and SimulationFault (carrying the truncated result) on a numerical fault.
+    """
+    sim = model.values["simulation"]
+    t_end = sim["t_end"] if t_end is None else t_end
+    dt = sim["dt"] if dt is None else dt
+    integrator = sim["integrator"] if integrator is None else integrator
+    record_every = sim["record_every"] if record_every is None else record_every
+    for name, val in (("--t-end", t_end), ("--dt", dt)):
+        if not (isinstance(val, (int, float)) and np.isfinite(val) and val > 0):
+            raise InputError(f"{name}: must be a finite number > 0 s, got {val!r}")
+    if dt > t_end:
+        raise InputError(f"--dt: must be <= --t-end ({t_end} s), got {dt}")
+    if integrator not in INTEGRATORS:
+        raise InputError(f"--integrator: must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
+    if not isinstance(record_every, int) or record_every < 1:
+        raise InputError(f"--record-every: must be an integer >= 1, got {record_every!r}")
+    p_ref = reference_parameters(model, reference)
+    x0 = initial_state(model.values) if x0 is None else np.asarray(x0, dtype=float)
+    if x0.shape != (12,):
+        raise InputError(f"x0: must have 12 entries (x_t, v_t, x_p, v_p), got shape {x0.shape}")
+    n_steps = int(round(t_end / dt))
+    limits = np.array([sim["contact_gap"], sim["state_bound"]])
+
+    wall0 = time.perf_counter()
+    simr, built = simulator(model, scenario)
+    chunk = max(1, CHUNK_STEPS // record_every) * record_every
+    parts, done, x, status, bar = [], 0, x0, 0, None
+    if progress and n_steps > chunk:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        bar = tqdm(total=n_steps, unit="step", unit_scale=True, file=sys.stderr, leave=False)
+    while True:
+        n = min(chunk, n_steps - done)
+        out = simr.run(x, done * dt, dt, n, record_every, integrator, p_ref, limits)
+        keep = slice(0 if not parts else 1, None)  # the first row repeats the previous chunk's last
+        parts.append({k: out[k][keep] for k in ("t", "x", "u", "f_ts")})
+        done += out["steps"]
+        status = out["status"]
+        if bar is not None:
+            bar.update(out["steps"])
+        if status != 0 or done >= n_steps:
+            break
+        x = out["x_final"]
+    if bar is not None:
+        bar.close()
+    wall = time.perf_counter() - wall0
+    t = np.concatenate([p["t"] for p in parts])
+    rec = {k: np.concatenate([p[k] for p in parts]) for k in ("x", "u", "f_ts")}
+    ref = np.column_stack(raster_reference(t, *p_ref, np)) if len(t) else np.zeros((0, 6))
+    meta = {
+        "scenario": scenario,
+        "controller": model.scenarios[scenario],
+        "model_file": model.name,
+        "model_sha256": model.sha256,
+        "code_sha256": built.code_sha256,
+        "reference": reference,
+        "dt": dt,
+        "t_end": n_steps * dt,
+        "integrator": integrator,
+        "record_every": record_every,
+        "steps": done,
+        "truncated": status != 0,
+        "status": STATUS_TEXT.get(status, "ok"),
+    }
+    result = Result(t=t, x=rec["x"], u=rec["u"], f_ts=rec["f_ts"], ref=ref, meta=meta, wall_s=wall, steps=done)
+    if status != 0:
+        bad = out["x_final"]
+        t_fault = (done + 1) * dt
+        z_b = axes_from_model(model.values)[1].z_b
+        msg = (
+            f"simulation: {STATUS_TEXT.get(status, 'fault')} at t = {t_fault:.6g} s (step {done + 1}); "
+            f"x_t = [{', '.join(f'{v:.4g}' for v in bad[0:3])}] m, gap z_b + x_tz = {z_b + bad[2]:.4g} m, "
+            f"x_p = [{', '.join(f'{v:.4g}' for v in bad[6:9])}] m"
+        )
+        meta["fault"] = {"t": t_fault, "step": done + 1, "state": bad.tolist()}
+        raise SimulationFault(msg, result)
+    return result
+
+
+def write_npz(result: Result, path: str | Path) -> None:
+    """Write the result as .npz (SI arrays + ``meta`` JSON string), atomically."""
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise InputError(f"--out: must end in .npz, got {path.name!r}")
+    if not path.parent.exists():
+        raise InputError(f"--out: folder {str(path.parent)!r} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **result.arrays(), meta=np.array(json.dumps(result.meta, sort_keys=True)))
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def summary(result: Result) -> str:
+    """Short text summary: final and peak tip errors per axis, peak |u|, speed."""
+    e1 = result.e1
+    lines = [f"scenario {result.meta['scenario']} ({result.meta['controller']}), reference {result.meta['reference']}, "
+             f"{result.meta['integrator']} dt = {result.meta['dt']:g} s, t_end = {result.meta['t_end']:g} s"]
+    lines.append("axis   final |e1| [m]   peak |e1| [m]   peak |u| [V]")
+    for i, a in enumerate("xyz"):
+        lines.append(f"  {a}    {abs(e1[-1, i]):12.4e}    {np.max(np.abs(e1[:, i])):12.4e}   {np.max(np.abs(result.u[:, i])):12.4e}")
+    rate = result.steps / result.wall_s if result.wall_s > 0 else float("inf")
+    lines.append(f"steps {result.steps}, rows {len(result.t)}, wall {result.wall_s:.3f} s, {rate:.3e} steps/s")
+    return "\n".join(lines)
