@@ -149,7 +149,7 @@ def simulate(
         bar = tqdm(total=n_steps, unit="step", unit_scale=True, file=sys.stderr, leave=False)
     while True:
         n = min(chunk, n_steps - done)
-        out = simr.run(x, done * dt, dt, n, record_every, integrator, p_ref, limits)
+        out = simr.run(x, done, dt, n, record_every, integrator, p_ref, limits)
         keep = slice(0 if not parts else 1, None)  # the first row repeats the previous chunk's last
         parts.append({k: out[k][keep] for k in ("t", "x", "u", "f_ts")})
         done += out["steps"]
@@ -183,14 +183,16 @@ def simulate(
     result = Result(t=t, x=rec["x"], u=rec["u"], f_ts=rec["f_ts"], ref=ref, meta=meta, wall_s=wall, steps=done)
     if status != 0:
         bad = out["x_final"]
-        t_fault = (done + 1) * dt
+        at_start = len(out["t"]) == 0  # the state handed to the loop was already bad
+        step_fault = done if at_start else done + 1
+        t_fault = step_fault * dt
         z_b = axes_from_model(model.values)[1].z_b
         msg = (
-            f"simulation: {STATUS_TEXT.get(status, 'fault')} at t = {t_fault:.6g} s (step {done + 1}); "
+            f"simulation: {STATUS_TEXT.get(status, 'fault')} at t = {t_fault:.6g} s (step {step_fault}); "
             f"x_t = [{', '.join(f'{v:.4g}' for v in bad[0:3])}] m, gap z_b + x_tz = {z_b + bad[2]:.4g} m, "
             f"x_p = [{', '.join(f'{v:.4g}' for v in bad[6:9])}] m"
         )
-        meta["fault"] = {"t": t_fault, "step": done + 1, "state": bad.tolist()}
+        meta["fault"] = {"t": t_fault, "step": step_fault, "state": bad.tolist()}
         raise SimulationFault(msg, result)
     return result
 

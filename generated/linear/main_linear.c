@@ -49,11 +49,11 @@ int main(int argc, char** argv) {
   printf("t");
   for (i = 0; i < LINEAR_NX; ++i) printf(",x%d", i);
   printf(",u_x,u_y,u_z,f_ts\n");
-  status = linear_simulate(x, 0.0, dt, 0, LINEAR_RK4, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
+  status = linear_simulate(x, 0, dt, 0, LINEAR_RK4, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
   if (status == LINEAR_OK) print_row(rt[0], rx, ru, rf[0]);
   while (status == LINEAR_OK && done < n_total) {
     long long chunk = n_total - done < LINEAR_RECORD_EVERY ? n_total - done : LINEAR_RECORD_EVERY;
-    status = linear_simulate(x, (double)done * dt, dt, chunk, LINEAR_RK4, chunk, p_ref, limits,
+    status = linear_simulate(x, done, dt, chunk, LINEAR_RK4, chunk, p_ref, limits,
                               rt, rx, ru, rf, 2, &rows, x, &steps);
     done += steps;
     if (status == LINEAR_OK) print_row(rt[1], rx + LINEAR_NX, ru + LINEAR_NU, rf[1]);

@@ -49,11 +49,11 @@ int main(int argc, char** argv) {
   printf("t");
   for (i = 0; i < NONLINEAR_NX; ++i) printf(",x%d", i);
   printf(",u_x,u_y,u_z,f_ts\n");
-  status = nonlinear_simulate(x, 0.0, dt, 0, NONLINEAR_RK4, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
+  status = nonlinear_simulate(x, 0, dt, 0, NONLINEAR_RK4, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
   if (status == NONLINEAR_OK) print_row(rt[0], rx, ru, rf[0]);
   while (status == NONLINEAR_OK && done < n_total) {
     long long chunk = n_total - done < NONLINEAR_RECORD_EVERY ? n_total - done : NONLINEAR_RECORD_EVERY;
-    status = nonlinear_simulate(x, (double)done * dt, dt, chunk, NONLINEAR_RK4, chunk, p_ref, limits,
+    status = nonlinear_simulate(x, done, dt, chunk, NONLINEAR_RK4, chunk, p_ref, limits,
                               rt, rx, ru, rf, 2, &rows, x, &steps);
     done += steps;
     if (status == NONLINEAR_OK) print_row(rt[1], rx + NONLINEAR_NX, ru + NONLINEAR_NU, rf[1]);

@@ -115,7 +115,7 @@ static void nonlinear_record(nonlinear_work* wk, double t, const double* x, cons
   nonlinear_output(wk, t, x, p_ref, rec_u + row * 3, rec_f + row);
 }
 
-int nonlinear_simulate(const double* x0, double t0, double dt, long long n_steps, int integrator,
+int nonlinear_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
                      long long record_every, const double* p_ref, const double* limits,
                      double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
                      long long* n_rows, double* x_final, long long* steps_done) {
@@ -137,14 +137,14 @@ int nonlinear_simulate(const double* x0, double t0, double dt, long long n_steps
   }
   for (i = 0; i < 12; ++i) x[i] = x0[i];
   status = nonlinear_check(x, limits);
-  if (status == NONLINEAR_OK && rows < max_rows) nonlinear_record(&wk, t0, x, p_ref, rows++, rec_t, rec_x, rec_u, rec_f);
+  if (status == NONLINEAR_OK && rows < max_rows) nonlinear_record(&wk, (double)step0 * dt, x, p_ref, rows++, rec_t, rec_x, rec_u, rec_f);
   for (n = 1; n <= n_steps && status == NONLINEAR_OK; ++n) {
-    step(&wk, t0 + (double)(n - 1) * dt, dt, p_ref, x);
+    step(&wk, (double)(step0 + n - 1) * dt, dt, p_ref, x);
     status = nonlinear_check(x, limits);
     if (status != NONLINEAR_OK) break;
     *steps_done = n;
     if ((n % record_every == 0 || n == n_steps) && rows < max_rows) {
-      nonlinear_record(&wk, t0 + (double)n * dt, x, p_ref, rows++, rec_t, rec_x, rec_u, rec_f);
+      nonlinear_record(&wk, (double)(step0 + n) * dt, x, p_ref, rows++, rec_t, rec_x, rec_u, rec_f);
     }
   }
   for (i = 0; i < 12; ++i) x_final[i] = x[i];

@@ -49,11 +49,11 @@ int main(int argc, char** argv) {
   printf("t");
   for (i = 0; i < PD_NX; ++i) printf(",x%d", i);
   printf(",u_x,u_y,u_z,f_ts\n");
-  status = pd_simulate(x, 0.0, dt, 0, PD_RK4, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
+  status = pd_simulate(x, 0, dt, 0, PD_RK4, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
   if (status == PD_OK) print_row(rt[0], rx, ru, rf[0]);
   while (status == PD_OK && done < n_total) {
     long long chunk = n_total - done < PD_RECORD_EVERY ? n_total - done : PD_RECORD_EVERY;
-    status = pd_simulate(x, (double)done * dt, dt, chunk, PD_RK4, chunk, p_ref, limits,
+    status = pd_simulate(x, done, dt, chunk, PD_RK4, chunk, p_ref, limits,
                               rt, rx, ru, rf, 2, &rows, x, &steps);
     done += steps;
     if (status == PD_OK) print_row(rt[1], rx + PD_NX, ru + PD_NU, rf[1]);

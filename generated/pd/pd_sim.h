@@ -46,7 +46,8 @@ extern "C" {
 extern const double pd_x0[12];        /* Table 3.2 initial state */
 extern const double pd_p_raster[3]; /* raster reference of the model file */
 
-/* Integrate n_steps fixed steps of size dt from (t0, x0).
+/* Integrate n_steps fixed steps of size dt from x0 at t = step0 * dt (steps are
+ * counted, not times accumulated, so a run cut into pieces gives the same numbers).
  *
  * A row (t, x, u, f_ts) is recorded at the start, after every record_every steps, and
  * after the last step; rows go to rec_t[max_rows], rec_x[max_rows][12],
@@ -55,7 +56,7 @@ extern const double pd_p_raster[3]; /* raster reference of the model file */
  * rows written, *steps_done the steps taken, x_final[12] the last state (on a
  * fault: the offending state). Returns one of the status codes above.
  */
-int pd_simulate(const double* x0, double t0, double dt, long long n_steps, int integrator,
+int pd_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
                      long long record_every, const double* p_ref, const double* limits,
                      double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
                      long long* n_rows, double* x_final, long long* steps_done);

@@ -5,7 +5,7 @@
 Needs only numpy. Units are SI; see pd_sim.h for the state layout.
 
     sim = Simulator("./libpd.so")
-    rows = sim.run(sim.x0, t0=0.0, dt=1e-9, n_steps=10**6, record_every=1000)
+    rows = sim.run(sim.x0, step0=0, dt=1e-9, n_steps=10**6, record_every=1000)
 """
 
 import ctypes
@@ -38,15 +38,15 @@ class Simulator:
         self.lib = ctypes.CDLL(str(lib_path))
         f = self.lib.pd_simulate
         f.restype = ctypes.c_int
-        f.argtypes = [_D, ctypes.c_double, ctypes.c_double, ctypes.c_longlong, ctypes.c_int,
+        f.argtypes = [_D, ctypes.c_longlong, ctypes.c_double, ctypes.c_longlong, ctypes.c_int,
                       ctypes.c_longlong, _D, _D, _D, _D, _D, _D, ctypes.c_longlong, _L, _D, _L]
         for name in ("pd_eval_rhs", "pd_eval_control"):
             g = getattr(self.lib, name)
             g.restype = ctypes.c_int
             g.argtypes = [ctypes.c_double, _D, _D, _D]
 
-    def run(self, x0, t0, dt, n_steps, record_every, integrator="rk4", p_ref=P_ZERO, limits=LIMITS):
-        """Integrate; returns dict t, x, u, f_ts (recorded rows), x_final, steps, status."""
+    def run(self, x0, step0, dt, n_steps, record_every, integrator="rk4", p_ref=P_ZERO, limits=LIMITS):
+        """Integrate from x0 at t = step0 * dt; returns dict t, x, u, f_ts (recorded rows), x_final, steps, status."""
         x0 = np.ascontiguousarray(x0, dtype=float)
         p_ref = np.ascontiguousarray(p_ref, dtype=float)
         limits = np.ascontiguousarray(limits, dtype=float)
@@ -58,7 +58,7 @@ class Simulator:
         xf = np.empty(NX)
         n_rows, steps = ctypes.c_longlong(0), ctypes.c_longlong(0)
         status = self.lib.pd_simulate(
-            _ptr(x0), float(t0), float(dt), int(n_steps), INTEGRATORS[integrator], int(record_every),
+            _ptr(x0), int(step0), float(dt), int(n_steps), INTEGRATORS[integrator], int(record_every),
             _ptr(p_ref), _ptr(limits), _ptr(t), _ptr(x), _ptr(u), _ptr(f), rows,
             ctypes.byref(n_rows), _ptr(xf), ctypes.byref(steps))
         k = n_rows.value

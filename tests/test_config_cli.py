@@ -1,0 +1,109 @@
+"""Model-file validation and the command line's contract (exit codes, one-line errors)."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from afmgen.config import load_model, parse_model
+from afmgen.errors import InputError
+from afmgen.paths import DEFAULT_MODEL
+
+TEXT = DEFAULT_MODEL.read_text()
+
+
+def _with(old, new):
+    assert old in TEXT, old
+    return TEXT.replace(old, new, 1)
+
+
+BAD = [
+    (_with("m_t = 2e-12 ", "m_t = -2e-12 "), "bad.toml: plant.m_t: must be a finite number > 0 [kg], got -2e-12"),
+    (_with("m_t = 2e-12 ", "m_t = nan "), "bad.toml: plant.m_t: must be a finite number > 0 [kg], got nan"),
+    (_with("m_t = 2e-12 ", 'm_t = "heavy" '), "bad.toml: plant.m_t: must be a finite number > 0 [kg], got 'heavy'"),
+    (_with("m_t = 2e-12 ", "m_tip = 2e-12 "), "bad.toml: plant.m_tip: unknown key (allowed: m_t, m_p, k_t_star, k_p, c_t, c_p, T, r_t, A_H, R_H, epsilon)"),
+    (_with("k_p = 6e6 ", "k_p = [6e6, 6e6] "), "bad.toml: plant.k_p: must be one number or a list of 3 [x, y, z], got 2 values"),
+    (_with("k_p = 6e6 ", "k_p = [6e6, 0, 6e6] "), "bad.toml: plant.k_p[1]: must be a finite number > 0 [N/m], got 0"),
+    (_with("epsilon = 0.1 ", "epsilon = 1.5 "), "bad.toml: plant.epsilon: must be a number in (0, 1) [1], got 1.5"),
+    (_with("c_p = 150.0 ", "c_p = -150.0 "), "bad.toml: plant.c_p: must be a finite number >= 0 [N s/m], got -150.0"),
+    (_with("r_t = 150e-9 ", ""), "bad.toml: plant.r_t: missing key"),
+    (_with('integrator = "rk4"', 'integrator = "rk45"'), "bad.toml: simulation.integrator: must be one of 'euler', 'heun', 'rk4', 'dopri5', got 'rk45'"),
+    (_with("record_every = 500", "record_every = 0"), "bad.toml: simulation.record_every: must be an integer >= 1, got 0"),
+    (_with("dt = 1e-9 ", "dt = 1.0 "), "bad.toml: simulation.dt: must be <= simulation.t_end (0.005 s), got 1.0"),
+    (_with('composite = "derived"', 'composite = "guess"'), "bad.toml: controller.linear.composite: must be one of 'derived', 'printed', got 'guess'"),
+    (_with("r = 1e-4 ", "r = 0 "), "bad.toml: controller.linear.r: must be a finite number > 0 [V^-2], got 0"),
+    (_with('pd = { controller = "pd" }', 'pd = { controller = "pid" }'), "bad.toml: scenarios.pd.controller: must be one of 'linear', 'nonlinear', 'pd', got 'pid'"),
+    (TEXT + "\n[extra]\nx = 1\n", "bad.toml: extra: unknown key (allowed: plant, initial, controller, reference, simulation, scenarios)"),
+    ("m_t = = 2", None),
+]
+
+
+@pytest.mark.parametrize("text,message", BAD)
+def test_bad_model_files(text, message):
+    with pytest.raises(InputError) as info:
+        parse_model(text, name="bad.toml")
+    if message is None:
+        assert str(info.value).startswith("bad.toml: not valid TOML (")
+    else:
+        assert str(info.value) == message
+    assert "\n" not in str(info.value)
+
+
+def test_thesis_model_loads():
+    m = load_model()
+    p = m.values["plant"]
+    assert p["m_p"] == (3.75e-3,) * 3 and p["R_H"] == 1.3596e-70
+    assert m.scenarios == {"linear": "linear", "nonlinear": "nonlinear", "pd": "pd"}
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "afmgen.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["simulate", "nonlinear", "--dt", "-1"], "argument --dt: must be a finite number > 0 (s), got '-1'"),
+        (["simulate", "nonlinear", "--t-end", "abc"], "argument --t-end: must be a number > 0 (s), got 'abc'"),
+        (["simulate", "nonlinear", "--integrator", "rk45"], "argument --integrator: invalid choice: 'rk45'"),
+        (["simulate", "nonlinear", "--record-every", "0"], "argument --record-every: must be an integer >= 1, got '0'"),
+        (["simulate", "hover"], "afmgen: scenario: must be one of linear, nonlinear, pd, got 'hover'"),
+        (["simulate", "pd", "--model", "no/such.toml"], "afmgen: such.toml: cannot read model file"),
+        (["simulate", "pd", "--out", "run.csv"], "afmgen: --out: must end in .npz, got 'run.csv'"),
+    ],
+)
+def test_cli_bad_input_exit_2(args, needle, tmp_path):
+    r = _cli(*args, cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert needle in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_cli_bad_model_file_exit_2(tmp_path):
+    bad = tmp_path / "m.toml"
+    bad.write_text(_with("k_t_star = 1.0 ", "k_t_star = -1.0 "))
+    r = _cli("simulate", "nonlinear", "--model", str(bad), "--out", str(tmp_path / "o.npz"))
+    assert r.returncode == 2
+    assert r.stderr.strip() == "afmgen: m.toml: plant.k_t_star: must be a finite number > 0 [N/m], got -1.0"
+    assert not (tmp_path / "o.npz").exists()
+
+
+def test_cli_simulate_summary_and_npz(tmp_path):
+    out = tmp_path / "r.npz"
+    r = _cli("simulate", "nonlinear", "--t-end", "1e-4", "--record-every", "1000", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "steps 100000" in r.stdout and "peak |u| [V]" in r.stdout
+    data = np.load(out)
+    assert data["t"][-1] == pytest.approx(1e-4)
+
+
+def test_cli_fault_exit_3(tmp_path):
+    m = tmp_path / "contact.toml"
+    m.write_text(_with("x_t = 3e-9 ", "x_t = [3e-9, 3e-9, -1.6e-9] "))
+    out = tmp_path / "f.npz"
+    r = _cli("simulate", "nonlinear", "--model", str(m), "--t-end", "1e-6", "--out", str(out))
+    assert r.returncode == 3
+    assert "jump-to-contact" in r.stderr and "at t = 0 s (step 0)" in r.stderr
+    assert "Traceback" not in r.stderr

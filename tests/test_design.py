@@ -1,0 +1,111 @@
+"""Design numbers: Appendix B blocks, residuals, gains checked by second methods."""
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from afmgen import design as D
+from afmgen.linalg import lyap
+from afmgen.model import axes_from_model, stacked_blocks
+
+
+def test_controllability_blocks_match_B4(model):
+    """[B_2, A_2 B_2, ..., A_2^5 B_2] (4.17): rank 6, entries of (B.4) to 3 digits."""
+    b = stacked_blocks(axes_from_model(model.values)[0])
+    A2, B2 = b["A22"], b["B2"]
+    blocks = [np.linalg.matrix_power(A2, k) @ B2 for k in range(6)]
+    # (B.4) prints the z_2-row entry of each block's x column (row 3 of 6)
+    entries = [blk[3, 0] for blk in blocks]
+    printed = [2.67e3, -1.07e7, -1.33e15, 1.07e19, 6.67e26, -8.00e30]
+    for got, want in zip(entries, printed):
+        assert got == pytest.approx(want, rel=5e-3)
+    C = np.hstack(blocks)
+    # rank with column scaling (entries span 27 decades)
+    Cs = C / np.linalg.norm(C, axis=0)
+    assert np.linalg.matrix_rank(Cs) == 6
+
+
+@pytest.mark.parametrize("controller", ["linear", "nonlinear", "pd"])
+def test_residuals(model, controller):
+    d = D.design(model.values, controller)
+    assert d.residuals
+    for name, r in d.residuals.items():
+        assert r <= 1e-9, name
+
+
+def test_fast_riccati_gain_against_closed_form(model):
+    """(3.25) per axis is a 2x2 CARE with B = [0; b]: P_22 solves a quadratic in closed form.
+
+    With A = [[0, 1], [-a, -c]], Q = diag(q1, q2), R = r: p12 = (-a + sqrt(a^2 + q1 b^2/r)) r/b^2
+    and p22 = (-c + sqrt(c^2 + (2 p12 + q2) b^2 / r)) r / b^2, so G_2 = -b [p12, p22] / r.
+    """
+    d = D.design(model.values, "linear")
+    sec = model.values["controller"]["linear"]
+    ax = axes_from_model(model.values)[0][0]
+    a = (ax.k_t_star * ax.m_p / ax.m_t + ax.k_t_star + ax.eps**2 * ax.k_p) / ax.m_p
+    c = ax.eps * ax.c_p / ax.m_p
+    b, r = ax.b_2, sec["r"][0]
+    q1, q2 = sec["q_z1"] ** 2, sec["q_z2"] ** 2
+    # sqrt(a^2 + x) - a computed without cancellation
+    x1 = q1 * b**2 / r
+    p12 = x1 / (np.sqrt(a**2 + x1) + a) * r / b**2
+    x2 = (2 * p12 + q2) * b**2 / r
+    p22 = x2 / (np.sqrt(c**2 + x2) + c) * r / b**2
+    G2 = d.matrices["G2"]
+    assert G2[0, 0] == pytest.approx(-b * p12 / r, rel=1e-10)
+    assert G2[0, 3] == pytest.approx(-b * p22 / r, rel=1e-10)
+
+
+def test_lyapunov_Ps_against_scipy(model):
+    d = D.design(model.values, "nonlinear")
+    A0, Q_e = d.matrices["A0"], d.matrices["Q_e"]
+    P_ref = sla.solve_continuous_lyapunov(A0.T, -Q_e)
+    assert np.allclose(d.matrices["P_s"], P_ref, rtol=1e-8, atol=0)
+    assert np.all(np.linalg.eigvalsh(d.matrices["P_s"]) > 0)
+
+
+def _lin_cost(A, B, K, Q, R, x0):
+    """x0' W x0 with (A+BK)'W + W(A+BK) + Q + K'RK = 0 (a second method: no Riccati)."""
+    Ac = A + B @ K
+    W = lyap(Ac, Q + K.T @ R @ K)  # exact (Kronecker form, extended precision)
+    return float(x0 @ W @ x0)
+
+
+def test_pd_gains_are_optimal_for_their_cost(model):
+    """No perturbation of the tuned PD gains lowers the linearised cost from Table 3.2."""
+    d = D.design(model.values, "pd")
+    sec = model.values["controller"][model.values["controller"]["pd"]["weights"]]
+    ax = axes_from_model(model.values)[0][0]
+    A, B = D.linearised_axis(ax)
+    Q = np.diag([sec["q_e1"], sec["q_e2"], sec["q_z1"], sec["q_z2"]])
+    R = np.array([[sec["r"][0]]])
+    K = np.array([[d.matrices[k][0, 0] for k in ("K_pe", "K_de", "K_pz", "K_dz")]])
+    ini = model.values["initial"]
+    x0 = np.array([ini["x_t"][0], ini["v_t"][0], ini["z_1"][0], ini["z_2"][0]])
+    J0 = _lin_cost(A, B, K, Q, R, x0)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        Kp = K * (1 + 1e-3 * rng.standard_normal(K.shape))
+        assert _lin_cost(A, B, Kp, Q, R, x0) >= J0 * (1 - 1e-12)
+    assert np.all(np.linalg.eigvals(A + B @ K).real < 0)
+
+
+def test_composite_forms_differ_only_slightly(model):
+    """The printed G_1 of (3.26) and the derived one agree to ~1e-8 here (G_2 A^-1 B_2 is tiny)
+    but are not the same matrix."""
+    d = D.design(model.values, "linear")
+    G1d, G1p = d.matrices["G1_derived"], d.matrices["G1_printed"]
+    assert not np.allclose(G1d, G1p, rtol=1e-12, atol=0)
+    assert np.allclose(G1d, G1p, rtol=1e-7, atol=0)
+
+
+def test_laws_equal_their_closed_forms(model):
+    """The linear law built from its definitions is G_1 e + G_2 z (derived G_1), numerically."""
+    d = D.design(model.values, "linear")
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        e = rng.standard_normal(6) * np.array([1e-9] * 3 + [1e-3] * 3)
+        z = rng.standard_normal(6) * 1e-8
+        u = d.law(D.NUMPY_OPS, e, z, np.zeros(3))
+        ref = d.matrices["G1_derived"] @ e + d.matrices["G2"] @ z
+        assert np.allclose(u, ref, rtol=1e-9, atol=1e-12 * np.max(np.abs(ref)))

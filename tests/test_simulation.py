@@ -1,0 +1,133 @@
+"""Closed-loop runs of the generated C loop, checked against independent computations."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from afmgen import runtime
+from afmgen.build import ensure_built
+from afmgen.errors import SimulationFault
+from afmgen.model import axes_from_model, initial_state
+from afmgen.numpy_loop import closed_loop, rk4
+from afmgen.runtime import reference_parameters, simulate, simulator
+
+
+def test_initial_state_from_table_3_2(model):
+    """x_p = x_t + z_1/K_t, v_p = v_t + z_2/(eps K_t): 3e-9 + 1e-8/100 m."""
+    x0 = initial_state(model.values)
+    assert np.allclose(x0[0:3], 3e-9)
+    assert np.allclose(x0[6:9], 3e-9 + 1e-10, rtol=1e-14)
+    assert np.all(x0[3:6] == 0) and np.all(x0[9:12] == 0)
+
+
+def test_nonlinear_regulation_converges_by_2ms(model):
+    res = simulate(model, "nonlinear", t_end=2e-3, dt=1e-9, record_every=1000)
+    assert res.t[-1] == pytest.approx(2e-3)
+    assert np.all(np.abs(res.x_t[-1]) < 1e-12)
+    assert np.max(np.abs(res.x_t[0])) == pytest.approx(3e-9)
+
+
+@pytest.mark.parametrize("scenario", ["linear", "pd"])
+def test_other_controllers_converge(model, scenario):
+    res = simulate(model, scenario, t_end=3e-3, dt=1e-9, record_every=1000)
+    assert np.all(np.abs(res.x_t[-1]) < 1e-12)
+
+
+@pytest.mark.parametrize("scenario,reference", [("nonlinear", "zero"), ("linear", "raster"), ("pd", "raster")])
+def test_c_loop_matches_numpy_rk4(model, scenario, reference):
+    """The generated RK4 loop and a numpy RK4 of the same equations agree over 3000 steps."""
+    p_ref = reference_parameters(model, reference)
+    x0 = initial_state(model.values)
+    want = rk4(closed_loop(model, scenario, p_ref), x0, 0.0, 1e-9, 3000)
+    sim, _ = simulator(model, scenario)
+    got = sim.run(x0, 0, 1e-9, 3000, 3000, "rk4", p_ref)["x_final"]
+    scale = np.repeat(np.max(np.abs(want.reshape(4, 3)), axis=1), 3)
+    assert np.max(np.abs(got - want) / scale) < 1e-11
+
+
+def test_integrators_converge_at_their_order(model):
+    """Halving dt shrinks the error against a fine dopri5 run by ~2^order."""
+    sim, _ = simulator(model, "nonlinear")
+    x0 = initial_state(model.values)
+    T = 2e-7  # euler is stable for dt < 2/8.4e7 s
+    ref = sim.run(x0, 0, T / 4096, 4096, 4096, "dopri5")["x_final"]
+    for name, order in (("euler", 1), ("heun", 2), ("rk4", 4)):
+        errs = []
+        for n in (64, 128):
+            x = sim.run(x0, 0, T / n, n, n, name)["x_final"]
+            errs.append(np.max(np.abs(x[0:3] - ref[0:3])))
+        assert np.log2(errs[0] / errs[1]) == pytest.approx(order, abs=0.35), name
+
+
+def test_decimation_and_chunking(model, monkeypatch):
+    """Rows = n_steps/k + 1; cutting the run into chunks changes nothing."""
+    full = simulate(model, "nonlinear", t_end=1e-5, dt=1e-9, record_every=100)
+    assert len(full.t) == 10_000 // 100 + 1
+    assert np.allclose(np.diff(full.t), 1e-7)
+    monkeypatch.setattr(runtime, "CHUNK_STEPS", 700)  # -> chunks of 700 steps
+    chunked = simulate(model, "nonlinear", t_end=1e-5, dt=1e-9, record_every=100)
+    assert np.array_equal(chunked.t, full.t)
+    assert np.array_equal(chunked.x, full.x)
+    assert np.array_equal(chunked.u, full.u)
+
+
+def test_npz_output(model, tmp_path):
+    res = simulate(model, "linear", reference="raster", t_end=2e-5, dt=1e-9, record_every=50)
+    out = tmp_path / "run.npz"
+    runtime.write_npz(res, out)
+    data = np.load(out)
+    n = len(res.t)
+    assert data["t"].shape == (n,)
+    for k in ("x_t", "v_t", "x_p", "v_p", "u"):
+        assert data[k].shape == (n, 3)
+    assert data["f_ts"].shape == (n,)
+    meta = json.loads(str(data["meta"]))
+    assert meta["scenario"] == "linear" and meta["integrator"] == "rk4" and meta["dt"] == 1e-9
+    assert meta["model_sha256"] == model.sha256 and len(meta["code_sha256"]) == 64
+    # f_ts is (2.4) at the recorded tip height
+    _, tip = axes_from_model(model.values)
+    from afmgen.model import f_ts
+
+    assert np.allclose(data["f_ts"], f_ts(data["x_t"][:, 2], tip), rtol=1e-12)
+
+
+def test_jump_to_contact_is_a_fault(model):
+    """A tip started below z_b, toward the sample, ends with a status, not NaN rows."""
+    x0 = initial_state(model.values)
+    x0[2] = -1.6e-9  # gap 0.1 nm, below simulation.contact_gap (0.2 nm)
+    with pytest.raises(SimulationFault) as info:
+        simulate(model, "nonlinear", t_end=1e-5, dt=1e-11, record_every=10, x0=x0)
+    res = info.value.result
+    assert "jump-to-contact" in str(info.value)
+    assert res.meta["truncated"] is True
+    assert np.all(np.isfinite(res.x))
+
+
+def test_build_cache(model):
+    a = ensure_built(model, "pd")
+    b = ensure_built(model, "pd")
+    assert b.cached and b.lib == a.lib and b.code_sha256 == a.code_sha256
+
+
+def test_corrupted_cache_entry_is_rebuilt(model):
+    a = ensure_built(model, "linear")
+    a.lib.write_bytes(b"not a library")
+    b = ensure_built(model, "linear")
+    assert not b.cached
+    assert b.lib.read_bytes() != b"not a library"
+
+
+def test_concurrent_builds_agree(model, tmp_path):
+    """Two processes building the same scenario into an empty cache get the same library."""
+    code = (
+        "from afmgen.config import load_model; from afmgen.build import ensure_built;"
+        "b = ensure_built(load_model(), 'pd'); print(b.code_sha256)"
+    )
+    env = {"AFMGEN_CACHE_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"}
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=300)[0].strip() for p in procs]
+    assert all(p.returncode == 0 for p in procs)
+    assert outs[0] == outs[1] and len(outs[0]) == 64
