@@ -1,0 +1,39 @@
+"""`make demo`: run every scenario of the thesis model on both references, write results.
+
+Writes out/<scenario>_<reference>.npz and out/summary.md, and prints the summary.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from afmgen.config import load_model
+from afmgen.errors import AfmgenError
+from afmgen.runtime import REFERENCES, simulate, summary, write_npz
+
+OUT = Path(__file__).resolve().parent.parent / "out"
+
+
+def main() -> int:
+    model = load_model()
+    OUT.mkdir(exist_ok=True)
+    blocks = []
+    for scenario in model.scenarios:
+        for reference in REFERENCES:
+            try:
+                res = simulate(model, scenario, reference=reference, progress=sys.stderr.isatty())
+            except AfmgenError as exc:
+                blocks.append(f"## {scenario}, {reference}\n\nFAILED: {exc}\n")
+                continue
+            name = f"{scenario}_{reference}.npz"
+            write_npz(res, OUT / name)
+            blocks.append(f"## {scenario}, {reference} -> out/{name}\n\n```\n{summary(res)}\n```\n")
+    text = f"# afmgen demo: model {model.name} (sha256 {model.sha256[:12]})\n\n" + "\n".join(blocks)
+    (OUT / "summary.md").write_text(text)
+    print(text)
+    return 1 if "FAILED" in text else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
