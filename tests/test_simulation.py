@@ -112,8 +112,11 @@ def test_build_cache(model):
     assert b.cached and b.lib == a.lib and b.code_sha256 == a.code_sha256
 
 
-def test_corrupted_cache_entry_is_rebuilt(model):
+def test_corrupted_cache_entry_is_rebuilt(model, tmp_path, monkeypatch):
+    # a private cache: this process must not have the library mapped while we damage it
+    monkeypatch.setenv("AFMGEN_CACHE_DIR", str(tmp_path))
     a = ensure_built(model, "linear")
+    assert not a.cached
     a.lib.write_bytes(b"not a library")
     b = ensure_built(model, "linear")
     assert not b.cached
