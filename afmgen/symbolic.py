@@ -47,3 +47,23 @@ def slow_reduction(ax: Axis | None = None):
     B0 = sp.simplify(rhs.diff(u))
     a0 = sp.simplify(rhs - B0 * u)
     return z_s, a0, B0, (e1, e2, F, u)
+
+
+def fast_subsystem(ax: Axis | None = None):
+    """Fast subsystem (4.12)-(4.13) with the slow state frozen.
+
+    With z_f = z - z_s(e) (4.13) and e fixed, eps dz_f/dt = a_2 + A_2 z + B_2 u of (2.11)
+    becomes A_2 z_f + B_2 u_f + (A_2 - A_2s) z_s, using (4.2). Returns
+    (eps_dzf, z_f, u_f, remainder) where remainder = (A_2 - A_2s) z_s vanishes at eps = 0,
+    which is (4.12) in the stretched time tau = t/eps.
+    """
+    ax = ax or axis_symbols()
+    z_s, _, _, (e1, e2, F, u_s) = slow_reduction(ax)
+    zf = sp.Matrix(sp.symbols("z_f1 z_f2"))
+    u_f = sp.symbols("u_f")
+    b = blocks(ax)
+    A2, A2s, B2 = mat(b["A22"]), mat(b["A22s"]), mat(b["B2"])
+    z = zf + z_s
+    eps_dz = sp.Matrix(a2(ax, e1, e2, F)) + A2 * z + B2 * (u_s + u_f)  # (2.11), u = u_s + u_f
+    remainder = sp.simplify(eps_dz - (A2 * zf + B2 * u_f))
+    return eps_dz, zf, u_f, remainder

@@ -2,7 +2,7 @@
 
 import sympy as sp
 
-from afmgen.model import a1, a2, blocks, f_ts, plant_rhs, sp_rhs, vibration_rhs
+from afmgen.model import a2, blocks, f_ts, plant_rhs, sp_rhs, vibration_rhs
 from afmgen.symbolic import axis_symbols, mat, slow_reduction, tip_symbols
 
 
@@ -84,3 +84,16 @@ def test_composite_law_forms():
     assert sp.expand(u - (G1 * e + G2 * z)) == sp.zeros(1, 1)
     G1_printed = (sp.eye(1) - G2 * b["A22"].inv() * b["B2"]) * G0 + G2 * b["A22"].inv() * b["A21"]
     assert sp.simplify(G1_printed - G1) != sp.zeros(1, 2)
+
+
+def test_fast_subsystem_is_4_12_at_eps_zero():
+    """eps dz_f/dt = A_2 z_f + B_2 u_f + (A_2 - A_2s) z_s with e frozen; the remainder is O(eps)."""
+    from afmgen.symbolic import fast_subsystem
+
+    ax = axis_symbols()
+    z_s, *_ = slow_reduction(ax)
+    _, _, _, remainder = fast_subsystem(ax)
+    b = blocks(ax)
+    assert sp.simplify(remainder - (mat(b["A22"]) - mat(b["A22s"])) * z_s) == sp.zeros(2, 1)
+    assert sp.simplify(remainder.subs(ax.eps, 0)) == sp.zeros(2, 1)
+    assert remainder != sp.zeros(2, 1)  # not identically zero for eps > 0
