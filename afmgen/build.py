@@ -57,9 +57,17 @@ def _source_fingerprint() -> str:
     return h.hexdigest()
 
 
+def _compiler_identity(cc: str) -> str:
+    try:
+        out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=60).stdout
+    except (OSError, subprocess.TimeoutExpired):
+        out = ""
+    return cc + "\n" + out
+
+
 def cache_key(model: ModelFile, scenario: str) -> str:
     cc = compiler()
-    parts = [model.sha256, scenario, _source_fingerprint(), cc, " ".join(CFLAGS)]
+    parts = [model.sha256, scenario, _source_fingerprint(), _compiler_identity(cc), " ".join(CFLAGS)]
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
 
 
@@ -79,18 +87,25 @@ def _file_sha(p: Path) -> str:
 
 
 def _valid(entry: Path) -> Built | None:
+    """The entry if every file matches its recorded sha256, else None (rebuild)."""
     try:
         info = json.loads((entry / "build.json").read_text())
         lib = entry / "lib.so"
         if _file_sha(lib) != info["lib_sha256"]:
             return None
+        for name, sha in info["files"].items():
+            if _file_sha(entry / name) != sha:
+                return None
         return Built(entry, lib, info["code_sha256"], entry / info["wrapper"], True)
-    except (OSError, ValueError, KeyError):
+    except (OSError, ValueError, KeyError, TypeError):
         return None
 
 
-def compile_tree(src: Path, files: dict[str, str], out: Path) -> list[str]:
-    """Compile the scenario's C sources in ``src`` into ``out``; returns the command."""
+def compile_tree(src: Path, files: dict[str, str], out: Path, log: Path) -> list[str]:
+    """Compile the scenario's C sources in ``src`` into ``out``; returns the command.
+
+    On failure the compiler's output is kept in ``log`` and the first error line is
+    raised as BuildError."""
     cc = compiler()
     sources = sorted(n for n in files if n.endswith((".c",)) and not n.startswith("main_"))
     cmd = [cc, *CFLAGS, "-shared", "-o", str(out), *sources, "-lm"]
@@ -98,10 +113,12 @@ def compile_tree(src: Path, files: dict[str, str], out: Path) -> list[str]:
         proc = subprocess.run(cmd, cwd=src, capture_output=True, text=True, timeout=600)
     except OSError as exc:
         raise BuildError(f"build: cannot run {cc!r} ({exc.strerror})") from None
+    except subprocess.TimeoutExpired:
+        raise BuildError(f"build: {cc} did not finish within 600 s") from None
     if proc.returncode != 0:
         first = next((l for l in proc.stderr.splitlines() if "error" in l), proc.stderr.strip()[:200])
-        (src / "compile.log").write_text(proc.stderr)
-        raise BuildError(f"build: {cc} failed: {first}")
+        log.write_text(proc.stderr)
+        raise BuildError(f"build: {cc} failed: {first} (full output: {log})")
     return [cc, *CFLAGS, "-shared", "-o", out.name, *sources, "-lm"]
 
 
@@ -126,9 +143,15 @@ def ensure_built(model: ModelFile, scenario: str) -> Built:
         try:
             for name, text in files.items():
                 (tmp / name).write_text(text)
-            cmd = compile_tree(tmp, files, tmp / "lib.so")
+            cmd = compile_tree(tmp, files, tmp / "lib.so", root / f"{key}.compile.log")
             wrapper = next(n for n in files if n.endswith("_wrapper.py"))
-            info = {"command": cmd, "lib_sha256": _file_sha(tmp / "lib.so"), "code_sha256": code_hash(files), "wrapper": wrapper}
+            info = {
+                "command": cmd,
+                "lib_sha256": _file_sha(tmp / "lib.so"),
+                "code_sha256": code_hash(files),
+                "wrapper": wrapper,
+                "files": {n: _file_sha(tmp / n) for n in sorted(files)},
+            }
             (tmp / "build.json").write_text(json.dumps(info, indent=1))
             if entry.exists():
                 shutil.rmtree(entry)  # invalid entry (corrupted or half-written)

@@ -68,15 +68,11 @@ def _parser() -> argparse.ArgumentParser:
 
 def _simulate(args) -> int:
     from .config import load_model  # noqa: PLC0415
-    from .runtime import simulate, summary, write_npz  # noqa: PLC0415
+    from .runtime import check_out_path, simulate, summary, write_npz  # noqa: PLC0415
 
     model = load_model(args.model)
     if args.out is not None:
-        out = Path(args.out)
-        if out.suffix != ".npz":
-            raise InputError(f"--out: must end in .npz, got {out.name!r}")
-        if not out.parent.exists():
-            raise InputError(f"--out: folder {str(out.parent)!r} does not exist")
+        check_out_path(args.out)
     try:
         res = simulate(
             model,
@@ -110,6 +106,10 @@ def _generate(args) -> int:
         if n not in model.scenarios:
             raise InputError(f"scenario: must be one of {', '.join(model.scenarios)}, got {n!r}")
     out = Path(args.out) if args.out else GENERATED_DIR
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out: {str(out)!r} is a file, not a folder")
+    if not out.parent.is_dir():
+        raise InputError(f"--out: folder {str(out.parent)!r} does not exist")
     trees = {n: generate(model, n) for n in names}  # everything generated before anything is written
     for n, files in trees.items():
         write_tree(files, out / n)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import tempfile
 from dataclasses import dataclass
 from fractions import Fraction
@@ -267,18 +268,28 @@ def manifest(files: dict[str, str]) -> dict:
 
 
 def write_tree(files: dict[str, str], out_dir: Path) -> None:
-    """Write one scenario's files to ``out_dir`` atomically (temporary folder, then rename)."""
+    """Write one scenario's files to ``out_dir``: all files go to a temporary sibling
+    folder first, which then replaces ``out_dir`` (the old tree is moved aside and removed
+    only after the new one is in place), so a failure never leaves a partial tree."""
+    import shutil  # noqa: PLC0415
+
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    for name, text in files.items():
-        (tmp / name).write_text(text)
-    old = None
-    if out_dir.exists():
-        old = out_dir.with_name(f".{out_dir.name}.old.{tmp.name}")
-        out_dir.rename(old)
-    tmp.rename(out_dir)
-    if old is not None:
-        import shutil
-
-        shutil.rmtree(old)
+    old = out_dir.with_name(f".{out_dir.name}.old.{tmp.name}")
+    try:
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o777 & ~mask)
+        for name, text in files.items():
+            (tmp / name).write_text(text)
+        if out_dir.exists():
+            out_dir.rename(old)
+        tmp.rename(out_dir)
+    finally:
+        if tmp.exists():
+            if old.exists() and not out_dir.exists():
+                old.rename(out_dir)  # put the previous tree back
+            shutil.rmtree(tmp, ignore_errors=True)
+        if old.exists():
+            shutil.rmtree(old, ignore_errors=True)

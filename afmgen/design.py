@@ -195,6 +195,8 @@ def pd_design(values: dict) -> Design:
     src = values["controller"]["pd"]["weights"]
     sec = values["controller"][src]
     (qe1, qe2, qz1, qz2), R = _weights(sec)
+    if src == "linear":  # (3.4)-(3.5): output weights, the cost holds their squares
+        qe1, qe2, qz1, qz2 = qe1**2, qe2**2, qz1**2, qz2**2
     axes, _ = axes_from_model(values)
     Q = np.diag([qe1, qe2, qz1, qz2])
     gains, residuals, Ps = [], {}, []
@@ -222,12 +224,29 @@ def pd_design(values: dict) -> Design:
 DESIGNERS = {"linear": linear_design, "nonlinear": nonlinear_design, "pd": pd_design}
 
 
+def law_gains(d: Design) -> dict[str, np.ndarray]:
+    """The law as the affine map it is, u = K_e e + K_z z + K_F F_ts, evaluated from the
+    law itself (columns = responses to unit vectors); this is what the generated C computes."""
+    cols = {"K_e": 6, "K_z": 6, "K_F": 3}
+    zero = {"K_e": np.zeros(6), "K_z": np.zeros(6), "K_F": np.zeros(3)}
+    out = {}
+    for name, n in cols.items():
+        K = np.zeros((3, n))
+        for j in range(n):
+            arg = dict(zero)
+            arg[name] = np.eye(n)[j]
+            K[:, j] = d.law(NUMPY_OPS, arg["K_e"], arg["K_z"], arg["K_F"])
+        out[name] = K
+    return out
+
+
 def design(values: dict, controller: str) -> Design:
     """Design the named controller ("linear", "nonlinear" or "pd") for a validated model."""
-    try:
-        return DESIGNERS[controller](values)
-    except KeyError:
-        raise InputError(f"controller: must be one of {', '.join(DESIGNERS)}, got {controller!r}") from None
+    if controller not in DESIGNERS:
+        raise InputError(f"controller: must be one of {', '.join(DESIGNERS)}, got {controller!r}")
+    d = DESIGNERS[controller](values)
+    d.notes["law_gains"] = {k: v.tolist() for k, v in law_gains(d).items()}
+    return d
 
 
 def controller_input(ops: Ops, d: Design, values: dict, x, ref, fts_fn: Callable):

@@ -40,7 +40,13 @@ def _lyap_mp(Ac: mp.matrix, C: mp.matrix) -> mp.matrix:
                 if Ac[k, j] != 0:
                     M[row, i * n + k] += Ac[k, j]
     rhs = mp.matrix([-C[i, j] for i in range(n) for j in range(n)])
-    x = mp.lu_solve(M, rhs)
+    try:
+        x = mp.lu_solve(M, rhs)
+    except ZeroDivisionError:
+        raise InputError(
+            "design: Lyapunov equation is singular (the closed loop has eigenvalues summing to zero, "
+            "e.g. an undamped axis with c_t = c_p = 0)"
+        ) from None
     X = mp.matrix(n, n)
     for i in range(n):
         for j in range(n):

@@ -1,8 +1,9 @@
 """The same closed loop in plain numpy: what a Python user writes first.
 
 Built from the same model functions and the same design law as the generated C (only
-the arithmetic differs), it serves as an independent check of the generated code and as
-the baseline of the speed comparison (``make bench``). Not for long runs.
+the arithmetic differs), so it checks the code generation, compilation and C loop (not
+the physics, which tests/test_symbolic.py and tests/test_design.py check), and it is the
+baseline of the speed comparison (``make bench``). Not for long runs.
 """
 
 from __future__ import annotations

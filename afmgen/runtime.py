@@ -130,12 +130,14 @@ def simulate(
         raise InputError(f"--dt: must be <= --t-end ({t_end} s), got {dt}")
     if integrator not in INTEGRATORS:
         raise InputError(f"--integrator: must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
-    if not isinstance(record_every, int) or record_every < 1:
-        raise InputError(f"--record-every: must be an integer >= 1, got {record_every!r}")
+    if not isinstance(record_every, int) or not 1 <= record_every < 2**62:
+        raise InputError(f"--record-every: must be an integer in [1, 2**62), got {record_every!r}")
     p_ref = reference_parameters(model, reference)
     x0 = initial_state(model.values) if x0 is None else np.asarray(x0, dtype=float)
     if x0.shape != (12,):
         raise InputError(f"x0: must have 12 entries (x_t, v_t, x_p, v_p), got shape {x0.shape}")
+    if not t_end / dt < 2**62:
+        raise InputError(f"--t-end/--dt: the number of steps must be below 2**62, got {t_end / dt:.3g}")
     n_steps = int(round(t_end / dt))
     limits = np.array([sim["contact_gap"], sim["state_bound"]])
 
@@ -197,22 +199,42 @@ def simulate(
     return result
 
 
-def write_npz(result: Result, path: str | Path) -> None:
-    """Write the result as .npz (SI arrays + ``meta`` JSON string), atomically."""
+def check_out_path(path: str | Path) -> Path:
+    """Validate an output .npz path before any work is done (InputError otherwise)."""
     path = Path(path)
     if path.suffix != ".npz":
         raise InputError(f"--out: must end in .npz, got {path.name!r}")
-    if not path.parent.exists():
+    if path.is_dir():
+        raise InputError(f"--out: {str(path)!r} is a folder, not a file")
+    if not path.parent.is_dir():
         raise InputError(f"--out: folder {str(path.parent)!r} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
+    if not os.access(path.parent, os.W_OK):
+        raise InputError(f"--out: folder {str(path.parent)!r} is not writable")
+    return path
+
+
+def write_npz(result: Result, path: str | Path) -> None:
+    """Write the result as .npz (SI arrays + ``meta`` JSON string), atomically."""
+    path = check_out_path(path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
+    except OSError as exc:
+        raise InputError(f"--out: cannot write in {str(path.parent)!r} ({exc.strerror})") from None
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **result.arrays(), meta=np.array(json.dumps(result.meta, sort_keys=True)))
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def summary(result: Result) -> str:

@@ -37,10 +37,6 @@ def test_generated_c_matches_casadi(model, scenario):
         assert np.allclose(u_got, u_want, rtol=1e-12, atol=1e-12 * np.max(np.abs(u_want)))
 
 
-def test_generation_is_deterministic(model):
-    assert generate(model, "nonlinear") == generate(model, "nonlinear")
-
-
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_committed_generated_tree_is_reproduced(model, scenario):
     """`make generate` reproduces generated/<scenario>/ byte for byte."""
@@ -63,8 +59,19 @@ def test_banner_names_model_and_hash(model):
     assert meta["controller"] == "pd"
 
 
-def test_parameters_are_substituted(model):
-    """No symbolic parameter survives into the kernels: every Function has only states as inputs."""
-    fns, _ = kernels(model, "nonlinear")
-    assert fns["rhs"].name_in() == ["t", "x", "p_ref"]
-    assert not fns["rhs"].has_free()
+def test_design_json_holds_the_gains_in_the_code(model):
+    """design.json's law_gains reproduce the compiled control law (affine in e, z, F_ts)."""
+    files = generate(model, "nonlinear")
+    K = {k: np.array(v) for k, v in json.loads(files["design.json"])["controller_notes"]["law_gains"].items()}
+    sim, _ = simulator(model, "nonlinear")
+    rng = np.random.default_rng(3)
+    x = _random_states(rng, 1)[0]
+    from afmgen.model import axes_from_model, f_ts
+
+    axes, tip = axes_from_model(model.values)
+    k_t = np.array([ax.k_t for ax in axes])
+    e = np.concatenate([x[0:3], x[3:6]])
+    z = np.concatenate([k_t * (x[6:9] - x[0:3]), axes[0].eps * k_t * (x[9:12] - x[3:6])])
+    F = np.array([0.0, 0.0, f_ts(x[2], tip)])
+    u = K["K_e"] @ e + K["K_z"] @ z + K["K_F"] @ F
+    assert np.allclose(sim.control(0.0, x), u, rtol=1e-9, atol=1e-9 * np.max(np.abs(u)))

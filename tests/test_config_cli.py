@@ -71,6 +71,9 @@ def _cli(*args, cwd=None):
         (["simulate", "hover"], "afmgen: scenario: must be one of linear, nonlinear, pd, got 'hover'"),
         (["simulate", "pd", "--model", "no/such.toml"], "afmgen: such.toml: cannot read model file"),
         (["simulate", "pd", "--out", "run.csv"], "afmgen: --out: must end in .npz, got 'run.csv'"),
+        (["simulate", "pd", "--out", "no/such/r.npz"], "afmgen: --out: folder 'no/such' does not exist"),
+        (["simulate", "pd", "--t-end", "1e300"], "afmgen: --t-end/--dt: the number of steps must be below 2**62"),
+        (["generate", "--out", "no/such/gen"], "afmgen: --out: folder 'no/such' does not exist"),
     ],
 )
 def test_cli_bad_input_exit_2(args, needle, tmp_path):
@@ -88,6 +91,22 @@ def test_cli_bad_model_file_exit_2(tmp_path):
     assert r.returncode == 2
     assert r.stderr.strip() == "afmgen: m.toml: plant.k_t_star: must be a finite number > 0 [N/m], got -1.0"
     assert not (tmp_path / "o.npz").exists()
+
+
+def test_cli_out_is_a_folder_exit_2(tmp_path):
+    (tmp_path / "d.npz").mkdir()
+    r = _cli("simulate", "pd", "--out", str(tmp_path / "d.npz"))
+    assert r.returncode == 2 and "is a folder, not a file" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_undamped_model_is_refused_by_design(tmp_path):
+    """c_t = c_p = 0 makes the Lyapunov equation (4.9) singular: one line, exit 2."""
+    m = tmp_path / "undamped.toml"
+    m.write_text(_with("c_t = 7e-9 ", "c_t = 0.0 ").replace("c_p = 150.0 ", "c_p = 0.0 ", 1))
+    r = _cli("simulate", "nonlinear", "--model", str(m), "--t-end", "1e-6")
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.startswith("afmgen: design: Lyapunov equation is singular")
+    assert len(r.stderr.strip().splitlines()) == 1
 
 
 def test_cli_simulate_summary_and_npz(tmp_path):

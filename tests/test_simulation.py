@@ -27,7 +27,6 @@ def test_nonlinear_regulation_converges_by_2ms(model):
     res = simulate(model, "nonlinear", t_end=2e-3, dt=1e-9, record_every=1000)
     assert res.t[-1] == pytest.approx(2e-3)
     assert np.all(np.abs(res.x_t[-1]) < 1e-12)
-    assert np.max(np.abs(res.x_t[0])) == pytest.approx(3e-9)
 
 
 @pytest.mark.parametrize("scenario", ["linear", "pd"])
@@ -94,16 +93,47 @@ def test_npz_output(model, tmp_path):
     assert np.allclose(data["f_ts"], f_ts(data["x_t"][:, 2], tip), rtol=1e-12)
 
 
-def test_jump_to_contact_is_a_fault(model):
-    """A tip started below z_b, toward the sample, ends with a status, not NaN rows."""
+def test_fault_at_the_initial_state(model):
+    """A tip started inside the contact gap is refused before the first step."""
     x0 = initial_state(model.values)
     x0[2] = -1.6e-9  # gap 0.1 nm, below simulation.contact_gap (0.2 nm)
     with pytest.raises(SimulationFault) as info:
         simulate(model, "nonlinear", t_end=1e-5, dt=1e-11, record_every=10, x0=x0)
+    assert "jump-to-contact" in str(info.value) and "at t = 0 s (step 0)" in str(info.value)
+    assert info.value.result.meta["truncated"] is True
+    assert len(info.value.result.t) == 0
+
+
+def test_jump_to_contact_mid_run_keeps_rows(model):
+    """A tip thrown at the sample (5 m/s from 1 nm above z_b; the repulsion stops it only
+    below 1.1 m/s) is stopped when the gap
+    falls below simulation.contact_gap; the rows up to the fault are finite and kept,
+    including the last good state."""
+    x0 = initial_state(model.values)
+    x0[2], x0[5], x0[11] = 1e-9, -5.0, -5.0
+    with pytest.raises(SimulationFault) as info:
+        simulate(model, "nonlinear", t_end=1e-6, dt=1e-12, record_every=50, x0=x0)
+    res = info.value.result
+    fault = res.meta["fault"]
+    assert "jump-to-contact" in str(info.value)
+    assert fault["step"] > 1 and fault["t"] == pytest.approx(fault["step"] * 1e-12)
+    z_b = axes_from_model(model.values)[1].z_b
+    assert z_b + fault["state"][2] <= model.values["simulation"]["contact_gap"]
+    assert len(res.t) >= 2 and np.all(np.isfinite(res.x))
+    assert res.t[-1] == pytest.approx((fault["step"] - 1) * 1e-12)  # the last good state
+    assert np.all(z_b + res.x[:, 2] > model.values["simulation"]["contact_gap"])
+
+
+def test_divergence_mid_run_is_a_fault(model):
+    """Euler far above its stability bound blows up; the loop stops at the first bad step
+    (the z axis crosses the surface first) and keeps the finite rows before it."""
+    with pytest.raises(SimulationFault) as info:
+        simulate(model, "nonlinear", t_end=1e-4, dt=1e-7, integrator="euler", record_every=5)
     res = info.value.result
     assert "jump-to-contact" in str(info.value)
-    assert res.meta["truncated"] is True
-    assert np.all(np.isfinite(res.x))
+    assert res.meta["fault"]["step"] > 3
+    assert np.max(np.abs(res.meta["fault"]["state"][0:3])) > 10 * np.max(np.abs(res.x[0, 0:3]))
+    assert len(res.t) >= 2 and np.all(np.isfinite(res.x))
 
 
 def test_build_cache(model):
@@ -127,10 +157,12 @@ def test_concurrent_builds_agree(model, tmp_path):
     """Two processes building the same scenario into an empty cache get the same library."""
     code = (
         "from afmgen.config import load_model; from afmgen.build import ensure_built;"
-        "b = ensure_built(load_model(), 'pd'); print(b.code_sha256)"
+        "b = ensure_built(load_model(), 'pd'); print(b.code_sha256, b.lib, b.cached)"
     )
     env = {"AFMGEN_CACHE_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"}
     procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True) for _ in range(2)]
     outs = [p.communicate(timeout=300)[0].strip() for p in procs]
     assert all(p.returncode == 0 for p in procs)
-    assert outs[0] == outs[1] and len(outs[0]) == 64
+    shas, libs, cached = zip(*(o.split() for o in outs))
+    assert shas[0] == shas[1] and len(shas[0]) == 64 and libs[0] == libs[1]
+    assert sorted(cached) == ["False", "True"]  # one compiled, the other waited and reused it

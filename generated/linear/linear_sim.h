@@ -41,6 +41,7 @@ extern "C" {
 #define LINEAR_DT 1e-09          /* s */
 #define LINEAR_T_END 0.005       /* s */
 #define LINEAR_RECORD_EVERY 500
+#define LINEAR_INTEGRATOR 2 /* model file's simulation.integrator */
 #define LINEAR_CONTACT_GAP 2e-10 /* m */
 #define LINEAR_STATE_BOUND 0.001 /* m */
 extern const double linear_x0[12];        /* Table 3.2 initial state */
@@ -52,7 +53,8 @@ extern const double linear_p_raster[3]; /* raster reference of the model file */
  * A row (t, x, u, f_ts) is recorded at the start, after every record_every steps, and
  * after the last step; rows go to rec_t[max_rows], rec_x[max_rows][12],
  * rec_u[max_rows][3], rec_f[max_rows] (N), up to max_rows (any may be NULL when
- * max_rows is 0). limits = {contact_gap m, state_bound m}. On return *n_rows holds the
+ * max_rows is 0); on a fault the last good state is recorded too.
+ * limits = {contact_gap m, state_bound m}. On return *n_rows holds the
  * rows written, *steps_done the steps taken, x_final[12] the last state (on a
  * fault: the offending state). Returns one of the status codes above.
  */
@@ -65,7 +67,8 @@ int linear_simulate(const double* x0, long long step0, double dt, long long n_st
 int linear_eval_rhs(double t, const double* x, const double* p_ref, double* xdot);
 int linear_eval_control(double t, const double* x, const double* p_ref, double* u);
 
-#define LINEAR_WORK_BYTES 984
+/* Stack use of one call, approximately: CasADi work vectors, RK stages, states. */
+#define LINEAR_WORK_BYTES 1112
 
 #ifdef __cplusplus
 }

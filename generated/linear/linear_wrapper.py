@@ -32,7 +32,10 @@ def _ptr(a):
 class Simulator:
     """The generated closed loop of scenario 'linear'."""
 
-    x0 = X0
+    @property
+    def x0(self):
+        """Table 3.2 initial state (a fresh copy)."""
+        return X0.copy()
 
     def __init__(self, lib_path):
         self.lib = ctypes.CDLL(str(lib_path))
@@ -47,10 +50,18 @@ class Simulator:
 
     def run(self, x0, step0, dt, n_steps, record_every, integrator="rk4", p_ref=P_ZERO, limits=LIMITS):
         """Integrate from x0 at t = step0 * dt; returns dict t, x, u, f_ts (recorded rows), x_final, steps, status."""
+        if not (isinstance(n_steps, (int, np.integer)) and 0 <= n_steps < 2**62):
+            raise ValueError(f"n_steps: must be an integer in [0, 2**62), got {n_steps!r}")
+        if not (isinstance(record_every, (int, np.integer)) and 1 <= record_every < 2**62):
+            raise ValueError(f"record_every: must be an integer in [1, 2**62), got {record_every!r}")
+        if integrator not in INTEGRATORS:
+            raise ValueError(f"integrator: must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
         x0 = np.ascontiguousarray(x0, dtype=float)
+        if x0.shape != (NX,):
+            raise ValueError(f"x0: must have {NX} entries, got shape {x0.shape}")
         p_ref = np.ascontiguousarray(p_ref, dtype=float)
         limits = np.ascontiguousarray(limits, dtype=float)
-        rows = int(n_steps) // int(record_every) + 2
+        rows = int(n_steps) // int(record_every) + 3  # start, grid, last step, last good state
         t = np.empty(rows)
         x = np.empty((rows, NX))
         u = np.empty((rows, NU))

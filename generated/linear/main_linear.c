@@ -4,15 +4,25 @@
 /* Standalone run of scenario 'linear', no Python needed:
  *   cc -O2 -std=c99 main_linear.c linear_sim.c linear_kernels.c -lm -o main_linear
  *   ./main_linear [t_end_s [dt_s [zero|raster]]]  > run.csv
- * Prints a CSV row at the start and every LINEAR_RECORD_EVERY RK4 steps: t (s),
+ * Prints a CSV row at the start and every LINEAR_RECORD_EVERY steps of the model
+ * file's integrator (LINEAR_INTEGRATOR): t (s),
  * x (SI, see linear_sim.h), u (V), f_ts (N).
  * Exit code: 0 on success, 3 on a numerical fault, 2 on bad arguments.
  */
 #include "linear_sim.h"
 
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+
+/* strtod of a whole argument; 0 when it is not a finite number > 0. */
+static double positive_arg(const char* s) {
+  char* end;
+  double v = strtod(s, &end);
+  if (end == s || *end != '\0' || !isfinite(v) || !(v > 0.0)) return 0.0;
+  return v;
+}
 
 static void print_row(double t, const double* x, const double* u, double f) {
   int i;
@@ -30,8 +40,8 @@ int main(int argc, char** argv) {
   long long n_total, done = 0, rows, steps;
   int i, status;
 
-  if (argc > 1) t_end = strtod(argv[1], NULL);
-  if (argc > 2) dt = strtod(argv[2], NULL);
+  if (argc > 1) t_end = positive_arg(argv[1]);
+  if (argc > 2) dt = positive_arg(argv[2]);
   if (argc > 3) {
     if (strcmp(argv[3], "raster") == 0) {
       p_ref = linear_p_raster;
@@ -40,8 +50,8 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  if (!(t_end > 0.0) || !(dt > 0.0)) {
-    fprintf(stderr, "t_end and dt: must be > 0 s\n");
+  if (!(t_end > 0.0) || !(dt > 0.0) || dt > t_end || t_end / dt > 4e18) {
+    fprintf(stderr, "t_end, dt: must be finite numbers > 0 s with dt <= t_end and t_end/dt < 4e18\n");
     return 2;
   }
   n_total = (long long)(t_end / dt + 0.5);
@@ -49,17 +59,17 @@ int main(int argc, char** argv) {
   printf("t");
   for (i = 0; i < LINEAR_NX; ++i) printf(",x%d", i);
   printf(",u_x,u_y,u_z,f_ts\n");
-  status = linear_simulate(x, 0, dt, 0, LINEAR_RK4, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
+  status = linear_simulate(x, 0, dt, 0, LINEAR_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
   if (status == LINEAR_OK) print_row(rt[0], rx, ru, rf[0]);
   while (status == LINEAR_OK && done < n_total) {
     long long chunk = n_total - done < LINEAR_RECORD_EVERY ? n_total - done : LINEAR_RECORD_EVERY;
-    status = linear_simulate(x, done, dt, chunk, LINEAR_RK4, chunk, p_ref, limits,
+    status = linear_simulate(x, done, dt, chunk, LINEAR_INTEGRATOR, chunk, p_ref, limits,
                               rt, rx, ru, rf, 2, &rows, x, &steps);
     done += steps;
     if (status == LINEAR_OK) print_row(rt[1], rx + LINEAR_NX, ru + LINEAR_NU, rf[1]);
   }
   if (status != LINEAR_OK) {
-    fprintf(stderr, "numerical fault (status %d) at t = %.9g s\n", status, (double)(done + 1) * dt);
+    fprintf(stderr, "numerical fault (status %d) at t = %.9g s\n", status, (double)(done == 0 && steps == 0 ? 0 : done + 1) * dt);
     return 3;
   }
   return 0;

@@ -41,6 +41,7 @@ extern "C" {
 #define NONLINEAR_DT 1e-09          /* s */
 #define NONLINEAR_T_END 0.005       /* s */
 #define NONLINEAR_RECORD_EVERY 500
+#define NONLINEAR_INTEGRATOR 2 /* model file's simulation.integrator */
 #define NONLINEAR_CONTACT_GAP 2e-10 /* m */
 #define NONLINEAR_STATE_BOUND 0.001 /* m */
 extern const double nonlinear_x0[12];        /* Table 3.2 initial state */
@@ -52,7 +53,8 @@ extern const double nonlinear_p_raster[3]; /* raster reference of the model file
  * A row (t, x, u, f_ts) is recorded at the start, after every record_every steps, and
  * after the last step; rows go to rec_t[max_rows], rec_x[max_rows][12],
  * rec_u[max_rows][3], rec_f[max_rows] (N), up to max_rows (any may be NULL when
- * max_rows is 0). limits = {contact_gap m, state_bound m}. On return *n_rows holds the
+ * max_rows is 0); on a fault the last good state is recorded too.
+ * limits = {contact_gap m, state_bound m}. On return *n_rows holds the
  * rows written, *steps_done the steps taken, x_final[12] the last state (on a
  * fault: the offending state). Returns one of the status codes above.
  */
@@ -65,7 +67,8 @@ int nonlinear_simulate(const double* x0, long long step0, double dt, long long n
 int nonlinear_eval_rhs(double t, const double* x, const double* p_ref, double* xdot);
 int nonlinear_eval_control(double t, const double* x, const double* p_ref, double* u);
 
-#define NONLINEAR_WORK_BYTES 1016
+/* Stack use of one call, approximately: CasADi work vectors, RK stages, states. */
+#define NONLINEAR_WORK_BYTES 1144
 
 #ifdef __cplusplus
 }

@@ -4,15 +4,25 @@
 /* Standalone run of scenario 'pd', no Python needed:
  *   cc -O2 -std=c99 main_pd.c pd_sim.c pd_kernels.c -lm -o main_pd
  *   ./main_pd [t_end_s [dt_s [zero|raster]]]  > run.csv
- * Prints a CSV row at the start and every PD_RECORD_EVERY RK4 steps: t (s),
+ * Prints a CSV row at the start and every PD_RECORD_EVERY steps of the model
+ * file's integrator (PD_INTEGRATOR): t (s),
  * x (SI, see pd_sim.h), u (V), f_ts (N).
  * Exit code: 0 on success, 3 on a numerical fault, 2 on bad arguments.
  */
 #include "pd_sim.h"
 
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+
+/* strtod of a whole argument; 0 when it is not a finite number > 0. */
+static double positive_arg(const char* s) {
+  char* end;
+  double v = strtod(s, &end);
+  if (end == s || *end != '\0' || !isfinite(v) || !(v > 0.0)) return 0.0;
+  return v;
+}
 
 static void print_row(double t, const double* x, const double* u, double f) {
   int i;
@@ -30,8 +40,8 @@ int main(int argc, char** argv) {
   long long n_total, done = 0, rows, steps;
   int i, status;
 
-  if (argc > 1) t_end = strtod(argv[1], NULL);
-  if (argc > 2) dt = strtod(argv[2], NULL);
+  if (argc > 1) t_end = positive_arg(argv[1]);
+  if (argc > 2) dt = positive_arg(argv[2]);
   if (argc > 3) {
     if (strcmp(argv[3], "raster") == 0) {
       p_ref = pd_p_raster;
@@ -40,8 +50,8 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  if (!(t_end > 0.0) || !(dt > 0.0)) {
-    fprintf(stderr, "t_end and dt: must be > 0 s\n");
+  if (!(t_end > 0.0) || !(dt > 0.0) || dt > t_end || t_end / dt > 4e18) {
+    fprintf(stderr, "t_end, dt: must be finite numbers > 0 s with dt <= t_end and t_end/dt < 4e18\n");
     return 2;
   }
   n_total = (long long)(t_end / dt + 0.5);
@@ -49,17 +59,17 @@ int main(int argc, char** argv) {
   printf("t");
   for (i = 0; i < PD_NX; ++i) printf(",x%d", i);
   printf(",u_x,u_y,u_z,f_ts\n");
-  status = pd_simulate(x, 0, dt, 0, PD_RK4, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
+  status = pd_simulate(x, 0, dt, 0, PD_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
   if (status == PD_OK) print_row(rt[0], rx, ru, rf[0]);
   while (status == PD_OK && done < n_total) {
     long long chunk = n_total - done < PD_RECORD_EVERY ? n_total - done : PD_RECORD_EVERY;
-    status = pd_simulate(x, done, dt, chunk, PD_RK4, chunk, p_ref, limits,
+    status = pd_simulate(x, done, dt, chunk, PD_INTEGRATOR, chunk, p_ref, limits,
                               rt, rx, ru, rf, 2, &rows, x, &steps);
     done += steps;
     if (status == PD_OK) print_row(rt[1], rx + PD_NX, ru + PD_NU, rf[1]);
   }
   if (status != PD_OK) {
-    fprintf(stderr, "numerical fault (status %d) at t = %.9g s\n", status, (double)(done + 1) * dt);
+    fprintf(stderr, "numerical fault (status %d) at t = %.9g s\n", status, (double)(done == 0 && steps == 0 ? 0 : done + 1) * dt);
     return 3;
   }
   return 0;

@@ -139,9 +139,17 @@ int pd_simulate(const double* x0, long long step0, double dt, long long n_steps,
   status = pd_check(x, limits);
   if (status == PD_OK && rows < max_rows) pd_record(&wk, (double)step0 * dt, x, p_ref, rows++, rec_t, rec_x, rec_u, rec_f);
   for (n = 1; n <= n_steps && status == PD_OK; ++n) {
+    double x_prev[12];
+    for (i = 0; i < 12; ++i) x_prev[i] = x[i];
     step(&wk, (double)(step0 + n - 1) * dt, dt, p_ref, x);
     status = pd_check(x, limits);
-    if (status != PD_OK) break;
+    if (status != PD_OK) {
+      /* keep the last good state as a row unless it is already the last row */
+      if (n > 1 && (n - 1) % record_every != 0 && rows < max_rows) {
+        pd_record(&wk, (double)(step0 + n - 1) * dt, x_prev, p_ref, rows++, rec_t, rec_x, rec_u, rec_f);
+      }
+      break;
+    }
     *steps_done = n;
     if ((n % record_every == 0 || n == n_steps) && rows < max_rows) {
       pd_record(&wk, (double)(step0 + n) * dt, x, p_ref, rows++, rec_t, rec_x, rec_u, rec_f);
