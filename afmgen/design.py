@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import InputError
 from .linalg import care as _care, care_residual, lyap, lyap_residual
-from .model import Axis, Tip, axes_from_model, blocks, f_ts, stack_axes, stacked_blocks
+from .model import Axis, Tip, axes_from_model, blocks, stack_axes, stacked_blocks
 
 GAIN_DIGITS = 12
 
@@ -63,7 +63,7 @@ class Ops:
 NUMPY_OPS = Ops(mat=np.asarray, vcat=lambda xs: np.concatenate([np.atleast_1d(x) for x in xs]))
 
 
-def _weights(sec: dict, n_axes: int = 3):
+def _weights(sec: dict):
     q = [sec["q_e1"], sec["q_e2"], sec["q_z1"], sec["q_z2"]]
     r = np.diag(sec["r"])
     return q, r

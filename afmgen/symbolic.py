@@ -62,7 +62,7 @@ def fast_subsystem(ax: Axis | None = None):
     zf = sp.Matrix(sp.symbols("z_f1 z_f2"))
     u_f = sp.symbols("u_f")
     b = blocks(ax)
-    A2, A2s, B2 = mat(b["A22"]), mat(b["A22s"]), mat(b["B2"])
+    A2, B2 = mat(b["A22"]), mat(b["B2"])
     z = zf + z_s
     eps_dz = sp.Matrix(a2(ax, e1, e2, F)) + A2 * z + B2 * (u_s + u_f)  # (2.11), u = u_s + u_f
     remainder = sp.simplify(eps_dz - (A2 * zf + B2 * u_f))

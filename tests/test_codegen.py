@@ -2,7 +2,6 @@
 
 import json
 
-import casadi as cs
 import numpy as np
 import pytest
 
@@ -52,7 +51,7 @@ def test_committed_generated_tree_is_reproduced(model, scenario):
 def test_banner_names_model_and_hash(model):
     files = generate(model, "pd")
     for name in ("pd_kernels.c", "pd_sim.c", "pd_sim.h", "main_pd.c"):
-        assert f"model file thesis.toml" in files[name]
+        assert "model file thesis.toml" in files[name]
         assert model.sha256 in files[name]
     meta = json.loads(files["design.json"])
     assert meta["model_sha256"] == model.sha256

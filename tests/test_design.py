@@ -109,3 +109,14 @@ def test_laws_equal_their_closed_forms(model):
         u = d.law(D.NUMPY_OPS, e, z, np.zeros(3))
         ref = d.matrices["G1_derived"] @ e + d.matrices["G2"] @ z
         assert np.allclose(u, ref, rtol=1e-9, atol=1e-12 * np.max(np.abs(ref)))
+
+
+def test_force_slope_at_equilibrium(model):
+    """f_ts'(0) in closed form (docs/design.md quotes -5.67 N/m) against a central difference."""
+    from afmgen.model import f_ts
+
+    _, tip = axes_from_model(model.values)
+    h = 1e-14
+    fd = (f_ts(h, tip) - f_ts(-h, tip)) / (2 * h)
+    assert D.fts_slope(tip) == pytest.approx(fd, rel=1e-5)
+    assert D.fts_slope(tip) == pytest.approx(-5.675, abs=5e-3)
