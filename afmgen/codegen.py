@@ -30,7 +30,7 @@ import numpy as np
 
 from . import __version__
 from .config import ModelFile
-from .design import Design, Ops, controller_input, design
+from .design import Design, Ops, controller, design
 from .errors import InputError
 from .paths import TEMPLATE_DIR
 from .model import axes_from_model, f_ts, initial_state, plant_rhs, raster_reference
@@ -123,7 +123,7 @@ def kernels(model: ModelFile, scenario: str) -> tuple[dict[str, cs.Function], De
     xdot = cs.vertcat(*[dx[i][j] for j in range(4) for i in range(3)])
     fun_plant = cs.Function(f"{p}_plant", [x, u], [xdot], ["x", "u"], ["xdot"], opts)
 
-    u_law = controller_input(CASADI_OPS, d, v, x, ref, lambda h: f_ts(h, tip, z_b))
+    u_law = controller(CASADI_OPS, d, v, lambda h: f_ts(h, tip, z_b))(x, ref)
     fun_ctrl = cs.Function(f"{p}_control", [t, x, pr], [u_law], ["t", "x", "p_ref"], ["u"], opts)
     fun_rhs = cs.Function(f"{p}_rhs", [t, x, pr], [fun_plant(x, u_law)], ["t", "x", "p_ref"], ["xdot"], opts)
     fns = {"f_ts": fun_fts, "reference": fun_ref, "plant": fun_plant, "control": fun_ctrl, "rhs": fun_rhs}

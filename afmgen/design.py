@@ -249,17 +249,23 @@ def design(values: dict, controller: str) -> Design:
     return d
 
 
-def controller_input(ops: Ops, d: Design, values: dict, x, ref, fts_fn: Callable):
-    """u [V] of design ``d`` at physical state x (12) and reference ref = [x_1*(3), x_2*(3)].
+def controller(ops: Ops, d: Design, values: dict, fts_fn: Callable) -> Callable:
+    """u(x, ref) [V] of design ``d`` at physical state x (12) and reference
+    ref = [x_1*(3), x_2*(3)].
 
     Maps the physical state to the controllers' coordinates (2.5)/(2.11) and evaluates the
-    law; ``fts_fn(x1z)`` supplies f_ts (2.4) on the same arithmetic.
+    law; ``fts_fn(x1z)`` supplies f_ts (2.4) on the same arithmetic. The per-model
+    constants are computed once, here, not per call.
     """
     axes, _ = axes_from_model(values)
     k_t = ops.mat(stack_axes([[[ax.k_t]] for ax in axes]))
     ek_t = ops.mat(stack_axes([[[ax.eps * ax.k_t]] for ax in axes]))
-    x_t, v_t, x_p, v_p = x[0:3], x[3:6], x[6:9], x[9:12]
-    e = ops.vcat([x_t - ref[0:3], v_t - ref[3:6]])
-    z = ops.vcat([k_t @ (x_p - x_t), ek_t @ (v_p - v_t)])
-    F = ops.vcat([0 * x_t[0:1], 0 * x_t[1:2], fts_fn(x_t[2:3] - ref[2:3])])
-    return d.law(ops, e, z, F)
+
+    def u(x, ref):
+        x_t, v_t, x_p, v_p = x[0:3], x[3:6], x[6:9], x[9:12]
+        e = ops.vcat([x_t - ref[0:3], v_t - ref[3:6]])
+        z = ops.vcat([k_t @ (x_p - x_t), ek_t @ (v_p - v_t)])
+        F = ops.vcat([0 * x_t[0:1], 0 * x_t[1:2], fts_fn(x_t[2:3] - ref[2:3])])
+        return d.law(ops, e, z, F)
+
+    return u

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import ModelFile
-from .design import NUMPY_OPS, controller_input, design
+from .design import NUMPY_OPS, controller, design
 from .model import Axis, axes_from_model, f_ts, plant_rhs, raster_reference
 
 
@@ -22,10 +22,11 @@ def closed_loop(model: ModelFile, scenario: str, p_ref: np.ndarray):
     axes, tip = axes_from_model(v)
     z_b = tip.z_b
     vec = Axis(**{k: np.array([getattr(ax, k) for ax in axes]) for k in Axis.__dataclass_fields__})
+    law = controller(NUMPY_OPS, d, v, lambda h: f_ts(h, tip, z_b))
 
     def f(t, x):
         ref = np.array([float(r) for r in raster_reference(t, *p_ref, np)])
-        u = controller_input(NUMPY_OPS, d, v, x, ref, lambda h: f_ts(h, tip, z_b))
+        u = law(x, ref)
         F = np.array([0.0, 0.0, f_ts(x[2], tip, z_b)])
         dx = plant_rhs(vec, x[0:3], x[3:6], x[6:9], x[9:12], u, F)
         return np.concatenate(dx)
