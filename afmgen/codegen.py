@@ -39,7 +39,11 @@ N_X = 12  # x_t(3) m, v_t(3) m/s, x_p(3) m, v_p(3) m/s
 N_U = 3
 N_PREF = 3  # raster amplitude_x [m], line_period [s], line_step_y [m]
 
-CASADI_OPS = Ops(mat=lambda m: cs.sparsify(cs.DM(np.asarray(m, dtype=float))), vcat=lambda xs: cs.vertcat(*xs))
+CASADI_OPS = Ops(
+    mat=lambda m: cs.sparsify(cs.DM(np.asarray(m, dtype=float))),
+    vec=lambda xs: cs.DM(xs),
+    vcat=lambda xs: cs.vertcat(*xs),
+)
 
 
 @dataclass(frozen=True)
@@ -81,8 +85,6 @@ INTEGRATORS = [
     ),
 ]
 INTEGRATOR_IDS = {m.name: i for i, m in enumerate(INTEGRATORS)}
-# Stability interval of each method on the negative real axis, |h lambda| <= bound.
-STABILITY_BOUND = {"euler": 2.0, "heun": 2.0, "rk4": 2.785293563405282, "dopri5": 3.306}
 
 
 def c_name(scenario: str) -> str:
@@ -245,9 +247,6 @@ def generate(model: ModelFile, scenario: str) -> dict[str, str]:
     files["design.json"] = json.dumps(description(model, scenario, d), indent=1, sort_keys=True) + "\n"
     files["manifest.json"] = json.dumps(manifest(files), indent=1, sort_keys=True) + "\n"
     return files
-
-
-C_SOURCES = ("_kernels.c", "_sim.c")
 
 
 def code_hash(files: dict[str, str]) -> str:

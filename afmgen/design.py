@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import InputError
 from .linalg import care as _care, care_residual, lyap, lyap_residual
-from .model import Axis, Tip, axes_from_model, blocks, stack_axes, stacked_blocks
+from .model import Axis, Tip, axes_from_model, blocks, stacked_axis, stacked_blocks, to_sp_coordinates
 
 GAIN_DIGITS = 12
 
@@ -53,14 +53,16 @@ class Design:
 
 
 class Ops:
-    """The few vector operations a control law needs, for one arithmetic."""
+    """The few vector operations a control law needs, for one arithmetic: a constant
+    matrix, a constant vector (elementwise products), and vertical concatenation."""
 
-    def __init__(self, mat: Callable, vcat: Callable):
+    def __init__(self, mat: Callable, vec: Callable, vcat: Callable):
         self.mat = mat
+        self.vec = vec
         self.vcat = vcat
 
 
-NUMPY_OPS = Ops(mat=np.asarray, vcat=lambda xs: np.concatenate([np.atleast_1d(x) for x in xs]))
+NUMPY_OPS = Ops(mat=np.asarray, vec=np.array, vcat=lambda xs: np.concatenate([np.atleast_1d(x) for x in xs]))
 
 
 def _weights(sec: dict):
@@ -257,15 +259,12 @@ def controller(ops: Ops, d: Design, values: dict, fts_fn: Callable) -> Callable:
     law; ``fts_fn(x1z)`` supplies f_ts (2.4) on the same arithmetic. The per-model
     constants are computed once, here, not per call.
     """
-    axes, _ = axes_from_model(values)
-    k_t = ops.mat(stack_axes([[[ax.k_t]] for ax in axes]))
-    ek_t = ops.mat(stack_axes([[[ax.eps * ax.k_t]] for ax in axes]))
+    vax = stacked_axis(axes_from_model(values)[0], ops.vec)
 
     def u(x, ref):
-        x_t, v_t, x_p, v_p = x[0:3], x[3:6], x[6:9], x[9:12]
-        e = ops.vcat([x_t - ref[0:3], v_t - ref[3:6]])
-        z = ops.vcat([k_t @ (x_p - x_t), ek_t @ (v_p - v_t)])
+        x_t = x[0:3]
+        e1, e2, z1, z2 = to_sp_coordinates(vax, x_t, x[3:6], x[6:9], x[9:12], ref[0:3], ref[3:6])
         F = ops.vcat([0 * x_t[0:1], 0 * x_t[1:2], fts_fn(x_t[2:3] - ref[2:3])])
-        return d.law(ops, e, z, F)
+        return d.law(ops, ops.vcat([e1, e2]), ops.vcat([z1, z2]), F)
 
     return u

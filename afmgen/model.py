@@ -203,6 +203,12 @@ def axes_from_model(values: dict) -> tuple[list[Axis], Tip]:
     return axes, Tip(A_H=p["A_H"], R_H=p["R_H"], r_t=p["r_t"])
 
 
+def stacked_axis(axes: list[Axis], vec=np.array) -> Axis:
+    """One :class:`Axis` whose fields are (x, y, z) vectors built by ``vec`` (numpy array or
+    CasADi DM), so the per-axis functions act on all three axes elementwise."""
+    return Axis(**{k: vec([float(getattr(ax, k)) for ax in axes]) for k in Axis.__dataclass_fields__})
+
+
 def stack_axes(per_axis: list) -> np.ndarray:
     """Assemble three per-axis (r x c) blocks into the thesis' (3r x 3c) matrix.
 

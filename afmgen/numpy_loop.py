@@ -12,7 +12,7 @@ import numpy as np
 
 from .config import ModelFile
 from .design import NUMPY_OPS, controller, design
-from .model import Axis, axes_from_model, f_ts, plant_rhs, raster_reference
+from .model import axes_from_model, f_ts, plant_rhs, raster_reference, stacked_axis
 
 
 def closed_loop(model: ModelFile, scenario: str, p_ref: np.ndarray):
@@ -21,7 +21,7 @@ def closed_loop(model: ModelFile, scenario: str, p_ref: np.ndarray):
     d = design(v, model.scenarios[scenario])
     axes, tip = axes_from_model(v)
     z_b = tip.z_b
-    vec = Axis(**{k: np.array([getattr(ax, k) for ax in axes]) for k in Axis.__dataclass_fields__})
+    vec = stacked_axis(axes)
     law = controller(NUMPY_OPS, d, v, lambda h: f_ts(h, tip, z_b))
 
     def f(t, x):
