@@ -98,6 +98,31 @@ def _c_frac(f: Fraction) -> str:
     return f"({f.numerator}.0/{f.denominator}.0)"
 
 
+def collapsed_law(d: Design):
+    """The design's law as the linear map it is, u = K [e; z; F_ts], with K the exact
+    CasADi Jacobian of the law built from its definitions.
+
+    Every law of afmgen is linear in (e, z, F_ts): u_s, z_s and u_f are matrix products of
+    them. Emitting K instead of the chain of products cuts the control law's operations
+    by a factor ~4 in the generated C. Linearity is checked, not assumed: a law whose
+    Jacobian depends on its arguments, or which is non-zero at the origin, is emitted as
+    written.
+    """
+    w = cs.SX.sym("w", 15)
+    e, z, F = w[0:6], w[6:12], w[12:15]
+    u = d.law(CASADI_OPS, e, z, F)
+    K = cs.jacobian(u, w)
+    if cs.depends_on(K, w) or np.any(np.array(cs.evalf(cs.substitute(u, w, cs.DM.zeros(15)))) != 0):
+        return d.law
+    K = np.array(cs.evalf(K))
+    Ke, Kz, KF = K[:, 0:6], K[:, 6:12], K[:, 12:15]
+
+    def law(ops: Ops, e, z, F):
+        return ops.mat(Ke) @ e + ops.mat(Kz) @ z + ops.mat(KF) @ F
+
+    return law
+
+
 def kernels(model: ModelFile, scenario: str) -> tuple[dict[str, cs.Function], Design]:
     """CasADi Functions of a scenario and the design they embed."""
     if scenario not in model.scenarios:
@@ -125,7 +150,7 @@ def kernels(model: ModelFile, scenario: str) -> tuple[dict[str, cs.Function], De
     xdot = cs.vertcat(*[dx[i][j] for j in range(4) for i in range(3)])
     fun_plant = cs.Function(f"{p}_plant", [x, u], [xdot], ["x", "u"], ["xdot"], opts)
 
-    u_law = controller(CASADI_OPS, d, v, lambda h: f_ts(h, tip, z_b))(x, ref)
+    u_law = controller(CASADI_OPS, d, v, lambda h: f_ts(h, tip, z_b), law=collapsed_law(d))(x, ref)
     fun_ctrl = cs.Function(f"{p}_control", [t, x, pr], [u_law], ["t", "x", "p_ref"], ["u"], opts)
     fun_rhs = cs.Function(f"{p}_rhs", [t, x, pr], [fun_plant(x, u_law)], ["t", "x", "p_ref"], ["xdot"], opts)
     fns = {"f_ts": fun_fts, "reference": fun_ref, "plant": fun_plant, "control": fun_ctrl, "rhs": fun_rhs}

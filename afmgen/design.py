@@ -251,9 +251,9 @@ def design(values: dict, controller: str) -> Design:
     return d
 
 
-def controller(ops: Ops, d: Design, values: dict, fts_fn: Callable) -> Callable:
+def controller(ops: Ops, d: Design, values: dict, fts_fn: Callable, law: Callable | None = None) -> Callable:
     """u(x, ref) [V] of design ``d`` at physical state x (12) and reference
-    ref = [x_1*(3), x_2*(3)].
+    ref = [x_1*(3), x_2*(3)]. ``law`` replaces ``d.law`` (e.g. by its collapsed form).
 
     Maps the physical state to the controllers' coordinates (2.5)/(2.11) and evaluates the
     law; ``fts_fn(x1z)`` supplies f_ts (2.4) on the same arithmetic. The per-model
@@ -265,6 +265,6 @@ def controller(ops: Ops, d: Design, values: dict, fts_fn: Callable) -> Callable:
         x_t = x[0:3]
         e1, e2, z1, z2 = to_sp_coordinates(vax, x_t, x[3:6], x[6:9], x[9:12], ref[0:3], ref[3:6])
         F = ops.vcat([0 * x_t[0:1], 0 * x_t[1:2], fts_fn(x_t[2:3] - ref[2:3])])
-        return d.law(ops, ops.vcat([e1, e2]), ops.vcat([z1, z2]), F)
+        return (law or d.law)(ops, ops.vcat([e1, e2]), ops.vcat([z1, z2]), F)
 
     return u

@@ -75,7 +75,8 @@ class Tip:
 def f_ts(x1z, tip: Tip, z_b=None):
     """Tip-sample force (2.4) [N] at tip height x_1z [m] above z_b (positive = repulsive)."""
     gap = (tip.z_b if z_b is None else z_b) + x1z
-    return tip.R_H * tip.r_t / (180 * gap**8) - tip.A_H * tip.r_t / (6 * gap**2)
+    inv_g2 = 1 / gap**2  # one division: f = R_H r_t/180 g^-8 - A_H r_t/6 g^-2
+    return (tip.R_H * tip.r_t / 180) * inv_g2**4 - (tip.A_H * tip.r_t / 6) * inv_g2
 
 
 def plant_rhs(ax: Axis, x_t, v_t, x_p, v_p, u, F):
@@ -84,8 +85,9 @@ def plant_rhs(ax: Axis, x_t, v_t, x_p, v_p, u, F):
     M_t a_t + D_t v_t + K_t (x_t - x_p) = F_ts;  M_p a_p + D_p v_p + K_p x_p - K_t (x_t - x_p) = T u.
     """
     k_t = ax.k_t
-    a_t = (F - ax.c_t * v_t - k_t * (x_t - x_p)) / ax.m_t
-    a_p = (ax.T * u - ax.c_p * v_p - ax.k_p * x_p + k_t * (x_t - x_p)) / ax.m_p
+    # multiplied by the inverse masses (constants at generation time) rather than divided
+    a_t = (F - ax.c_t * v_t - k_t * (x_t - x_p)) * (1 / ax.m_t)
+    a_p = (ax.T * u - ax.c_p * v_p - ax.k_p * x_p + k_t * (x_t - x_p)) * (1 / ax.m_p)
     return v_t, a_t, v_p, a_p
 
 

@@ -74,3 +74,30 @@ def test_design_json_holds_the_gains_in_the_code(model):
     F = np.array([0.0, 0.0, f_ts(x[2], tip)])
     u = K["K_e"] @ e + K["K_z"] @ z + K["K_F"] @ F
     assert np.allclose(sim.control(0.0, x), u, rtol=1e-9, atol=1e-9 * np.max(np.abs(u)))
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_collapsed_law_equals_the_definitions(model, scenario):
+    """The linear map emitted into C equals the law built from its definitions (1e-12)."""
+    from afmgen.codegen import collapsed_law
+    from afmgen.design import NUMPY_OPS, design
+
+    d = design(model.values, model.scenarios[scenario])
+    fast = collapsed_law(d)
+    assert fast is not d.law
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        e = rng.standard_normal(6) * np.array([5e-9] * 3 + [1e-3] * 3)
+        z = rng.standard_normal(6) * np.array([1e-8] * 3 + [1e-3] * 3)
+        F = np.array([0.0, 0.0, rng.standard_normal() * 1e-9])
+        want = d.law(NUMPY_OPS, e, z, F)
+        assert np.allclose(fast(NUMPY_OPS, e, z, F), want, rtol=1e-12, atol=1e-12 * np.max(np.abs(want)))
+
+
+def test_nonlinear_law_is_not_collapsed(model):
+    """A law that is not linear in (e, z, F_ts) is emitted as written."""
+    from afmgen.codegen import collapsed_law
+    from afmgen.design import Design
+
+    d = Design("toy", {}, {}, lambda ops, e, z, F: e[0:3] * e[3:6] + F)
+    assert collapsed_law(d) is d.law

@@ -68,7 +68,7 @@ int linear_eval_rhs(double t, const double* x, const double* p_ref, double* xdot
 int linear_eval_control(double t, const double* x, const double* p_ref, double* u);
 
 /* Stack use of one call, approximately: CasADi work vectors, RK stages, states. */
-#define LINEAR_WORK_BYTES 1112
+#define LINEAR_WORK_BYTES 1096
 
 #ifdef __cplusplus
 }

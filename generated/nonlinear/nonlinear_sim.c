@@ -15,7 +15,7 @@ typedef struct {
   const casadi_real* arg[3];
   casadi_real* res[1];
   casadi_int iw[1];
-  casadi_real w[31];
+  casadi_real w[26];
 } nonlinear_work;
 
 static void nonlinear_rhs_call(nonlinear_work* wk, double t, const double* x, const double* p_ref, double* xdot) {

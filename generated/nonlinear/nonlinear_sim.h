@@ -68,7 +68,7 @@ int nonlinear_eval_rhs(double t, const double* x, const double* p_ref, double* x
 int nonlinear_eval_control(double t, const double* x, const double* p_ref, double* u);
 
 /* Stack use of one call, approximately: CasADi work vectors, RK stages, states. */
-#define NONLINEAR_WORK_BYTES 1144
+#define NONLINEAR_WORK_BYTES 1104
 
 #ifdef __cplusplus
 }

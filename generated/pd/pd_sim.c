@@ -15,7 +15,7 @@ typedef struct {
   const casadi_real* arg[3];
   casadi_real* res[1];
   casadi_int iw[1];
-  casadi_real w[24];
+  casadi_real w[25];
 } pd_work;
 
 static void pd_rhs_call(pd_work* wk, double t, const double* x, const double* p_ref, double* xdot) {

@@ -68,7 +68,7 @@ int pd_eval_rhs(double t, const double* x, const double* p_ref, double* xdot);
 int pd_eval_control(double t, const double* x, const double* p_ref, double* u);
 
 /* Stack use of one call, approximately: CasADi work vectors, RK stages, states. */
-#define PD_WORK_BYTES 1088
+#define PD_WORK_BYTES 1096
 
 #ifdef __cplusplus
 }
