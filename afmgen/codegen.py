@@ -98,23 +98,29 @@ def _c_frac(f: Fraction) -> str:
     return f"({f.numerator}.0/{f.denominator}.0)"
 
 
-def collapsed_law(d: Design):
-    """The design's law as the linear map it is, u = K [e; z; F_ts], with K the exact
-    CasADi Jacobian of the law built from its definitions.
+def law_matrix(d: Design) -> np.ndarray | None:
+    """K with u = K [e; z; F_ts] for the design's law, or None when the law is not linear.
 
-    Every law of afmgen is linear in (e, z, F_ts): u_s, z_s and u_f are matrix products of
-    them. Emitting K instead of the chain of products cuts the control law's operations
-    by a factor ~4 in the generated C. Linearity is checked, not assumed: a law whose
-    Jacobian depends on its arguments, or which is non-zero at the origin, is emitted as
-    written.
+    K is the exact CasADi Jacobian of the law built from its definitions. Linearity is
+    checked, not assumed: the Jacobian must not depend on its arguments and the law must
+    vanish at the origin.
     """
     w = cs.SX.sym("w", 15)
-    e, z, F = w[0:6], w[6:12], w[12:15]
-    u = d.law(CASADI_OPS, e, z, F)
+    u = d.law(CASADI_OPS, w[0:6], w[6:12], w[12:15])
     K = cs.jacobian(u, w)
     if cs.depends_on(K, w) or np.any(np.array(cs.evalf(cs.substitute(u, w, cs.DM.zeros(15)))) != 0):
+        return None
+    return np.array(cs.evalf(K))
+
+
+def collapsed_law(d: Design):
+    """The design's law as the linear map it is (see :func:`law_matrix`), else the law as
+    written. Every law of afmgen is linear in (e, z, F_ts): u_s, z_s and u_f are matrix
+    products of them; emitting K instead of the chain of products cuts the control law's
+    operations about four-fold in the generated C."""
+    K = law_matrix(d)
+    if K is None:
         return d.law
-    K = np.array(cs.evalf(K))
     Ke, Kz, KF = K[:, 0:6], K[:, 6:12], K[:, 12:15]
 
     def law(ops: Ops, e, z, F):
@@ -196,6 +202,14 @@ def _jsonable(a):
     return a
 
 
+def _law_gains(d: Design) -> dict:
+    """law_gains: the map u = K_e e + K_z z + K_F F_ts that the generated C evaluates."""
+    K = law_matrix(d)
+    if K is None:
+        return {}
+    return {"law_gains": {"K_e": K[:, 0:6].tolist(), "K_z": K[:, 6:12].tolist(), "K_F": K[:, 12:15].tolist()}}
+
+
 def description(model: ModelFile, scenario: str, d: Design) -> dict:
     """The JSON description written next to the code: everything that produced it."""
     return {
@@ -205,7 +219,7 @@ def description(model: ModelFile, scenario: str, d: Design) -> dict:
         "model_sha256": model.sha256,
         "scenario": scenario,
         "controller": d.controller,
-        "controller_notes": d.notes,
+        "controller_notes": {**d.notes, **_law_gains(d)},
         "parameters": _jsonable(model.values),
         "design_matrices": _jsonable(d.matrices),
         "design_residuals": d.residuals,

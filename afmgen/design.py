@@ -226,29 +226,11 @@ def pd_design(values: dict) -> Design:
 DESIGNERS = {"linear": linear_design, "nonlinear": nonlinear_design, "pd": pd_design}
 
 
-def law_gains(d: Design) -> dict[str, np.ndarray]:
-    """The law as the affine map it is, u = K_e e + K_z z + K_F F_ts, evaluated from the
-    law itself (columns = responses to unit vectors); this is what the generated C computes."""
-    cols = {"K_e": 6, "K_z": 6, "K_F": 3}
-    zero = {"K_e": np.zeros(6), "K_z": np.zeros(6), "K_F": np.zeros(3)}
-    out = {}
-    for name, n in cols.items():
-        K = np.zeros((3, n))
-        for j in range(n):
-            arg = dict(zero)
-            arg[name] = np.eye(n)[j]
-            K[:, j] = d.law(NUMPY_OPS, arg["K_e"], arg["K_z"], arg["K_F"])
-        out[name] = K
-    return out
-
-
 def design(values: dict, controller: str) -> Design:
     """Design the named controller ("linear", "nonlinear" or "pd") for a validated model."""
     if controller not in DESIGNERS:
         raise InputError(f"controller: must be one of {', '.join(DESIGNERS)}, got {controller!r}")
-    d = DESIGNERS[controller](values)
-    d.notes["law_gains"] = {k: v.tolist() for k, v in law_gains(d).items()}
-    return d
+    return DESIGNERS[controller](values)
 
 
 def controller(ops: Ops, d: Design, values: dict, fts_fn: Callable, law: Callable | None = None) -> Callable:
