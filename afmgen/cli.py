@@ -18,18 +18,14 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"afmgen: error: {message}\n")
 
 
-def _positive_float(name):
-    def conv(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a number > 0 (s), got {text!r}") from None
-        if not (v > 0 and v < float("inf")):
-            raise argparse.ArgumentTypeError(f"must be a finite number > 0 (s), got {text!r}")
-        return v
-
-    conv.__name__ = name
-    return conv
+def _seconds(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number > 0 (s), got {text!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0 (s), got {text!r}")
+    return v
 
 
 def _positive_int(text):
@@ -52,8 +48,8 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("scenario", help="scenario name from the model file (linear, nonlinear, pd)")
     s.add_argument("--model", help="model file (default: models/thesis.toml)")
     s.add_argument("--reference", default="zero", choices=["zero", "raster"], help="reference trajectory")
-    s.add_argument("--t-end", type=_positive_float("t_end"), help="simulated time [s]")
-    s.add_argument("--dt", type=_positive_float("dt"), help="fixed step [s]")
+    s.add_argument("--t-end", type=_seconds, help="simulated time [s]")
+    s.add_argument("--dt", type=_seconds, help="fixed step [s]")
     s.add_argument("--integrator", choices=list(INTEGRATORS), help="fixed-step method")
     s.add_argument("--record-every", type=_positive_int, help="record one row every K steps")
     s.add_argument("--out", help="write the recorded rows to FILE.npz")
