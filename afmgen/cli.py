@@ -45,7 +45,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("simulate", help="run a scenario's closed loop in generated C")
-    s.add_argument("scenario", help="scenario name from the model file (linear, nonlinear, pd)")
+    s.add_argument("scenario", help="scenario name from the model file (linear, nonlinear, pd, combined-hgo, cascaded-ehgo)")
     s.add_argument("--model", help="model file (default: models/thesis.toml)")
     s.add_argument("--reference", default="zero", choices=["zero", "raster"], help="reference trajectory")
     s.add_argument("--t-end", type=_seconds, help="simulated time [s]")
@@ -53,6 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--integrator", choices=list(INTEGRATORS), help="fixed-step method")
     s.add_argument("--record-every", type=_positive_int, help="record one row every K steps")
     s.add_argument("--out", help="write the recorded rows to FILE.npz")
+    s.add_argument("--force", action="store_true", help="run even if --dt is beyond the method's stability bound")
     s.add_argument("--quiet", action="store_true", help="no summary")
 
     g = sub.add_parser("generate", help="write generated/<scenario>/ for every scenario")
@@ -79,6 +80,7 @@ def _simulate(args) -> int:
             integrator=args.integrator,
             record_every=args.record_every,
             progress=sys.stderr.isatty(),
+            force=args.force,
         )
     except SimulationFault as fault:
         if args.out is not None and fault.result is not None:

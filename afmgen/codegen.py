@@ -27,17 +27,20 @@ from pathlib import Path
 import casadi as cs
 import jinja2
 import numpy as np
+import scipy.linalg as sla
 
 from . import __version__
 from .config import ModelFile
 from .design import Design, Ops, controller, design
 from .errors import InputError
 from .paths import TEMPLATE_DIR
-from .model import axes_from_model, f_ts, initial_state, plant_rhs, raster_reference
+from .tableaux import INTEGRATORS
+from .model import axes_from_model, f_ts, initial_state, plant_rhs, raster_reference, stacked_axis
+from .observers import STATE_NAMES, Observer, estimates, observer_rhs
 
 N_X = 12  # x_t(3) m, v_t(3) m/s, x_p(3) m, v_p(3) m/s
 N_U = 3
-N_PREF = 3  # raster amplitude_x [m], line_period [s], line_step_y [m]
+N_P = 6  # run-time parameters: raster amplitude_x [m], line_period [s], line_step_y [m], u_max (3) [V]
 
 CASADI_OPS = Ops(
     mat=lambda m: cs.sparsify(cs.DM(np.asarray(m, dtype=float))),
@@ -46,45 +49,22 @@ CASADI_OPS = Ops(
 )
 
 
-@dataclass(frozen=True)
-class Tableau:
-    """Explicit Runge-Kutta method: nodes c, matrix a (lower triangular), weights b."""
-
-    name: str
-    order: int
-    c: tuple
-    a: tuple
-    b: tuple
-
-
-def _F(*xs):
-    return tuple(Fraction(x) for x in xs)
-
-
-F_ = Fraction
-INTEGRATORS = [
-    Tableau("euler", 1, _F(0), ((),), _F(1)),
-    Tableau("heun", 2, _F(0, 1), ((), _F(1)), _F(F_(1, 2), F_(1, 2))),
-    Tableau(
-        "rk4", 4, _F(0, F_(1, 2), F_(1, 2), 1), ((), _F(F_(1, 2)), _F(0, F_(1, 2)), _F(0, 0, 1)),
-        _F(F_(1, 6), F_(1, 3), F_(1, 3), F_(1, 6)),
-    ),
-    # Dormand-Prince 5(4), its 5th-order solution used at a fixed step.
-    Tableau(
-        "dopri5", 5,
-        _F(0, F_(1, 5), F_(3, 10), F_(4, 5), F_(8, 9), 1),
-        (
-            (),
-            _F(F_(1, 5)),
-            _F(F_(3, 40), F_(9, 40)),
-            _F(F_(44, 45), F_(-56, 15), F_(32, 9)),
-            _F(F_(19372, 6561), F_(-25360, 2187), F_(64448, 6561), F_(-212, 729)),
-            _F(F_(9017, 3168), F_(-355, 33), F_(46732, 5247), F_(49, 176), F_(-5103, 18656)),
-        ),
-        _F(F_(35, 384), 0, F_(500, 1113), F_(125, 192), F_(-2187, 6784), F_(11, 84)),
-    ),
-]
 INTEGRATOR_IDS = {m.name: i for i, m in enumerate(INTEGRATORS)}
+IMEX_ID = len(INTEGRATORS)  # IMEX ARS(2,2,2), written out in templates/sim.c.j2
+
+
+def balanced_implicit_part(st: "Structure") -> tuple[np.ndarray, np.ndarray]:
+    """(D, Ls): powers-of-two scaling and Ls = D^-1 L D of the implicit part, so the C
+    can factor I - h gamma Ls without the 40 decades L spans."""
+    Ls, (scale, _) = sla.matrix_balance(st.L, permute=False, separate=True)
+    return scale, Ls
+
+
+def _observer_state_doc(kind):
+    if kind is None:
+        return []
+    units = {"xhat_1t": "m", "xhat_2t": "m/s", "xhat_1p": "m", "xhat_2p": "m/s"}
+    return [(n, units.get(n, "m/s^2")) for n in STATE_NAMES[kind]]
 
 
 def c_name(scenario: str) -> str:
@@ -129,8 +109,32 @@ def collapsed_law(d: Design):
     return law
 
 
-def kernels(model: ModelFile, scenario: str) -> tuple[dict[str, cs.Function], Design]:
-    """CasADi Functions of a scenario and the design they embed."""
+@dataclass(frozen=True)
+class Structure:
+    """Shapes and the linear implicit part of a scenario's closed loop.
+
+    w = [x (12); xhat (n_o)], observer components component-major like x. ``L`` is the
+    (n_w x n_w) Jacobian of the loop with the input u held, at the equilibrium (the
+    observers are linear in w; checked): the part the IMEX integrator treats implicitly.
+    ``J`` is the closed loop's Jacobian at the equilibrium w = 0, zero reference.
+    """
+
+    n_w: int
+    n_o: int
+    observer: str | None
+    L: np.ndarray
+    J: np.ndarray
+
+
+def _constant_jacobian(expr, wrt, what: str) -> np.ndarray:
+    K = cs.jacobian(expr, wrt)
+    if cs.depends_on(K, wrt):
+        raise InputError(f"{what}: is not linear in its state, the IMEX split does not apply")
+    return np.array(cs.evalf(K))
+
+
+def kernels(model: ModelFile, scenario: str) -> tuple[dict[str, cs.Function], Design, Structure]:
+    """CasADi Functions of a scenario, the design they embed, and the loop's structure."""
     if scenario not in model.scenarios:
         raise InputError(f"scenario: must be one of {', '.join(model.scenarios)}, got {scenario!r}")
     v = model.values
@@ -139,28 +143,62 @@ def kernels(model: ModelFile, scenario: str) -> tuple[dict[str, cs.Function], De
     axes, tip = axes_from_model(v)
     z_b = tip.z_b
     opts = {"cse": True}
+    obs_kind = model.observers[scenario]
+    ob = Observer.from_model(v, obs_kind) if obs_kind else None
+    n_o = 3 * ob.n if ob else 0
+    n_w = N_X + n_o
 
     x1z = cs.SX.sym("x1z")
     fun_fts = cs.Function(f"{p}_f_ts", [x1z], [f_ts(x1z, tip, z_b)], ["x1z"], ["f_ts"], opts)
 
     t = cs.SX.sym("t")
-    pr = cs.SX.sym("p_ref", N_PREF)
-    amp, period, step = pr[0], pr[1], pr[2]
-    ref = cs.vertcat(*raster_reference(t, amp, period, step, cs))
-    fun_ref = cs.Function(f"{p}_reference", [t, pr], [ref], ["t", "p_ref"], ["ref"], opts)
+    pr = cs.SX.sym("p", N_P)
+    ref = cs.vertcat(*raster_reference(t, pr[0], pr[1], pr[2], cs))
+    fun_ref = cs.Function(f"{p}_reference", [t, pr], [cs.densify(ref)], ["t", "p"], ["ref"], opts)
 
-    x = cs.SX.sym("x", N_X)
+    w = cs.SX.sym("w", n_w)
+    x = w[0:N_X]
     u = cs.SX.sym("u", N_U)
     F = [0, 0, f_ts(x[2], tip, z_b)]
     dx = [plant_rhs(ax, x[i], x[3 + i], x[6 + i], x[9 + i], u[i], F[i]) for i, ax in enumerate(axes)]
     xdot = cs.vertcat(*[dx[i][j] for j in range(4) for i in range(3)])
-    fun_plant = cs.Function(f"{p}_plant", [x, u], [xdot], ["x", "u"], ["xdot"], opts)
+    fun_plant = cs.Function(f"{p}_plant", [x, u], [cs.densify(xdot)], ["x", "u"], ["xdot"], opts)
 
-    u_law = controller(CASADI_OPS, d, v, lambda h: f_ts(h, tip, z_b), law=collapsed_law(d))(x, ref)
-    fun_ctrl = cs.Function(f"{p}_control", [t, x, pr], [u_law], ["t", "x", "p_ref"], ["u"], opts)
-    fun_rhs = cs.Function(f"{p}_rhs", [t, x, pr], [fun_plant(x, u_law)], ["t", "x", "p_ref"], ["xdot"], opts)
-    fns = {"f_ts": fun_fts, "reference": fun_ref, "plant": fun_plant, "control": fun_ctrl, "rhs": fun_rhs}
-    return fns, d
+    law = collapsed_law(d)
+    if ob is None:
+        u_law = controller(CASADI_OPS, d, v, lambda h: f_ts(h, tip, z_b), law=law)(x, ref)
+        obs_dot = cs.SX(0, 1)
+        L_o, B_u = np.zeros((0, n_w)), np.zeros((0, N_U))
+    else:
+        vax = stacked_axis(axes, cs.DM)
+        xh = [w[N_X + 3 * j : N_X + 3 * j + 3] for j in range(ob.n)]
+        e1, e2, z1, z2, f_hat = estimates(vax, ob, xh, ref[0:3], ref[3:6])  # (5.9)
+        F_hat = cs.vertcat(0, 0, f_hat[2])  # F_ts = [0, 0, f_ts]: the estimate on z
+        u_raw = law(CASADI_OPS, cs.vertcat(e1, e2), cs.vertcat(z1, z2), F_hat)  # (5.10)/(5.13)
+        u_law = cs.fmin(cs.fmax(u_raw, -pr[3:6]), pr[3:6])  # sat, bound per axis
+        f_obs = cs.vertcat(*observer_rhs(vax, ob, xh, x[0:3], x[6:9], u))  # u: the applied input
+        L_o = _constant_jacobian(f_obs, w, f"observer.{obs_kind}")
+        B_u = _constant_jacobian(f_obs, u, f"observer.{obs_kind}")
+        obs_dot = cs.substitute(f_obs, u, u_law)
+    # Implicit part of the IMEX method: the loop's Jacobian with the input held, at the
+    # equilibrium (plant with f_ts'(0); observer exactly, it is linear). The input path
+    # (controller gains, saturation) and the plant's nonlinear remainder stay explicit.
+    plant_u = fun_plant(x, u)
+    L_p = np.array(cs.evalf(cs.substitute(cs.jacobian(plant_u, w), w, cs.DM.zeros(n_w))))
+    L = np.vstack([L_p, L_o])
+    plant_cl = fun_plant(x, u_law)
+    expl = cs.vertcat(plant_cl - cs.mtimes(cs.sparsify(cs.DM(L_p)), w), cs.mtimes(cs.sparsify(cs.DM(B_u)), u_law))
+    wdot = cs.vertcat(plant_cl, obs_dot)
+    # outputs densified: the C loop reads every output as a dense vector, whereas CasADi
+    # writes only structural non-zeros of a sparse output
+    fun_ctrl = cs.Function(f"{p}_control", [t, w, pr], [cs.densify(u_law)], ["t", "w", "p"], ["u"], opts)
+    fun_rhs = cs.Function(f"{p}_rhs", [t, w, pr], [cs.densify(wdot)], ["t", "w", "p"], ["wdot"], opts)
+    fun_expl = cs.Function(f"{p}_rhs_explicit", [t, w, pr], [cs.densify(expl)], ["t", "w", "p"], ["wdot"], opts)
+    fns = {"f_ts": fun_fts, "reference": fun_ref, "plant": fun_plant, "control": fun_ctrl, "rhs": fun_rhs,
+           "rhs_explicit": fun_expl}
+    p0 = cs.DM([0.0, v["reference"]["raster"]["line_period"], 0.0, np.inf, np.inf, np.inf])
+    J = np.array(cs.evalf(cs.substitute(cs.jacobian(wdot, w), cs.vertcat(t, w, pr), cs.vertcat(0, cs.DM.zeros(n_w), p0))))
+    return fns, d, Structure(n_w=n_w, n_o=n_o, observer=obs_kind, L=L, J=J)
 
 
 def _banner(model: ModelFile, scenario: str, comment: str = "c") -> str:
@@ -210,7 +248,7 @@ def _law_gains(d: Design) -> dict:
     return {"law_gains": {"K_e": K[:, 0:6].tolist(), "K_z": K[:, 6:12].tolist(), "K_F": K[:, 12:15].tolist()}}
 
 
-def description(model: ModelFile, scenario: str, d: Design) -> dict:
+def description(model: ModelFile, scenario: str, d: Design, st: Structure) -> dict:
     """The JSON description written next to the code: everything that produced it."""
     return {
         "afmgen_version": __version__,
@@ -223,15 +261,19 @@ def description(model: ModelFile, scenario: str, d: Design) -> dict:
         "parameters": _jsonable(model.values),
         "design_matrices": _jsonable(d.matrices),
         "design_residuals": d.residuals,
-        "integrators": [m.name for m in INTEGRATORS],
+        "integrators": [m.name for m in INTEGRATORS] + ["imex"],
+        "observer": st.observer,
+        "n_w": st.n_w,
+        "linearisation": {"J": st.J.tolist(), "L": st.L.tolist()},
     }
 
 
 def generate(model: ModelFile, scenario: str) -> dict[str, str]:
     """All files of ``generated/<scenario>/`` as ``{file name: text}`` (deterministic)."""
     p = c_name(scenario)
-    fns, d = kernels(model, scenario)
+    fns, d, st = kernels(model, scenario)
     files = {k: _banner(model, scenario) + v for k, v in _casadi_sources(fns, p).items()}
+    D, Ls = balanced_implicit_part(st)
     v = model.values
     _, tip = axes_from_model(v)
     sim = v["simulation"]
@@ -245,8 +287,16 @@ def generate(model: ModelFile, scenario: str) -> dict[str, str]:
         banner=_banner(model, scenario),
         py_banner=_banner(model, scenario, "py"),
         n_x=N_X,
+        n_w=st.n_w,
+        n_o=st.n_o,
         n_u=N_U,
-        n_pref=N_PREF,
+        n_p=N_P,
+        observer=st.observer,
+        obs_states=_observer_state_doc(st.observer),
+        imex_id=IMEX_ID,
+        D=[repr(float(x)) for x in D],
+        Ls=[repr(float(x)) for x in Ls.ravel()],
+        L_rows=[[(j, repr(float(c))) for j, c in enumerate(row) if c != 0] for row in st.L],
         sizes=sizes,
         max_w=max(s["w"] for s in sizes.values()),
         max_iw=max(s["iw"] for s in sizes.values()),
@@ -265,11 +315,11 @@ def generate(model: ModelFile, scenario: str) -> dict[str, str]:
             for i, m in enumerate(INTEGRATORS)
         ],
         z_b=repr(float(tip.z_b)),
-        x0=[repr(float(a)) for a in initial_state(v)],
+        x0=[repr(float(a)) for a in initial_state(v)] + ["0.0"] * st.n_o,
         dt=repr(float(sim["dt"])),
         t_end=repr(float(sim["t_end"])),
         record_every=sim["record_every"],
-        default_integrator=INTEGRATOR_IDS[sim["integrator"]],
+        default_integrator=INTEGRATOR_IDS.get(sim["integrator"], IMEX_ID),
         p_raster=[repr(float(ras["amplitude_x"])), repr(float(ras["line_period"])), repr(float(ras["line_step_y"]))],
         contact_gap=repr(float(sim["contact_gap"])),
         state_bound=repr(float(sim["state_bound"])),
@@ -283,7 +333,7 @@ def generate(model: ModelFile, scenario: str) -> dict[str, str]:
         ("Makefile.j2", "Makefile"),
     ]:
         files[out] = env.get_template(tpl).render(**ctx)
-    files["design.json"] = json.dumps(description(model, scenario, d), indent=1, sort_keys=True) + "\n"
+    files["design.json"] = json.dumps(description(model, scenario, d, st), indent=1, sort_keys=True) + "\n"
     files["manifest.json"] = json.dumps(manifest(files), indent=1, sort_keys=True) + "\n"
     return files
 

@@ -20,8 +20,9 @@ from .errors import InputError
 from .paths import DEFAULT_MODEL
 
 AXES = ("x", "y", "z")
-INTEGRATORS = ("euler", "heun", "rk4", "dopri5")
+INTEGRATORS = ("euler", "heun", "rk4", "dopri5", "imex")
 CONTROLLERS = ("linear", "nonlinear", "pd")
+OBSERVERS = ("combined", "cascaded")
 COMPOSITE_FORMS = ("derived", "printed")
 
 
@@ -30,10 +31,11 @@ COMPOSITE_FORMS = ("derived", "printed")
 class Key:
     """Schema entry of one key: its kind, unit and admissible range."""
 
-    kind: str  # "pos", "nonneg", "real", "unit_open", "int_pos", "choice"
+    kind: str  # "pos", "nonneg", "real", "unit_open", "gt1", "int_pos", "choice", "bool", "hurwitz", "name"
     unit: str = ""
     per_axis: bool = False
     choices: tuple[str, ...] = ()
+    length: int = 0  # "hurwitz": number of coefficients
 
     def describe(self) -> str:
         return {
@@ -41,6 +43,11 @@ class Key:
             "nonneg": "a finite number >= 0",
             "real": "a finite number",
             "unit_open": "a number in (0, 1)",
+            "gt1": "a finite number > 1",
+            "bool": "true or false",
+            "name": "a scenario name",
+            "hurwitz": f"a list of {self.length} coefficients c_1..c_{self.length} making "
+            f"s^{self.length} + c_1 s^{self.length - 1} + ... + c_{self.length} Hurwitz",
             "int_pos": "an integer >= 1",
             "choice": "one of " + ", ".join(repr(c) for c in self.choices),
         }[self.kind]
@@ -83,6 +90,25 @@ def _weights(composite: bool) -> dict[str, Key]:
 _SCHEMA: dict[str, dict[str, Any]] = {
     "plant": _PLANT,
     "initial": _INITIAL,
+    "observer": {
+        "combined": {  # Table 5.1, (5.8)
+            "eps_h": Key("unit_open", "1"),
+            "alpha": Key("hurwitz", length=2),
+            "beta": Key("hurwitz", length=3),
+            "literal": Key("bool"),
+        },
+        "cascaded": {  # Table 5.2, (5.12)
+            "eps_h": Key("unit_open", "1"),
+            "rho": Key("gt1", "1"),
+            "alpha": Key("hurwitz", length=3),
+            "beta": Key("hurwitz", length=3),
+            "literal": Key("bool"),
+        },
+    },
+    "output_feedback": {
+        "saturation_source": Key("name"),
+        "saturation_margin": Key("gt1", "1"),
+    },
     "controller": {
         "linear": _weights(True),
         "nonlinear": _weights(True),
@@ -111,7 +137,8 @@ class ModelFile:
     """A validated model file.
 
     ``values`` mirrors the TOML tables with per-axis keys expanded to 3-tuples (x, y, z);
-    ``scenarios`` maps a scenario name to its controller name. ``sha256`` is the hash of
+    ``scenarios`` maps a scenario name to its controller name, ``observers`` to its
+    observer name (None for state feedback). ``sha256`` is the hash of
     the file's bytes, ``name`` the file name used in banners (never a full path).
     """
 
@@ -119,6 +146,8 @@ class ModelFile:
     sha256: str
     values: dict[str, Any]
     scenarios: dict[str, str]
+    observers: dict[str, str | None]
+    options: dict[str, dict]  # per-scenario defaults overriding [simulation]: integrator, dt
 
     def section(self, dotted: str) -> dict[str, Any]:
         node: Any = self.values
@@ -138,6 +167,7 @@ def _check_number(where: str, key: Key, value: Any) -> float:
         "nonneg": v >= 0,
         "real": True,
         "unit_open": 0 < v < 1,
+        "gt1": v > 1,
     }[key.kind]
     if not ok:
         raise InputError(f"{where}: must be {key.describe()}{_unit(key)}, got {value!r}")
@@ -148,7 +178,35 @@ def _unit(key: Key) -> str:
     return f" [{key.unit}]" if key.unit else ""
 
 
+def is_hurwitz(coeffs) -> bool:
+    """Routh-Hurwitz test of s^n + c_1 s^(n-1) + ... + c_n, n <= 3."""
+    c = [float(x) for x in coeffs]
+    if any(not math.isfinite(x) or x <= 0 for x in c):
+        return False
+    if len(c) == 3:
+        return c[0] * c[1] > c[2]
+    return len(c) in (1, 2)
+
+
 def _check_value(where: str, key: Key, value: Any) -> Any:
+    if key.kind == "name":
+        if not isinstance(value, str) or not value:
+            raise InputError(f"{where}: must be {key.describe()}, got {value!r}")
+        return value
+    if key.kind == "bool":
+        if not isinstance(value, bool):
+            raise InputError(f"{where}: must be {key.describe()}, got {value!r}")
+        return value
+    if key.kind == "hurwitz":
+        ok = (
+            isinstance(value, list)
+            and len(value) == key.length
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
+            and is_hurwitz(value)
+        )
+        if not ok:
+            raise InputError(f"{where}: must be {key.describe()}, got {value!r}")
+        return tuple(float(x) for x in value)
     if key.kind == "choice":
         if not isinstance(value, str) or value not in key.choices:
             raise InputError(f"{where}: must be {key.describe()}, got {value!r}")
@@ -187,10 +245,10 @@ def _check_table(where: str, schema: dict[str, Any], table: Any) -> dict[str, An
     return out
 
 
-def _check_scenarios(where: str, table: Any) -> dict[str, str]:
+def _check_scenarios(where: str, table: Any) -> tuple[dict, dict, dict]:
     if not isinstance(table, dict) or not table:
         raise InputError(f"{where}: must be a non-empty table of scenarios")
-    out = {}
+    controllers, observers, options = {}, {}, {}
     for name, spec in table.items():
         path = f"{where}.{name}"
         if not name.replace("-", "").replace("_", "").isalnum() or not name[0].isalpha():
@@ -198,8 +256,8 @@ def _check_scenarios(where: str, table: Any) -> dict[str, str]:
         if not isinstance(spec, dict):
             raise InputError(f"{path}: must be a table like {{ controller = \"nonlinear\" }}")
         for k in spec:
-            if k != "controller":
-                raise InputError(f"{path}.{k}: unknown key (allowed: controller)")
+            if k not in ("controller", "observer", "integrator", "dt"):
+                raise InputError(f"{path}.{k}: unknown key (allowed: controller, observer, integrator, dt)")
         if "controller" not in spec:
             raise InputError(f"{path}.controller: missing key")
         ctrl = spec["controller"]
@@ -207,8 +265,16 @@ def _check_scenarios(where: str, table: Any) -> dict[str, str]:
             raise InputError(
                 f"{path}.controller: must be one of {', '.join(map(repr, CONTROLLERS))}, got {ctrl!r}"
             )
-        out[name] = ctrl
-    return out
+        obs = spec.get("observer")
+        if obs is not None and obs not in OBSERVERS:
+            raise InputError(f"{path}.observer: must be one of {', '.join(map(repr, OBSERVERS))}, got {obs!r}")
+        opts = {}
+        if "integrator" in spec:
+            opts["integrator"] = _check_value(f"{path}.integrator", Key("choice", choices=INTEGRATORS), spec["integrator"])
+        if "dt" in spec:
+            opts["dt"] = _check_value(f"{path}.dt", Key("pos", "s"), spec["dt"])
+        controllers[name], observers[name], options[name] = ctrl, obs, opts
+    return controllers, observers, options
 
 
 def parse_model(text: str, name: str = "<string>") -> ModelFile:
@@ -231,12 +297,18 @@ def parse_model(text: str, name: str = "<string>") -> ModelFile:
     if "scenarios" not in raw:
         raise InputError(f"{name}: scenarios: missing key")
     try:
-        scenarios = _check_scenarios("scenarios", raw["scenarios"])
+        scenarios, observers, options = _check_scenarios("scenarios", raw["scenarios"])
+        src = values["output_feedback"]["saturation_source"]
+        if src not in scenarios or observers[src] is not None:
+            raise InputError(
+                f"output_feedback.saturation_source: must name a state-feedback scenario "
+                f"({', '.join(n for n in scenarios if observers[n] is None)}), got {src!r}"
+            )
         _check_consistency(values)
     except InputError as exc:
         raise InputError(f"{name}: {exc}") from None
     digest = hashlib.sha256(text.encode()).hexdigest()
-    return ModelFile(name=name, sha256=digest, values=values, scenarios=scenarios)
+    return ModelFile(name=name, sha256=digest, values=values, scenarios=scenarios, observers=observers, options=options)
 
 
 def _check_consistency(values: dict[str, Any]) -> None:

@@ -16,7 +16,8 @@ from .model import axes_from_model, f_ts, plant_rhs, raster_reference, stacked_a
 
 
 def closed_loop(model: ModelFile, scenario: str, p_ref: np.ndarray):
-    """f(t, x) -> dx/dt of the closed loop (2.2) with the scenario's controller, in numpy."""
+    """f(t, x) -> dx/dt of the closed loop (2.2) with the scenario's controller, in numpy
+    (state feedback only); p_ref = run-time parameters (afmgen.runtime.reference_parameters)."""
     v = model.values
     d = design(v, model.scenarios[scenario])
     axes, tip = axes_from_model(v)
@@ -25,7 +26,7 @@ def closed_loop(model: ModelFile, scenario: str, p_ref: np.ndarray):
     law = controller(NUMPY_OPS, d, v, lambda h: f_ts(h, tip, z_b))
 
     def f(t, x):
-        ref = np.array([float(r) for r in raster_reference(t, *p_ref, np)])
+        ref = np.array([float(r) for r in raster_reference(t, *p_ref[0:3], np)])
         u = law(x, ref)
         F = np.array([0.0, 0.0, f_ts(x[2], tip, z_b)])
         dx = plant_rhs(vec, x[0:3], x[3:6], x[6:9], x[9:12], u, F)

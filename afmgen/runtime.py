@@ -23,6 +23,7 @@ from .build import Built, ensure_built
 from .config import INTEGRATORS, ModelFile
 from .errors import InputError, SimulationFault
 from .model import axes_from_model, initial_state, raster_reference
+from .observers import STATE_NAMES
 
 REFERENCES = ("zero", "raster")
 CHUNK_STEPS = 10_000_000
@@ -39,7 +40,7 @@ class Result:
     """Recorded rows of one run (SI) and its metadata."""
 
     t: np.ndarray  # (N,) s
-    x: np.ndarray  # (N, 12): x_t, v_t, x_p, v_p
+    x: np.ndarray  # (N, n_w): x_t, v_t, x_p, v_p, then the observer's states (component-major)
     u: np.ndarray  # (N, 3) V
     f_ts: np.ndarray  # (N,) N
     ref: np.ndarray  # (N, 6): x_1* (m), x_2* (m/s)
@@ -68,8 +69,23 @@ class Result:
         """Tip position error e_1 = x_t - x_1* (N, 3) [m]."""
         return self.x_t - self.ref[:, 0:3]
 
+    def observer_state(self, name: str) -> np.ndarray:
+        """(N, 3) observer component ``name`` (see afmgen.observers.STATE_NAMES)."""
+        names = STATE_NAMES[self.meta["observer"]]
+        j = names.index(name)
+        return self.x[:, 12 + 3 * j : 12 + 3 * j + 3]
+
     def arrays(self) -> dict[str, np.ndarray]:
-        return {"t": self.t, "x_t": self.x_t, "v_t": self.v_t, "x_p": self.x_p, "v_p": self.v_p, "u": self.u, "f_ts": self.f_ts}
+        out = {"t": self.t, "x_t": self.x_t, "v_t": self.v_t, "x_p": self.x_p, "v_p": self.v_p, "u": self.u, "f_ts": self.f_ts}
+        kind = self.meta.get("observer")
+        if kind:
+            for key, name in (("xhat_t", "xhat_1t"), ("vhat_t", "xhat_2t"), ("xhat_p", "xhat_1p"), ("vhat_p", "xhat_2p")):
+                out[key] = self.observer_state(name)
+            sigma = self.observer_state("sigma" if kind == "combined" else "sigma_2")
+            out["f_hat"] = self.meta["m_t"] * sigma[:, 2]  # N: M_t sigma^ on the z axis
+            if kind == "cascaded":
+                out["sigma_1"] = self.observer_state("sigma_1")
+        return out
 
 
 def _load_wrapper(built: Built):
@@ -84,14 +100,53 @@ def _load_wrapper(built: Built):
     return mod.Simulator(built.lib)
 
 
-def reference_parameters(model: ModelFile, reference: str) -> np.ndarray:
-    """p_ref = [amplitude_x m, line_period s, line_step_y m] of a named reference."""
+def reference_parameters(model: ModelFile, reference: str, u_max=(np.inf,) * 3) -> np.ndarray:
+    """Run-time parameters p = [amplitude_x m, line_period s, line_step_y m, u_max (3) V]
+    of a named reference and a saturation bound (default: none)."""
     ras = model.values["reference"]["raster"]
     if reference == "raster":
-        return np.array([ras["amplitude_x"], ras["line_period"], ras["line_step_y"]])
-    if reference == "zero":
-        return np.array([0.0, ras["line_period"], 0.0])
-    raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
+        ref = [ras["amplitude_x"], ras["line_period"], ras["line_step_y"]]
+    elif reference == "zero":
+        ref = [0.0, ras["line_period"], 0.0]
+    else:
+        raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
+    return np.array([*ref, *u_max], dtype=float)
+
+
+_PEAK_U: dict = {}
+
+
+def saturation_bound(model: ModelFile, reference: str) -> np.ndarray:
+    """u_max [V] per axis for output feedback (5.10)/(5.13): saturation_margin times the
+    peak |u| of the state-feedback run of ``output_feedback.saturation_source`` (the thesis
+    reads it off Fig. 4.9), same reference, the model file's default horizon and step."""
+    sec = model.values["output_feedback"]
+    src = sec["saturation_source"]
+    key = (model.sha256, src, reference)
+    if key not in _PEAK_U:
+        res = simulate(model, src, reference=reference)
+        _PEAK_U[key] = np.max(np.abs(res.u), axis=0)
+    return sec["saturation_margin"] * _PEAK_U[key]
+
+
+def stable_step(built: Built, integrator: str) -> float:
+    """Largest stable step [s] of ``integrator`` on the scenario's linearised loop,
+    computed once per build (afmgen.stability) and kept in the cache entry."""
+    cache = built.path / "stability.json"
+    try:
+        known = json.loads(cache.read_text())
+    except (OSError, ValueError):
+        known = {}
+    if integrator not in known:
+        from .stability import largest_stable_step  # noqa: PLC0415
+
+        lin = json.loads((built.path / "design.json").read_text())["linearisation"]
+        known[integrator] = largest_stable_step(np.array(lin["J"]), np.array(lin["L"]), integrator)
+        fd, tmp = tempfile.mkstemp(dir=built.path, prefix=".stability.", suffix=".json")
+        with os.fdopen(fd, "w") as fh:
+            json.dump(known, fh, indent=1, sort_keys=True)
+        os.replace(tmp, cache)
+    return float(known[integrator])
 
 
 def simulator(model: ModelFile, scenario: str):
@@ -112,13 +167,19 @@ def simulate(
     record_every: int | None = None,
     x0: np.ndarray | None = None,
     progress: bool = False,
+    force: bool = False,
 ) -> Result:
-    """Simulate the physical plant (2.2) in closed loop with the scenario's controller.
+    """Simulate the physical plant (2.2) in closed loop with the scenario's controller
+    (and observer, for output feedback; observer states start at 0 as in the thesis).
 
-    Defaults come from the model file's [simulation] table. Raises InputError for bad
-    arguments and SimulationFault (carrying the truncated result) on a numerical fault.
+    Defaults come from the scenario's entry and the model file's [simulation] table. A
+    step beyond the method's stability bound on the linearised loop is refused
+    (InputError) unless ``force``. Raises SimulationFault (carrying the truncated result)
+    on a numerical fault.
     """
-    sim = model.values["simulation"]
+    if scenario not in model.scenarios:
+        raise InputError(f"scenario: must be one of {', '.join(model.scenarios)}, got {scenario!r}")
+    sim = {**model.values["simulation"], **model.options[scenario]}
     t_end = sim["t_end"] if t_end is None else t_end
     dt = sim["dt"] if dt is None else dt
     integrator = sim["integrator"] if integrator is None else integrator
@@ -132,10 +193,13 @@ def simulate(
         raise InputError(f"--integrator: must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
     if not isinstance(record_every, int) or not 1 <= record_every < 2**62:
         raise InputError(f"--record-every: must be an integer in [1, 2**62), got {record_every!r}")
-    p_ref = reference_parameters(model, reference)
-    x0 = initial_state(model.values) if x0 is None else np.asarray(x0, dtype=float)
-    if x0.shape != (12,):
-        raise InputError(f"x0: must have 12 entries (x_t, v_t, x_p, v_p), got shape {x0.shape}")
+    observer = model.observers[scenario]
+    n_w = 12 + (3 * len(STATE_NAMES[observer]) if observer else 0)
+    if reference not in REFERENCES:
+        raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
+    x0 = np.concatenate([initial_state(model.values), np.zeros(n_w - 12)]) if x0 is None else np.asarray(x0, dtype=float)
+    if x0.shape != (n_w,):
+        raise InputError(f"x0: must have {n_w} entries (x_t, v_t, x_p, v_p, observer states), got shape {x0.shape}")
     if not t_end / dt < 2**62:
         raise InputError(f"--t-end/--dt: the number of steps must be below 2**62, got {t_end / dt:.3g}")
     n_steps = int(round(t_end / dt))
@@ -143,6 +207,14 @@ def simulate(
 
     wall0 = time.perf_counter()
     simr, built = simulator(model, scenario)
+    h_stable = stable_step(built, integrator)
+    if dt > h_stable and not force:
+        raise InputError(
+            f"--dt: {dt:g} s is beyond the stability bound of {integrator} on this closed loop "
+            f"(largest stable step {h_stable:.4g} s); use a smaller --dt, another --integrator, or --force"
+        )
+    u_max = saturation_bound(model, reference) if observer else np.full(3, np.inf)
+    p_ref = reference_parameters(model, reference, u_max)
     chunk = max(1, CHUNK_STEPS // record_every) * record_every
     parts, done, x, status, bar = [], 0, x0, 0, None
     if progress and n_steps > chunk:
@@ -166,14 +238,18 @@ def simulate(
     wall = time.perf_counter() - wall0
     t = np.concatenate([p["t"] for p in parts])
     rec = {k: np.concatenate([p[k] for p in parts]) for k in ("x", "u", "f_ts")}
-    ref = np.column_stack(raster_reference(t, *p_ref, np)) if len(t) else np.zeros((0, 6))
+    ref = np.column_stack(raster_reference(t, *p_ref[0:3], np)) if len(t) else np.zeros((0, 6))
     meta = {
         "scenario": scenario,
         "controller": model.scenarios[scenario],
         "model_file": model.name,
         "model_sha256": model.sha256,
         "code_sha256": built.code_sha256,
+        "observer": observer,
         "reference": reference,
+        "u_max": u_max.tolist() if observer else None,
+        "largest_stable_step": h_stable,
+        "m_t": model.values["plant"]["m_t"],
         "dt": dt,
         "t_end": n_steps * dt,
         "integrator": integrator,
@@ -246,5 +322,9 @@ def summary(result: Result) -> str:
     for i, a in enumerate("xyz"):
         lines.append(f"  {a}    {abs(e1[-1, i]):12.4e}    {np.max(np.abs(e1[:, i])):12.4e}   {np.max(np.abs(result.u[:, i])):12.4e}")
     rate = result.steps / result.wall_s if result.wall_s > 0 else float("inf")
+    if result.meta.get("observer"):
+        u_max = ", ".join(f"{v:.4g}" for v in result.meta["u_max"])
+        lines.append(f"observer {result.meta['observer']}, saturation |u| <= [{u_max}] V")
+    lines.append(f"largest stable step of {result.meta['integrator']}: {result.meta['largest_stable_step']:.4g} s")
     lines.append(f"steps {result.steps}, rows {len(result.t)}, wall {result.wall_s:.3f} s, {rate:.3e} steps/s")
     return "\n".join(lines)

@@ -9,12 +9,13 @@ from afmgen.codegen import generate, kernels
 from afmgen.paths import GENERATED_DIR
 from afmgen.runtime import simulator
 
-SCENARIOS = ["linear", "nonlinear", "pd"]
+SCENARIOS = ["linear", "nonlinear", "pd", "combined-hgo", "cascaded-ehgo"]
+STATE_FEEDBACK = ["linear", "nonlinear", "pd"]
 
 
-def _random_states(rng, n):
-    scale = np.array([5e-9] * 3 + [1e-3] * 3 + [5e-9] * 3 + [1e-3] * 3)
-    x = rng.standard_normal((n, 12)) * scale
+def _random_states(rng, n, n_w=12):
+    scale = np.array([5e-9] * 3 + [1e-3] * 3 + [5e-9] * 3 + [1e-3] * 3 + [1e-6] * (n_w - 12))
+    x = rng.standard_normal((n, n_w)) * scale
     x[:, 2] = np.abs(x[:, 2])  # keep the tip above the surface
     return x
 
@@ -22,11 +23,11 @@ def _random_states(rng, n):
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_generated_c_matches_casadi(model, scenario):
     """C kernels (through the generated wrapper) agree with CasADi's own evaluation to 1e-12."""
-    fns, _ = kernels(model, scenario)
+    fns, _, st = kernels(model, scenario)
     sim, _ = simulator(model, scenario)
     rng = np.random.default_rng(7)
-    p_ref = np.array([5e-9, 1e-3, 1e-9])
-    for x, t in zip(_random_states(rng, 50), rng.uniform(0, 5e-3, 50)):
+    p_ref = np.array([5e-9, 1e-3, 1e-9, 1.5, 1.5, 1.5])
+    for x, t in zip(_random_states(rng, 50, st.n_w), rng.uniform(0, 5e-3, 50)):
         want = np.array(fns["rhs"](t, x, p_ref)).ravel()
         got = sim.rhs(t, x, p_ref)
         scale = np.abs(want) + 1e-300
@@ -76,7 +77,7 @@ def test_design_json_holds_the_gains_in_the_code(model):
     assert np.allclose(sim.control(0.0, x), u, rtol=1e-9, atol=1e-9 * np.max(np.abs(u)))
 
 
-@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize("scenario", STATE_FEEDBACK)
 def test_collapsed_law_equals_the_definitions(model, scenario):
     """The linear map emitted into C equals the law built from its definitions (1e-12)."""
     from afmgen.codegen import collapsed_law

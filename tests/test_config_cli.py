@@ -28,13 +28,13 @@ BAD = [
     (_with("epsilon = 0.1 ", "epsilon = 1.5 "), "bad.toml: plant.epsilon: must be a number in (0, 1) [1], got 1.5"),
     (_with("c_p = 150.0 ", "c_p = -150.0 "), "bad.toml: plant.c_p: must be a finite number >= 0 [N s/m], got -150.0"),
     (_with("r_t = 150e-9 ", ""), "bad.toml: plant.r_t: missing key"),
-    (_with('integrator = "rk4"', 'integrator = "rk45"'), "bad.toml: simulation.integrator: must be one of 'euler', 'heun', 'rk4', 'dopri5', got 'rk45'"),
+    (_with('integrator = "rk4"', 'integrator = "rk45"'), "bad.toml: simulation.integrator: must be one of 'euler', 'heun', 'rk4', 'dopri5', 'imex', got 'rk45'"),
     (_with("record_every = 500", "record_every = 0"), "bad.toml: simulation.record_every: must be an integer >= 1, got 0"),
     (_with("dt = 1e-9 ", "dt = 1.0 "), "bad.toml: simulation.dt: must be <= simulation.t_end (0.005 s), got 1.0"),
     (_with('composite = "derived"', 'composite = "guess"'), "bad.toml: controller.linear.composite: must be one of 'derived', 'printed', got 'guess'"),
     (_with("r = 1e-4 ", "r = 0 "), "bad.toml: controller.linear.r: must be a finite number > 0 [V^-2], got 0"),
     (_with('pd = { controller = "pd" }', 'pd = { controller = "pid" }'), "bad.toml: scenarios.pd.controller: must be one of 'linear', 'nonlinear', 'pd', got 'pid'"),
-    (TEXT + "\n[extra]\nx = 1\n", "bad.toml: extra: unknown key (allowed: plant, initial, controller, reference, simulation, scenarios)"),
+    (TEXT + "\n[extra]\nx = 1\n", "bad.toml: extra: unknown key (allowed: plant, initial, observer, output_feedback, controller, reference, simulation, scenarios)"),
     ("m_t = = 2", None),
 ]
 
@@ -54,7 +54,8 @@ def test_thesis_model_loads():
     m = load_model()
     p = m.values["plant"]
     assert p["m_p"] == (3.75e-3,) * 3 and p["R_H"] == 1.3596e-70
-    assert m.scenarios == {"linear": "linear", "nonlinear": "nonlinear", "pd": "pd"}
+    assert m.scenarios == {"linear": "linear", "nonlinear": "nonlinear", "pd": "pd", "combined-hgo": "nonlinear", "cascaded-ehgo": "nonlinear"}
+    assert m.observers["combined-hgo"] == "combined" and m.observers["pd"] is None
 
 
 def _cli(*args, cwd=None):
@@ -68,7 +69,7 @@ def _cli(*args, cwd=None):
         (["simulate", "nonlinear", "--t-end", "abc"], "argument --t-end: must be a number > 0 (s), got 'abc'"),
         (["simulate", "nonlinear", "--integrator", "rk45"], "argument --integrator: invalid choice: 'rk45'"),
         (["simulate", "nonlinear", "--record-every", "0"], "argument --record-every: must be an integer >= 1, got '0'"),
-        (["simulate", "hover"], "afmgen: scenario: must be one of linear, nonlinear, pd, got 'hover'"),
+        (["simulate", "hover"], "afmgen: scenario: must be one of linear, nonlinear, pd, combined-hgo, cascaded-ehgo, got 'hover'"),
         (["simulate", "pd", "--model", "no/such.toml"], "afmgen: such.toml: cannot read model file"),
         (["simulate", "pd", "--out", "run.csv"], "afmgen: --out: must end in .npz, got 'run.csv'"),
         (["simulate", "pd", "--out", "no/such/r.npz"], "afmgen: --out: folder 'no/such' does not exist"),

@@ -128,7 +128,7 @@ def test_divergence_mid_run_is_a_fault(model):
     """Euler far above its stability bound blows up; the loop stops at the first bad step
     (the z axis crosses the surface first) and keeps the finite rows before it."""
     with pytest.raises(SimulationFault) as info:
-        simulate(model, "nonlinear", t_end=1e-4, dt=1e-7, integrator="euler", record_every=5)
+        simulate(model, "nonlinear", t_end=1e-4, dt=1e-7, integrator="euler", record_every=5, force=True)
     res = info.value.result
     assert "jump-to-contact" in str(info.value)
     assert res.meta["fault"]["step"] > 3
@@ -166,3 +166,18 @@ def test_concurrent_builds_agree(model, tmp_path):
     shas, libs, cached = zip(*(o.split() for o in outs))
     assert shas[0] == shas[1] and len(shas[0]) == 64 and libs[0] == libs[1]
     assert sorted(cached) == ["False", "True"]  # one compiled, the other waited and reused it
+
+
+def test_unstable_step_is_refused(model):
+    """Euler at 1e-7 s is refused. Euler's bound is min 2|Re l|/|l|^2 over the eigenvalues l;
+    the lightly damped z-axis cantilever mode l = -1.159e5 +- 6.146e6 j (docs/design.md)
+    sets it at 6.135e-9 s."""
+    from afmgen.errors import InputError
+
+    with pytest.raises(InputError) as info:
+        simulate(model, "nonlinear", t_end=1e-4, dt=1e-7, integrator="euler")
+    msg = str(info.value)
+    assert msg.startswith("--dt: 1e-07 s is beyond the stability bound of euler") and "--force" in msg
+    h = float(msg.split("largest stable step ")[1].split(" s")[0])
+    lam = complex(-1.159e5, 6.146e6)
+    assert h == pytest.approx(2 * abs(lam.real) / abs(lam) ** 2, rel=2e-3)
