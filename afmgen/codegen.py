@@ -34,6 +34,7 @@ from .config import ModelFile
 from .design import Design, Ops, controller, design
 from .errors import InputError
 from .paths import TEMPLATE_DIR
+from .stability import axis_blocks
 from .tableaux import INTEGRATORS
 from .model import axes_from_model, f_ts, initial_state, plant_rhs, raster_reference, stacked_axis
 from .observers import STATE_NAMES, Observer, estimates, observer_rhs
@@ -297,6 +298,7 @@ def generate(model: ModelFile, scenario: str) -> dict[str, str]:
         D=[repr(float(x)) for x in D],
         Ls=[repr(float(x)) for x in Ls.ravel()],
         L_rows=[[(j, repr(float(c))) for j, c in enumerate(row) if c != 0] for row in st.L],
+        axis_decoupled=len(axis_blocks(st.L)) == 3,
         sizes=sizes,
         max_w=max(s["w"] for s in sizes.values()),
         max_iw=max(s["iw"] for s in sizes.values()),

@@ -113,20 +113,27 @@ def reference_parameters(model: ModelFile, reference: str, u_max=(np.inf,) * 3) 
     return np.array([*ref, *u_max], dtype=float)
 
 
-_PEAK_U: dict = {}
-
-
 def saturation_bound(model: ModelFile, reference: str) -> np.ndarray:
     """u_max [V] per axis for output feedback (5.10)/(5.13): saturation_margin times the
     peak |u| of the state-feedback run of ``output_feedback.saturation_source`` (the thesis
-    reads it off Fig. 4.9), same reference, the model file's default horizon and step."""
+    reads it off Fig. 4.9), same reference, the model file's default horizon and step.
+    The peak is kept in the source scenario's cache entry."""
     sec = model.values["output_feedback"]
     src = sec["saturation_source"]
-    key = (model.sha256, src, reference)
-    if key not in _PEAK_U:
-        res = simulate(model, src, reference=reference)
-        _PEAK_U[key] = np.max(np.abs(res.u), axis=0)
-    return sec["saturation_margin"] * _PEAK_U[key]
+    cache = ensure_built(model, src).path / f"peak_u_{reference}.json"
+    try:
+        peak = np.array(json.loads(cache.read_text()), dtype=float)
+    except (OSError, ValueError):
+        peak = np.max(np.abs(simulate(model, src, reference=reference).u), axis=0)
+        _write_json(cache, peak.tolist())
+    return sec["saturation_margin"] * peak
+
+
+def _write_json(path: Path, data) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".json")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(data, fh, indent=1, sort_keys=True)
+    os.replace(tmp, path)
 
 
 def stable_step(built: Built, integrator: str) -> float:
@@ -142,10 +149,7 @@ def stable_step(built: Built, integrator: str) -> float:
 
         lin = json.loads((built.path / "design.json").read_text())["linearisation"]
         known[integrator] = largest_stable_step(np.array(lin["J"]), np.array(lin["L"]), integrator)
-        fd, tmp = tempfile.mkstemp(dir=built.path, prefix=".stability.", suffix=".json")
-        with os.fdopen(fd, "w") as fh:
-            json.dump(known, fh, indent=1, sort_keys=True)
-        os.replace(tmp, cache)
+        _write_json(cache, known)
     return float(known[integrator])
 
 

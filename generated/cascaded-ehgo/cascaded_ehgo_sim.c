@@ -184,10 +184,21 @@ static void cascaded_ehgo_imex_solve(const cascaded_ehgo_work* wk, const double*
   double b[30];
   int i, j;
   for (i = 0; i < 30; ++i) b[i] = r[i] / cascaded_ehgo_D[i];
-  for (i = 0; i < 30; ++i) {
-    double acc = 0.0;
-    for (j = 0; j < 30; ++j) acc += wk->minv[i * 30 + j] * b[j];
-    y[i] = cascaded_ehgo_D[i] * acc;
+  /* the axes are decoupled (checked at generation), so minv is block-diagonal over the
+   * index sets {a, a + 3, a + 6, ...}: multiply the three blocks only */
+  {
+    int a, ii, jj;
+    for (a = 0; a < 3; ++a) {
+      for (ii = 0; ii < 10; ++ii) {
+        double acc = 0.0;
+        i = a + 3 * ii;
+        for (jj = 0; jj < 10; ++jj) {
+          j = a + 3 * jj;
+          acc += wk->minv[i * 30 + j] * b[j];
+        }
+        y[i] = cascaded_ehgo_D[i] * acc;
+      }
+    }
   }
 }
 

@@ -181,10 +181,21 @@ static void combined_hgo_imex_solve(const combined_hgo_work* wk, const double* r
   double b[27];
   int i, j;
   for (i = 0; i < 27; ++i) b[i] = r[i] / combined_hgo_D[i];
-  for (i = 0; i < 27; ++i) {
-    double acc = 0.0;
-    for (j = 0; j < 27; ++j) acc += wk->minv[i * 27 + j] * b[j];
-    y[i] = combined_hgo_D[i] * acc;
+  /* the axes are decoupled (checked at generation), so minv is block-diagonal over the
+   * index sets {a, a + 3, a + 6, ...}: multiply the three blocks only */
+  {
+    int a, ii, jj;
+    for (a = 0; a < 3; ++a) {
+      for (ii = 0; ii < 9; ++ii) {
+        double acc = 0.0;
+        i = a + 3 * ii;
+        for (jj = 0; jj < 9; ++jj) {
+          j = a + 3 * jj;
+          acc += wk->minv[i * 27 + j] * b[j];
+        }
+        y[i] = combined_hgo_D[i] * acc;
+      }
+    }
   }
 }
 

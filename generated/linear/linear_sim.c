@@ -166,10 +166,21 @@ static void linear_imex_solve(const linear_work* wk, const double* r, double* y)
   double b[12];
   int i, j;
   for (i = 0; i < 12; ++i) b[i] = r[i] / linear_D[i];
-  for (i = 0; i < 12; ++i) {
-    double acc = 0.0;
-    for (j = 0; j < 12; ++j) acc += wk->minv[i * 12 + j] * b[j];
-    y[i] = linear_D[i] * acc;
+  /* the axes are decoupled (checked at generation), so minv is block-diagonal over the
+   * index sets {a, a + 3, a + 6, ...}: multiply the three blocks only */
+  {
+    int a, ii, jj;
+    for (a = 0; a < 3; ++a) {
+      for (ii = 0; ii < 4; ++ii) {
+        double acc = 0.0;
+        i = a + 3 * ii;
+        for (jj = 0; jj < 4; ++jj) {
+          j = a + 3 * jj;
+          acc += wk->minv[i * 12 + j] * b[j];
+        }
+        y[i] = linear_D[i] * acc;
+      }
+    }
   }
 }
 

@@ -1,0 +1,146 @@
+"""Output feedback (chapter 5): observer error dynamics, convergence, saturation, stiffness."""
+
+import json
+
+import mpmath as mp
+import numpy as np
+import pytest
+
+from afmgen.errors import InputError
+from afmgen.model import axes_from_model
+from afmgen.observers import Observer, observer_rhs
+from afmgen.runtime import simulate
+from afmgen.stability import eigenvalues, largest_stable_step
+
+
+def _error_matrix(model, kind, literal):
+    """d(observer rhs)/d(xhat) of one axis (x), with central differences on the exactly
+    linear observer (step 1: linearity makes the difference exact)."""
+    ax = axes_from_model(model.values)[0][0]
+    sec = dict(model.values["observer"][kind])
+    ob = Observer(kind, sec["eps_h"], sec["alpha"], sec["beta"], literal, sec.get("rho", 1.0))
+    n = ob.n
+    A = mp.matrix(n, n)
+    with mp.workdps(50):
+        for j in range(n):
+            e = [mp.mpf(0)] * n
+            e[j] = mp.mpf(1)
+            col = observer_rhs(_mp_axis(ax), _mp_ob(ob), e, 0, 0, 0)
+            for i in range(n):
+                A[i, j] = col[i]
+        return A
+
+
+def _mp_axis(ax):
+    from afmgen.model import Axis
+
+    return Axis(**{k: mp.mpf(getattr(ax, k)) for k in Axis.__dataclass_fields__})
+
+
+def _mp_ob(ob):
+    return Observer(ob.kind, mp.mpf(ob.eps_h), tuple(map(mp.mpf, ob.alpha)), tuple(map(mp.mpf, ob.beta)), ob.literal, mp.mpf(ob.rho))
+
+
+def _eig(A):
+    with mp.workdps(50):
+        return sorted((complex(z) for z in mp.eig(A, left=False, right=False)), key=lambda z: z.real)
+
+
+def test_combined_error_dynamics_at_the_design_poles(model):
+    """(5.8) with Table 5.1: the error dynamics sit at the roots of s^3 + 6s^2 + 11s + 6 and
+    s^2 + 3s + 2 over eps_h, i.e. {-1, -2, -3} and {-1, -2} x 1e10 1/s (to 1e-3)."""
+    ev = _eig(_error_matrix(model, "combined", False))
+    assert all(z.real < 0 for z in ev)
+    want = sorted([-3e10, -2e10, -2e10, -1e10, -1e10])
+    assert np.allclose([z.real for z in ev], want, rtol=1e-3)
+
+
+@pytest.mark.parametrize("literal", [False, True])
+def test_cascaded_error_dynamics_are_hurwitz(model, literal):
+    """(5.12), Table 5.2, both tip innovations: Hurwitz. The consistent one keeps the tip
+    poles near -{1,2,3}/eps_h; the printed one (an acceleration with position gains)
+    moves the fastest tip pole past -1e12 1/s."""
+    ev = _eig(_error_matrix(model, "cascaded", literal))
+    assert all(z.real < 0 for z in ev)
+    fastest = min(z.real for z in ev)
+    if literal:
+        assert fastest < -1e12
+    else:
+        assert -1e9 < fastest < -7e8  # the piezotube EHGO: -3/eps_h^rho = -7.5e8
+
+
+def test_separation_principle_on_the_combined_loop(model):
+    """The combined loop's spectrum (40-digit eigenvalues of the AD Jacobian) is the
+    state-feedback spectrum plus the observer's error poles, axis by axis. Agreement is
+    1e-5 relative on the 1e10 poles: the limit set by the Jacobian's double entries (up to
+    6e30 1/s^3), to which those eigenvalues are sensitive."""
+    from afmgen.codegen import generate
+
+    J_of = np.array(json.loads(generate(model, "combined-hgo")["design.json"])["linearisation"]["J"])
+    J_sf = np.array(json.loads(generate(model, "nonlinear")["design.json"])["linearisation"]["J"])
+    obs = [z.real for z in _eig(_error_matrix(model, "combined", False))]
+    for ev_of, ev_sf in zip(eigenvalues(J_of), eigenvalues(J_sf)):
+        got = np.sort_complex(ev_of)
+        want = np.sort_complex(np.concatenate([ev_sf, obs]))
+        assert np.allclose(got, want, rtol=1e-4)
+
+
+def test_stiffness_bounds(model):
+    """RK4 on the combined loop is bounded by the -3e10 1/s observer pole: 2.7853/3e10 s;
+    the IMEX method by the explicit input path (> 1e-8 s)."""
+    from afmgen.codegen import generate
+
+    lin = json.loads(generate(model, "combined-hgo")["design.json"])["linearisation"]
+    J, L = np.array(lin["J"]), np.array(lin["L"])
+    assert largest_stable_step(J, L, "rk4") == pytest.approx(2.785293563405282 / 3e10, rel=2e-3)
+    assert largest_stable_step(J, L, "imex") > 1e-8
+
+
+def test_rk4_at_1ns_is_refused_on_the_combined_loop(model):
+    with pytest.raises(InputError, match="beyond the stability bound of rk4"):
+        simulate(model, "combined-hgo", t_end=1e-6, dt=1e-9, integrator="rk4")
+
+
+@pytest.fixture(scope="module")
+def runs(model):
+    sf = simulate(model, "nonlinear", t_end=2e-3, dt=1e-9, record_every=10)
+    of = simulate(model, "combined-hgo", t_end=2e-3, dt=1e-9, record_every=10)
+    return sf, of
+
+
+def test_combined_loop_converges_and_recovers_state_feedback(runs):
+    sf, of = runs
+    assert np.all(np.abs(of.x_t[-1]) < 1e-12)  # |x_t| < 1e-12 m by 2 ms
+    w = of.t >= 20e-6
+    diff = np.abs(of.x_t - sf.x_t)[w].max(axis=0)
+    assert np.all(diff <= 0.02 * np.abs(sf.x_t[w]).max(axis=0))  # within 2 % after 20 us
+
+
+def test_combined_force_estimate_tracks_f_ts(runs):
+    _, of = runs
+    a = of.arrays()
+    w = of.t >= 20e-6
+    assert np.max(np.abs(a["f_hat"] - of.f_ts)[w]) <= 0.01 * np.max(np.abs(of.f_ts[w]))
+    for k in ("xhat_t", "vhat_t", "xhat_p", "vhat_p"):
+        assert a[k].shape == (len(of.t), 3)
+    assert np.max(np.abs(a["xhat_t"] - of.x_t)[w]) < 1e-3 * 3e-9  # estimates converged
+
+
+def test_saturation_active_only_during_peaking(runs):
+    _, of = runs
+    sat = np.isclose(np.abs(of.u), np.array(of.meta["u_max"]), rtol=1e-12).any(axis=1)
+    assert sat[of.t < 1e-7].any()  # peaking of the high-gain observer
+    assert not sat[of.t > 1e-6].any()
+    assert of.meta["u_max"] == pytest.approx(1.2 * np.array([1.571983, 1.571983, 1.576624]), rel=1e-5)
+
+
+def test_cascaded_loop_converges_and_estimates_the_force(model):
+    of = simulate(model, "cascaded-ehgo", t_end=4e-4, record_every=5)
+    a = of.arrays()
+    assert a["sigma_1"].shape == (len(of.t), 3)
+    w = of.t >= 1e-4  # the cascade has converged by then (docs/observers.md)
+    err = np.abs(a["f_hat"] - of.f_ts)[w]
+    assert np.max(err) <= 0.05 * np.max(np.abs(of.f_ts[w]))
+    k_t_over_m_p = 100 / 3.75e-3  # sigma_1 estimates M_p^-1 K_t x_1t
+    assert np.allclose(a["sigma_1"][w], k_t_over_m_p * of.x_t[w], rtol=0, atol=1e-3 * np.abs(k_t_over_m_p * of.x_t[w]).max())
+    assert np.all(np.abs(of.x_t[-1]) < 1e-10)
