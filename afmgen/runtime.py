@@ -137,20 +137,23 @@ def _write_json(path: Path, data) -> None:
 
 
 def stable_step(built: Built, integrator: str) -> float:
-    """Largest stable step [s] of ``integrator`` on the scenario's linearised loop,
-    computed once per build (afmgen.stability) and kept in the cache entry."""
+    """(largest stable step [s] of ``integrator``, largest real part of the eigenvalues
+    [1/s]) of the scenario's linearised loop, computed once per build (afmgen.stability)
+    and kept in the cache entry."""
     cache = built.path / "stability.json"
     try:
         known = json.loads(cache.read_text())
     except (OSError, ValueError):
         known = {}
-    if integrator not in known:
-        from .stability import largest_stable_step  # noqa: PLC0415
+    if integrator not in known or "abscissa" not in known:
+        from .stability import eigenvalues, largest_stable_step  # noqa: PLC0415
 
         lin = json.loads((built.path / "design.json").read_text())["linearisation"]
-        known[integrator] = largest_stable_step(np.array(lin["J"]), np.array(lin["L"]), integrator)
+        J, L = np.array(lin["J"]), np.array(lin["L"])
+        known["abscissa"] = max(float(ev.real.max()) for ev in eigenvalues(J))
+        known[integrator] = largest_stable_step(J, L, integrator)
         _write_json(cache, known)
-    return float(known[integrator])
+    return float(known[integrator]), float(known["abscissa"])
 
 
 def simulator(model: ModelFile, scenario: str):
@@ -211,7 +214,12 @@ def simulate(
 
     wall0 = time.perf_counter()
     simr, built = simulator(model, scenario)
-    h_stable = stable_step(built, integrator)
+    h_stable, abscissa = stable_step(built, integrator)
+    if abscissa >= 0 and not force:
+        raise InputError(
+            f"{scenario}: the linearised closed loop is unstable (largest real part of its eigenvalues "
+            f"{abscissa:.4g} 1/s), so no step is stable; use --force to run it anyway"
+        )
     if dt > h_stable and not force:
         raise InputError(
             f"--dt: {dt:g} s is beyond the stability bound of {integrator} on this closed loop "

@@ -144,3 +144,36 @@ def test_cascaded_loop_converges_and_estimates_the_force(model):
     k_t_over_m_p = 100 / 3.75e-3  # sigma_1 estimates M_p^-1 K_t x_1t
     assert np.allclose(a["sigma_1"][w], k_t_over_m_p * of.x_t[w], rtol=0, atol=1e-3 * np.abs(k_t_over_m_p * of.x_t[w]).max())
     assert np.all(np.abs(of.x_t[-1]) < 1e-10)
+
+
+def test_cli_refuses_an_unstable_step(tmp_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run(
+        [sys.executable, "-m", "afmgen.cli", "simulate", "combined-hgo", "--integrator", "rk4", "--t-end", "1e-6"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert r.returncode == 2
+    assert "beyond the stability bound of rk4" in r.stderr and "largest stable step 9.2" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("scenario", ["combined-hgo", "cascaded-ehgo"])
+def test_literal_observers_are_refused_as_unstable(scenario):
+    """As printed (literal = true), both output-feedback loops are unstable at the origin;
+    the run is refused with the spectral abscissa unless forced."""
+    from afmgen.config import parse_model
+    from afmgen.paths import DEFAULT_MODEL
+
+    text = DEFAULT_MODEL.read_text().replace("literal = false", "literal = true")
+    lit = parse_model(text, name="literal.toml")
+    with pytest.raises(InputError, match="the linearised closed loop is unstable"):
+        simulate(lit, scenario, t_end=1e-6)
+
+
+def test_cascade_saturation_ends_after_the_peaking(model):
+    of = simulate(model, "cascaded-ehgo", t_end=1e-4, record_every=5)
+    sat = np.isclose(np.abs(of.u), np.array(of.meta["u_max"]), rtol=1e-12).any(axis=1)
+    assert sat[of.t < 1e-6].any()
+    assert not sat[of.t > 5e-5].any()
