@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install generate test demo bench clean
+.PHONY: install tools generate test demo bench clean
 
 # Idempotent: creates .venv at the repo root and installs afmgen (editable) once, and
 # again only when pyproject.toml changes.
@@ -18,7 +18,14 @@ $(STAMP): pyproject.toml
 generate: install
 	$(BIN)/afmgen generate
 
-test: install
+# C tooling for the safety tests (sanitizers, libFuzzer, cppcheck), from Debian's packages.
+tools:
+	@if command -v clang >/dev/null && command -v cppcheck >/dev/null \
+	    && ls /usr/lib/llvm-*/lib/clang/*/lib/linux/libclang_rt.fuzzer-x86_64.a >/dev/null 2>&1; then :; \
+	else apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq clang libclang-rt-dev cppcheck >/dev/null \
+	    || echo "make tools: could not install clang/cppcheck; the safety tests will fail and say so"; fi
+
+test: install tools
 	$(BIN)/python -m pytest -q
 
 demo: install generate

@@ -277,7 +277,7 @@ def generate(model: ModelFile, scenario: str) -> dict[str, str]:
     D, Ls = balanced_implicit_part(st)
     v = model.values
     _, tip = axes_from_model(v)
-    sim = v["simulation"]
+    sim = {**v["simulation"], **model.options[scenario]}  # the scenario's defaults
     ras = v["reference"]["raster"]
     sizes = {k: dict(arg=f.sz_arg(), res=f.sz_res(), iw=f.sz_iw(), w=f.sz_w()) for k, f in fns.items()}
     ctx = dict(

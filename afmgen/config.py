@@ -36,8 +36,18 @@ class Key:
     per_axis: bool = False
     choices: tuple[str, ...] = ()
     length: int = 0  # "hurwitz": number of coefficients
+    note: str = ""  # appended to the constraint in error messages
 
     def describe(self) -> str:
+        text = self._describe()
+        return f"{text} ({self.note})" if self.note else text
+
+    def _polynomial(self) -> str:
+        n = self.length
+        terms = [f"s^{n}"] + [f"c_{k} s^{n - k}" if n - k > 1 else (f"c_{k} s" if n - k == 1 else f"c_{k}") for k in range(1, n + 1)]
+        return " + ".join(terms)
+
+    def _describe(self) -> str:
         return {
             "pos": "a finite number > 0",
             "nonneg": "a finite number >= 0",
@@ -46,8 +56,7 @@ class Key:
             "gt1": "a finite number > 1",
             "bool": "true or false",
             "name": "a scenario name",
-            "hurwitz": f"a list of {self.length} coefficients c_1..c_{self.length} making "
-            f"s^{self.length} + c_1 s^{self.length - 1} + ... + c_{self.length} Hurwitz",
+            "hurwitz": f"a list of {self.length} coefficients making {self._polynomial()} Hurwitz",
             "int_pos": "an integer >= 1",
             "choice": "one of " + ", ".join(repr(c) for c in self.choices),
         }[self.kind]
@@ -75,12 +84,13 @@ _INITIAL = {
 
 
 def _weights(composite: bool) -> dict[str, Key]:
+    pd = "the weight matrices must be positive definite"
     keys = {
-        "q_e1": Key("pos"),
-        "q_e2": Key("pos"),
-        "q_z1": Key("pos"),
-        "q_z2": Key("pos"),
-        "r": Key("pos", "V^-2", per_axis=True),
+        "q_e1": Key("pos", note=pd),
+        "q_e2": Key("pos", note=pd),
+        "q_z1": Key("pos", note=pd),
+        "q_z2": Key("pos", note=pd),
+        "r": Key("pos", "V^-2", per_axis=True, note=pd),
     }
     if composite:
         keys["composite"] = Key("choice", choices=COMPOSITE_FORMS)

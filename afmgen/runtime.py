@@ -28,9 +28,10 @@ from .observers import STATE_NAMES
 REFERENCES = ("zero", "raster")
 CHUNK_STEPS = 10_000_000
 STATUS_TEXT = {
-    1: "non-finite state (NaN or inf)",
-    2: "jump-to-contact: the tip-sample gap z_b + x_tz fell below simulation.contact_gap",
-    3: "divergence: |x_t| or |x_p| exceeded simulation.state_bound",
+    1: "non-finite state (NaN or inf), likely a step beyond the method's stability bound (forced) or an unstable loop",
+    2: "jump-to-contact: the tip-sample gap z_b + x_tz fell below simulation.contact_gap "
+    "(the attraction won over the cantilever and the controller)",
+    3: "divergence: |x_t| or |x_p| exceeded simulation.state_bound, likely an unstable loop or step",
     4: "bad argument to the C loop",
 }
 

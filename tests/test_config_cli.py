@@ -32,10 +32,42 @@ BAD = [
     (_with("record_every = 500", "record_every = 0"), "bad.toml: simulation.record_every: must be an integer >= 1, got 0"),
     (_with("dt = 1e-9 ", "dt = 1.0 "), "bad.toml: simulation.dt: must be <= simulation.t_end (0.005 s), got 1.0"),
     (_with('composite = "derived"', 'composite = "guess"'), "bad.toml: controller.linear.composite: must be one of 'derived', 'printed', got 'guess'"),
-    (_with("r = 1e-4 ", "r = 0 "), "bad.toml: controller.linear.r: must be a finite number > 0 [V^-2], got 0"),
+    (_with("r = 1e-4 ", "r = 0 "), "bad.toml: controller.linear.r: must be a finite number > 0 (the weight matrices must be positive definite) [V^-2], got 0"),
     (_with('pd = { controller = "pd" }', 'pd = { controller = "pid" }'), "bad.toml: scenarios.pd.controller: must be one of 'linear', 'nonlinear', 'pd', got 'pid'"),
     (TEXT + "\n[extra]\nx = 1\n", "bad.toml: extra: unknown key (allowed: plant, initial, observer, output_feedback, controller, reference, simulation, scenarios)"),
     ("m_t = = 2", None),
+    (_with('eps_h = 1e-10 ', 'eps_h = 0.0 '),
+     'bad.toml: observer.combined.eps_h: must be a number in (0, 1) [1], got 0.0'),
+    (_with('eps_h = 1e-7 ', 'eps_h = 1.5 '),
+     'bad.toml: observer.cascaded.eps_h: must be a number in (0, 1) [1], got 1.5'),
+    (_with('rho = 1.2 ', 'rho = 1.0 '),
+     'bad.toml: observer.cascaded.rho: must be a finite number > 1 [1], got 1.0'),
+    (_with('alpha = [3.0, 2.0]', 'alpha = [-3.0, 2.0]'),
+     'bad.toml: observer.combined.alpha: must be a list of 2 coefficients making s^2 + c_1 s + c_2 Hurwitz, got [-3.0, 2.0]'),
+    (_with('beta = [6.0, 11.0, 6.0]      # 1       tip EHGO', 'beta = [1.0, 1.0, 5.0]      # 1       tip EHGO'),
+     'bad.toml: observer.combined.beta: must be a list of 3 coefficients making s^3 + c_1 s^2 + c_2 s + c_3 Hurwitz, got [1.0, 1.0, 5.0]'),
+    (_with('alpha = [6.0, 11.0, 6.0]', 'alpha = [6.0, 11.0]'),
+     'bad.toml: observer.cascaded.alpha: must be a list of 3 coefficients making s^3 + c_1 s^2 + c_2 s + c_3 Hurwitz, got [6.0, 11.0]'),
+    (_with('literal = false              # true: (5.9)', 'literal = "no"              # true: (5.9)'),
+     "bad.toml: observer.combined.literal: must be true or false, got 'no'"),
+    (_with('saturation_margin = 1.2 ', 'saturation_margin = 0.9 '),
+     'bad.toml: output_feedback.saturation_margin: must be a finite number > 1 [1], got 0.9'),
+    (_with('saturation_source = "nonlinear"', 'saturation_source = "combined-hgo"'),
+     "bad.toml: output_feedback.saturation_source: must name a state-feedback scenario (linear, nonlinear, pd), got 'combined-hgo'"),
+    (_with('cascaded-ehgo = { controller = "nonlinear", observer = "cascaded", integrator = "rk4", dt = 2e-9 }', 'cascaded-ehgo = { controller = "nonlinear", observer = "cascaded", integrator = "rk4", dt = -2e-9 }'),
+     'bad.toml: scenarios.cascaded-ehgo.dt: must be a finite number > 0 [s], got -2e-09'),
+    (_with('combined-hgo = { controller = "nonlinear", observer = "combined", integrator = "imex" }', 'combined-hgo = { controller = "nonlinear", observer = "kalman", integrator = "imex" }'),
+     "bad.toml: scenarios.combined-hgo.observer: must be one of 'combined', 'cascaded', got 'kalman'"),
+    (_with('pd = { controller = "pd" }', 'pd = { controller = "pd", gains = 1 }'),
+     'bad.toml: scenarios.pd.gains: unknown key (allowed: controller, observer, integrator, dt)'),
+    (_with('m_t = 2e-12 ', 'm_t = inf '),
+     'bad.toml: plant.m_t: must be a finite number > 0 [kg], got inf'),
+    (_with('q_e1 = 1.1988e15 ', 'q_e1 = -1.1988e15 '),
+     'bad.toml: controller.nonlinear.q_e1: must be a finite number > 0 (the weight matrices must be positive definite), got -1198800000000000.0'),
+    (_with('x_t = 3e-9 ', 'x_t = "high" '),
+     "bad.toml: initial.x_t: must be a finite number [m], got 'high'"),
+    (_with('A_H = 1.865e-19 ', 'A_H = true '),
+     'bad.toml: plant.A_H: must be a finite number > 0 [J], got True'),
 ]
 
 
@@ -127,3 +159,19 @@ def test_cli_fault_exit_3(tmp_path):
     assert r.returncode == 3
     assert "jump-to-contact" in r.stderr and "at t = 0 s (step 0)" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_binary_model_file_exit_2(tmp_path):
+    bad = tmp_path / "bin.toml"
+    bad.write_bytes(b"\xff\xfe\x00garbage")
+    r = _cli("simulate", "pd", "--model", str(bad))
+    assert r.returncode == 2 and r.stderr.strip() == "afmgen: bin.toml: not a UTF-8 text file"
+
+
+def test_generate_with_a_bad_model_writes_nothing(tmp_path):
+    bad = tmp_path / "m.toml"
+    bad.write_text(_with("rho = 1.2 ", "rho = 0.5 "))
+    out = tmp_path / "gen"
+    r = _cli("generate", "--model", str(bad), "--out", str(out))
+    assert r.returncode == 2 and "observer.cascaded.rho: must be a finite number > 1" in r.stderr
+    assert not out.exists()

@@ -248,7 +248,7 @@ int cascaded_ehgo_simulate(const double* x0, long long step0, double dt, long lo
 
   *n_rows = 0;
   *steps_done = 0;
-  if (!(dt > 0.0) || n_steps < 0 || record_every < 1) return CASCADED_EHGO_BAD_ARGUMENT;
+  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return CASCADED_EHGO_BAD_ARGUMENT;
   switch (integrator) {
     case 0: step = cascaded_ehgo_step_euler; break;
     case 1: step = cascaded_ehgo_step_heun; break;
@@ -257,9 +257,11 @@ int cascaded_ehgo_simulate(const double* x0, long long step0, double dt, long lo
     case 4: step = cascaded_ehgo_step_imex; break;
     default: return CASCADED_EHGO_BAD_ARGUMENT;
   }
-  if (integrator == 4 && cascaded_ehgo_imex_setup(&wk, dt * CASCADED_EHGO_GAMMA) != 0) return CASCADED_EHGO_BAD_ARGUMENT;
   for (i = 0; i < 30; ++i) x[i] = x0[i];
   status = cascaded_ehgo_check(x, limits);
+  if (status == CASCADED_EHGO_OK && integrator == 4 && cascaded_ehgo_imex_setup(&wk, dt * CASCADED_EHGO_GAMMA) != 0) {
+    return CASCADED_EHGO_BAD_ARGUMENT; /* dt so large that I - h gamma L is singular in double */
+  }
   if (status == CASCADED_EHGO_OK && rows < max_rows) cascaded_ehgo_record(&wk, (double)step0 * dt, x, p, rows++, rec_t, rec_x, rec_u, rec_f);
   for (n = 1; n <= n_steps && status == CASCADED_EHGO_OK; ++n) {
     double x_prev[30];

@@ -48,10 +48,10 @@ extern "C" {
 #define CASCADED_EHGO_BAD_ARGUMENT 4
 
 /* Defaults of the model file. */
-#define CASCADED_EHGO_DT 1e-09          /* s */
+#define CASCADED_EHGO_DT 2e-09          /* s */
 #define CASCADED_EHGO_T_END 0.005       /* s */
 #define CASCADED_EHGO_RECORD_EVERY 500
-#define CASCADED_EHGO_INTEGRATOR 2 /* model file's simulation.integrator */
+#define CASCADED_EHGO_INTEGRATOR 2 /* the scenario's default integrator */
 #define CASCADED_EHGO_CONTACT_GAP 2e-10 /* m */
 #define CASCADED_EHGO_STATE_BOUND 0.001 /* m */
 extern const double cascaded_ehgo_x0[30];        /* Table 3.2 initial state, observer at 0 */

@@ -39,7 +39,7 @@ int main(int argc, char** argv) {
   const double* p_ref = p_run;
   const double limits[2] = { CASCADED_EHGO_CONTACT_GAP, CASCADED_EHGO_STATE_BOUND };
   long long n_total, done = 0, rows, steps;
-  int i, status;
+  int i, status, at_start;
 
   if (argc > 1) t_end = positive_arg(argv[1]);
   if (argc > 2) dt = positive_arg(argv[2]);
@@ -69,6 +69,7 @@ int main(int argc, char** argv) {
   for (i = 0; i < CASCADED_EHGO_NW; ++i) printf(",w%d", i);
   printf(",u_x,u_y,u_z,f_ts\n");
   status = cascaded_ehgo_simulate(x, 0, dt, 0, CASCADED_EHGO_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
+  at_start = status != CASCADED_EHGO_OK;
   if (status == CASCADED_EHGO_OK) print_row(rt[0], rx, ru, rf[0]);
   while (status == CASCADED_EHGO_OK && done < n_total) {
     long long chunk = n_total - done < CASCADED_EHGO_RECORD_EVERY ? n_total - done : CASCADED_EHGO_RECORD_EVERY;
@@ -78,7 +79,7 @@ int main(int argc, char** argv) {
     if (status == CASCADED_EHGO_OK) print_row(rt[1], rx + CASCADED_EHGO_NW, ru + CASCADED_EHGO_NU, rf[1]);
   }
   if (status != CASCADED_EHGO_OK) {
-    fprintf(stderr, "numerical fault (status %d) at t = %.9g s\n", status, (double)(done == 0 && steps == 0 ? 0 : done + 1) * dt);
+    fprintf(stderr, "numerical fault (status %d) at t = %.9g s\n", status, (double)(at_start ? 0 : done + 1) * dt);
     return 3;
   }
   return 0;

@@ -245,7 +245,7 @@ int combined_hgo_simulate(const double* x0, long long step0, double dt, long lon
 
   *n_rows = 0;
   *steps_done = 0;
-  if (!(dt > 0.0) || n_steps < 0 || record_every < 1) return COMBINED_HGO_BAD_ARGUMENT;
+  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return COMBINED_HGO_BAD_ARGUMENT;
   switch (integrator) {
     case 0: step = combined_hgo_step_euler; break;
     case 1: step = combined_hgo_step_heun; break;
@@ -254,9 +254,11 @@ int combined_hgo_simulate(const double* x0, long long step0, double dt, long lon
     case 4: step = combined_hgo_step_imex; break;
     default: return COMBINED_HGO_BAD_ARGUMENT;
   }
-  if (integrator == 4 && combined_hgo_imex_setup(&wk, dt * COMBINED_HGO_GAMMA) != 0) return COMBINED_HGO_BAD_ARGUMENT;
   for (i = 0; i < 27; ++i) x[i] = x0[i];
   status = combined_hgo_check(x, limits);
+  if (status == COMBINED_HGO_OK && integrator == 4 && combined_hgo_imex_setup(&wk, dt * COMBINED_HGO_GAMMA) != 0) {
+    return COMBINED_HGO_BAD_ARGUMENT; /* dt so large that I - h gamma L is singular in double */
+  }
   if (status == COMBINED_HGO_OK && rows < max_rows) combined_hgo_record(&wk, (double)step0 * dt, x, p, rows++, rec_t, rec_x, rec_u, rec_f);
   for (n = 1; n <= n_steps && status == COMBINED_HGO_OK; ++n) {
     double x_prev[27];

@@ -50,7 +50,7 @@ extern "C" {
 #define COMBINED_HGO_DT 1e-09          /* s */
 #define COMBINED_HGO_T_END 0.005       /* s */
 #define COMBINED_HGO_RECORD_EVERY 500
-#define COMBINED_HGO_INTEGRATOR 2 /* model file's simulation.integrator */
+#define COMBINED_HGO_INTEGRATOR 4 /* the scenario's default integrator */
 #define COMBINED_HGO_CONTACT_GAP 2e-10 /* m */
 #define COMBINED_HGO_STATE_BOUND 0.001 /* m */
 extern const double combined_hgo_x0[27];        /* Table 3.2 initial state, observer at 0 */

@@ -44,7 +44,7 @@ extern "C" {
 #define LINEAR_DT 1e-09          /* s */
 #define LINEAR_T_END 0.005       /* s */
 #define LINEAR_RECORD_EVERY 500
-#define LINEAR_INTEGRATOR 2 /* model file's simulation.integrator */
+#define LINEAR_INTEGRATOR 2 /* the scenario's default integrator */
 #define LINEAR_CONTACT_GAP 2e-10 /* m */
 #define LINEAR_STATE_BOUND 0.001 /* m */
 extern const double linear_x0[12];        /* Table 3.2 initial state, observer at 0 */

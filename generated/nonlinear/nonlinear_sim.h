@@ -44,7 +44,7 @@ extern "C" {
 #define NONLINEAR_DT 1e-09          /* s */
 #define NONLINEAR_T_END 0.005       /* s */
 #define NONLINEAR_RECORD_EVERY 500
-#define NONLINEAR_INTEGRATOR 2 /* model file's simulation.integrator */
+#define NONLINEAR_INTEGRATOR 2 /* the scenario's default integrator */
 #define NONLINEAR_CONTACT_GAP 2e-10 /* m */
 #define NONLINEAR_STATE_BOUND 0.001 /* m */
 extern const double nonlinear_x0[12];        /* Table 3.2 initial state, observer at 0 */

@@ -230,7 +230,7 @@ int pd_simulate(const double* x0, long long step0, double dt, long long n_steps,
 
   *n_rows = 0;
   *steps_done = 0;
-  if (!(dt > 0.0) || n_steps < 0 || record_every < 1) return PD_BAD_ARGUMENT;
+  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return PD_BAD_ARGUMENT;
   switch (integrator) {
     case 0: step = pd_step_euler; break;
     case 1: step = pd_step_heun; break;
@@ -239,9 +239,11 @@ int pd_simulate(const double* x0, long long step0, double dt, long long n_steps,
     case 4: step = pd_step_imex; break;
     default: return PD_BAD_ARGUMENT;
   }
-  if (integrator == 4 && pd_imex_setup(&wk, dt * PD_GAMMA) != 0) return PD_BAD_ARGUMENT;
   for (i = 0; i < 12; ++i) x[i] = x0[i];
   status = pd_check(x, limits);
+  if (status == PD_OK && integrator == 4 && pd_imex_setup(&wk, dt * PD_GAMMA) != 0) {
+    return PD_BAD_ARGUMENT; /* dt so large that I - h gamma L is singular in double */
+  }
   if (status == PD_OK && rows < max_rows) pd_record(&wk, (double)step0 * dt, x, p, rows++, rec_t, rec_x, rec_u, rec_f);
   for (n = 1; n <= n_steps && status == PD_OK; ++n) {
     double x_prev[12];

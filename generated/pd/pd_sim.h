@@ -44,7 +44,7 @@ extern "C" {
 #define PD_DT 1e-09          /* s */
 #define PD_T_END 0.005       /* s */
 #define PD_RECORD_EVERY 500
-#define PD_INTEGRATOR 2 /* model file's simulation.integrator */
+#define PD_INTEGRATOR 2 /* the scenario's default integrator */
 #define PD_CONTACT_GAP 2e-10 /* m */
 #define PD_STATE_BOUND 0.001 /* m */
 extern const double pd_x0[12];        /* Table 3.2 initial state, observer at 0 */

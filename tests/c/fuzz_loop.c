@@ -1,0 +1,61 @@
+/* libFuzzer harness for one scenario's generated loop (afmgen tests).
+ *
+ * Build (tests/test_safety.py does this):
+ *   clang -fsanitize=fuzzer,address,undefined -DSIM_HEADER='"<p>_sim.h"' -DP=<p> \
+ *         fuzz_loop.c <p>_sim.c <p>_kernels.c -lm
+ *
+ * The input bytes are read as doubles: a state w, a time, run-time parameters p, a step
+ * dt and a step count (0..4), so NaN, inf, subnormal and huge values all reach the
+ * right-hand side, the control law and the loop. The harness checks the contract: no
+ * crash, no sanitizer report, a documented status code, and a non-finite start state
+ * answered with the NONFINITE status whenever dt is a valid step.
+ */
+#include SIM_HEADER
+
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define CAT_(a, b) a##b
+#define CAT(a, b) CAT_(a, b)
+#define FN(name) CAT(P, name)
+#define UP(name) CAT(PU, name)
+
+static double take(const uint8_t** data, size_t* size) {
+  double v = 0.0;
+  if (*size >= sizeof v) {
+    memcpy(&v, *data, sizeof v);
+    *data += sizeof v;
+    *size -= sizeof v;
+  }
+  return v;
+}
+
+int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
+  double w[UP(_NW)], out[UP(_NW)], u[UP(_NU)], p[UP(_NP)], xf[UP(_NW)];
+  double rt[8], rx[8 * UP(_NW)], ru[8 * UP(_NU)], rf[8];
+  const double limits[2] = {UP(_CONTACT_GAP), UP(_STATE_BOUND)};
+  long long rows, steps, n;
+  double t, dt;
+  int i, status, finite = 1;
+
+  for (i = 0; i < UP(_NW); ++i) {
+    w[i] = take(&data, &size);
+    if (!isfinite(w[i])) finite = 0;
+  }
+  t = take(&data, &size);
+  for (i = 0; i < UP(_NP); ++i) p[i] = take(&data, &size);
+  dt = take(&data, &size);
+  n = size > 0 ? (long long)(data[0] % 5) : 1;
+
+  FN(_eval_rhs)(t, w, p, out);
+  FN(_eval_control)(t, w, p, u);
+  for (i = 0; i <= UP(_IMEX); ++i) {
+    status = FN(_simulate)(w, 0, dt, n, i, 1, p, limits, rt, rx, ru, rf, 8, &rows, xf, &steps);
+    if (status < UP(_OK) || status > UP(_BAD_ARGUMENT)) abort();
+    if (!finite && dt > 0.0 && isfinite(dt) && status != UP(_NONFINITE)) abort();
+    if (rows < 0 || rows > 8 || steps < 0 || steps > n) abort();
+  }
+  return 0;
+}

@@ -1,0 +1,135 @@
+"""The generated C under sanitizers, libFuzzer and cppcheck; build faults; determinism.
+
+The C tools come from Debian's packages (`make tools`, run by `make test`); a missing tool
+fails its test with that reason rather than skipping it.
+"""
+
+import glob
+import os
+import re
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from afmgen.build import compile_tree, ensure_built
+from afmgen.codegen import c_name
+from afmgen.errors import BuildError
+from afmgen.paths import GENERATED_DIR
+from afmgen.runtime import simulate
+
+SCENARIOS = ["linear", "nonlinear", "pd", "combined-hgo", "cascaded-ehgo"]
+HARNESS = os.path.join(os.path.dirname(__file__), "c", "fuzz_loop.c")
+FUZZ_SECONDS = int(os.environ.get("AFMGEN_FUZZ_SECONDS", "10"))  # per scenario
+
+
+def _tool(name):
+    path = shutil.which(name)
+    if path is None:
+        pytest.fail(f"{name} is not installed (make tools installs it from Debian's packages)")
+    return path
+
+
+def _sources(scenario):
+    p = c_name(scenario)
+    d = GENERATED_DIR / scenario
+    return p, d, [str(d / f"{p}_sim.c"), str(d / f"{p}_kernels.c")]
+
+
+def test_cppcheck_on_generated():
+    cppcheck = _tool("cppcheck")
+    for scenario in SCENARIOS:
+        d = GENERATED_DIR / scenario
+        r = subprocess.run(
+            [cppcheck, "--error-exitcode=1", "--enable=warning,portability,performance", "--std=c99", "--quiet",
+             f"-I{d}", *sorted(glob.glob(str(d / "*.c")))],
+            capture_output=True, text=True, timeout=300,
+        )
+        assert r.returncode == 0 and r.stderr.strip() == "", (scenario, r.stderr)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_standalone_runs_clean_under_asan_ubsan(scenario, tmp_path):
+    """The standalone main (the scenario's default integrator and step, both references,
+    |u| <= 1.9 V as for output feedback) runs without a sanitizer report and prints
+    exactly what the optimised build prints."""
+    gcc = _tool("gcc")
+    p, d, src = _sources(scenario)
+    main = str(d / f"main_{p}.c")
+    san, opt = tmp_path / "san", tmp_path / "opt"
+    flags = ["-std=c99", "-ffp-contract=off", f"-I{d}"]
+    subprocess.run([gcc, "-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all", *flags,
+                    "-o", str(san), main, *src, "-lm"], check=True, timeout=600)
+    subprocess.run([gcc, "-O2", *flags, "-o", str(opt), main, *src, "-lm"], check=True, timeout=600)
+    dt = "2e-9" if scenario == "cascaded-ehgo" else "1e-9"
+    for args in (["2e-6", dt, "zero", "1.9"], ["2e-6", dt, "raster", "1.9"]):
+        a = subprocess.run([str(san), *args], capture_output=True, text=True, timeout=600)
+        b = subprocess.run([str(opt), *args], capture_output=True, text=True, timeout=600)
+        assert a.returncode == 0 and a.stderr == "", a.stderr[-2000:]
+        assert a.stdout == b.stdout and len(a.stdout.splitlines()) >= 2
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_fuzz_the_loop(scenario, tmp_path):
+    """libFuzzer feeds arbitrary doubles (NaN, inf, subnormal, huge) as state, time,
+    parameters and step to the RHS, the control law and every integrator."""
+    clang = _tool("clang")
+    p, d, src = _sources(scenario)
+    exe = tmp_path / "fuzz"
+    r = subprocess.run(
+        [clang, "-O1", "-g", "-fsanitize=fuzzer,address,undefined", "-fno-sanitize-recover=all",
+         f"-DSIM_HEADER=\"{p}_sim.h\"", f"-DP={p}", f"-DPU={p.upper()}", f"-I{d}", "-o", str(exe), HARNESS, *src, "-lm"],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    corpus = tmp_path / "corpus"
+    corpus.mkdir()
+    r = subprocess.run(
+        [str(exe), f"-max_total_time={FUZZ_SECONDS}", "-seed=1", "-print_final_stats=1",
+         f"-artifact_prefix={tmp_path}/", str(corpus)],
+        capture_output=True, text=True, timeout=FUZZ_SECONDS + 300,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    runs = int(re.search(r"stat::number_of_executed_units:\s*(\d+)", r.stderr).group(1))
+    assert runs > 1000
+    print(f"{scenario}: {runs} fuzz inputs, no finding")
+
+
+def test_no_compiler_is_a_build_error(model, tmp_path, monkeypatch):
+    monkeypatch.setenv("AFMGEN_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("CC", "no-such-cc")
+    with pytest.raises(BuildError, match="C compiler 'no-such-cc' not found"):
+        ensure_built(model, "pd")
+
+
+def test_compiler_error_is_reported(tmp_path):
+    (tmp_path / "bad_sim.c").write_text("int f(void) { return undeclared; }\n")
+    with pytest.raises(BuildError) as info:
+        compile_tree(tmp_path, {"bad_sim.c": ""}, tmp_path / "lib.so", tmp_path / "log")
+    msg = str(info.value)
+    assert "error" in msg and "undeclared" in msg and "\n" not in msg
+    assert "undeclared" in (tmp_path / "log").read_text()
+
+
+def test_cli_build_failure_exit_4(tmp_path):
+    env = {**os.environ, "AFMGEN_CACHE_DIR": str(tmp_path), "CC": "no-such-cc"}
+    r = subprocess.run([sys.executable, "-m", "afmgen.cli", "simulate", "pd", "--t-end", "1e-6"],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 4 and r.stderr.startswith("afmgen: build: C compiler 'no-such-cc' not found")
+
+
+def test_simulation_is_deterministic(model, tmp_path):
+    """Same model, same arguments: bit-identical rows, in-process and across processes."""
+    a = simulate(model, "combined-hgo", t_end=2e-5, record_every=10)
+    b = simulate(model, "combined-hgo", t_end=2e-5, record_every=10)
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"r{k}.npz"
+        subprocess.run([sys.executable, "-m", "afmgen.cli", "simulate", "cascaded-ehgo", "--t-end", "2e-5",
+                        "--out", str(out), "--quiet"], check=True, timeout=300)
+        outs.append(np.load(out))
+    for key in ("t", "x_t", "u", "f_hat", "sigma_1"):
+        assert np.array_equal(outs[0][key], outs[1][key]), key
