@@ -32,7 +32,8 @@ demo: install generate
 	$(BIN)/python examples/demo.py
 
 bench: install
-	$(BIN)/python bench/speed.py
+	$(BIN)/python -m pip install --quiet -e '.[test,bench]'
+	$(BIN)/afmgen bench
 
 clean:
 	rm -rf out

@@ -56,6 +56,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="run even if --dt is beyond the method's stability bound")
     s.add_argument("--quiet", action="store_true", help="no summary")
 
+    b = sub.add_parser("bench", help="benchmark the generated loop against the alternatives")
+    b.add_argument("--quick", action="store_true", help="shorter runs, one repeat")
+    b.add_argument("--out", default=None, help="folder for results.md and results.json (default: bench/)")
+
     g = sub.add_parser("generate", help="write generated/<scenario>/ for every scenario")
     g.add_argument("--model", help="model file (default: models/thesis.toml)")
     g.add_argument("--out", default=None, help="output folder (default: generated/)")
@@ -115,10 +119,19 @@ def _generate(args) -> int:
     return 0
 
 
+def _bench(args) -> int:
+    from .bench import main as bench_main  # noqa: PLC0415
+
+    if args.out is not None and not Path(args.out).is_dir():
+        raise InputError(f"--out: folder {args.out!r} does not exist")
+    bench_main(quick=args.quick, out_dir=args.out)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"simulate": _simulate, "generate": _generate}[args.command](args)
+        return {"simulate": _simulate, "generate": _generate, "bench": _bench}[args.command](args)
     except AfmgenError as exc:
         print(f"afmgen: {exc}", file=sys.stderr)
         return exc.exit_code

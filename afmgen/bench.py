@@ -1,0 +1,382 @@
+"""`afmgen bench` / `make bench`: the generated loop against what a user would reach for.
+
+For each scenario, on the same model, zero reference and step, one run measures:
+  * the generated C loop, every integrator stable at the scenario's step;
+  * a hand-written C RK4 of the same equations (bench/handwritten.c; state feedback);
+  * CasADi's own routes: the RK4 step as a CasADi Function called per step from Python,
+    and the same step ``mapaccum``-ed over all steps in one call;
+  * numpy per-step RK4 (afmgen.numpy_loop; state feedback);
+  * scipy's solve_ivp (Radau, BDF, LSODA) on the generated right-hand side via ctypes;
+  * jitcode (symengine -> C -> scipy's adaptive integrators; state feedback), if installed.
+Each row: ns per step (adaptive methods: per step of the scenario's dt of simulated
+time), wall time, peak Python-heap memory (tracemalloc; the C loops allocate nothing),
+the final tip-position difference to row 1, and to a high-accuracy reference (the
+generated dopri5 at a step 8x smaller, or inside its stability bound). Timings are
+medians of repeated runs; they never appear in tests.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+from .build import CFLAGS, compile_tree, compiler, ensure_built
+from .config import ModelFile, load_model
+from .model import axes_from_model, initial_state
+from .paths import REPO_ROOT
+from .runtime import reference_parameters, saturation_bound, simulator, stable_step
+
+BENCH_DIR = REPO_ROOT / "bench"
+
+
+class _Budget(Exception):
+    """An adaptive solver used up its right-hand-side budget."""
+
+
+def _median_time(fn, repeats):
+    walls, out = [], None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        walls.append(time.perf_counter() - t)
+    return statistics.median(walls), out
+
+
+def _peak_mem(fn):
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+class _Case:
+    """One scenario prepared for benchmarking."""
+
+    def __init__(self, model: ModelFile, scenario: str):
+        self.model, self.scenario = model, scenario
+        self.sim, self.built = simulator(model, scenario)
+        opts = {**model.values["simulation"], **model.options[scenario]}
+        self.dt, self.integrator = opts["dt"], opts["integrator"]
+        obs = model.observers[scenario]
+        u_max = saturation_bound(model, "zero") if obs else (np.inf,) * 3
+        self.p = reference_parameters(model, "zero", u_max)
+        self.x0 = np.concatenate([initial_state(model.values), np.zeros(self.sim_nw() - 12)])
+        self.observer = obs
+
+    def sim_nw(self):
+        return len(self.sim.x0)
+
+    def run_c(self, integrator, dt, n):
+        return self.sim.run(self.x0, 0, dt, n, n, integrator, self.p)["x_final"]
+
+
+def _reference(case: _Case, T: float) -> np.ndarray:
+    """High-accuracy solution at T: generated dopri5 at dt/8 (inside its stability bound)."""
+    h_max, _ = stable_step(case.built, "dopri5")
+    h = min(case.dt / 8, 0.5 * h_max)
+    n = int(np.ceil(T / h))
+    return case.run_c("dopri5", T / n, n)
+
+
+def _tip_diff(a, b) -> float:
+    return float(np.max(np.abs(np.asarray(a)[0:3] - np.asarray(b)[0:3])))
+
+
+def _handwritten_lib(tmp: Path):
+    src = BENCH_DIR / "handwritten.c"
+    files = {"handwritten.c": src.read_text()}
+    (tmp / "handwritten.c").write_text(files["handwritten.c"])
+    compile_tree(tmp, files, tmp / "libhw.so", tmp / "hw.log")
+    lib = ctypes.CDLL(str(tmp / "libhw.so"))
+    D = ctypes.POINTER(ctypes.c_double)
+    lib.hw_simulate.argtypes = [D, D, D, ctypes.c_double, ctypes.c_longlong]
+    lib.hw_simulate.restype = ctypes.c_int
+    return lib
+
+
+def _hw_params(case: _Case):
+    axes, tip = axes_from_model(case.model.values)
+    par = []
+    for ax in axes:
+        par += [ax.m_t, ax.m_p, ax.k_t, ax.k_p, ax.c_t, ax.c_p, ax.T, ax.eps]
+    par += [tip.R_H * tip.r_t / 180, tip.A_H * tip.r_t / 6, tip.z_b]
+    gains = json.loads((case.built.path / "design.json").read_text())["controller_notes"]["law_gains"]
+    K = np.hstack([np.array(gains["K_e"]), np.array(gains["K_z"]), np.array(gains["K_F"])])
+    return np.array(par), np.ascontiguousarray(K)
+
+
+def _casadi_step(case: _Case):
+    import casadi as cs  # noqa: PLC0415
+
+    from .codegen import kernels  # noqa: PLC0415
+
+    fns, _, st = kernels(case.model, case.scenario)
+    w = cs.SX.sym("w", st.n_w)
+    t = cs.SX.sym("t")
+    h = case.dt
+    pr = cs.DM(case.p)
+    f = fns["rhs"]
+    k1 = f(t, w, pr)
+    k2 = f(t + h / 2, w + h / 2 * k1, pr)
+    k3 = f(t + h / 2, w + h / 2 * k2, pr)
+    k4 = f(t + h, w + h * k3, pr)
+    return cs.Function("rk4_step", [w, t], [w + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+
+
+def bench_scenario(model: ModelFile, scenario: str, quick: bool, tmp: Path) -> dict:
+    case = _Case(model, scenario)
+    repeats = 1 if quick else 3
+    n_long = 20_000 if quick else 200_000
+    n_short = 500 if quick else 2000
+    T_long, T_short = n_long * case.dt, n_short * case.dt
+    ref_long, ref_short = _reference(case, T_long), _reference(case, T_short)
+    rows = []
+
+    def add(name, n, wall, x_final, ref, mem, note=""):
+        rows.append({
+            "method": name, "steps": n, "wall_s": wall, "ns_per_step": wall / n * 1e9,
+            "peak_python_heap_bytes": mem, "tip_diff_to_row1_m": None, "tip_diff_to_reference_m": _tip_diff(x_final, ref),
+            "x_final": np.asarray(x_final).tolist(), "note": note, "horizon_s": n * case.dt,
+        })
+
+    # 1. the generated loop, every integrator stable at dt (row 1: the scenario's default)
+    integrators = [case.integrator] + [m for m in ("euler", "heun", "rk4", "dopri5", "imex") if m != case.integrator]
+    for m in integrators:
+        h, _ = stable_step(case.built, m)
+        if case.dt > h:
+            rows.append({"method": f"generated C, {m}", "note": f"unstable at dt = {case.dt:g} s (bound {h:.3g} s)"})
+            continue
+        wall, x = _median_time(lambda m=m: case.run_c(m, case.dt, n_long), repeats)
+        add(f"generated C, {m}", n_long, wall, x, ref_long, _peak_mem(lambda m=m: case.run_c(m, case.dt, 1000)))
+
+    # 2. hand-written C RK4
+    if case.observer is None:
+        lib = _handwritten_lib(tmp)
+        par, K = _hw_params(case)
+        D = ctypes.POINTER(ctypes.c_double)
+
+        def hw():
+            x = case.x0.copy()
+            lib.hw_simulate(par.ctypes.data_as(D), K.ctypes.data_as(D), x.ctypes.data_as(D), case.dt, n_long)
+            return x
+
+        wall, x = _median_time(hw, repeats)
+        add("hand-written C, rk4", n_long, wall, x, ref_long, 0)
+    else:
+        rows.append({"method": "hand-written C, rk4", "note": "not written for the observer loops"})
+
+    # 3. CasADi: the RK4 step per call from Python, and mapaccum over all steps
+    step = _casadi_step(case)
+
+    def per_call():
+        x = case.x0
+        for k in range(n_short):
+            x = step(x, k * case.dt)
+        return np.array(x).ravel()
+
+    h_rk4, _ = stable_step(case.built, "rk4")
+    rk4_note = "" if case.dt <= h_rk4 else f"RK4 is beyond its stability bound ({h_rk4:.3g} s) here: diverging"
+    wall, x = _median_time(per_call, repeats)
+    add("CasADi Function per step (Python loop)", n_short, wall, x, ref_short, _peak_mem(per_call), rk4_note)
+    import casadi as cs  # noqa: PLC0415
+
+    acc = step.mapaccum("acc", n_short)
+    times = cs.DM(np.arange(n_short) * case.dt).T
+
+    def mapacc():
+        return np.array(acc(case.x0, times))[:, -1]
+
+    wall, x = _median_time(mapacc, repeats)
+    add("CasADi mapaccum (one call)", n_short, wall, x, ref_short, _peak_mem(mapacc), rk4_note)
+
+    # 4. numpy per-step RK4
+    if case.observer is None:
+        from .numpy_loop import closed_loop, rk4  # noqa: PLC0415
+
+        f = closed_loop(model, scenario, case.p)
+        n_np = max(100, n_short // 4)
+        wall, x = _median_time(lambda: rk4(f, case.x0, 0.0, case.dt, n_np), repeats)
+        add("numpy RK4 (Python loop)", n_np, wall, x, _reference(case, n_np * case.dt), _peak_mem(lambda: rk4(f, case.x0, 0.0, case.dt, 50)))
+    else:
+        rows.append({"method": "numpy RK4 (Python loop)", "note": "afmgen.numpy_loop covers state feedback only"})
+
+    # 5. scipy solve_ivp on the generated RHS (through ctypes)
+    from scipy.integrate import solve_ivp  # noqa: PLC0415
+
+    scale = np.maximum(np.abs(case.x0), 1e-12)
+    scale[3:6] = scale[9:12] = 1e-3
+    scale[12:] = np.maximum(scale[12:], 1e-3)
+    budget = 20_000 if quick else 200_000
+    for method in ("Radau", "BDF", "LSODA"):
+        calls = [0, 0.0]
+
+        def f(t, w):
+            calls[0] += 1
+            calls[1] = t
+            if calls[0] > budget:
+                raise _Budget
+            return case.sim.rhs(t, w, case.p)
+
+        def ivp(method=method):
+            calls[0] = 0
+            return solve_ivp(f, (0.0, T_short), case.x0, method=method, rtol=1e-8, atol=1e-8 * scale)
+
+        try:
+            t0 = time.perf_counter()
+            sol = ivp()
+            wall = time.perf_counter() - t0
+        except _Budget:
+            rows.append({"method": f"scipy solve_ivp {method} (rtol 1e-8)",
+                         "note": f"gave up after {budget} RHS calls at t = {calls[1]:.3g} s of {T_short:.3g} s"})
+            continue
+        add(f"scipy solve_ivp {method} (rtol 1e-8)", n_short, wall, sol.y[:, -1], ref_short, None,
+            note=f"adaptive: {sol.t.size - 1} steps, {sol.nfev} RHS calls; ns per dt of simulated time; one run")
+
+    # 6. jitcode
+    if case.observer is None:
+        rows.append(_jitcode_row(case, T_short, n_short, ref_short, repeats))
+    else:
+        rows.append({"method": "jitcode", "note": "state-feedback scenarios only"})
+
+    first = next(r for r in rows if "wall_s" in r)
+    for r in rows:
+        if "wall_s" in r:
+            r["ratio_to_row1"] = r["ns_per_step"] / first["ns_per_step"]
+            same_horizon = abs(r["horizon_s"] - first["horizon_s"]) < 1e-15
+            r["tip_diff_to_row1_m"] = _tip_diff(r["x_final"], first["x_final"]) if same_horizon else None
+    for r in rows:
+        r.pop("x_final", None)
+    return {"scenario": scenario, "dt": case.dt, "default_integrator": case.integrator, "rows": rows,
+            "build": _build_times(model, scenario, tmp)}
+
+
+def _jitcode_row(case, T, n, ref, repeats):
+    try:
+        import jitcode  # noqa: PLC0415
+    except ImportError:
+        return {"method": "jitcode", "note": "not installed (pip install '.[bench]')"}
+    from .model import f_ts, plant_rhs  # noqa: PLC0415
+
+    par, K = _hw_params(case)
+    axes, tip = axes_from_model(case.model.values)
+    y = [jitcode.y(i) for i in range(12)]
+    e = y[0:6]
+    z = [axes[i].k_t * (y[6 + i] - y[i]) for i in range(3)] + [axes[i].eps * axes[i].k_t * (y[9 + i] - y[3 + i]) for i in range(3)]
+    F = [0, 0, f_ts(y[2], tip)]
+    u = [sum(K[i, j] * v for j, v in enumerate(e + z + F)) for i in range(3)]
+    dx = [plant_rhs(ax, y[i], y[3 + i], y[6 + i], y[9 + i], u[i], F[i]) for i, ax in enumerate(axes)]
+    f_sym = [dx[i][j] for j in range(4) for i in range(3)]
+    t0 = time.perf_counter()
+    ode = jitcode.jitcode(f_sym, verbose=False)
+    with tempfile.TemporaryDirectory() as tmp, contextlib.chdir(tmp):  # its setup() reads the cwd
+        ode.compile_C(extra_compile_args=["-O2", "-ffp-contract=off"], verbose=False)
+    ode.set_integrator("dopri5", rtol=1e-8, atol=1e-20)
+    compile_s = time.perf_counter() - t0
+
+    def run():
+        ode.set_initial_value(case.x0, 0.0)
+        return ode.integrate(T)
+
+    wall, x = _median_time(run, repeats)
+    return {"method": "jitcode, dopri5 (rtol 1e-8)", "steps": n, "wall_s": wall, "ns_per_step": wall / n * 1e9,
+            "peak_python_heap_bytes": None, "tip_diff_to_reference_m": _tip_diff(x, ref), "x_final": list(x),
+            "horizon_s": T, "note": f"adaptive; code generation + compilation {compile_s:.1f} s; ns per dt of simulated time"}
+
+
+def _build_times(model: ModelFile, scenario: str, tmp: Path) -> dict:
+    from .codegen import generate  # noqa: PLC0415
+
+    t = time.perf_counter()
+    files = generate(model, scenario)
+    gen_s = time.perf_counter() - t
+    d = tmp / f"cold-{scenario}"
+    d.mkdir()
+    for name, text in files.items():
+        (d / name).write_text(text)
+    t = time.perf_counter()
+    compile_tree(d, files, d / "lib.so", d / "log")
+    cc_s = time.perf_counter() - t
+    t = time.perf_counter()
+    ensure_built(model, scenario)
+    cached_s = time.perf_counter() - t
+    return {"generate_s": gen_s, "compile_s": cc_s, "cached_rebuild_s": cached_s}
+
+
+def machine() -> dict:
+    cpu = ""
+    try:
+        cpu = next(l.split(":", 1)[1].strip() for l in Path("/proc/cpuinfo").read_text().splitlines() if l.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    import casadi  # noqa: PLC0415
+    import scipy  # noqa: PLC0415
+
+    cc = subprocess.run([compiler(), "--version"], capture_output=True, text=True).stdout.splitlines()[0]
+    import os  # noqa: PLC0415
+
+    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+            "numpy": np.__version__, "scipy": scipy.__version__, "casadi": casadi.__version__, "cc": cc, "cflags": " ".join(CFLAGS)}
+
+
+def _fmt(v, spec):
+    return "–" if v is None else format(v, spec)
+
+
+def render(results: dict) -> str:
+    m = results["machine"]
+    out = [
+        "# afmgen benchmark",
+        "",
+        f"Machine: {m['cpu']}, {m['cores']} cores, {m['platform']}; Python {m['python']}, numpy {m['numpy']}, "
+        f"scipy {m['scipy']}, CasADi {m['casadi']}; {m['cc']} ({m['cflags']}).",
+        f"Medians of {results['repeats']} runs. Zero reference, Table 3.2 start. Produced by `make bench`"
+        f"{' (--quick)' if results['quick'] else ''}; see afmgen/bench.py for what each row measures.",
+        "",
+    ]
+    for sc in results["scenarios"]:
+        b = sc["build"]
+        out += [f"## {sc['scenario']} (dt = {sc['dt']:g} s, row 1 = generated {sc['default_integrator']})", "",
+                f"Code generation {b['generate_s']:.2f} s, compilation {b['compile_s']:.2f} s, cached rebuild {b['cached_rebuild_s'] * 1e3:.1f} ms.", "",
+                "| method | steps | ns/step | wall [s] | ratio to row 1 | peak Python heap [kB] | tip diff to row 1 [m] | tip diff to reference [m] | note |",
+                "|---|---|---|---|---|---|---|---|---|"]
+        for r in sc["rows"]:
+            if "wall_s" not in r:
+                out.append(f"| {r['method']} | | | | | | | | {r['note']} |")
+                continue
+            mem = None if r["peak_python_heap_bytes"] is None else r["peak_python_heap_bytes"] / 1e3
+            out.append(
+                f"| {r['method']} | {r['steps']} | {r['ns_per_step']:.4g} | {r['wall_s']:.3g} | {r['ratio_to_row1']:.3g} | "
+                f"{_fmt(mem, '.1f')} | {_fmt(r['tip_diff_to_row1_m'], '.2e')} | {r['tip_diff_to_reference_m']:.2e} | {r['note']} |"
+            )
+        out.append("")
+    return "\n".join(out)
+
+
+def main(quick: bool = False, out_dir: Path | None = None) -> dict:
+    model = load_model()
+    out_dir = Path(out_dir) if out_dir else BENCH_DIR
+    results = {"machine": machine(), "quick": quick, "repeats": 1 if quick else 3, "scenarios": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for k, scenario in enumerate(model.scenarios):
+            print(f"[{k + 1}/{len(model.scenarios)}] {scenario} ...", file=sys.stderr, flush=True)
+            d = Path(tmp) / scenario
+            d.mkdir()
+            results["scenarios"].append(bench_scenario(model, scenario, quick, d))
+    (out_dir / "results.json").write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+    text = render(results)
+    (out_dir / "results.md").write_text(text + "\n")
+    print(text)
+    return results

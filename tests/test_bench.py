@@ -1,0 +1,46 @@
+"""The benchmark's alternatives compute the same thing (no timings here)."""
+
+import ctypes
+
+import numpy as np
+import pytest
+
+from afmgen import bench
+
+
+@pytest.mark.parametrize("scenario", ["linear", "nonlinear", "pd"])
+def test_handwritten_c_equals_generated_loop(model, scenario, tmp_path):
+    """bench/handwritten.c (written by hand from (2.2), (2.4) and the affine law of
+    design.json) and the generated RK4 loop agree over 3000 steps."""
+    case = bench._Case(model, scenario)
+    lib = bench._handwritten_lib(tmp_path)
+    par, K = bench._hw_params(case)
+    D = ctypes.POINTER(ctypes.c_double)
+    x = case.x0.copy()
+    assert lib.hw_simulate(par.ctypes.data_as(D), K.ctypes.data_as(D), x.ctypes.data_as(D), case.dt, 3000) == 0
+    want = case.run_c("rk4", case.dt, 3000)
+    scale = np.repeat(np.max(np.abs(want.reshape(4, 3)), axis=1), 3)
+    assert np.max(np.abs(x - want) / scale) < 1e-10
+
+
+def test_casadi_step_equals_generated_loop(model):
+    case = bench._Case(model, "nonlinear")
+    step = bench._casadi_step(case)
+    x = case.x0
+    for k in range(200):
+        x = step(x, k * case.dt)
+    want = case.run_c("rk4", case.dt, 200)
+    scale = np.repeat(np.max(np.abs(want.reshape(4, 3)), axis=1), 3)
+    assert np.max(np.abs(np.array(x).ravel() - want) / scale) < 1e-12
+
+
+def test_render_marks_rows_that_did_not_run():
+    results = {
+        "machine": {"cpu": "cpu", "cores": 2, "platform": "p", "python": "3", "numpy": "n", "scipy": "s", "casadi": "c", "cc": "cc", "cflags": "-O2"},
+        "quick": True, "repeats": 1,
+        "scenarios": [{"scenario": "x", "dt": 1e-9, "default_integrator": "rk4",
+                       "build": {"generate_s": 0.1, "compile_s": 0.2, "cached_rebuild_s": 0.001},
+                       "rows": [{"method": "m", "note": "unstable at dt"}]}],
+    }
+    text = bench.render(results)
+    assert "| m | | | | | | | | unstable at dt |" in text
