@@ -60,6 +60,15 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="shorter runs, one repeat")
     b.add_argument("--out", default=None, help="folder for results.md and results.json (default: bench/)")
 
+    r = sub.add_parser("report", help="figures, sweeps and the thesis' claims checked, as DIR/report.md")
+    r.add_argument("--model", help="model file (default: models/thesis.toml)")
+    r.add_argument("--out", default="out", help="output folder (default: out/)")
+    r.add_argument("--quick", action="store_true", help="shorter horizons and coarser sweeps")
+
+    f = sub.add_parser("figures", help="the per-scenario figure groups (raster reference), PNG")
+    f.add_argument("--model", help="model file (default: models/thesis.toml)")
+    f.add_argument("--out", default="out/figures", help="output folder (default: out/figures)")
+
     g = sub.add_parser("generate", help="write generated/<scenario>/ for every scenario")
     g.add_argument("--model", help="model file (default: models/thesis.toml)")
     g.add_argument("--out", default=None, help="output folder (default: generated/)")
@@ -128,10 +137,39 @@ def _bench(args) -> int:
     return 0
 
 
+def _report(args) -> int:
+    from .config import load_model  # noqa: PLC0415
+    from .report import build  # noqa: PLC0415
+
+    model = load_model(args.model)
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        raise InputError(f"--out: folder {str(out.parent)!r} does not exist")
+    build(model, out, quick=args.quick)
+    return 0
+
+
+def _figures(args) -> int:
+    from .config import load_model  # noqa: PLC0415
+    from .figures import scenario_groups  # noqa: PLC0415
+    from .runtime import simulate  # noqa: PLC0415
+
+    model = load_model(args.model)
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        raise InputError(f"--out: folder {str(out.parent)!r} does not exist")
+    out.mkdir(exist_ok=True)
+    for sc in model.scenarios:
+        files = scenario_groups(model, simulate(model, sc, reference="raster"), out)
+        print(f"{sc}: {len(files)} figures in {out}/")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"simulate": _simulate, "generate": _generate, "bench": _bench}[args.command](args)
+        commands = {"simulate": _simulate, "generate": _generate, "bench": _bench, "report": _report, "figures": _figures}
+        return commands[args.command](args)
     except AfmgenError as exc:
         print(f"afmgen: {exc}", file=sys.stderr)
         return exc.exit_code

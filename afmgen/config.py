@@ -339,3 +339,22 @@ def load_model(path: str | Path | None = None) -> ModelFile:
     except UnicodeDecodeError:
         raise InputError(f"{p.name}: not a UTF-8 text file") from None
     return parse_model(text, name=p.name)
+
+
+def with_changes(model: ModelFile, changes: dict[tuple[str, ...], Any], label: str) -> ModelFile:
+    """A variant of a validated model with some values replaced, e.g.
+    ``{("plant", "epsilon"): 0.05}``; each new value is validated against the schema.
+    The variant's hash (which keys the build cache) covers the base file and the changes."""
+    import copy  # noqa: PLC0415
+
+    values = copy.deepcopy(model.values)
+    for path, value in changes.items():
+        node, schema = values, _SCHEMA
+        for part in path[:-1]:
+            node, schema = node[part], schema[part]
+        key = schema[path[-1]]
+        node[path[-1]] = _check_value(".".join(path), key, list(value) if isinstance(value, tuple) else value)
+    _check_consistency(values)
+    digest = hashlib.sha256((model.sha256 + repr(sorted(changes.items()))).encode()).hexdigest()
+    return ModelFile(name=f"{model.name} [{label}]", sha256=digest, values=values, scenarios=model.scenarios,
+                     observers=model.observers, options=model.options)

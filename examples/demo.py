@@ -1,6 +1,7 @@
 """`make demo`: run every scenario of the thesis model on both references, write results.
 
-Writes out/<scenario>_<reference>.npz and out/summary.md, and prints the summary.
+Writes out/<scenario>_<reference>.npz and out/summary.md, prints the summary, then
+writes the figures and out/report.md (afmgen.report).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from pathlib import Path
 
 from afmgen.config import load_model
 from afmgen.errors import AfmgenError
+from afmgen.report import build
 from afmgen.runtime import REFERENCES, simulate, summary, write_npz
 
 OUT = Path(__file__).resolve().parent.parent / "out"
@@ -32,6 +34,8 @@ def main() -> int:
     text = f"# afmgen demo: model {model.name} (sha256 {model.sha256[:12]})\n\n" + "\n".join(blocks)
     (OUT / "summary.md").write_text(text)
     print(text)
+    report = build(model, OUT)  # figures, sweeps, claims: out/report.md
+    print(f"report: {report.relative_to(OUT.parent)}")
     return 1 if "FAILED" in text else 0
 
 

@@ -1,0 +1,202 @@
+"""Analysis stage: metrics, sweeps and the thesis' claims, measured on the generated loop.
+
+Everything here reads results of ``afmgen.runtime.simulate``; sweeps run in parallel over
+the local cores (a process pool) with a tqdm progress bar.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import ModelFile, with_changes
+from .design import design
+from .errors import AfmgenError
+from .model import axes_from_model, initial_state
+from .runtime import Result, simulate, simulator, stable_step  # noqa: F401  (simulate: used by report)
+
+EPSILONS = (0.1, 0.05, 0.02, 0.01)
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def settling_time(t: np.ndarray, err: np.ndarray, fraction: float = 0.02) -> float:
+    """First time after which |err| stays within ``fraction`` of its initial magnitude
+    (the 2 % settling time); inf if it never does; 0 for a zero initial error."""
+    e = np.abs(np.asarray(err, dtype=float))
+    band = fraction * e[0]
+    if e[0] == 0:
+        return 0.0
+    outside = np.nonzero(e > band)[0]
+    if outside.size == 0:
+        return float(t[0])
+    last = outside[-1]
+    return float(t[last + 1]) if last + 1 < len(t) else float("inf")
+
+
+def trapezoid(t: np.ndarray, y: np.ndarray) -> float:
+    """Integral of samples y(t) by the trapezoidal rule."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+
+
+def sp_coordinates(model: ModelFile, res: Result) -> tuple[np.ndarray, np.ndarray]:
+    """(e (N, 6), z (N, 6)) of (2.11) from a result's plant rows."""
+    axes, _ = axes_from_model(model.values)
+    k_t = np.array([ax.k_t for ax in axes])
+    eps = axes[0].eps
+    e = np.hstack([res.x_t - res.ref[:, 0:3], res.v_t - res.ref[:, 3:6]])
+    z = np.hstack([k_t * (res.x_p - res.x_t), eps * k_t * (res.v_p - res.v_t)])
+    return e, z
+
+
+def composite_cost(model: ModelFile, res: Result) -> tuple[float, float]:
+    """(J_c, V_s(e_0)): the composite cost (4.19) along the run, with s = 0 and
+    p(e) = 1/4 e'P_s B_0 R_0^-1 B_0' P_s e (A.1), against the slow value V_s = e_0'P_s e_0
+    (Theorem 4.2.1). Weights and P_s of the nonlinear design (Table 4.1)."""
+    d = design(model.values, "nonlinear")
+    m = d.matrices
+    W = 0.25 * m["P_s"] @ m["B0"] @ np.linalg.solve(m["R0"], m["B0"].T) @ m["P_s"]
+    e, z = sp_coordinates(model, res)
+    run = (np.einsum("ni,ij,nj->n", e, W, e) + np.einsum("ni,ij,nj->n", z, m["Q_z"], z)
+           + np.einsum("ni,ij,nj->n", res.u, m["R"], res.u))
+    e0 = e[0]
+    return trapezoid(res.t, run), float(e0 @ m["P_s"] @ e0)
+
+
+# --------------------------------------------------------------------------- parallel runs
+
+
+@dataclass(frozen=True)
+class Run:
+    """One simulation of a sweep: a model variant, a scenario and its arguments."""
+
+    label: str
+    model: ModelFile
+    scenario: str
+    t_end: float
+    dt: float | None = None
+    x0: tuple | None = None
+    record_every: int = 100
+
+
+def _run_one(run: Run):
+    try:
+        res = simulate(run.model, run.scenario, t_end=run.t_end, dt=run.dt, record_every=run.record_every,
+                       x0=None if run.x0 is None else np.array(run.x0))
+        return run.label, res, None
+    except AfmgenError as exc:
+        return run.label, getattr(exc, "result", None), str(exc)
+
+
+def run_all(runs: list[Run], workers: int | None = None, desc: str = "runs") -> dict:
+    """Run simulations in parallel (one process per core), with a progress bar on stderr.
+    Returns {label: (Result or None, error message or None)}."""
+    from tqdm import tqdm  # noqa: PLC0415
+
+    # build every distinct (model, scenario) once, here, before the workers start
+    for key in {(r.model.sha256, r.scenario): r for r in runs}.values():
+        simulator(key.model, key.scenario)
+    workers = workers or os.cpu_count() or 1
+    out = {}
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for label, res, err in tqdm(pool.map(_run_one, runs), total=len(runs), desc=desc, file=sys.stderr,
+                                    disable=not sys.stderr.isatty()):
+            out[label] = (res, err)
+    return out
+
+
+def stable_dt(model: ModelFile, scenario: str, dt_max: float = 1e-9) -> float:
+    """dt_max, or half the RK4 stability bound when that is smaller, to 2 digits."""
+    _, built = simulator(model, scenario)
+    h, _ = stable_step(built, "rk4")
+    dt = min(dt_max, 0.5 * h)
+    mag = 10 ** np.floor(np.log10(dt))
+    return float(np.floor(dt / mag * 10) / 10 * mag)
+
+
+# --------------------------------------------------------------------------- sweeps
+
+
+def epsilon_sweep(model: ModelFile, t_end: float = 2e-3, epsilons=EPSILONS) -> dict:
+    """Figs. 3.11 / 4.11: linear and nonlinear control for eps from 0.1 down to 0.01,
+    with z_1,0 = 0 as in the thesis; also the near-optimality numbers J_c vs V_s(e_0)."""
+    runs = []
+    for eps in epsilons:
+        variant = with_changes(model, {("plant", "epsilon"): eps, ("initial", "z_1"): 0.0}, f"eps={eps:g}, z_1,0=0")
+        for c in ("linear", "nonlinear"):
+            runs.append(Run(f"{c}|{eps}", variant, c, t_end, dt=stable_dt(variant, c), record_every=20))
+    done = run_all(runs, desc="epsilon sweep")
+    table = []
+    for r in runs:
+        res, err = done[r.label]
+        c, eps = r.label.split("|")
+        row = {"controller": c, "epsilon": float(eps), "dt": r.dt, "error": err}
+        if res is not None and err is None:
+            row["settling_s"] = [settling_time(res.t, res.e1[:, i]) for i in range(3)]
+            if c == "nonlinear":
+                row["J_c"], row["V_s"] = composite_cost(r.model, res)
+        table.append(row)
+    return {"runs": runs, "results": done, "table": table}
+
+
+def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_end: float = 1e-3) -> dict:
+    """Linear vs nonlinear control from Table 3.2 with the initial tip height x_tz,0
+    (toward the sample down to near contact, and away) and the lateral offset x_tx,0
+    varied. A run converges when no fault (jump-to-contact, divergence) stopped it and
+    the tip error norm |e_1| ends within 2 % of its start (the settling band)."""
+    heights_nm = heights_nm if heights_nm is not None else (-1.4, -1.2, -1.0, -0.8, -0.5, 0.5, 1, 3, 10, 30, 100, 300, 1000)
+    laterals_nm = laterals_nm if laterals_nm is not None else (0.0, 3.0, 30.0, 300.0, 3000.0)
+    base = initial_state(model.values)
+    axes, _ = axes_from_model(model.values)
+    runs = []
+    for c in ("linear", "nonlinear"):
+        for h in heights_nm:
+            for lat in laterals_nm:
+                x0 = base.copy()
+                x0[2] = h * 1e-9
+                x0[8] = x0[2] + (base[8] - base[2])  # keep z_1,0 = K_t (x_p - x_t)
+                x0[0] = lat * 1e-9
+                x0[6] = x0[0] + (base[6] - base[0])
+                runs.append(Run(f"{c}|{h}|{lat}", model, c, t_end, x0=tuple(x0), record_every=1000))
+    done = run_all(runs, desc="region of attraction")
+    grid = {}
+    for r in runs:
+        res, err = done[r.label]
+        c, h, lat = r.label.split("|")
+        if err is not None:
+            outcome = "contact" if "jump-to-contact" in err else ("diverged" if "divergence" in err or "non-finite" in err else "failed")
+        else:
+            e1 = res.e1
+            outcome = "converged" if np.linalg.norm(e1[-1]) <= 0.02 * np.linalg.norm(e1[0]) else "not converged"
+        grid[(c, float(h), float(lat))] = outcome
+    boundary = {}
+    fails = {c: {h for h in heights_nm if any(grid[(c, float(h), float(lat))] != "converged" for lat in laterals_nm)}
+             for c in ("linear", "nonlinear")}
+    for c in ("linear", "nonlinear"):
+        ok_heights = [h for h in heights_nm if all(grid[(c, float(h), float(lat))] == "converged" for lat in laterals_nm)]
+        bad_low = [h for h in heights_nm if h < 0 and any(grid[(c, float(h), float(lat))] != "converged" for lat in laterals_nm)]
+        bad_high = [h for h in heights_nm if h > 0 and any(grid[(c, float(h), float(lat))] != "converged" for lat in laterals_nm)]
+        boundary[c] = {
+            "converges_for_heights_nm": ok_heights,
+            "lowest_converging_height_nm": min(ok_heights) if ok_heights else None,
+            "highest_failing_low_height_nm": max(bad_low) if bad_low else None,
+            "lowest_failing_high_height_nm": min(bad_high) if bad_high else None,
+            "failing_heights_nm": sorted(fails[c]),
+        }
+    boundary["linear_only_fails_nm"] = sorted(fails["linear"] - fails["nonlinear"])
+    boundary["nonlinear_only_fails_nm"] = sorted(fails["nonlinear"] - fails["linear"])
+    return {"heights_nm": list(heights_nm), "laterals_nm": list(laterals_nm), "grid": grid, "boundary": boundary}
+
+
+def trajectory_distance(a: Result, b: Result, t_min: float = 0.0) -> np.ndarray:
+    """max over t >= t_min of |x_t^a - x_t^b| per axis [m], on common recorded times."""
+    ta, tb = np.round(a.t, 15), np.round(b.t, 15)
+    common, ia, ib = np.intersect1d(ta, tb, return_indices=True)
+    keep = common >= t_min
+    return np.max(np.abs(a.x_t[ia][keep] - b.x_t[ib][keep]), axis=0)
