@@ -116,16 +116,22 @@ def _generate(args) -> int:
     for n in names:
         if n not in model.scenarios:
             raise InputError(f"scenario: must be one of {', '.join(model.scenarios)}, got {n!r}")
-    out = Path(args.out) if args.out else GENERATED_DIR
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out: {str(out)!r} is a file, not a folder")
-    if not out.parent.is_dir():
-        raise InputError(f"--out: folder {str(out.parent)!r} does not exist")
+    out = _out_folder(args.out or GENERATED_DIR)
     trees = {n: generate(model, n) for n in names}  # everything generated before anything is written
     for n, files in trees.items():
         write_tree(files, out / n)
         print(f"generated {out.name}/{n}/ ({len(files)} files)")
     return 0
+
+
+def _out_folder(path) -> Path:
+    """An output folder that may be created: not a file, and its parent exists."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out: {str(out)!r} is a file, not a folder")
+    if not out.parent.is_dir():
+        raise InputError(f"--out: folder {str(out.parent)!r} does not exist")
+    return out
 
 
 def _bench(args) -> int:
@@ -142,10 +148,7 @@ def _report(args) -> int:
     from .report import build  # noqa: PLC0415
 
     model = load_model(args.model)
-    out = Path(args.out)
-    if not out.parent.is_dir():
-        raise InputError(f"--out: folder {str(out.parent)!r} does not exist")
-    build(model, out, quick=args.quick)
+    build(model, _out_folder(args.out), quick=args.quick)
     return 0
 
 
@@ -155,9 +158,7 @@ def _figures(args) -> int:
     from .runtime import simulate  # noqa: PLC0415
 
     model = load_model(args.model)
-    out = Path(args.out)
-    if not out.parent.is_dir():
-        raise InputError(f"--out: folder {str(out.parent)!r} does not exist")
+    out = _out_folder(args.out)
     out.mkdir(exist_ok=True)
     for sc in model.scenarios:
         files = scenario_groups(model, simulate(model, sc, reference="raster"), out)
