@@ -84,8 +84,12 @@ def scenario_groups(model: ModelFile, res: Result, out: Path) -> list[Path]:
         force.append(("f^ = M_t sigma^ (observer)", t * US, a["f_hat"] * 1e9, dashed))
         files.append(_three_panels(f"{sc}: tip position and its estimate (cf. Figs. 5.1/5.13)", "x_1t [nm]",
                                    [("x_1t", t, res.x_t * 1e9, solid), ("x^_1t", t, a["xhat_t"] * 1e9, dashed)], out / f"{sc}_tip_estimate.png"))
+        files.append(_three_panels(f"{sc}: tip velocity and its estimate (cf. Figs. 5.2/5.14)", "x_2t [mm/s]",
+                                   [("x_2t", t, res.v_t * 1e3, solid), ("x^_2t", t, a["vhat_t"] * 1e3, dashed)], out / f"{sc}_tip_velocity_estimate.png"))
         files.append(_three_panels(f"{sc}: piezotube position and its estimate (cf. Figs. 5.3/5.15)", "x_1p [nm]",
                                    [("x_1p", t, res.x_p * 1e9, solid), ("x^_1p", t, a["xhat_p"] * 1e9, dashed)], out / f"{sc}_piezo_estimate.png"))
+        files.append(_three_panels(f"{sc}: piezotube velocity and its estimate (cf. Figs. 5.4/5.16)", "x_2p [mm/s]",
+                                   [("x_2p", t, res.v_p * 1e3, solid), ("x^_2p", t, a["vhat_p"] * 1e3, dashed)], out / f"{sc}_piezo_velocity_estimate.png"))
         if "sigma_1" in a:
             k = model.values["plant"]["k_t_star"][0] / model.values["plant"]["epsilon"] ** 2 / model.values["plant"]["m_p"][0]
             files.append(_three_panels(f"{sc}: virtual output sigma_1 (cf. Fig. 5.23)", "sigma_1 [m/s^2]",
