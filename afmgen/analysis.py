@@ -149,7 +149,9 @@ def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_
     """Linear vs nonlinear control from Table 3.2 with the initial tip height x_tz,0
     (toward the sample down to near contact, and away) and the lateral offset x_tx,0
     varied. A run converges when no fault (jump-to-contact, divergence) stopped it and
-    the tip error norm |e_1| ends within 2 % of its start (the settling band)."""
+    every axis' tip error ends within 2 % of its start, or of 1 nm if it started smaller. A run that
+    fails at the model's step is repeated at 5x and then 25x smaller steps and counts as
+    failed only if it fails at the smallest (``refined``: the earlier outcomes)."""
     heights_nm = heights_nm if heights_nm is not None else (-1.4, -1.2, -1.0, -0.8, -0.5, 0.5, 1, 3, 10, 30, 100, 300, 1000)
     laterals_nm = laterals_nm if laterals_nm is not None else (0.0, 3.0, 30.0, 300.0, 3000.0)
     base = initial_state(model.values)
@@ -165,16 +167,35 @@ def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_
                 x0[6] = x0[0] + (base[6] - base[0])
                 runs.append(Run(f"{c}|{h}|{lat}", model, c, t_end, x0=tuple(x0), record_every=1000))
     done = run_all(runs, desc="region of attraction")
+
+    def outcome_of(res, err):
+        if err is not None:
+            if "jump-to-contact" in err:
+                return "contact"
+            return "diverged" if ("divergence" in err or "non-finite" in err) else "failed"
+        e1 = res.e1  # every axis inside 2 % of its initial error (at least of 1 nm)
+        return "converged" if np.all(np.abs(e1[-1]) <= 0.02 * np.maximum(np.abs(e1[0]), 1e-9)) else "not converged"
+
+    # The step check linearises at the origin; near contact the force's own stiffness
+    # (f_ts' reaches 2.4e7 N/m at a 0.32 nm gap) makes the default step too large, so a
+    # failure counts only if it persists at smaller steps.
+    dt0 = model.values["simulation"]["dt"]
+    outcome = {r.label: outcome_of(*done[r.label]) for r in runs}
+    refined = {}
+    for factor in (5, 25):
+        retry = [Run(r.label, r.model, r.scenario, r.t_end, dt=dt0 / factor, x0=r.x0, record_every=200 * factor)
+                 for r in runs if outcome[r.label] != "converged"]
+        if not retry:
+            break
+        redone = run_all(retry, desc=f"region of attraction, dt/{factor}")
+        for r in retry:
+            refined.setdefault(r.label, []).append(outcome[r.label])
+            outcome[r.label] = outcome_of(*redone[r.label])
     grid = {}
     for r in runs:
-        res, err = done[r.label]
         c, h, lat = r.label.split("|")
-        if err is not None:
-            outcome = "contact" if "jump-to-contact" in err else ("diverged" if "divergence" in err or "non-finite" in err else "failed")
-        else:
-            e1 = res.e1
-            outcome = "converged" if np.linalg.norm(e1[-1]) <= 0.02 * np.linalg.norm(e1[0]) else "not converged"
-        grid[(c, float(h), float(lat))] = outcome
+        grid[(c, float(h), float(lat))] = outcome[r.label]
+    refined = {tuple(k.split("|")): v for k, v in refined.items()}
     boundary = {}
     fails = {c: {h for h in heights_nm if any(grid[(c, float(h), float(lat))] != "converged" for lat in laterals_nm)}
              for c in ("linear", "nonlinear")}
@@ -191,7 +212,8 @@ def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_
         }
     boundary["linear_only_fails_nm"] = sorted(fails["linear"] - fails["nonlinear"])
     boundary["nonlinear_only_fails_nm"] = sorted(fails["nonlinear"] - fails["linear"])
-    return {"heights_nm": list(heights_nm), "laterals_nm": list(laterals_nm), "grid": grid, "boundary": boundary}
+    return {"heights_nm": list(heights_nm), "laterals_nm": list(laterals_nm), "grid": grid, "boundary": boundary,
+            "refined": refined, "dt": dt0, "dt_finest": dt0 / 25}
 
 
 def trajectory_distance(a: Result, b: Result, t_min: float = 0.0) -> np.ndarray:

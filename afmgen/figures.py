@@ -18,6 +18,7 @@ import numpy as np  # noqa: E402
 
 from .analysis import sp_coordinates  # noqa: E402
 from .config import ModelFile  # noqa: E402
+from .model import axes_from_model  # noqa: E402
 from .runtime import Result  # noqa: E402
 
 AXES = ("x", "y", "z")
@@ -91,7 +92,8 @@ def scenario_groups(model: ModelFile, res: Result, out: Path) -> list[Path]:
         files.append(_three_panels(f"{sc}: piezotube velocity and its estimate (cf. Figs. 5.4/5.16)", "x_2p [mm/s]",
                                    [("x_2p", t, res.v_p * 1e3, solid), ("x^_2p", t, a["vhat_p"] * 1e3, dashed)], out / f"{sc}_piezo_velocity_estimate.png"))
         if "sigma_1" in a:
-            k = model.values["plant"]["k_t_star"][0] / model.values["plant"]["epsilon"] ** 2 / model.values["plant"]["m_p"][0]
+            axes_ = axes_from_model(model.values)[0]
+            k = np.array([ax.k_t / ax.m_p for ax in axes_])  # M_p^-1 K_t per axis
             files.append(_three_panels(f"{sc}: virtual output sigma_1 (cf. Fig. 5.23)", "sigma_1 [m/s^2]",
                                        [("sigma^_1", t, a["sigma_1"], solid), ("M_p^-1 K_t x_1t", t, k * res.x_t, dashed)], out / f"{sc}_sigma1.png"))
     files.append(_one_panel(f"{sc}: interaction force (cf. Figs. 3.10/4.10/5.11/5.24)", "t [µs]", "f_ts [nN]", force, out / f"{sc}_force.png"))

@@ -107,9 +107,3 @@ def estimates(ax: Axis, ob: Observer, xh, x1_ref, x2_ref):
     z2_scale = ax.k_t if ob.literal else ax.eps * ax.k_t
     force = s if ob.literal else ax.m_t * s
     return x1t - x1_ref, x2t - x2_ref, ax.k_t * (x1p - x1t), z2_scale * (x2p - x2t), force
-
-
-def force_estimate(ax: Axis, ob: Observer, xh):
-    """f^_ts [N] = M_t sigma^ (the quantity sigma^ estimates, times the tip mass)."""
-    s = xh[2] if ob.kind == "combined" else xh[5]
-    return ax.m_t * s

@@ -19,7 +19,18 @@ from . import figures as F
 from .config import ModelFile
 from .model import axes_from_model, initial_state
 
-DEVIATIONS = [
+def deviations(model: ModelFile) -> list[str]:
+    """The deviations from the printed thesis, with this model's numbers."""
+    sec, ras = model.values["output_feedback"], model.values["reference"]["raster"]
+    return BASE_DEVIATIONS + [
+        f"Saturation bound: {sec['saturation_margin']:g} x the peak |u| of the state-feedback scenario "
+        f"'{sec['saturation_source']}' (the thesis reads it off Fig. 4.9).",
+        f"Raster reference: afmgen's choice ({ras['amplitude_x'] * 1e9:g} nm triangle, {ras['line_period'] * 1e3:g} ms line, "
+        f"{ras['line_step_y'] * 1e9:g} nm steps); the thesis does not specify it.",
+    ]
+
+
+BASE_DEVIATIONS = [
     "Table 3.2 over-determines the state; x_p and v_p are derived from z_1, z_2 (docs/design.md).",
     "(3.4) M_1, M_2 are 12x6; the Table 3.3 weights enter the cost squared.",
     "(3.11) cross term is N_0'M_0 (printed N_0').",
@@ -29,8 +40,6 @@ DEVIATIONS = [
     "PD (4.21) gains: not given; LQR of the mechanics' linearisation with the Table 4.1 cost.",
     "(5.10)/(5.13): the force is M_t sigma^ (printed sigma_Fts sigma); (5.9): z^_2 = eps K_t(...) (printed K_t(...)).",
     "(5.12): tip innovation (M_p/K_t) sigma^_1 - x^_1t (printed sigma^_1 - M_p^-1 K_t x^_1t, an acceleration).",
-    "Saturation bound: 1.2 x the state-feedback run's peak |u| (the thesis reads it off Fig. 4.9).",
-    "Raster reference: afmgen's choice (5 nm triangle, 1 ms line, 1 nm steps); the thesis does not specify it.",
 ]
 
 
@@ -63,10 +72,10 @@ def build(model: ModelFile, out: Path, quick: bool = False) -> Path:
 
     say("report: region of attraction ...")
     if quick:
-        roa = A.region_of_attraction(model, heights_nm=(-1.38, -1.35, -1.0, 3.0, 100.0), laterals_nm=(0.0, 300.0), t_end=5e-4)
+        roa = A.region_of_attraction(model, heights_nm=(-1.45, -1.35, -1.0, 3.0, 100.0), laterals_nm=(0.0, 300.0), t_end=5e-4)
     else:
         roa = A.region_of_attraction(
-            model, heights_nm=(-1.38, -1.35, -1.32, -1.3, -1.2, -1.0, -0.5, 0.5, 1, 3, 10, 100, 1000),
+            model, heights_nm=(-1.5, -1.48, -1.45, -1.42, -1.38, -1.35, -1.3, -1.2, -1.0, -0.5, 0.5, 1, 3, 10, 100, 1000),
             laterals_nm=(0.0, 30.0, 3000.0))
     roa_fig = F.roa_figure(roa, fig_dir, axes_from_model(model.values)[1].z_b * 1e9)
 
@@ -91,33 +100,49 @@ def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig
     L.append("| convergence \"within a few milliseconds\" (ch. 3-5) | 2 % settling times of e_1 per axis: "
              + "; ".join(f"{sc} " + "/".join(f"{s * 1e6:.0f}" for s in v) + " µs" for sc, v in settle.items())
              + f" | {'holds' if worst < 5e-3 else 'does not hold'}: slowest {worst * 1e6:.0f} µs |")
-    b = roa["boundary"]
-    lin_only, nl_only = b["linear_only_fails_nm"], b["nonlinear_only_fails_nm"]
-    if lin_only and not nl_only:
-        verdict = f"holds, near contact only: the linear controller fails at x_tz,0 = {lin_only} nm where the nonlinear one converges"
-    elif not lin_only and not nl_only:
-        verdict = "not reproduced: both controllers fail at the same initial conditions"
+    b, grid = roa["boundary"], roa["grid"]
+    ini = model.values["initial"]
+    h0, l0 = ini["x_t"][2] * 1e9, ini["x_t"][0] * 1e9  # Table 3.2 height and lateral start [nm]
+    # raised: neither coordinate below Table 3.2's start, at least one above it
+    raised = [(h, lat) for h in roa["heights_nm"] for lat in roa["laterals_nm"] if h >= h0 and lat >= l0 and (h > h0 or lat > l0)]
+    lin_raised = [(h, lat) for h, lat in raised if grid[("linear", float(h), float(lat))] != "converged"]
+    nl_raised = [(h, lat) for h, lat in raised if grid[("nonlinear", float(h), float(lat))] != "converged"]
+    if lin_raised and not nl_raised:
+        verdict = f"holds: linear fails from raised starts {lin_raised} (nm) where nonlinear converges"
+    elif not lin_raised:
+        verdict = (f"not reproduced for raised starts (height up to {max(roa['heights_nm'])} nm, lateral up to "
+                   f"{max(roa['laterals_nm'])} nm): both converge")
     else:
-        verdict = f"mixed: only linear fails at {lin_only} nm, only nonlinear at {nl_only} nm"
+        verdict = f"mixed: linear fails from {lin_raised}, nonlinear from {nl_raised} (nm)"
+    near = b["linear_only_fails_nm"]
+    if near:
+        verdict += f"; closer to the sample than Table 3.2, only the linear controller fails, at x_tz,0 = {near} nm"
+    counts = {c: {o: sum(1 for k, v in grid.items() if k[0] == c and v == o) for o in sorted(set(grid.values()))}
+              for c in ("linear", "nonlinear")}
     L.append("| \"when the initial conditions were raised … the system would go unstable with the linear controller\" (3.4) | "
-             f"grid x_tz,0 ∈ {roa['heights_nm']} nm × x_tx,0 ∈ {roa['laterals_nm']} nm from Table 3.2: linear fails at "
-             f"x_tz,0 = {b['linear']['failing_heights_nm']} nm, nonlinear at {b['nonlinear']['failing_heights_nm']} nm "
-             f"(x_tz is measured from z_b = {axes_from_model(model.values)[1].z_b * 1e9:.4g} nm above the sample); "
-             "every other start converges | {verdict} |".replace("{verdict}", verdict))
+             f"grid x_tz,0 ∈ {roa['heights_nm']} nm × x_tx,0 ∈ {roa['laterals_nm']} nm from Table 3.2 (x_tz above "
+             f"z_b = {axes_from_model(model.values)[1].z_b * 1e9:.4g} nm; failures confirmed down to dt = {roa['dt_finest']:.2g} s): "
+             f"outcomes linear {counts['linear']}, nonlinear {counts['nonlinear']} | {verdict} |")
     rows = [r for r in sweep["table"] if r["controller"] == "nonlinear" and "J_c" in r]
     if rows:
         L.append("| near-optimality, J_c → V_s(e_0) as ε → 0 (Theorem 4.2.1) | "
                  + "; ".join(f"ε = {r['epsilon']:g}: J_c/V_s = {r['J_c'] / r['V_s']:.4f}" for r in rows)
-                 + f" | {'ratio falls toward 1 as ε decreases' if rows[-1]['J_c'] / rows[-1]['V_s'] < rows[0]['J_c'] / rows[0]['V_s'] else 'ratio does not fall with ε'}"
+                 + f" | {'|J_c/V_s − 1| shrinks at every step of ε toward 0' if all(abs(b_['J_c'] / b_['V_s'] - 1) < abs(a_['J_c'] / a_['V_s'] - 1) for a_, b_ in zip(rows, rows[1:])) else '|J_c/V_s − 1| does not shrink monotonically with ε'}"
                  + f" ({rows[0]['J_c'] / rows[0]['V_s']:.4g} → {rows[-1]['J_c'] / rows[-1]['V_s']:.4g})"
                  + ("" if abs(rows[-1]["J_c"] / rows[-1]["V_s"] - 1) < 0.05 else "; not within 5 % of 1 at the smallest ε") + " |")
     sf = results.get(("nonlinear", "raster"))
     for sc in ("combined-hgo", "cascaded-ehgo"):
         if sc in model.scenarios and sf is not None:
-            d = A.trajectory_distance(results[(sc, "raster")], sf, t_min=20e-6)
-            L.append(f"| output feedback recovers state feedback (ch. 5), {sc} | max abs(x_t^OF − x_t^SF) after 20 µs: "
-                     + "/".join(f"{v * 1e9:.3g}" for v in d) + " nm (x/y/z); peak abs(x_t^SF) "
-                     + f"{np.abs(sf.x_t).max() * 1e9:.3g} nm | {'recovers' if d.max() < 0.02 * np.abs(sf.x_t).max() else 'differs'} |")
+            of = results[(sc, "raster")]
+            sat = np.isclose(np.abs(of.u), np.array(of.meta["u_max"]), rtol=1e-12).any(axis=1)
+            t_sat = float(of.t[sat].max()) if sat.any() else 0.0
+            d = A.trajectory_distance(of, sf, t_min=t_sat)
+            peak = np.abs(sf.x_t[sf.t >= t_sat]).max(axis=0)
+            ok = bool(np.all(d <= 0.02 * peak))
+            when = f"after the saturation ends (t = {t_sat * 1e6:.3g} µs)" if t_sat > 0 else "over the whole run (no recorded row saturated)"
+            L.append(f"| output feedback recovers state feedback (ch. 5), {sc} | {when}: "
+                     "max abs(x_t^OF − x_t^SF) = " + "/".join(f"{v * 1e9:.3g}" for v in d) + " nm (x/y/z) against peaks "
+                     + "/".join(f"{v * 1e9:.3g}" for v in peak) + f" nm | {'recovers (within 2 % per axis)' if ok else 'differs by more than 2 % of the state-feedback peak'} |")
     L.append("")
     # sweep table
     L += ["## Sweeps", "", "### ε comparison (Figs. 3.11, 4.11; z_1,0 = 0)", "",
@@ -130,8 +155,9 @@ def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig
           f"![controller comparison]({_rel(comp_fig, out)})", "", "### Region of attraction", "",
           f"![region of attraction]({_rel(roa_fig, out)})", ""]
     for c in ("linear", "nonlinear"):
+        bad = sorted({(k[1], v) for k, v in grid.items() if k[0] == c and v != "converged"})
         L.append(f"- {c}: converges at every lateral offset for x_tz,0 ∈ {b[c]['converges_for_heights_nm']} nm; "
-                 f"fails (jump-to-contact or divergence) for {b[c]['failing_heights_nm']} nm.")
+                 f"otherwise (height nm, outcome): {bad or 'none'}.")
     L.append("")
     # figures per scenario
     L += ["## Figures per scenario (raster reference)", ""]
@@ -147,12 +173,13 @@ def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig
     for k, unit in (("m_t", "kg"), ("m_p", "kg"), ("k_t_star", "N/m"), ("k_p", "N/m"), ("c_t", "N s/m"), ("c_p", "N s/m"),
                     ("T", "N/V"), ("r_t", "m"), ("A_H", "J"), ("R_H", "J m^6"), ("epsilon", "1")):
         v = p[k]
-        L.append(f"| {k} | {v[0] if isinstance(v, tuple) else v:g} | {unit} |")
+        shown = (f"{v[0]:g}" if len(set(v)) == 1 else " / ".join(f"{x:g}" for x in v)) if isinstance(v, tuple) else f"{v:g}"
+        L.append(f"| {k} | {shown} | {unit} |")
     L += [f"| K_t = K_t*/ε² | {axes[0].k_t:g} | N/m |", f"| z_b | {tip.z_b:.5g} | m |",
           f"| initial state (x_t, v_t, x_p, v_p) | {', '.join(f'{x:.3g}' for x in initial_state(model.values)[[0, 3, 6, 9]])} | SI |", ""]
     L += ["## Generated-code hashes", "", "| scenario | code sha256 |", "|---|---|"]
     for sc in model.scenarios:
         L.append(f"| {sc} | `{results[(sc, 'raster')].meta['code_sha256']}` |")
-    L += ["", "## Deviations from the printed thesis", "", *[f"- {d}" for d in DEVIATIONS],
+    L += ["", "## Deviations from the printed thesis", "", *[f"- {d}" for d in deviations(model)],
           "", "Details: docs/design.md, docs/observers.md.", ""]
     return "\n".join(L)

@@ -59,7 +59,8 @@ def eigenvalues(J: np.ndarray) -> list[np.ndarray]:
     out = []
     with mp.workdps(_DPS):
         for idx in axis_blocks(J):
-            ev = mp.eig(mp.matrix(J[np.ix_(idx, idx)].tolist()), left=False, right=False)
+            M = mp.matrix(J[np.ix_(idx, idx)].tolist())
+            ev = [M[0, 0]] if M.rows == 1 else mp.eig(M, left=False, right=False)
             out.append(np.array(sorted((complex(e) for e in ev), key=lambda z: z.real)))
     return out
 
@@ -81,6 +82,8 @@ def _imex_radius(Jb: mp.matrix, Lb: mp.matrix, h: float) -> float:
     Minv = mp.inverse(I - h * IMEX_GAMMA * Lb)
     Y2 = Minv * (I + h * IMEX_GAMMA * E)
     S = Minv * (I + h * (IMEX_DELTA * E + (1 - IMEX_DELTA) * E * Y2) + h * (1 - IMEX_GAMMA) * Lb * Y2)
+    if S.rows == 1:
+        return float(abs(S[0, 0]))
     return float(max(abs(e) for e in mp.eig(S, left=False, right=False)))
 
 

@@ -21,32 +21,47 @@ def test_trapezoid_is_exact_on_lines():
 
 
 def test_composite_cost_against_a_closed_form(model):
-    """For a synthetic run e(t) = e0 exp(-t/tau), z = 0, u = 0, the running cost is
-    e0'W e0 exp(-2t/tau), whose integral is e0'W e0 tau/2."""
+    """Synthetic run: e(t) = e0 exp(-t/tau), constant z and u. The integral is
+    e0'W e0 tau/2 (1 - exp(-2T/tau)) + T (z'Q_z z + u'R u), with W = 1/4 P_s B_0 R_0^-1 B_0' P_s
+    written per axis as a sum of outer products of P_s's e_2 columns (B_0 acts on e_2 only)."""
     from afmgen.design import design
+    from afmgen.model import axes_from_model
     from afmgen.runtime import Result
 
-    tau = 1e-5
-    t = np.linspace(0, 40 * tau, 200_001)
+    tau, T = 1e-5, 4e-4
+    t = np.linspace(0, T, 400_001)
     e0 = np.array([3e-9, 2e-9, 1e-9, 0, 0, 0])
+    z1 = np.array([1e-9, 2e-9, -1e-9])  # N
+    u = np.array([0.1, -0.2, 0.3])  # V
+    axes, _ = axes_from_model(model.values)
+    k_t = np.array([ax.k_t for ax in axes])
     x = np.zeros((t.size, 12))
     x[:, 0:3] = np.outer(np.exp(-t / tau), e0[0:3])
-    x[:, 6:9] = x[:, 0:3]  # z_1 = 0
-    res = Result(t=t, x=x, u=np.zeros((t.size, 3)), f_ts=np.zeros(t.size), ref=np.zeros((t.size, 6)))
+    x[:, 6:9] = x[:, 0:3] + z1 / k_t  # z_1 = K_t (x_p - x_t), z_2 = 0
+    res = Result(t=t, x=x, u=np.tile(u, (t.size, 1)), f_ts=np.zeros(t.size), ref=np.zeros((t.size, 6)))
     J, V = A.composite_cost(model, res)
     m = design(model.values, "nonlinear").matrices
-    W = 0.25 * m["P_s"] @ m["B0"] @ np.linalg.solve(m["R0"], m["B0"].T) @ m["P_s"]
-    assert J == pytest.approx(e0 @ W @ e0 * tau / 2, rel=1e-6)
-    assert V == pytest.approx(e0 @ m["P_s"] @ e0, rel=1e-12)
+    P = m["P_s"]
+    W = sum(0.25 * (ax.T / (ax.m_p + ax.m_t)) ** 2 / m["R0"][i, i] * np.outer(P[:, 3 + i], P[:, 3 + i]) for i, ax in enumerate(axes))
+    want = e0 @ W @ e0 * tau / 2 * (1 - np.exp(-2 * T / tau)) + T * (m["Q_z"][0, 0] * z1 @ z1 + u @ m["R"] @ u)
+    assert J == pytest.approx(want, rel=1e-6)
+    assert V == pytest.approx(e0 @ P @ e0, rel=1e-12)
 
 
 def test_region_of_attraction_classifies_a_small_grid(model):
-    """Two heights: 3 nm (Table 3.2) converges, a 0.12 nm gap is a fault, for both controllers."""
-    roa = A.region_of_attraction(model, heights_nm=(-1.58, 3.0), laterals_nm=(0.0,), t_end=3e-4)
+    """3 nm (Table 3.2) converges for both; a 0.12 nm gap is inside contact_gap for both;
+    at x_tz,0 = -1.45 nm (0.25 nm gap) the linear controller has not settled after 1 ms,
+    even at the 25x smaller step, while the nonlinear one has (the default step alone
+    faults both)."""
+    roa = A.region_of_attraction(model, heights_nm=(-1.58, -1.45, 3.0), laterals_nm=(0.0,), t_end=1e-3)
+    grid, refined = roa["grid"], roa["refined"]
     for c in ("linear", "nonlinear"):
-        assert roa["grid"][(c, 3.0, 0.0)] == "converged"
-        assert roa["grid"][(c, -1.58, 0.0)] in ("contact", "diverged")
-        assert roa["boundary"][c]["failing_heights_nm"] == [-1.58]
+        assert grid[(c, 3.0, 0.0)] == "converged"
+        assert grid[(c, -1.58, 0.0)] == "contact"
+    assert grid[("nonlinear", -1.45, 0.0)] == "converged"
+    assert ("nonlinear", "-1.45", "0.0") in refined  # failed at the default step first
+    assert grid[("linear", -1.45, 0.0)] == "not converged"
+    assert roa["boundary"]["linear_only_fails_nm"] == [-1.45]
 
 
 def test_epsilon_sweep_small(model):

@@ -14,8 +14,8 @@ from afmgen.stability import eigenvalues, largest_stable_step
 
 
 def _error_matrix(model, kind, literal):
-    """d(observer rhs)/d(xhat) of one axis (x), with central differences on the exactly
-    linear observer (step 1: linearity makes the difference exact)."""
+    """d(observer rhs)/d(xhat) of one axis (x): the observer is linear, so its columns are
+    the right-hand side at the unit vectors (measurements and input zero), in 50 digits."""
     ax = axes_from_model(model.values)[0][0]
     sec = dict(model.values["observer"][kind])
     ob = Observer(kind, sec["eps_h"], sec["alpha"], sec["beta"], literal, sec.get("rho", 1.0))
@@ -59,7 +59,8 @@ def test_combined_error_dynamics_at_the_design_poles(model):
 def test_cascaded_error_dynamics_are_hurwitz(model, literal):
     """(5.12), Table 5.2, both tip innovations: Hurwitz. The consistent one keeps the tip
     poles near -{1,2,3}/eps_h; the printed one (an acceleration with position gains)
-    moves the fastest tip pole past -1e12 1/s."""
+    moves the fastest tip pole past -1e12 1/s. Consistent tip poles: -7.55e6 and
+    -2.11e7 +- 1.76e7 j (the cascade couples the two EHGOs)."""
     ev = _eig(_error_matrix(model, "cascaded", literal))
     assert all(z.real < 0 for z in ev)
     fastest = min(z.real for z in ev)
@@ -67,6 +68,9 @@ def test_cascaded_error_dynamics_are_hurwitz(model, literal):
         assert fastest < -1e12
     else:
         assert -1e9 < fastest < -7e8  # the piezotube EHGO: -3/eps_h^rho = -7.5e8
+        tip = sorted((z for z in ev if z.real > -1e8), key=lambda z: (z.real, z.imag))
+        want = [complex(-2.112e7, -1.76e7), complex(-2.112e7, 1.76e7), complex(-7.55e6, 0)]
+        assert np.allclose(tip, want, rtol=2e-3)
 
 
 def test_separation_principle_on_the_combined_loop(model):

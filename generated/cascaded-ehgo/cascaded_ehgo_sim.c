@@ -248,6 +248,7 @@ int cascaded_ehgo_simulate(const double* x0, long long step0, double dt, long lo
 
   *n_rows = 0;
   *steps_done = 0;
+  for (i = 0; i < 30; ++i) x_final[i] = x0[i]; /* defined on every return */
   if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return CASCADED_EHGO_BAD_ARGUMENT;
   switch (integrator) {
     case 0: step = cascaded_ehgo_step_euler; break;

@@ -230,6 +230,7 @@ int nonlinear_simulate(const double* x0, long long step0, double dt, long long n
 
   *n_rows = 0;
   *steps_done = 0;
+  for (i = 0; i < 12; ++i) x_final[i] = x0[i]; /* defined on every return */
   if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return NONLINEAR_BAD_ARGUMENT;
   switch (integrator) {
     case 0: step = nonlinear_step_euler; break;

@@ -5,7 +5,8 @@
  *         fuzz_loop.c <p>_sim.c <p>_kernels.c -lm
  *
  * The input bytes are read as doubles: a state w, a time, run-time parameters p, a step
- * dt and a step count (0..4), so NaN, inf, subnormal and huge values all reach the
+ * dt, a step count (0..8), a recording period, a first step index and a row capacity,
+ * so NaN, inf, subnormal and huge values all reach the
  * right-hand side, the control law and the loop. The harness checks the contract: no
  * crash, no sanitizer report, a documented status code, and a non-finite start state
  * answered with the NONFINITE status whenever dt is a valid step.
@@ -47,15 +48,22 @@ int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   t = take(&data, &size);
   for (i = 0; i < UP(_NP); ++i) p[i] = take(&data, &size);
   dt = take(&data, &size);
-  n = size > 0 ? (long long)(data[0] % 5) : 1;
+  n = size > 0 ? (long long)(data[0] % 9) : 1;
+  {
+    /* recording period, first step index and row capacity from the input too, so the
+     * decimation, the last-good-row and the row-capacity branches are reached */
+    long long record_every = size > 1 ? 1 + data[1] % 4 : 1;
+    long long step0 = size > 2 ? (long long)(data[2] % 3) * 1000000LL : 0;
+    long long max_rows = size > 3 ? data[3] % 9 : 8;
+    for (i = 0; i <= UP(_IMEX); ++i) {
+      status = FN(_simulate)(w, step0, dt, n, i, record_every, p, limits, rt, rx, ru, rf, max_rows, &rows, xf, &steps);
+      if (status < UP(_OK) || status > UP(_BAD_ARGUMENT)) abort();
+      if (!finite && dt > 0.0 && isfinite(dt) && status != UP(_NONFINITE)) abort();
+      if (rows < 0 || rows > max_rows || steps < 0 || steps > n) abort();
+    }
+  }
 
   FN(_eval_rhs)(t, w, p, out);
   FN(_eval_control)(t, w, p, u);
-  for (i = 0; i <= UP(_IMEX); ++i) {
-    status = FN(_simulate)(w, 0, dt, n, i, 1, p, limits, rt, rx, ru, rf, 8, &rows, xf, &steps);
-    if (status < UP(_OK) || status > UP(_BAD_ARGUMENT)) abort();
-    if (!finite && dt > 0.0 && isfinite(dt) && status != UP(_NONFINITE)) abort();
-    if (rows < 0 || rows > 8 || steps < 0 || steps > n) abort();
-  }
   return 0;
 }
