@@ -5,7 +5,7 @@ For each scenario, on the same model, zero reference and step, one run measures:
   * a hand-written C RK4 of the same equations (bench/handwritten.c; state feedback);
   * CasADi's own routes: the RK4 step as a CasADi Function called per step from Python,
     and the same step ``mapaccum``-ed over all steps in one call;
-  * numpy per-step RK4 (afmgen.numpy_loop; state feedback);
+  * numpy per-step RK4 (afmgen.numpy_loop);
   * scipy's solve_ivp (Radau, BDF, LSODA) on the generated right-hand side via ctypes;
   * jitcode (symengine -> C -> scipy's adaptive integrators; state feedback), if installed.
 Each row: ns per step (adaptive methods: per step of the scenario's dt of simulated
@@ -203,15 +203,13 @@ def bench_scenario(model: ModelFile, scenario: str, quick: bool, tmp: Path) -> d
     add("CasADi mapaccum (one call)", n_short, wall, x, ref_short, _peak_mem(mapacc), rk4_note)
 
     # 4. numpy per-step RK4
-    if case.observer is None:
-        from .numpy_loop import closed_loop, rk4  # noqa: PLC0415
+    from .numpy_loop import closed_loop, rk4  # noqa: PLC0415
 
-        f = closed_loop(model, scenario, case.p)
-        n_np = max(100, n_short // 4)
-        wall, x = _median_time(lambda: rk4(f, case.x0, 0.0, case.dt, n_np), repeats)
-        add("numpy RK4 (Python loop)", n_np, wall, x, _reference(case, n_np * case.dt), _peak_mem(lambda: rk4(f, case.x0, 0.0, case.dt, 50)))
-    else:
-        rows.append({"method": "numpy RK4 (Python loop)", "note": "afmgen.numpy_loop covers state feedback only"})
+    f_np = closed_loop(model, scenario, case.p)
+    n_np = max(100, n_short // 4)
+    wall, x = _median_time(lambda: rk4(f_np, case.x0, 0.0, case.dt, n_np), repeats)
+    add("numpy RK4 (Python loop)", n_np, wall, x, _reference(case, n_np * case.dt),
+        _peak_mem(lambda: rk4(f_np, case.x0, 0.0, case.dt, 50)), rk4_note)
 
     # 5. scipy solve_ivp on the generated RHS (through ctypes)
     from scipy.integrate import solve_ivp  # noqa: PLC0415

@@ -13,24 +13,38 @@ import numpy as np
 from .config import ModelFile
 from .design import NUMPY_OPS, controller, design
 from .model import axes_from_model, f_ts, plant_rhs, raster_reference, stacked_axis
+from .observers import Observer, estimates, observer_rhs
 
 
 def closed_loop(model: ModelFile, scenario: str, p_ref: np.ndarray):
-    """f(t, x) -> dx/dt of the closed loop (2.2) with the scenario's controller, in numpy
-    (state feedback only); p_ref = run-time parameters (afmgen.runtime.reference_parameters)."""
+    """f(t, w) -> dw/dt of the closed loop (2.2) with the scenario's controller (and, for
+    output feedback, its observer (5.8)/(5.12) and the saturated law (5.10)/(5.13)), in
+    numpy; p_ref = run-time parameters (afmgen.runtime.reference_parameters)."""
     v = model.values
     d = design(v, model.scenarios[scenario])
     axes, tip = axes_from_model(v)
     z_b = tip.z_b
     vec = stacked_axis(axes)
     law = controller(NUMPY_OPS, d, v, lambda h: f_ts(h, tip, z_b))
+    kind = model.observers[scenario]
+    ob = Observer.from_model(v, kind) if kind else None
+    u_max = np.asarray(p_ref[3:6], dtype=float)
 
-    def f(t, x):
+    def f(t, w):
+        x = w[0:12]
         ref = np.array([float(r) for r in raster_reference(t, *p_ref[0:3], np)])
-        u = law(x, ref)
+        if ob is None:
+            u = law(x, ref)
+        else:
+            xh = [w[12 + 3 * j : 15 + 3 * j] for j in range(ob.n)]
+            e1, e2, z1, z2, f_hat = estimates(vec, ob, xh, ref[0:3], ref[3:6])  # (5.9)
+            u_raw = d.law(NUMPY_OPS, np.concatenate([e1, e2]), np.concatenate([z1, z2]), np.array([0.0, 0.0, f_hat[2]]))
+            u = np.clip(u_raw, -u_max, u_max)
         F = np.array([0.0, 0.0, f_ts(x[2], tip, z_b)])
-        dx = plant_rhs(vec, x[0:3], x[3:6], x[6:9], x[9:12], u, F)
-        return np.concatenate(dx)
+        dx = np.concatenate(plant_rhs(vec, x[0:3], x[3:6], x[6:9], x[9:12], u, F))
+        if ob is None:
+            return dx
+        return np.concatenate([dx, *observer_rhs(vec, ob, xh, x[0:3], x[6:9], u)])
 
     return f
 

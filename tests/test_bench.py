@@ -44,3 +44,25 @@ def test_render_marks_rows_that_did_not_run():
     }
     text = bench.render(results)
     assert "| m | | | | | | | | unstable at dt |" in text
+
+
+@pytest.mark.parametrize("scenario", ["combined-hgo", "cascaded-ehgo"])
+def test_numpy_output_feedback_loop_equals_generated(model, scenario):
+    """The numpy closed loop with observer and saturation (written from the same
+    observer functions and the law as written, not collapsed) matches the generated RHS
+    at random states, and the generated RK4 loop over 500 steps at a stable step."""
+    from afmgen.numpy_loop import closed_loop, rk4
+
+    case = bench._Case(model, scenario)
+    f = closed_loop(model, scenario, case.p)
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        w = case.x0 + rng.standard_normal(case.x0.size) * np.abs(case.x0).max() * 0.1
+        w[12:] = rng.standard_normal(case.x0.size - 12) * 1e-9
+        want = case.sim.rhs(0.0, w, case.p)
+        assert np.allclose(f(0.0, w), want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
+    dt = 5e-11
+    x_np = rk4(f, case.x0, 0.0, dt, 500)
+    x_c = case.run_c("rk4", dt, 500)
+    scale = np.repeat(np.max(np.abs(x_c[:12].reshape(4, 3)), axis=1), 3)
+    assert np.max(np.abs(x_np[:12] - x_c[:12]) / scale) < 1e-8
