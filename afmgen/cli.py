@@ -69,6 +69,12 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("--model", help="model file (default: models/thesis.toml)")
     f.add_argument("--out", default="out/figures", help="output folder (default: out/figures)")
 
+    v = sub.add_parser("verify", help="check the design's assumptions (Appendices A, B) and the loops' spectra")
+    v.add_argument("--model", help="model file (default: models/thesis.toml)")
+    v.add_argument("--out", default=None, help="folder for report.md, verify.json, figures (default: out/verify)")
+    v.add_argument("--grid", type=_positive_int, help="sample points per dimension of the domain search (default: 241 for e, 97 for (e, z_f))")
+    v.add_argument("--quiet", action="store_true", help="no progress, no table")
+
     g = sub.add_parser("generate", help="write generated/<scenario>/ for every scenario")
     g.add_argument("--model", help="model file (default: models/thesis.toml)")
     g.add_argument("--out", default=None, help="output folder (default: generated/)")
@@ -152,6 +158,23 @@ def _report(args) -> int:
     return 0
 
 
+def _verify(args) -> int:
+    from .config import load_model  # noqa: PLC0415
+    from .paths import REPO_ROOT  # noqa: PLC0415
+    from .verify import table, verify, write  # noqa: PLC0415
+
+    model = load_model(args.model)
+    if args.grid is not None and args.grid < 9:
+        raise InputError(f"--grid: must be an integer >= 9, got {args.grid}")
+    out = _out_folder(args.out) if args.out is not None else REPO_ROOT / "out" / "verify"
+    result = verify(model, grid=args.grid, progress=not args.quiet)
+    path = write(result, out)
+    if not args.quiet:
+        print(table(result))
+        print(f"report: {path}")
+    return 0 if result.passed else 1
+
+
 def _figures(args) -> int:
     from .config import load_model  # noqa: PLC0415
     from .figures import scenario_groups  # noqa: PLC0415
@@ -169,7 +192,8 @@ def _figures(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        commands = {"simulate": _simulate, "generate": _generate, "bench": _bench, "report": _report, "figures": _figures}
+        commands = {"simulate": _simulate, "generate": _generate, "bench": _bench, "report": _report, "figures": _figures,
+                    "verify": _verify}
         return commands[args.command](args)
     except AfmgenError as exc:
         print(f"afmgen: {exc}", file=sys.stderr)

@@ -141,6 +141,16 @@ _SCHEMA: dict[str, dict[str, Any]] = {
     },
 }
 
+# Optional sections: absent means defaults (documented where they are used).
+_OPTIONAL: dict[str, dict[str, Any]] = {
+    "verify": {  # the domain D of `afmgen verify`: a box of half-widths around the origin
+        "e_1": Key("pos", "m", per_axis=True),
+        "e_2": Key("pos", "m/s", per_axis=True),
+        "z_1": Key("pos", "N", per_axis=True),
+        "z_2": Key("pos", "N/s", per_axis=True),
+    },
+}
+
 
 @dataclass(frozen=True)
 class ModelFile:
@@ -294,8 +304,8 @@ def parse_model(text: str, name: str = "<string>") -> ModelFile:
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{name}: not valid TOML ({exc})") from None
     for k in raw:
-        if k not in _SCHEMA and k != "scenarios":
-            raise InputError(f"{name}: {k}: unknown key (allowed: {', '.join([*_SCHEMA, 'scenarios'])})")
+        if k not in _SCHEMA and k not in _OPTIONAL and k != "scenarios":
+            raise InputError(f"{name}: {k}: unknown key (allowed: {', '.join([*_SCHEMA, *_OPTIONAL, 'scenarios'])})")
     values = {}
     for section, schema in _SCHEMA.items():
         if section not in raw:
@@ -304,6 +314,12 @@ def parse_model(text: str, name: str = "<string>") -> ModelFile:
             values[section] = _check_table(section, schema, raw[section])
         except InputError as exc:
             raise InputError(f"{name}: {exc}") from None
+    for section, schema in _OPTIONAL.items():
+        if section in raw:
+            try:
+                values[section] = _check_table(section, schema, raw[section])
+            except InputError as exc:
+                raise InputError(f"{name}: {exc}") from None
     if "scenarios" not in raw:
         raise InputError(f"{name}: scenarios: missing key")
     try:

@@ -1,0 +1,227 @@
+"""Closed-loop spectrum of every scenario, computed so that it can be trusted.
+
+J is the exact Jacobian of the generated closed loop at the equilibrium (CasADi AD,
+``afmgen.codegen.kernels``). Its entries span ~40 decades and LAPACK's backward-stable
+``eig`` returns spurious unstable eigenvalues on the cascaded loop even after balancing
+(+2.7e7 1/s where the loop is stable). Two methods that do not share arithmetic:
+
+1. **extended precision**: QR eigenvalues of each axis block in 40-digit mpmath
+   (``afmgen.stability.eigenvalues``);
+2. **exact Routh-Hurwitz**: the characteristic polynomial of each axis block in exact
+   rational arithmetic (the doubles of J are rationals), then Routh's array in
+   fractions. It decides stability exactly, and the spectral abscissa (largest real
+   part) is found by bisection on the shift sigma: p(s + sigma) is Hurwitz iff every
+   eigenvalue has real part < sigma.
+
+For output feedback on the x and y axes (no F_ts) the loop is linear and the separation
+principle holds exactly: eig(J) = eig(state-feedback loop) + eig(observer error
+dynamics), the latter the observer's Jacobian in its own states. It is checked.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from fractions import Fraction
+
+import casadi as cs
+import numpy as np
+import scipy.linalg as sla
+import sympy as sp
+from sympy import QQ
+from sympy.polys.matrices import DomainMatrix
+
+from . import stability
+from .codegen import kernels
+from .config import ModelFile
+from .model import Axis, axes_from_model, plant_rhs, to_sp_coordinates
+from .observers import Observer, observer_rhs
+
+AXES = ("x", "y", "z")
+
+
+def charpoly(M: np.ndarray) -> list[Fraction]:
+    """Exact characteristic polynomial of a double matrix, highest power first."""
+    n = M.shape[0]
+    rows = [[QQ(Fraction(float(x)).numerator, Fraction(float(x)).denominator) for x in row] for row in M]
+    cp = DomainMatrix(rows, (n, n), QQ).charpoly()
+    return [Fraction(int(c.numerator), int(c.denominator)) for c in cp]
+
+
+def _shift(c: list[Fraction], sigma: Fraction) -> list[Fraction]:
+    """Coefficients of p(s + sigma) (Horner's Taylor shift), highest power first."""
+    a = list(c)
+    n = len(a) - 1
+    for i in range(n):
+        for j in range(1, n - i + 1):
+            a[j] += sigma * a[j - 1]
+    return a
+
+
+def routh_unstable(c: list[Fraction]) -> int | None:
+    """Number of roots with positive real part (sign changes in Routh's first column);
+    None when a zero pivot makes the plain array inconclusive."""
+    n = len(c) - 1
+    r0, r1 = c[0::2], c[1::2]
+    first = [r0[0]]
+    prev, cur = r0, r1 + [Fraction(0)] * (len(r0) - len(r1))
+    for _ in range(n):
+        if cur[0] == 0:
+            return None
+        first.append(cur[0])
+        nxt = [(cur[0] * prev[k + 1] - prev[0] * cur[k + 1]) / cur[0] if k + 1 < len(prev) and k + 1 < len(cur) else Fraction(0)
+               for k in range(len(cur) - 1)]
+        prev, cur = cur, nxt + [Fraction(0)]
+        if len(first) == n + 1:
+            break
+    return sum(1 for a, b in zip(first, first[1:]) if (a > 0) != (b > 0))
+
+
+def abscissa(c: list[Fraction], rel: float = 1e-9) -> float:
+    """Largest real part of the roots of c, by bisection on the shift (exact Routh)."""
+    n = len(c) - 1
+    bound = 2 * max(abs(float(c[k] / c[0])) ** (1 / k) for k in range(1, n + 1))  # Fujiwara: every |root| < bound
+
+    def right_of(sigma: float) -> bool:  # some root has real part > sigma
+        s = Fraction(sigma)
+        for _ in range(4):
+            k = routh_unstable(_shift(c, s))
+            if k is not None:
+                return k > 0
+            s = Fraction(sigma * (1 + 1e-12) + 1e-300)
+        raise ArithmeticError("Routh array inconclusive")
+
+    lo, hi = -bound, bound
+    while hi - lo > rel * max(abs(lo), abs(hi), 1e-300):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if right_of(mid) else (lo, mid)
+    return (lo + hi) / 2
+
+
+@dataclass
+class AxisSpectrum:
+    axis: str
+    eig: np.ndarray  # 40-digit mpmath, as complex128
+    max_re_mp: float
+    max_re_routh: float
+    unstable_routh: int  # exact count of roots with Re > 0
+    max_re_lapack: float  # double eig of the balanced block: NOT trusted, shown for contrast
+    separation: float | None = None  # x/y output feedback: charpoly coefficient mismatch of the separation identity
+    union_mismatch: float | None = None  # relative distance of eig(J) from eig(sf loop) + eig(error dynamics)
+
+
+@dataclass
+class Spectrum:
+    scenario: str
+    axes: list[AxisSpectrum]
+    stable: bool
+    rk4_step: float
+    time_scales: list[float]
+
+    @property
+    def max_re(self) -> tuple[float, float]:
+        return max(a.max_re_mp for a in self.axes), max(a.max_re_routh for a in self.axes)
+
+
+def observer_error_matrix(model: ModelFile, kind: str, axis: int) -> np.ndarray:
+    """Jacobian of the observer's right-hand side in its own states (input and
+    measurements held): the error dynamics when the observer's model matches the plant."""
+    axes, _ = axes_from_model(model.values)
+    ob = Observer.from_model(model.values, kind)
+    xh = cs.SX.sym("xh", ob.n)
+    xt, xp, u = cs.SX.sym("xt"), cs.SX.sym("xp"), cs.SX.sym("u")
+    f = cs.vertcat(*observer_rhs(axes[axis], ob, [xh[i] for i in range(ob.n)], xt, xp, u))
+    return np.array(cs.evalf(cs.substitute(cs.jacobian(f, xh), cs.vertcat(xh, xt, xp, u), cs.DM.zeros(ob.n + 3))))
+
+
+def _exact_axis(ax: Axis) -> Axis:
+    return Axis(**{k: sp.Rational(float(getattr(ax, k))) for k in Axis.__dataclass_fields__})
+
+
+def separation_exact(model: ModelFile, scenario: str, axis: int) -> float:
+    """Separation principle on a lateral axis (F_ts = 0): the largest relative difference
+    between the coefficients of charpoly(J) and of charpoly(state-feedback loop) x
+    charpoly(observer error dynamics); 0 when they are identical.
+
+    J is rebuilt from the model functions (plant (2.2), observer (5.8)/(5.12), estimates
+    (5.9)) on the exact rationals of the model's doubles, with the control law as the
+    double matrix K of the generated code (u = K [e; z; F_ts]). Exact rational arithmetic
+    throughout, except that eps_h^rho of the cascade is irrational: there the arithmetic
+    is 60-digit."""
+    from .codegen import law_matrix  # noqa: PLC0415
+    from .design import design  # noqa: PLC0415
+    from .observers import estimates  # noqa: PLC0415
+
+    v = model.values
+    ax = _exact_axis(axes_from_model(v)[0][axis])
+    ob = Observer.from_model(v, model.observers[scenario])
+    eps_h = sp.Rational(ob.eps_h) if ob.rho == 1 else sp.Float(ob.eps_h, 60)
+    ob = Observer(ob.kind, eps_h, tuple(map(sp.Rational, ob.alpha)), tuple(map(sp.Rational, ob.beta)),
+                  ob.literal, sp.Rational(ob.rho))
+    K = law_matrix(design(v, model.scenarios[scenario]))
+    k = [sp.Rational(float(K[axis, c])) for c in (axis, 3 + axis, 6 + axis, 9 + axis)]  # e_1, e_2, z_1, z_2
+    x = sp.symbols("x_t v_t x_p v_p")
+    xh = sp.symbols(f"xh0:{ob.n}")
+
+    def law(e1, e2, z1, z2):
+        return k[0] * e1 + k[1] * e2 + k[2] * z1 + k[3] * z2
+
+    def plant(u):
+        return sp.Matrix(plant_rhs(ax, *x, u, 0))
+
+    e1, e2, z1, z2 = to_sp_coordinates(ax, *x)
+    J_sf = plant(law(e1, e2, z1, z2)).jacobian(x)
+    he1, he2, hz1, hz2, _ = estimates(ax, ob, xh, 0, 0)
+    u = law(he1, he2, hz1, hz2)
+    f = sp.Matrix.vstack(plant(u), sp.Matrix(observer_rhs(ax, ob, xh, x[0], x[2], u)))
+    J = f.jacobian(list(x) + list(xh))
+    A_e = sp.Matrix(observer_rhs(ax, ob, xh, x[0], x[2], sp.Symbol("u"))).jacobian(xh)
+    s = sp.Symbol("s")
+    lhs = sp.Poly(J.charpoly(s).as_expr(), s).all_coeffs()
+    rhs = sp.Poly(sp.expand(J_sf.charpoly(s).as_expr() * A_e.charpoly(s).as_expr()), s).all_coeffs()
+    if len(lhs) != len(rhs):
+        return float("inf")
+    return float(max(abs(a - b) / max(abs(a), abs(b), 1e-300) for a, b in zip(lhs, rhs)))
+
+
+def _match(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest relative distance from each of a to its nearest unused element of b."""
+    b = list(b)
+    worst = 0.0
+    for x in sorted(a, key=lambda z: -abs(z)):
+        k = int(np.argmin([abs(x - y) for y in b]))
+        worst = max(worst, abs(x - b[k]) / abs(x))
+        b.pop(k)
+    return worst
+
+
+def _time_scales(ev: np.ndarray) -> list[float]:
+    """Gaps > 10x between consecutive |lambda| (sorted): the time-scale separations."""
+    m = np.sort(np.abs(ev))
+    return [float(m[i + 1] / m[i]) for i in range(len(m) - 1) if m[i] > 0 and m[i + 1] / m[i] > 10]
+
+
+def spectrum(model: ModelFile, scenario: str) -> Spectrum:
+    _, _, st = kernels(model, scenario)
+    J = st.J
+    blocks = stability.axis_blocks(J)
+    eigs = stability.eigenvalues(J)
+    sf = None
+    if st.observer:  # the state-feedback loop of the same controller, for the separation check
+        ctrl = model.scenarios[scenario]
+        names = [n for n in model.scenarios if model.scenarios[n] == ctrl and model.observers[n] is None]
+        sf = stability.eigenvalues(kernels(model, names[0])[2].J) if names else None
+    out = []
+    for a, idx in enumerate(blocks):
+        Jb = J[np.ix_(idx, idx)]
+        cp = charpoly(Jb)
+        bal = sla.matrix_balance(Jb)[0]
+        ax = AxisSpectrum(AXES[a] if len(blocks) == 3 else "all", eigs[a], float(eigs[a].real.max()), abscissa(cp),
+                          routh_unstable(cp), float(np.linalg.eigvals(bal).real.max()))
+        if sf is not None and a < 2:
+            err = stability.eigenvalues(observer_error_matrix(model, st.observer, a))[0]
+            ax.union_mismatch = _match(eigs[a], np.concatenate([sf[a], err]))
+            ax.separation = separation_exact(model, scenario, a)
+        out.append(ax)
+    stable = all(x.unstable_routh == 0 and x.max_re_mp < 0 for x in out)
+    return Spectrum(scenario, out, stable, stability.largest_stable_step(J, st.L, "rk4"),
+                    _time_scales(np.concatenate(eigs)))

@@ -1,0 +1,272 @@
+"""`afmgen verify`: every assumption of the design checked, with constants, and the
+closed-loop spectra; writes report.md, verify.json and Figures A.1-A.11, B.1.
+
+Stages: ``afmgen.conditions`` (Appendices A and B over the domain D, epsilon*),
+``afmgen.spectrum`` (eigenvalues by two methods, separation, stable RK4 step). This
+module only assembles, draws and writes. Exit status of the command: 0 when every
+condition holds and every scenario's loop is stable, 1 otherwise, 2 for bad input.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from . import conditions as C  # noqa: E402
+from .config import ModelFile  # noqa: E402
+from .errors import AfmgenError  # noqa: E402
+from .spectrum import Spectrum, spectrum  # noqa: E402
+
+
+@dataclass
+class Verification:
+    model: ModelFile
+    conditions: C.Conditions
+    spectra: dict[str, Spectrum | str]  # scenario -> spectrum, or why it could not be computed
+
+    @property
+    def passed(self) -> bool:
+        return all(r.passed for r in self.conditions.results) and all(
+            isinstance(s, Spectrum) and s.stable for s in self.spectra.values())
+
+
+def verify(model: ModelFile, grid: int | None = None, progress: bool = False) -> Verification:
+    say = (lambda s: print(s, file=sys.stderr, flush=True)) if progress else None  # noqa: E731
+    conds = C.check(model, grid=grid, progress=say)
+    spectra: dict[str, Spectrum | str] = {}
+    for sc in model.scenarios:
+        if say:
+            say(f"verify: spectrum of {sc} ...")
+        try:
+            spectra[sc] = spectrum(model, sc)
+        except AfmgenError as exc:
+            spectra[sc] = str(exc)
+    return Verification(model, conds, spectra)
+
+
+# ---------------------------------------------------------------------------------------
+# text
+
+
+def _fmt(x) -> str:
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    return f"{x:.4g}" if isinstance(x, float) else str(x)
+
+
+def _short(r: C.Result, n: int = 3) -> str:
+    items = list(r.constants.items())[:n]
+    return ", ".join(f"{k} = {_fmt(v)}" for k, v in items)
+
+
+def table(v: Verification) -> str:
+    """The one-screen summary."""
+    lines = [f"afmgen verify: model {v.model.name}, domain D from {v.conditions.domain.source}", ""]
+    lines.append(f"{'condition':<14} {'verdict':<7} constants")
+    for r in v.conditions.results:
+        lines.append(f"{r.id:<14} {'PASS' if r.passed else 'FAIL':<7} {_short(r)}")
+    lines.append("")
+    lines.append(f"{'scenario':<15} {'loop':<9} {'max Re (mp)':>12} {'max Re (Routh)':>15} {'RK4 dt max':>11}")
+    for sc, s in v.spectra.items():
+        if isinstance(s, str):
+            lines.append(f"{sc:<15} {'n/a':<9} {s}")
+            continue
+        mp_, rh = s.max_re
+        lines.append(f"{sc:<15} {'stable' if s.stable else 'UNSTABLE':<9} {mp_:>12.5g} {rh:>15.5g} {s.rk4_step:>11.3g}")
+    n_fail = sum(not r.passed for r in v.conditions.results)
+    lines.append("")
+    lines.append("all conditions hold" if v.passed else
+                 f"{n_fail} of {len(v.conditions.results)} conditions fail"
+                 + ("" if all(isinstance(s, Spectrum) and s.stable for s in v.spectra.values()) else "; a loop is not stable"))
+    return "\n".join(lines)
+
+
+def _point(p: dict) -> str:
+    return ", ".join(f"{k} {_fmt(val)}" for k, val in p.items())
+
+
+def report_text(v: Verification, figures: dict[str, str]) -> str:
+    c, d = v.conditions, v.conditions.domain
+    out = [f"# afmgen verify: {v.model.name}", ""]
+    out.append("Conventions, norms and the search method: `docs/verify.md`. psi(e) = ||W_e e||, "
+               "psi_f(z_f) = ||W_z z_f||, W = diag(1 / half-widths of D).")
+    out.append("")
+    out.append(f"## Domain D ({d.source})")
+    out.append("")
+    out.append("| axis | e_1 [m] | e_2 [m/s] | z_1 [N] | z_2 [N/s] |")
+    out.append("|---|---|---|---|---|")
+    for a, name in enumerate(C.AXES):
+        out.append(f"| {name} | ±{d.e1[a]:.4g} | ±{d.e2[a]:.4g} | ±{d.z1[a]:.4g} | ±{d.z2[a]:.4g} |")
+    out.append("")
+    out.append("## Conditions")
+    out.append("")
+    out.append("| condition | verdict | constants | method |")
+    out.append("|---|---|---|---|")
+    for r in c.results:
+        consts = "; ".join(f"{k} = {_fmt(val)}" for k, val in r.constants.items())
+        out.append(f"| {r.id} {r.title} | {'PASS' if r.passed else '**FAIL**'} | {consts} | {r.method} |")
+    out.append("")
+    for r in c.results:
+        out.append(f"### {r.id}: {r.title} — {'PASS' if r.passed else 'FAIL'}")
+        out.append("")
+        out.append(f"$$ {r.statement} $$")
+        out.append("")
+        if r.expression:
+            out.append("Middle term on the z axis (numbers to 4 digits):")
+            out.append("")
+            out.append(f"$$ {r.expression} $$")
+            out.append("")
+        for k, val in r.constants.items():
+            w = r.worst.get(k)
+            out.append(f"- {k} = {_fmt(val)}" + (f" (worst point: {_point(w)})" if w else ""))
+        for k, br in r.found.items():
+            if br.exact:
+                out.append(f"- {k}, per axis: exact {', '.join(f'{a} {_fmt(x)}' for a, x in br.exact.items())}; "
+                           f"sampled {', '.join(f'{a} {_fmt(x)}' for a, x in br.sampled.items())}")
+        out.append(f"- method: {r.method}")
+        if r.detail:
+            out.append(f"- why it fails: {r.detail}")
+        if r.figure and r.figure in figures:
+            out.append("")
+            out.append(f"![Figure {r.figure}]({figures[r.figure]})")
+        out.append("")
+    out.append("## Theorem 4.2.2: epsilon*")
+    out.append("")
+    out.append("Composite Lyapunov function nu = (1 - d) V_s + d W with V_s = e'P_s e and W = z_f'P_f z_f "
+               "(Kokotovic, Khalil & O'Reilly, ch. 7; Khalil, *Nonlinear Systems*, Thm 11.3). Along (2.11) in "
+               "(e, z_f): dV_s/dt <= -alpha_1 psi^2 + beta_1 psi psi_f and dW/dt <= -(alpha_2/eps) psi_f^2 + "
+               "beta_2 psi psi_f + gamma psi_f^2, so nu decreases for every eps < eps* below.")
+    out.append("")
+    out.append(r"$$ \epsilon^* = \frac{\alpha_1 \alpha_2}{\alpha_1 \gamma + \beta_1 \beta_2} $$")
+    out.append("")
+    for k, val in c.eps_constants.items():
+        out.append(f"- {k} = {_fmt(val)}")
+    out.append(f"- epsilon = {_fmt(c.eps)}, epsilon* = {_fmt(c.eps_star) if c.eps_star is not None else 'n/a'}"
+               + ("" if c.eps_constants.get("alpha_1", 1) > 0 else " (alpha_1 <= 0: V_s is not a Lyapunov function of the "
+                  "slow loop on D, the bound does not exist)"))
+    out.append("")
+    out.append("## Closed-loop spectra")
+    out.append("")
+    out.append("Jacobian of the generated loop at the equilibrium (CasADi AD). Method 1: 40-digit QR (mpmath) per axis; "
+               "method 2: exact rational characteristic polynomial, Routh's array, abscissa by bisection. "
+               "LAPACK (double, balanced) is shown only for contrast. Separation: coefficient mismatch of "
+               "charpoly(J) = charpoly(state feedback) x charpoly(observer error) rebuilt in exact arithmetic; "
+               "union: distance of the double-J eigenvalues from that union (the loop's sensitivity to the rounding of J).")
+    out.append("")
+    out.append("| scenario | axis | max Re (mp) [1/s] | max Re (Routh) [1/s] | Re>0 roots (Routh) | LAPACK [1/s] | separation | union |")
+    out.append("|---|---|---|---|---|---|---|---|")
+    for sc, s in v.spectra.items():
+        if isinstance(s, str):
+            out.append(f"| {sc} | – | {s} | | | | | |")
+            continue
+        for a in s.axes:
+            sep = "–" if a.separation is None else _fmt(a.separation)
+            uni = "–" if a.union_mismatch is None else _fmt(a.union_mismatch)
+            out.append(f"| {sc} | {a.axis} | {a.max_re_mp:.6g} | {a.max_re_routh:.6g} | {a.unstable_routh} | "
+                       f"{a.max_re_lapack:.4g} | {sep} | {uni} |")
+    out.append("")
+    out.append("| scenario | loop | largest stable RK4 step [s] | time-scale gaps (ratios of consecutive |lambda| > 10) |")
+    out.append("|---|---|---|---|")
+    for sc, s in v.spectra.items():
+        if isinstance(s, Spectrum):
+            out.append(f"| {sc} | {'stable' if s.stable else 'UNSTABLE'} | {s.rk4_step:.4g} | "
+                       f"{', '.join(f'{x:.3g}' for x in s.time_scales)} |")
+    out.append("")
+    out.append("```")
+    out.append(table(v))
+    out.append("```")
+    return "\n".join(out) + "\n"
+
+
+def as_json(v: Verification) -> dict:
+    c = v.conditions
+    return {
+        "model": v.model.name,
+        "passed": v.passed,
+        "domain": {k: list(map(float, getattr(c.domain, k))) for k in ("e1", "e2", "z1", "z2")},
+        "conditions": [{"id": r.id, "title": r.title, "passed": r.passed, "constants": r.constants,
+                        "worst": r.worst, "method": r.method, "detail": r.detail} for r in c.results],
+        "epsilon": c.eps, "epsilon_star": c.eps_star, "epsilon_constants": c.eps_constants,
+        "spectra": {sc: s if isinstance(s, str) else {
+            "stable": s.stable, "rk4_step": s.rk4_step, "time_scales": s.time_scales,
+            "axes": [{"axis": a.axis, "max_re_mp": a.max_re_mp, "max_re_routh": a.max_re_routh,
+                      "unstable_routh": a.unstable_routh, "max_re_lapack": a.max_re_lapack,
+                      "separation": a.separation, "union_mismatch": a.union_mismatch,
+                      "eig_re": [float(x.real) for x in a.eig], "eig_im": [float(x.imag) for x in a.eig]} for a in s.axes]}
+            for sc, s in v.spectra.items()},
+    }
+
+
+# ---------------------------------------------------------------------------------------
+# figures
+
+
+def _figure(r: C.Result, ats: list[C.AxisTerms], path: Path) -> None:
+    """The condition's middle term and its bounds along the segment through the worst
+    point of its first constant (the thesis plots one line of e)."""
+    b0 = r.bounds[0]
+    w = r.worst[b0.name]
+    at = ats[C.AXES.index(w["axis"])]
+    e1w, e2w = w["e_1 [m]"], w["e_2 [m/s]"]
+    th = 0.0
+    if "z_f1 [N]" in w:
+        th = float(np.arctan2(w["z_f2 [N/s]"] / at.widths[3], w["z_f1 [N]"] / at.widths[2]))
+    s = np.linspace(-1, 1, 401)
+    scale = 1 / max(abs(e1w) / at.widths[0], abs(e2w) / at.widths[1], 1e-300)  # reach the edge of D
+    e1, e2, tt = s * e1w * scale, s * e2w * scale, np.full_like(s, th)
+    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    num = C._numeric(C._expr(b0.num, at), at)(e1, e2, tt)
+    ax.plot(s, num, "k", lw=2, label=f"{b0.num} (the condition's term)")
+    for b in r.bounds:
+        br = r.found[b.name]
+        den = C._numeric(C._expr(b.den, at), at)(e1, e2, tt)
+        if b.num != b0.num:
+            ax.plot(s, C._numeric(C._expr(b.num, at), at)(e1, e2, tt), lw=1.5, label=b.num)
+        ax.plot(s, br.value * den, "--", label=f"{'-' if b.flip else ''}{b.name} x {b.den}")
+    ax.set_yscale("symlog", linthresh=max(1e-30, float(np.nanmax(np.abs(num))) * 1e-6))
+    ax.set_xlabel(f"s: e = s e_edge, e_edge = ({e1w * scale:.3g} m, {e2w * scale:.3g} m/s), axis {w['axis']}")
+    ax.set_title(f"Fig. {r.figure}: {r.id} {'holds' if r.passed else 'FAILS'} on this line")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
+
+
+def write(v: Verification, out: Path) -> Path:
+    """Figures, verify.json and report.md into ``out``; each file appears complete or not
+    at all (written beside, then renamed)."""
+    out.mkdir(parents=True, exist_ok=True)
+    figs: dict[str, str] = {}
+    ats = v.conditions.terms
+    if ats is not None:
+        for r in v.conditions.results:
+            if r.figure and r.bounds:
+                name = f"fig_{r.figure.replace('.', '_')}.png"
+                fd, tmp = tempfile.mkstemp(dir=out, prefix=f".{name}.", suffix=".png")
+                os.close(fd)
+                _figure(r, ats, Path(tmp))
+                os.chmod(tmp, 0o644)
+                os.replace(tmp, out / name)
+                figs[r.figure] = name
+    _atomic_write(out / "verify.json", json.dumps(as_json(v), indent=1, default=float) + "\n")
+    path = out / "report.md"
+    _atomic_write(path, report_text(v, figs))
+    return path
