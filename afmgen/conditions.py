@@ -237,7 +237,7 @@ def extremum(num: Callable, den: Callable, at: AxisTerms, kind: str, space: str,
         val = float(val)
         return val / scale if np.isfinite(val) else 1e300
 
-    bounds = [(-1, 1), (-1, 1), (0, np.pi) if space != "e" else (0, 0)]
+    bounds = [(-1, 1), (-1, 1), (-2 * np.pi, 3 * np.pi) if space != "e" else (0, 0)]  # theta: periodic
     for i in order:
         x0 = np.array([v1[i], v2[i], th[i]])
         if abs(x0[0]) < 1e-2 and abs(x0[1]) < 1e-2:  # near the origin: stay on its scale
@@ -481,8 +481,9 @@ def _symbolic_checks(model: ModelFile, dom: Domain, mats: dict | None, design_er
     # its only pole at gap 0; A_2, A_2s are constant and invertible (det = sigma_z1 > 0).
     gap_min = tip.z_b - dom.e1[2]
     ts = tip_symbols()
+    z_b = (ts.R_H / (30 * ts.A_H)) ** sp.Rational(1, 6)  # Tip.z_b with the exponent exact
     e = sp.Symbol("e_1z", real=True)
-    poles = sp.solve(sp.denom(sp.together(f_ts(e, ts))), e)
+    poles = sp.solve(sp.denom(sp.together(f_ts(e, ts, z_b))), e)
     ax_s = axis_symbols()
     det_A2 = sp.simplify(sp.Matrix(blocks(ax_s)["A22"]).det())
     det_A2s = sp.simplify(sp.Matrix(blocks(ax_s)["A22s"]).det())
@@ -496,7 +497,6 @@ def _symbolic_checks(model: ModelFile, dom: Domain, mats: dict | None, design_er
         + f"; det A_2 = {sp.latex(det_A2)}, det A_2s = {sp.latex(det_A2s)} (symbols positive)",
         "" if ok else f"D reaches the sample: e_1z = -{dom.e1[2]:.3g} m >= z_b = {tip.z_b:.4g} m, f_ts has a pole in D"))
     # 2.3.1(b) and A.2.2: the origin is an equilibrium; symbolic with the parameters as symbols
-    z_b = (ts.R_H / (30 * ts.A_H)) ** sp.Rational(1, 6)  # Tip.z_b with the exponent exact
     F0 = sp.simplify(f_ts(0, ts, z_b))
     a10 = [sp.simplify(sp.sympify(x).subs(FTS, F0)) for x in a1(ax_s, 0, 0, FTS)]
     a20 = [sp.simplify(sp.sympify(x).subs(FTS, F0)) for x in a2(ax_s, 0, 0, FTS)]
@@ -631,27 +631,34 @@ def check(model: ModelFile, grid: int | None = None, progress: Callable[[str], N
     # Theorem 4.2.2: composite Lyapunov function nu = (1-d) V_s + d W, W = z_f'P_f z_f
     # (Kokotovic, Khalil & O'Reilly ch. 7; Khalil, Nonlinear Systems, Thm 11.3):
     # eps* = alpha_1 alpha_2 / (alpha_1 gamma + beta_1 beta_2), with V_s = e'P_s e, i.e.
-    # twice the thesis' gradient in alpha_1 and beta_1.
+    # twice the thesis' gradient in alpha_1 and beta_1. The axes are decoupled, so the
+    # argument is made per axis (each has its own nu) and eps* is the smallest of the three.
     say("verify: epsilon* ...")
-    c = {
-        "alpha_1": 2 * -found["A.4.2:alpha_1"].value,
-        "alpha_2": found["A.5.1:alpha_2"].value,
-        "beta_1": 2 * found["A.5.3:beta_1"].value,
-    }
+    per = {"alpha_1": (found["A.4.2:alpha_1"], -2.0), "alpha_2": (found["A.5.1:alpha_2"], 1.0),
+           "beta_1": (found["A.5.3:beta_1"], 2.0)}
     for b in EPS_BOUNDS:
-        c[b.name] = _bound(b, ats, grid, exact_ats).value
-    eps_star = None  # the bound needs alpha_1 > 0 (A.4.2) and alpha_2 > 0 (A.5.1)
-    if c["alpha_1"] > 0 and c["alpha_2"] > 0:
-        eps_star = c["alpha_1"] * c["alpha_2"] / (c["alpha_1"] * c["gamma"] + c["beta_1"] * c["beta_2"])
+        per[b.name] = (_bound(b, ats, grid, exact_ats), 1.0)
+    c: dict[str, float] = {}
+    stars = {}
+    for name in AXES:
+        k = {key: f * br.exact.get(name, br.sampled[name]) for key, (br, f) in per.items()}
+        c.update({f"{key} ({name})": val for key, val in k.items()})
+        ok_a = k["alpha_1"] > 0 and k["alpha_2"] > 0
+        stars[name] = k["alpha_1"] * k["alpha_2"] / (k["alpha_1"] * k["gamma"] + k["beta_1"] * k["beta_2"]) if ok_a else None
+        c[f"epsilon* ({name})"] = stars[name] if ok_a else float("nan")
+    missing = [a for a, x in stars.items() if x is None]
+    eps_star = None if missing else min(stars.values())
     ok = eps_star is not None and eps < eps_star
     why = (f"epsilon = {eps:g} is not below epsilon* = {eps_star:.4g}" if eps_star is not None else
-           "epsilon* does not exist on D: alpha_1 <= 0 (A.4.2 fails, dV_s/dt is not negative definite)"
-           if c["alpha_1"] <= 0 else "epsilon* does not exist: alpha_2 <= 0 (A.5.1 fails)")
+           f"epsilon* does not exist on the {', '.join(missing)} axis: alpha_1 <= 0 there (A.4.2 fails, dV_s/dt is not "
+           "negative definite) or alpha_2 <= 0 (A.5.1)")
     results.append(Result(
         "4.2.2 (eps*)", "epsilon below the bound epsilon* of Theorem 4.2.2",
-        r"\epsilon < \epsilon^* = \frac{\alpha_1 \alpha_2}{\alpha_1 \gamma + \beta_1 \beta_2}", "", ok,
-        {"epsilon": eps, "epsilon*": eps_star if eps_star is not None else float("nan"), **c}, {},
-        "composite Lyapunov bound (KKO ch. 7 / Khalil Thm 11.3) from the constants above; beta_2, gamma sampled like them",
+        r"\epsilon < \epsilon^* = \min_{axes} \frac{\alpha_1 \alpha_2}{\alpha_1 \gamma + \beta_1 \beta_2}", "", ok,
+        {"epsilon": eps, "epsilon*": eps_star if eps_star is not None else float("nan"),
+         **{f"epsilon* ({a})": c[f"epsilon* ({a})"] for a in AXES}}, {},
+        "composite Lyapunov bound per axis (KKO ch. 7 / Khalil Thm 11.3) from the constants above; "
+        "beta_2, gamma searched like them",
         "" if ok else why))
     return Conditions(dom, _ordered(results), eps, eps_star, c, ats)
 

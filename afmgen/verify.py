@@ -152,8 +152,8 @@ def report_text(v: Verification, figures: dict[str, str]) -> str:
     for k, val in c.eps_constants.items():
         out.append(f"- {k} = {_fmt(val)}")
     out.append(f"- epsilon = {_fmt(c.eps)}, epsilon* = {_fmt(c.eps_star) if c.eps_star is not None else 'n/a'}"
-               + ("" if c.eps_constants.get("alpha_1", 1) > 0 else " (alpha_1 <= 0: V_s is not a Lyapunov function of the "
-                  "slow loop on D, the bound does not exist)"))
+               + ("" if c.eps_star is not None else " (on some axis alpha_1 <= 0: V_s is not a Lyapunov function of the "
+                  "slow loop on D there, and the bound does not exist)"))
     out.append("")
     out.append("## Closed-loop spectra")
     out.append("")

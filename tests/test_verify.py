@@ -1,0 +1,242 @@
+"""`afmgen verify`: conditions of Appendices A/B, epsilon*, spectra.
+
+Numbers are checked against the thesis (B.4 blocks), closed forms computed here with
+numpy from the design matrices (a second method), the exact pencil eigenvalues, and
+broken model files that must fail on the right condition."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from afmgen import conditions as C
+from afmgen import spectrum as S
+from afmgen.config import load_model
+from afmgen.design import fts_slope, nonlinear_design
+from afmgen.model import axes_from_model, stacked_blocks
+
+MODELS = Path(__file__).parent / "models"
+
+
+@pytest.fixture(scope="module")
+def thesis():
+    return load_model()
+
+
+@pytest.fixture(scope="module")
+def checked(thesis):
+    return C.check(thesis)
+
+
+def _by_id(res):
+    return {r.id: r for r in res.results}
+
+
+def test_rank_and_printed_blocks(checked):
+    r = _by_id(checked)["4.2.2 (4.17)"]
+    assert r.passed and r.constants["rank"] == 6
+    printed = [2.67e3, -1.07e7, -1.33e15, 1.07e19, 6.67e26, -8.00e30]  # (B.4), z_2 rows
+    for k, want in enumerate(printed):
+        got = r.constants[f"A_2^{k} B_2 (z_2 row, x)"]
+        assert float(f"{got:.3g}") == pytest.approx(want, rel=1e-12), k
+
+
+def test_every_condition_has_a_verdict_and_constants(checked):
+    ids = [r.id for r in checked.results]
+    assert ids == C.ORDER
+    for r in checked.results:
+        assert isinstance(r.passed, bool)
+        assert r.constants, r.id
+        assert r.method, r.id
+    eps = _by_id(checked)["4.2.2 (eps*)"].constants
+    # epsilon* exists on the lateral axes; on z, V_s is not a Lyapunov function (below)
+    assert 1e-9 < eps["epsilon* (x)"] == eps["epsilon* (y)"] < 1e-6
+    assert np.isnan(eps["epsilon* (z)"])
+
+
+def _weights(dom, a):
+    return np.diag([1 / dom.e1[a], 1 / dom.e2[a]]), np.diag([1 / dom.z1[a], 1 / dom.z2[a]])
+
+
+def _axis(M, a):
+    i = [a, 3 + a]
+    return M[np.ix_(i, i)]
+
+
+def test_linear_bounds_match_closed_forms(thesis, checked):
+    """A.4.1, A.5.1, A.5.2, A.5.3 are linear in e and z_f: their best constants are matrix
+    norms / eigenvalues, computed here with numpy from the design (x axis)."""
+    d = nonlinear_design(thesis.values).matrices
+    axes, _ = axes_from_model(thesis.values)
+    b = stacked_blocks(axes)
+    We, Wz = _weights(checked.domain, 0)
+    P_s, P_f, A1, B2 = _axis(d["P_s"], 0), _axis(d["P_f"], 0), _axis(b["A12"], 0), b["B2"][[0, 3]][:, [0]]
+    M = _axis(d["Q_z"], 0) + P_f @ B2 @ B2.T @ P_f / d["R"][0, 0]
+    iWe, iWz = np.linalg.inv(We), np.linalg.inv(Wz)
+    r = _by_id(checked)
+    x = lambda cid, name: r[cid].found[name].sampled["x"]  # noqa: E731
+    assert x("A.4.1", "c") == pytest.approx(np.linalg.norm(iWe @ P_s @ iWe, 2), rel=1e-6)
+    assert x("A.5.1", "alpha_2") == pytest.approx(np.linalg.eigvalsh(iWz @ M @ iWz).min(), rel=1e-6)
+    assert x("A.5.2", "b_1") == pytest.approx(np.linalg.norm(We @ A1 @ iWz, 2), rel=1e-6)
+    assert x("A.5.3", "beta_1") == pytest.approx(np.linalg.norm(iWe @ P_s @ A1 @ iWz, 2), rel=1e-6)
+
+
+def _slow_loop(thesis, k_F=0.0):
+    """numpy: the slow closed loop abar_0 = (A_0 + B_0 K_s) e of (4.4)/(4.10), with F_ts
+    linearised as k_F e_1z; and the quadratic form of (A.6)."""
+    d = nonlinear_design(thesis.values).matrices
+    axes, _ = axes_from_model(thesis.values)
+    b = stacked_blocks(axes)
+    sel = np.zeros((3, 6))
+    sel[2, 2] = 1
+    A21 = b["A21"] + k_F * b["f2"] @ sel
+    A11 = b["A11"] + k_F * b["f1"] @ sel
+    iA2s = np.linalg.inv(b["A22s"])
+    A0 = A11 - b["A12"] @ iA2s @ A21
+    B0, P_s, R0, S0 = d["B0"], d["P_s"], d["R0"], d["S0"]
+    Ks = -np.linalg.solve(R0, S0 @ A21 + 0.5 * B0.T @ P_s)
+    Qp = iA2s.T @ d["Q_z"] @ iA2s
+    W = Qp - Qp @ b["B2"] @ np.linalg.solve(R0, b["B2"].T @ Qp)
+    H = 0.25 * P_s @ B0 @ np.linalg.solve(R0, B0.T @ P_s) + A21.T @ W @ A21  # (A.6) = e'He
+    return A0 + B0 @ Ks, P_s, H
+
+
+def test_slow_bounds_second_method(thesis, checked):
+    """A.3.1(i) c_1, c_2 and A.4.2 alpha_1 on x from numpy's eigenvalues of the quadratic
+    forms in box coordinates; both agree with the exact pencil and with the sampling."""
+    Ab, P_s, H = _slow_loop(thesis)
+    We, _ = _weights(checked.domain, 0)
+    iWe = np.linalg.inv(We)
+    r = _by_id(checked)
+    h = np.linalg.eigvalsh(iWe @ _axis(H, 0) @ iWe)
+    for name, want in (("c_1", h.min()), ("c_2", h.max())):
+        br = r["A.3.1(i)"].found[name]
+        assert br.exact["x"] == pytest.approx(want, rel=1e-7)
+        assert br.sampled["x"] == pytest.approx(want, rel=1e-6)
+    S_ = P_s @ Ab
+    v = np.linalg.eigvalsh(iWe @ _axis((S_ + S_.T) / 2, 0) @ iWe)
+    assert -r["A.4.2"].found["alpha_1"].exact["x"] == pytest.approx(-v.max(), rel=1e-7)
+
+
+def test_dVs_indefinite_on_z(thesis, checked):
+    """With f_ts'(0) the z axis' dV_s/dt is indefinite already in the linearisation (numpy),
+    so A.4.2, A.6 and B.1 fail on z for any domain; they hold on x and y."""
+    Ab, P_s, _ = _slow_loop(thesis, k_F=fts_slope(axes_from_model(thesis.values)[1]))
+    S_ = P_s @ Ab
+    assert np.linalg.eigvalsh(_axis(S_ + S_.T, 2)).max() > 0
+    assert np.linalg.eigvals(_axis(Ab, 2)).real.max() < 0  # the slow loop itself is stable
+    r = _by_id(checked)
+    for cid in ("A.4.2", "A.6", "4.2.1 (B.1)"):
+        assert not r[cid].passed
+        assert {w["axis"] for w in r[cid].worst.values()} & {"z"}
+    assert r["A.4.2"].found["alpha_1"].meets is False
+    assert r["A.4.2"].found["alpha_1"].exact["x"] < 0  # sup of dV ab/psi^2 on x: negative
+
+
+def test_rank_deficient_cost_fails_exactly(checked):
+    """p = 1/4 e'P_s B_0 R_0^-1 B_0'P_s e has rank 1 per axis (B_0 has one column per axis),
+    so it vanishes on a line: A.2.1 and 2.3.1(c) fail, decided in exact arithmetic."""
+    r = _by_id(checked)
+    assert r["A.2.1"].found["min p/psi^2"].exact["x"] == pytest.approx(0, abs=1e-25)
+    assert not r["A.2.1"].passed and not r["2.3.1(c)"].passed
+    assert r["A.2.3"].passed and r["A.3.1(i)"].passed  # (A.5), (A.6) add a_2 terms: positive definite
+
+
+def test_per_axis_constants_bound_the_full_box(thesis, checked):
+    """The search is per axis; on random points of the full 12-dimensional box the summed
+    ratio of A.3.1(i) stays within [c_1, c_2] (mediant inequality)."""
+    r = _by_id(checked)["A.3.1(i)"]
+    c1, c2 = r.constants["c_1"], r.constants["c_2"]
+    rng = np.random.default_rng(1)
+    num = den = 0.0
+    for at in checked.terms:
+        n = C._numeric(at.terms["A6"], at)
+        dn = C._numeric(at.terms["psi"] ** 2, at)
+        e1 = rng.uniform(-1, 1, 4000) * at.widths[0]
+        e2 = rng.uniform(-1, 1, 4000) * at.widths[1]
+        num, den = num + n(e1, e2, 0 * e1), den + dn(e1, e2, 0 * e1)
+    ratio = num / den
+    assert ratio.min() >= c1 * (1 - 1e-9) and ratio.max() <= c2 * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("name, failing", [
+    ("verify_contact", "2.3.1(a)"),
+    ("verify_undamped", "4.2.1(a)"),
+    ("verify_eps_high", "4.2.2 (eps*)"),
+])
+def test_broken_models_fail_on_their_condition(checked, name, failing):
+    assert _by_id(checked)[failing].passed or failing == "4.2.2 (eps*)"
+    res = _by_id(C.check(load_model(MODELS / f"{name}.toml"), grid=61))
+    assert not res[failing].passed
+
+
+def test_epsilon_bound_separates_weak_force_models():
+    """The weak-force model satisfies eps < eps* at eps = 1e-9 and fails at eps = 0.1; eps*
+    itself hardly depends on eps (the constants are slow-time quantities)."""
+    lo = _by_id(C.check(load_model(MODELS / "verify_weak_force.toml"), grid=61))["4.2.2 (eps*)"]
+    hi = _by_id(C.check(load_model(MODELS / "verify_eps_high.toml"), grid=61))["4.2.2 (eps*)"]
+    assert lo.passed and not hi.passed
+    assert lo.constants["epsilon*"] == pytest.approx(hi.constants["epsilon*"], rel=1e-2)
+    assert 1e-9 < lo.constants["epsilon*"] < 0.1
+
+
+def test_routh_on_known_polynomials():
+    F = Fraction
+    assert S.routh_unstable([F(1), F(4), F(1), F(-6)]) == 1  # (s-1)(s+2)(s+3)
+    assert S.routh_unstable([F(1), F(2), F(-13), F(10)]) == 2  # (s-1)(s-2)(s+5)
+    assert S.routh_unstable([F(1), F(0), F(-7), F(-6)]) is None  # zero pivot: inconclusive, not guessed
+    q = [F(1), F(3), F(7), F(5)]  # (s+1)(s^2+2s+5): roots -1, -1 +- 2j
+    assert S.routh_unstable(q) == 0
+    assert S.abscissa(q) == pytest.approx(-1.0, rel=1e-8)
+    assert S.abscissa([F(1), F(2), F(1)]) == pytest.approx(-1.0, rel=1e-6)  # double root
+
+
+def test_cascade_spectrum_two_methods(thesis):
+    """The cascade's loop: LAPACK (even balanced) reports a positive real part; the
+    40-digit QR and the exact Routh test agree that it is stable, on every axis."""
+    sp_ = S.spectrum(thesis, "cascaded-ehgo")
+    assert sp_.stable
+    for a in sp_.axes:
+        assert a.unstable_routh == 0
+        assert a.max_re_mp < 0 and a.max_re_routh < 0
+        assert a.max_re_mp == pytest.approx(a.max_re_routh, rel=1e-6)
+    assert sp_.rk4_step == pytest.approx(3.69e-9, rel=1e-2)
+
+
+@pytest.mark.parametrize("scenario", ["combined-hgo", "cascaded-ehgo"])
+def test_separation_principle_exact_on_lateral_axes(thesis, scenario):
+    assert S.separation_exact(thesis, scenario, 0) < 1e-30
+    assert S.separation_exact(thesis, scenario, 1) < 1e-30
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "afmgen.cli", "verify", *args], capture_output=True, text=True)
+
+
+def test_cli_writes_report_and_exit_codes(tmp_path):
+    out = tmp_path / "v"
+    p = _cli("--model", str(MODELS / "verify_contact.toml"), "--out", str(out), "--grid", "41", "--quiet")
+    assert p.returncode == 1, p.stderr
+    text = (out / "report.md").read_text()
+    assert "2.3.1(a)" in text and "**FAIL**" in text
+    data = json.loads((out / "verify.json").read_text())
+    assert not {c["id"]: c for c in data["conditions"]}["2.3.1(a)"]["passed"]
+    assert sorted(f.name for f in out.glob("fig_*.png")) == sorted(
+        f"fig_{x}.png" for x in ["A_1", "A_2", "A_3", "A_4", "A_5", "A_6", "A_7", "A_8", "A_9", "A_10", "A_11", "B_1"])
+
+
+def test_cli_bad_input(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((MODELS / "verify_contact.toml").read_text().replace("e_2 = 1.2e-4", "e_2 = -1.2e-4"))
+    p = _cli("--model", str(bad), "--out", str(tmp_path / "o"))
+    assert p.returncode == 2
+    assert p.stderr.strip() == "afmgen: bad.toml: verify.e_2: must be a finite number > 0 [m/s], got -0.00012"
+    assert not (tmp_path / "o").exists()
+    p = _cli("--grid", "3", "--out", str(tmp_path / "o"))
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "--grid" in p.stderr
