@@ -1,7 +1,8 @@
 """`make demo`: run every scenario of the thesis model on both references, write results.
 
 Writes out/<scenario>_<reference>.npz and out/summary.md, prints the summary, then
-writes the figures and out/report.md (afmgen.report).
+writes the figures and out/report.md (afmgen.report), and runs `afmgen verify` into
+out/verify/ (its table goes into the summary too).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from afmgen.config import load_model
 from afmgen.errors import AfmgenError
 from afmgen.report import build
 from afmgen.runtime import REFERENCES, simulate, summary, write_npz
+from afmgen.verify import table, verify, write
 
 OUT = Path(__file__).resolve().parent.parent / "out"
 
@@ -31,6 +33,9 @@ def main() -> int:
             name = f"{scenario}_{reference}.npz"
             write_npz(res, OUT / name)
             blocks.append(f"## {scenario}, {reference} -> out/{name}\n\n```\n{summary(res)}\n```\n")
+    checked = verify(model, progress=sys.stderr.isatty())
+    write(checked, OUT / "verify")
+    blocks.append(f"## afmgen verify -> out/verify/report.md\n\n```\n{table(checked)}\n```\n")
     text = f"# afmgen demo: model {model.name} (sha256 {model.sha256[:12]})\n\n" + "\n".join(blocks)
     (OUT / "summary.md").write_text(text)
     print(text)
