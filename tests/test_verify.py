@@ -219,6 +219,14 @@ def _cli(*args):
     return subprocess.run([sys.executable, "-m", "afmgen.cli", "verify", *args], capture_output=True, text=True)
 
 
+@pytest.mark.parametrize("name, failing", [("verify_undamped", "4.2.1(a)"), ("verify_eps_high", "4.2.2 (eps*)")])
+def test_cli_exit_1_on_broken_models(tmp_path, name, failing):
+    out = tmp_path / name
+    p = _cli("--model", str(MODELS / f"{name}.toml"), "--out", str(out), "--grid", "41", "--quiet")
+    assert p.returncode == 1, p.stderr
+    assert not {c["id"]: c for c in json.loads((out / "verify.json").read_text())["conditions"]}[failing]["passed"]
+
+
 def test_cli_writes_report_and_exit_codes(tmp_path):
     out = tmp_path / "v"
     p = _cli("--model", str(MODELS / "verify_contact.toml"), "--out", str(out), "--grid", "41", "--quiet")
@@ -240,3 +248,39 @@ def test_cli_bad_input(tmp_path):
     assert not (tmp_path / "o").exists()
     p = _cli("--grid", "3", "--out", str(tmp_path / "o"))
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "--grid" in p.stderr
+
+
+def test_A54_decomposition_and_bound(thesis, checked):
+    """A.5.4's left side, evaluated as printed (numpy, x axis), equals z_f'Mz_f + 2w'z_f
+    (the decomposition behind delta_1, delta_2) and stays below delta_1 psi_f^2 + delta_2
+    psi psi_f at random points."""
+    d = nonlinear_design(thesis.values).matrices
+    axes, _ = axes_from_model(thesis.values)
+    b = stacked_blocks(axes)
+    iA2s = np.linalg.inv(b["A22s"])
+    Qz, R, R0, P_s, P_f, B0, B2 = d["Q_z"], d["R"], d["R0"], d["P_s"], d["P_f"], d["B0"], b["B2"]
+    Qp = iA2s.T @ Qz @ iA2s
+    K = -np.linalg.solve(R, B2.T @ P_f)
+    M = Qz + K.T @ R @ K
+    dom = checked.domain
+    r = _by_id(checked)["A.5.4"].constants
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        e, zf = np.zeros(6), np.zeros(6)
+        e[[0, 3]] = rng.uniform(-1, 1, 2) * [dom.e1[0], dom.e2[0]]
+        zf[[0, 3]] = rng.uniform(-1, 1, 2) * [dom.z1[0], dom.z2[0]] * 10 ** rng.uniform(-3, 1)
+        a2 = b["A21"] @ e
+        s0 = B2.T @ Qp @ a2
+        u_s = -np.linalg.solve(R0, s0 + 0.5 * B0.T @ P_s @ e)
+        z_s = -iA2s @ (a2 + B2 @ u_s)
+        z, u_c = zf + z_s, u_s + K @ zf
+        p = 0.25 * e @ P_s @ B0 @ np.linalg.solve(R0, B0.T @ P_s @ e)
+        p0 = p + a2 @ Qp @ a2
+        lhs = p + z @ Qz @ z + u_c @ R @ u_c - p0 - 2 * s0 @ u_s - u_s @ R0 @ u_s
+        w = Qz @ z_s + K.T @ R @ u_s
+        rhs = zf @ M @ zf + 2 * w @ zf
+        scale = abs(z @ Qz @ z) + abs(u_c @ R @ u_c) + abs(p0) + abs(u_s @ R0 @ u_s)
+        assert lhs == pytest.approx(rhs, abs=1e-12 * scale)
+        psi = np.hypot(e[0] / dom.e1[0], e[3] / dom.e2[0])
+        psi_f = np.hypot(zf[0] / dom.z1[0], zf[3] / dom.z2[0])
+        assert abs(rhs) <= (r["delta_1"] * psi_f**2 + r["delta_2"] * psi * psi_f) * (1 + 1e-9)
