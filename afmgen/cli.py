@@ -73,6 +73,8 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--model", help="model file (default: models/thesis.toml)")
     v.add_argument("--out", default=None, help="folder for report.md, verify.json, figures (default: out/verify)")
     v.add_argument("--grid", type=_positive_int, help="sample points per dimension of the domain search (default: 241 for e, 97 for (e, z_f))")
+    v.add_argument("--certify", action="store_true",
+                   help="also prove the z-axis bounds by interval branch and bound (or find certified counterexamples)")
     v.add_argument("--quiet", action="store_true", help="no progress, no table")
 
     g = sub.add_parser("generate", help="write generated/<scenario>/ for every scenario")
@@ -167,7 +169,7 @@ def _verify(args) -> int:
     if args.grid is not None and args.grid < 9:
         raise InputError(f"--grid: must be an integer >= 9, got {args.grid}")
     out = _out_folder(args.out) if args.out is not None else REPO_ROOT / "out" / "verify"
-    result = verify(model, grid=args.grid, progress=not args.quiet)
+    result = verify(model, grid=args.grid, progress=not args.quiet, certify=args.certify)
     path = write(result, out)
     if not args.quiet:
         print(table(result))

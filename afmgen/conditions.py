@@ -102,12 +102,14 @@ class AxisTerms:
     terms: dict[str, sp.Expr]
     force: sp.Expr
     widths: tuple[float, float, float, float]
+    has_force: bool = False  # F_ts acts on this axis (z)
 
 
 def axis_terms(ax: Axis, tip: Tip, mats: dict[str, np.ndarray], a: int, widths, exact: bool = False) -> AxisTerms:
     """The terms of the conditions on axis ``a``. ``exact``: every number as the exact
-    rational value of its double, so that quadratic forms keep their exact rank (used on
-    the x and y axes, where F_ts = 0 and every term is a quadratic form in e)."""
+    rational value of its double, so that quadratic forms keep their exact rank (used for
+    the terms that are quadratic forms in e: all on x and y, where F_ts = 0, and those
+    without F_ts on z)."""
     num = (lambda x: sp.Rational(float(x))) if exact else (lambda x: sp.Float(float(x)))  # noqa: E731
     idx = [a, 3 + a]
     blk = lambda k: sp.Matrix([[num(x) for x in row] for row in np.asarray(mats[k])[np.ix_(idx, idx)]])  # noqa: E731
@@ -167,7 +169,7 @@ def axis_terms(ax: Axis, tip: Tip, mats: dict[str, np.ndarray], a: int, widths, 
         "beta2": 2 * (zf.T * P_f * (D_eps * z_s_f - J_zs * abar.subs(FTS, force)))[0],
         "gamma": 2 * (zf.T * P_f * J_zs * A1 * zf)[0],
     }
-    return AxisTerms(a, t, force, tuple(float(w) for w in widths))
+    return AxisTerms(a, t, force, tuple(float(w) for w in widths), has_force=a == 2)
 
 
 # ---------------------------------------------------------------------------------------
@@ -395,7 +397,10 @@ def exact_extremum(b: Bound, at: AxisTerms) -> tuple[float, bool] | None:
     terms are not of that kind."""
     if b.space != "e":
         return None
-    num, den = (_expr(k, at).subs(FTS, at.force) for k in (b.num, b.den))
+    num, den = (_expr(k, at) for k in (b.num, b.den))
+    if at.has_force and (num.has(FTS) or den.has(FTS)):
+        return None  # not a quadratic form in e on the z axis
+    num, den = num.subs(FTS, 0), den.subs(FTS, 0)
     root = b.den in ("psi",)
     Hn = _quadratic(num**2 if root else num)
     Hd = _quadratic(den**2 if root else den)
@@ -430,9 +435,49 @@ class BoundResult:
     worst: Extremum
     exact: dict[str, float]  # axis -> exact constant (x, y when applicable)
     sampled: dict[str, float]  # axis -> sampled constant
+    certificate: object | None = None  # afmgen.certify.Certificate of the z axis (--certify)
 
 
-def _bound(b: Bound, ats: list[AxisTerms], grid, exact_ats: list[AxisTerms | None]) -> BoundResult:
+def _certify_z(b: Bound, at: AxisTerms, constant: float, tip: Tip):
+    """Interval proof of the z-axis bound (``afmgen.certify``).
+
+    When the sampled verdict holds, the proof is of the verdict with a margin: the
+    sampled constant halved (a lower bound; doubled for an upper one). A counterexample
+    to that means the search missed a worse point: its ratio replaces the constant and
+    the proof is retried. When the sampled verdict fails, the bare requirement (constant
+    0) is refuted by a certified counterexample, or proved after all.
+    Returns (certificate, best constant seen) or None where the terms are not of the
+    form the prover handles (or D reaches the sample)."""
+    from .certify import certify, exact_z_b, quadratic3, ratio_at  # noqa: PLC0415
+
+    if at.widths[0] >= tip.z_b:
+        return None
+    num, den = _expr(b.num, at), _expr(b.den, at)
+    root = b.den == "psi"
+    Hn = quadratic3(num**2 if root else num, E1, E2, FTS)
+    Hd = quadratic3(den**2 if root else den, E1, E2, FTS)
+    if Hn is None or Hd is None:
+        return None
+    holds = {"positive": constant > 0, "negative": constant < 0, "finite": True}[b.need]
+    best = constant
+    for _ in range(6):
+        if holds:
+            c = best - 0.5 * abs(best) if b.kind == "inf" else best + abs(best)
+        else:
+            c = 0.0
+        cert = certify(Hn, Hd, b.kind, np.sign(c) * c * c if root else c, at.widths[:2], tip)
+        cert.constant = c  # the constant of the ratio itself (the prover works on its square for norms)
+        if cert.status != "counterexample" or not holds:
+            return cert, best
+        r = ratio_at(Hn, Hd, cert.point, tip, exact_z_b(tip))
+        r = float(np.sqrt(r)) if root else r
+        best = min(best, r) if b.kind == "inf" else max(best, r)
+        if (b.need == "positive" and best <= 0) or (b.need == "negative" and best >= 0):
+            holds = False
+    return cert, best
+
+
+def _bound(b: Bound, ats: list[AxisTerms], grid, exact_ats: list[AxisTerms | None], tip: Tip | None = None) -> BoundResult:
     per = [extremum(_numeric(_expr(b.num, at), at), _numeric(_expr(b.den, at), at), at, b.kind, b.space, grid) for at in ats]
     values, meets, exact, sampled = [], [], {}, {}
     for a, ex in enumerate(per):
@@ -445,10 +490,21 @@ def _bound(b: Bound, ats: list[AxisTerms], grid, exact_ats: list[AxisTerms | Non
         else:
             values.append(ex.value)
             meets.append(_meets(b, ex))
+    cert = None
+    if tip is not None and b.space == "e" and "z" not in exact:
+        got = _certify_z(b, ats[2], sampled["z"], tip)
+        if got is not None:
+            cert, best = got
+            if best != sampled["z"]:  # the prover found a worse point than the search
+                sampled["z"] = values[2] = best
+            if cert.status == "counterexample":
+                meets[2] = False
+            elif cert.status == "proved":
+                meets[2] = True
     pick = int(np.argmin(values) if b.kind == "inf" else np.argmax(values))
     worst = per[pick]
     worst.samples, worst.dropped = sum(x.samples for x in per), sum(x.dropped for x in per)
-    return BoundResult(values[pick], all(meets), worst, exact, sampled)
+    return BoundResult(values[pick], all(meets), worst, exact, sampled, cert)
 
 
 def _meets(b: Bound, ex: Extremum) -> bool:
@@ -587,8 +643,10 @@ class Conditions:
     terms: list[AxisTerms] | None
 
 
-def check(model: ModelFile, grid: int | None = None, progress: Callable[[str], None] | None = None) -> Conditions:
-    """Every condition of Appendices A and B on the model's domain, and epsilon*."""
+def check(model: ModelFile, grid: int | None = None, progress: Callable[[str], None] | None = None,
+          certify: bool = False) -> Conditions:
+    """Every condition of Appendices A and B on the model's domain, and epsilon*.
+    ``certify``: prove the z-axis e-space bounds by interval branch and bound."""
     say = progress or (lambda s: None)
     dom = domain(model)
     v = model.values
@@ -607,13 +665,13 @@ def check(model: ModelFile, grid: int | None = None, progress: Callable[[str], N
         return Conditions(dom, _ordered(results), eps, None, {}, None)
     widths = [(dom.e1[a], dom.e2[a], dom.z1[a], dom.z2[a]) for a in range(3)]
     ats = [axis_terms(axes[a], tip, mats, a, widths[a]) for a in range(3)]
-    exact_ats = [axis_terms(axes[a], tip, mats, a, widths[a], exact=True) if a < 2 else None for a in range(3)]
+    exact_ats = [axis_terms(axes[a], tip, mats, a, widths[a], exact=True) for a in range(3)]
     found: dict[str, BoundResult] = {}
     for cid, title, stmt, fig, middle, bounds in DOMAIN_CONDITIONS:
         say(f"verify: {cid} ...")
         consts, worst, ok = {}, {}, True
         for b in bounds:
-            br = _bound(b, ats, grid, exact_ats)
+            br = _bound(b, ats, grid, exact_ats, tip if certify else None)
             found[f"{cid}:{b.name}"] = br
             consts[b.name] = -br.value if b.flip else br.value
             worst[b.name] = {"axis": br.worst.axis, **br.worst.point}
@@ -621,8 +679,11 @@ def check(model: ModelFile, grid: int | None = None, progress: Callable[[str], N
         brs = [found[f"{cid}:{b.name}"] for b in bounds]
         dropped = sum(br.worst.dropped for br in brs)
         n_exact = sorted({a for br in brs for a in br.exact})
+        certs = [f"{b.name} on z {br.certificate.status} ({br.certificate.cells} cells)" for b, br in zip(bounds, brs)
+                 if br.certificate is not None]
         method = (f"per-axis dense sampling ({brs[0].worst.samples} points) + L-BFGS-B from the 6 worst"
                   + (f"; exact pencil eigenvalues on {', '.join(n_exact)} (quadratic forms)" if n_exact else "")
+                  + (f"; interval branch and bound: {', '.join(certs)}" if certs else "")
                   + (f"; {dropped} samples not finite (dropped)" if dropped else ""))
         detail = "" if ok else "; ".join(
             f"{b.name} = {consts[b.name]:.4g} (worst point {worst[b.name]})" for b, br in zip(bounds, brs) if not br.meets)

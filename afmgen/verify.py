@@ -40,9 +40,9 @@ class Verification:
             isinstance(s, Spectrum) and s.stable for s in self.spectra.values())
 
 
-def verify(model: ModelFile, grid: int | None = None, progress: bool = False) -> Verification:
+def verify(model: ModelFile, grid: int | None = None, progress: bool = False, certify: bool = False) -> Verification:
     say = (lambda s: print(s, file=sys.stderr, flush=True)) if progress else None  # noqa: E731
-    conds = C.check(model, grid=grid, progress=say)
+    conds = C.check(model, grid=grid, progress=say, certify=certify)
     spectra: dict[str, Spectrum | str] = {}
     for sc in model.scenarios:
         if say:
@@ -130,6 +130,18 @@ def report_text(v: Verification, figures: dict[str, str]) -> str:
             w = r.worst.get(k)
             out.append(f"- {k} = {_fmt(val)}" + (f" (worst point: {_point(w)})" if w else ""))
         for k, br in r.found.items():
+            cert = br.certificate
+            if cert is not None:
+                rel = ">=" if r.bounds[[b.name for b in r.bounds].index(k)].kind == "inf" else "<="
+                if cert.status == "proved":
+                    out.append(f"- {k} on z: **proved** ratio {rel} {_fmt(cert.constant)} on D by interval branch and "
+                               f"bound ({cert.cells} cells)")
+                elif cert.status == "counterexample":
+                    out.append(f"- {k} on z: **certified counterexample** to ratio {rel} {_fmt(cert.constant)} at "
+                               f"e_1 = {cert.point[0]:.6g} m, e_2 = {cert.point[1]:.6g} m/s ({cert.cells} cells)")
+                else:
+                    out.append(f"- {k} on z: not decided by interval branch and bound within {cert.cells} cells "
+                               f"(ratio {rel} {_fmt(cert.constant)}); the verdict rests on the search")
             if br.exact:
                 out.append(f"- {k}, per axis: exact {', '.join(f'{a} {_fmt(x)}' for a, x in br.exact.items())}; "
                            f"sampled {', '.join(f'{a} {_fmt(x)}' for a, x in br.sampled.items())}")

@@ -284,3 +284,65 @@ def test_A54_decomposition_and_bound(thesis, checked):
         psi = np.hypot(e[0] / dom.e1[0], e[3] / dom.e2[0])
         psi_f = np.hypot(zf[0] / dom.z1[0], zf[3] / dom.z2[0])
         assert abs(rhs) <= (r["delta_1"] * psi_f**2 + r["delta_2"] * psi * psi_f) * (1 + 1e-9)
+
+
+def test_interval_enclosures():
+    """The prover's primitives enclose the true values: cos, F_ts(e_1)/e_1 (50-digit
+    mpmath with the exact z_b), and products."""
+    import mpmath as mp
+
+    from afmgen import certify as Z
+
+    rng = np.random.default_rng(3)
+    lo = rng.uniform(-7, 7, 500)
+    hi = lo + rng.uniform(0, 3, 500)
+    cI = Z._cos(lo, hi)
+    for t in np.linspace(0, 1, 7):
+        x = lo + t * (hi - lo)
+        assert np.all(cI.lo <= np.cos(x)) and np.all(np.cos(x) <= cI.hi)
+    tip = axes_from_model(load_model().values)[1]
+    zb = Z.exact_z_b(tip)
+    a = rng.uniform(-1.5e-9, 1.4e-9, 200)
+    b = a + rng.uniform(0, 1e-10, 200)
+    G = Z._G(Z.I(a, b), tip, zb)
+    mp.mp.dps = 50
+    z = (mp.mpf(tip.R_H) / (30 * mp.mpf(tip.A_H))) ** (mp.mpf(1) / 6)
+    for k in range(0, 200, 20):
+        for t in (0, 0.5, 1):
+            e = mp.mpf(a[k] + t * (b[k] - a[k]))
+            g = z + e
+            F = mp.mpf(tip.R_H) * tip.r_t / 180 / g**8 - mp.mpf(tip.A_H) * tip.r_t / 6 / g**2
+            assert G.lo[k] <= F / e <= G.hi[k]
+    x, y = Z.I(np.array([-1.0, 2.0]), np.array([3.0, 5.0])), Z.I(np.array([-2.0, -1.0]), np.array([1.0, 4.0]))
+    p = x * y
+    assert p.lo[0] <= -6 and p.hi[0] >= 3 and p.lo[1] <= -5 and p.hi[1] >= 20
+
+
+@pytest.fixture(scope="module")
+def certified(thesis):
+    return C.check(thesis, certify=True)
+
+
+def test_certify_proves_and_refutes_on_z(thesis, certified):
+    import sympy as sp
+
+    r = _by_id(certified)
+    c1 = r["A.3.1(i)"].found["c_1"].certificate
+    assert c1.status == "proved" and c1.constant > 0 and r["A.3.1(i)"].passed
+    a1 = r["A.4.2"].found["alpha_1"].certificate
+    assert a1.status == "counterexample" and not r["A.4.2"].passed
+    # the counterexample, evaluated independently in 50 digits: dV_s/de abar_0 > 0 there
+    at = certified.terms[2]
+    tip = axes_from_model(thesis.values)[1]
+    e1, e2 = (sp.Float(x, 50) for x in a1.point)
+    zb = (sp.Rational(tip.R_H) / (30 * sp.Rational(tip.A_H))) ** sp.Rational(1, 6)
+    F = sp.Rational(tip.R_H) * sp.Rational(tip.r_t) / 180 / (zb + e1) ** 8 - sp.Rational(tip.A_H) * sp.Rational(tip.r_t) / 6 / (zb + e1) ** 2
+    assert at.terms["A16"].subs({C.E1: e1, C.E2: e2, C.FTS: F}).evalf(50) > 0
+    # the proved c_1 holds at random points of the z box (floats)
+    n = C._numeric(at.terms["A6"], at)
+    d = C._numeric(at.terms["psi"] ** 2, at)
+    rng = np.random.default_rng(4)
+    v1, v2 = rng.uniform(-1, 1, 20000), rng.uniform(-1, 1, 20000)
+    ratio = n(v1 * at.widths[0], v2 * at.widths[1], 0 * v1) / d(v1 * at.widths[0], v2 * at.widths[1], 0 * v1)
+    assert ratio.min() >= c1.constant
+    assert not r["2.3.1(c)"].passed and r["A.2.3"].passed
