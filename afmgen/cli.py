@@ -168,7 +168,12 @@ def _verify(args) -> int:
     model = load_model(args.model)
     if args.grid is not None and args.grid < 9:
         raise InputError(f"--grid: must be an integer >= 9, got {args.grid}")
-    out = _out_folder(args.out) if args.out is not None else REPO_ROOT / "out" / "verify"
+    if args.out is None:  # out/verify in the repository; out/ may not exist yet
+        try:
+            (REPO_ROOT / "out").mkdir(exist_ok=True)
+        except FileExistsError:
+            raise InputError("--out: the default folder 'out' is a file; give --out DIR") from None
+    out = _out_folder(args.out if args.out is not None else REPO_ROOT / "out" / "verify")
     result = verify(model, grid=args.grid, progress=not args.quiet, certify=args.certify)
     path = write(result, out)
     if not args.quiet:

@@ -37,7 +37,7 @@ from .model import Axis, Tip, a1, a2, axes_from_model, blocks, f_ts
 from .symbolic import axis_symbols, tip_symbols
 
 AXES = ("x", "y", "z")
-TOL = 1e-9  # a lower bound counts as positive when it exceeds TOL x the largest |ratio|
+TOL = 1e-9  # a sampled lower bound counts as positive when it exceeds TOL x the median |ratio| on its axis
 E1, E2, TH, FTS = sp.symbols("e_1 e_2 theta F_ts", real=True)
 GRID_E = 241  # points per dimension, e-space
 GRID_EZ = (97, 97, 48)  # e_1, e_2, theta
@@ -75,6 +75,9 @@ def domain(model: ModelFile) -> Domain:
     for i, ax in enumerate(axes):
         w1 = abs(ini["x_t"][i]) or tip.z_b / 2
         if i == 2:
+            if gap >= tip.z_b:
+                raise InputError(f"{model.name}: simulation.contact_gap: must be below z_b = {tip.z_b:.4g} m to size the "
+                                 f"default domain of `afmgen verify`, got {gap!r} (or give a [verify] table)")
             w1 = min(w1, tip.z_b - gap)
         e1.append(w1)
         e2.append(np.sqrt(ax.k_p / (ax.m_p + ax.m_t)) * w1)
@@ -144,7 +147,7 @@ def axis_terms(ax: Axis, tip: Tip, mats: dict[str, np.ndarray], a: int, widths, 
     psi = nrm(We * e)
     force = f_ts(E1, tip) if a == 2 and not exact else sp.Integer(0)
     # fast-subsystem remainder of (2.11): (A_2 - A_2s) z_s / eps, O(1) as eps -> 0
-    D_eps = (A2 - A2s) / ax.eps
+    D_eps = sp.Matrix([[0, 0], [-ax.eps * ax.k_p / ax.m_p, -ax.c_p / ax.m_p]])  # = (A_2 - A_2s)/eps, (2.11), (4.2)
     # dz_s/de through F_ts(e_1): the chain rule on the substituted force
     z_s_f = z_s.subs(FTS, force)
     J_zs = z_s_f.jacobian(e)
@@ -181,7 +184,7 @@ class Extremum:
     value: float  # the constant
     point: dict[str, float]  # worst point, SI
     axis: str
-    scale: float  # largest |ratio| seen (for the positivity tolerance)
+    scale: float  # median |ratio| over the samples (for the positivity tolerance)
     samples: int
     dropped: int  # samples where the ratio was not finite
 
@@ -197,21 +200,24 @@ def _numeric(expr: sp.Expr, at: AxisTerms) -> Callable:
 
 
 def _grid(space: str, w1: float, w2: float, n: int | None):
-    """Normalised sample points (v1, v2, th): the box, plus two shrunken copies that
-    resolve the limit at the origin."""
+    """Normalised sample points (v1, v2, th): the box; two shrunken copies that resolve
+    the limit at the origin; and, in e-space, copies squeezed along one axis only (F_ts
+    acts on scales of e_1 ~ 1e-13 m, far below the box's)."""
     if space == "e":
         k = n or GRID_E
         g = np.linspace(-1, 1, k)
         V1, V2 = np.meshgrid(g, g, indexing="ij")
         base = [V1.ravel(), V2.ravel(), np.zeros(V1.size)]
+        scales = [(1, 1), (1e-3, 1e-3), (1e-6, 1e-6), (1e-2, 1), (1e-4, 1), (1e-6, 1), (1, 1e-2), (1, 1e-4), (1, 1e-6)]
     else:
         k1, k2, k3 = GRID_EZ if n is None else (n, n, max(8, n // 2))
         g1, g3 = np.linspace(-1, 1, k1), np.linspace(0, np.pi, k3, endpoint=False)
         V1, V2, TH_ = np.meshgrid(g1, np.linspace(-1, 1, k2), g3, indexing="ij")
         base = [V1.ravel(), V2.ravel(), TH_.ravel()]
-    pts = [np.concatenate([s * base[0] for s in (1, 1e-3, 1e-6)]),
-           np.concatenate([s * base[1] for s in (1, 1e-3, 1e-6)]),
-           np.concatenate([base[2]] * 3)]
+        scales = [(1, 1), (1e-3, 1e-3), (1e-6, 1e-6)]
+    pts = [np.concatenate([s1 * base[0] for s1, _ in scales]),
+           np.concatenate([s2 * base[1] for _, s2 in scales]),
+           np.concatenate([base[2]] * len(scales))]
     keep = (pts[0] != 0) | (pts[1] != 0)
     return [p[keep] for p in pts]
 
@@ -293,10 +299,6 @@ class Result:
     figure: str | None = None
     bounds: list[Bound] = field(default_factory=list)
     found: dict[str, "BoundResult"] = field(default_factory=dict)
-
-
-def _den(name: str) -> str:
-    return name
 
 
 # (id, title, statement, figure, middle term, bounds); denominators: "psi", "psi2",
@@ -539,7 +541,8 @@ def _symbolic_checks(model: ModelFile, dom: Domain, mats: dict | None, design_er
     ts = tip_symbols()
     z_b = (ts.R_H / (30 * ts.A_H)) ** sp.Rational(1, 6)  # Tip.z_b with the exponent exact
     e = sp.Symbol("e_1z", real=True)
-    poles = sp.solve(sp.denom(sp.together(f_ts(e, ts, z_b))), e)
+    den = sp.denom(sp.together(f_ts(e, ts, z_b)))
+    poles = sorted({r for f, _ in sp.factor_list(den)[1] if f.has(e) for r in sp.solve(f, e)}, key=str)
     ax_s = axis_symbols()
     det_A2 = sp.simplify(sp.Matrix(blocks(ax_s)["A22"]).det())
     det_A2s = sp.simplify(sp.Matrix(blocks(ax_s)["A22s"]).det())
@@ -560,7 +563,7 @@ def _symbolic_checks(model: ModelFile, dom: Domain, mats: dict | None, design_er
     out.append(Result("2.3.1(b)", "a_1(0) = 0, a_2(0) = 0, p(0) = 0", r"a_1(0) = 0,\ a_2(0) = 0,\ p(0) = 0",
                       sp.latex(F0), ok, {"f_ts(0) [N]": float(f_ts(0.0, tip))}, {},
                       "symbolic: f_ts(0) simplifies to 0 with z_b = (R_H/(30 A_H))^(1/6); p is a quadratic form"))
-    z_s_, a0_, _, (e1s, e2s, Fs, us) = _slow_symbolic()
+    _, a0_, _, (e1s, e2s, Fs, _) = _slow_symbolic()
     a00 = [sp.simplify(x.subs({e1s: 0, e2s: 0, Fs: F0})) for x in a0_]
     out.append(Result("A.2.2", "a_0(0) = 0  (A.4)", r"a_0(0) = 0", sp.latex(sp.Matrix(a00)), all(x == 0 for x in a00),
                       {"|a_0(0)|": 0.0 if all(x == 0 for x in a00) else float("nan")}, {},
@@ -662,6 +665,8 @@ def check(model: ModelFile, grid: int | None = None, progress: Callable[[str], N
     if mats is None:
         for cid, title, stmt, fig, *_ in DOMAIN_CONDITIONS:
             results.append(Result(cid, title, stmt, "", False, {}, {}, "not evaluated", f"no design: {err}", fig))
+        results.append(Result("4.2.2 (eps*)", "epsilon below the bound epsilon* of Theorem 4.2.2", "", "", False,
+                              {"epsilon": eps, "epsilon*": float("nan")}, {}, "not evaluated", f"no design: {err}"))
         return Conditions(dom, _ordered(results), eps, None, {}, None)
     widths = [(dom.e1[a], dom.e2[a], dom.z1[a], dom.z2[a]) for a in range(3)]
     ats = [axis_terms(axes[a], tip, mats, a, widths[a]) for a in range(3)]

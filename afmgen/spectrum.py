@@ -82,12 +82,11 @@ def abscissa(c: list[Fraction], rel: float = 1e-9) -> float:
     bound = 2 * max(abs(float(c[k] / c[0])) ** (1 / k) for k in range(1, n + 1))  # Fujiwara: every |root| < bound
 
     def right_of(sigma: float) -> bool:  # some root has real part > sigma
-        s = Fraction(sigma)
-        for _ in range(4):
-            k = routh_unstable(_shift(c, s))
-            if k is not None:
-                return k > 0
-            s = Fraction(sigma * (1 + 1e-12) + 1e-300)
+        for k in range(4):  # a zero pivot: move the shift a little (further each time)
+            s = Fraction(sigma) if k == 0 else Fraction(sigma + (abs(sigma) + 1e-300) * 1e-12 * 4**k)
+            n_right = routh_unstable(_shift(c, s))
+            if n_right is not None:
+                return n_right > 0
         raise ArithmeticError("Routh array inconclusive")
 
     lo, hi = -bound, bound
@@ -105,6 +104,8 @@ class AxisSpectrum:
     max_re_routh: float
     unstable_routh: int  # exact count of roots with Re > 0
     max_re_lapack: float  # double eig of the balanced block: NOT trusted, shown for contrast
+    sensitivity: float = 0.0  # largest shift of max Re when J's entries move by 4 ulps (the rounding J carries)
+    verdict: str = ""  # "stable", "unstable" or "inconclusive" (methods disagree, or the sign is not robust)
     separation: float | None = None  # x/y output feedback: charpoly coefficient mismatch of the separation identity
     union_mismatch: float | None = None  # relative distance of eig(J) from eig(sf loop) + eig(error dynamics)
 
@@ -113,9 +114,13 @@ class AxisSpectrum:
 class Spectrum:
     scenario: str
     axes: list[AxisSpectrum]
-    stable: bool
+    verdict: str  # "stable" when every axis is, "unstable" when one is, else "inconclusive"
     rk4_step: float
     time_scales: list[float]
+
+    @property
+    def stable(self) -> bool:
+        return self.verdict == "stable"
 
     @property
     def max_re(self) -> tuple[float, float]:
@@ -200,6 +205,40 @@ def _time_scales(ev: np.ndarray) -> list[float]:
     return [float(m[i + 1] / m[i]) for i in range(len(m) - 1) if m[i] > 0 and m[i + 1] / m[i] > 10]
 
 
+def _axis_verdict(ax: AxisSpectrum) -> str:
+    """Both methods must agree (to 1e-6 of the abscissa) and the sign must survive the
+    perturbation test; otherwise the double Jacobian cannot decide."""
+    mp_, rh = ax.max_re_mp, ax.max_re_routh
+    agree = np.isfinite(rh) and abs(mp_ - rh) <= 1e-6 * abs(mp_)
+    robust = ax.sensitivity < 0.5 * abs(mp_)
+    if agree and robust and ax.unstable_routh == 0 and mp_ < 0:
+        return "stable"
+    if agree and robust and ax.unstable_routh is not None and ax.unstable_routh > 0 and mp_ > 0:
+        return "unstable"
+    return "inconclusive"
+
+
+PERTURBATION = 4 * 2.0**-53  # relative; J's entries are rounded doubles of AD products
+
+
+def _sensitivity(Jb: np.ndarray, max_re: float) -> float:
+    """Largest shift of max Re over two random relative perturbations of J's entries by
+    PERTURBATION (signs random): how far J's own rounding can move the verdict."""
+    rng = np.random.default_rng(0)
+    shifts = []
+    for _ in range(2):
+        Jp = Jb * (1 + PERTURBATION * rng.choice([-1.0, 1.0], Jb.shape))
+        shifts.append(abs(float(stability.eigenvalues(Jp)[0].real.max()) - max_re))
+    return max(shifts)
+
+
+def _abscissa_or_nan(cp) -> float:
+    try:
+        return abscissa(cp)
+    except ArithmeticError:
+        return float("nan")
+
+
 def spectrum(model: ModelFile, scenario: str) -> Spectrum:
     _, _, st = kernels(model, scenario)
     J = st.J
@@ -215,13 +254,16 @@ def spectrum(model: ModelFile, scenario: str) -> Spectrum:
         Jb = J[np.ix_(idx, idx)]
         cp = charpoly(Jb)
         bal = sla.matrix_balance(Jb)[0]
-        ax = AxisSpectrum(AXES[a] if len(blocks) == 3 else "all", eigs[a], float(eigs[a].real.max()), abscissa(cp),
-                          routh_unstable(cp), float(np.linalg.eigvals(bal).real.max()))
-        if sf is not None and a < 2:
+        max_re = float(eigs[a].real.max())
+        ax = AxisSpectrum(AXES[a] if len(blocks) == 3 else "all", eigs[a], max_re, _abscissa_or_nan(cp),
+                          routh_unstable(cp), float(np.linalg.eigvals(bal).real.max()), _sensitivity(Jb, max_re))
+        ax.verdict = _axis_verdict(ax)
+        if sf is not None and len(blocks) == 3 and a < 2:
             err = stability.eigenvalues(observer_error_matrix(model, st.observer, a))[0]
             ax.union_mismatch = _match(eigs[a], np.concatenate([sf[a], err]))
             ax.separation = separation_exact(model, scenario, a)
         out.append(ax)
-    stable = all(x.unstable_routh == 0 and x.max_re_mp < 0 for x in out)
-    return Spectrum(scenario, out, stable, stability.largest_stable_step(J, st.L, "rk4"),
+    verdicts = {x.verdict for x in out}
+    verdict = "stable" if verdicts == {"stable"} else "unstable" if "unstable" in verdicts else "inconclusive"
+    return Spectrum(scenario, out, verdict, stability.largest_stable_step(J, st.L, "rk4"),
                     _time_scales(np.concatenate(eigs)))

@@ -51,6 +51,8 @@ def verify(model: ModelFile, grid: int | None = None, progress: bool = False, ce
             spectra[sc] = spectrum(model, sc)
         except AfmgenError as exc:
             spectra[sc] = str(exc)
+        except (ArithmeticError, np.linalg.LinAlgError) as exc:  # e.g. no eigenvalue convergence
+            spectra[sc] = f"spectrum could not be computed ({type(exc).__name__}: {exc})"
     return Verification(model, conds, spectra)
 
 
@@ -76,18 +78,19 @@ def table(v: Verification) -> str:
     for r in v.conditions.results:
         lines.append(f"{r.id:<14} {'PASS' if r.passed else 'FAIL':<7} {_short(r)}")
     lines.append("")
-    lines.append(f"{'scenario':<15} {'loop':<9} {'max Re (mp)':>12} {'max Re (Routh)':>15} {'RK4 dt max':>11}")
+    lines.append(f"{'scenario':<15} {'loop':<13} {'max Re (mp)':>12} {'max Re (Routh)':>15} {'RK4 dt max':>11}")
     for sc, s in v.spectra.items():
         if isinstance(s, str):
-            lines.append(f"{sc:<15} {'n/a':<9} {s}")
+            lines.append(f"{sc:<15} {'n/a':<13} {s}")
             continue
         mp_, rh = s.max_re
-        lines.append(f"{sc:<15} {'stable' if s.stable else 'UNSTABLE':<9} {mp_:>12.5g} {rh:>15.5g} {s.rk4_step:>11.3g}")
+        lines.append(f"{sc:<15} {s.verdict:<13} {mp_:>12.5g} {rh:>15.5g} {s.rk4_step:>11.3g}")
     n_fail = sum(not r.passed for r in v.conditions.results)
     lines.append("")
     lines.append("all conditions hold" if v.passed else
                  f"{n_fail} of {len(v.conditions.results)} conditions fail"
-                 + ("" if all(isinstance(s, Spectrum) and s.stable for s in v.spectra.values()) else "; a loop is not stable"))
+                 + ("" if all(isinstance(s, Spectrum) and s.stable for s in v.spectra.values())
+                    else "; a loop is not shown stable"))
     return "\n".join(lines)
 
 
@@ -171,27 +174,29 @@ def report_text(v: Verification, figures: dict[str, str]) -> str:
     out.append("")
     out.append("Jacobian of the generated loop at the equilibrium (CasADi AD). Method 1: 40-digit QR (mpmath) per axis; "
                "method 2: exact rational characteristic polynomial, Routh's array, abscissa by bisection. "
-               "LAPACK (double, balanced) is shown only for contrast. Separation: coefficient mismatch of "
+               "A verdict needs both to agree (to 1e-6) and the sign of max Re to survive relative perturbations "
+               "of J's entries by 4 ulps (sensitivity); otherwise it is inconclusive. LAPACK (double, balanced) is shown only for contrast. Separation: coefficient mismatch of "
                "charpoly(J) = charpoly(state feedback) x charpoly(observer error) rebuilt in exact arithmetic; "
                "union: distance of the double-J eigenvalues from that union (the loop's sensitivity to the rounding of J).")
     out.append("")
-    out.append("| scenario | axis | max Re (mp) [1/s] | max Re (Routh) [1/s] | Re>0 roots (Routh) | LAPACK [1/s] | separation | union |")
-    out.append("|---|---|---|---|---|---|---|---|")
+    out.append("| scenario | axis | verdict | max Re (mp) [1/s] | max Re (Routh) [1/s] | Re>0 roots (Routh) | sensitivity [1/s] | LAPACK [1/s] | separation | union |")
+    out.append("|---|---|---|---|---|---|---|---|---|---|")
     for sc, s in v.spectra.items():
         if isinstance(s, str):
-            out.append(f"| {sc} | – | {s} | | | | | |")
+            out.append(f"| {sc} | – | n/a: {s} | | | | | | | |")
             continue
         for a in s.axes:
             sep = "–" if a.separation is None else _fmt(a.separation)
             uni = "–" if a.union_mismatch is None else _fmt(a.union_mismatch)
-            out.append(f"| {sc} | {a.axis} | {a.max_re_mp:.6g} | {a.max_re_routh:.6g} | {a.unstable_routh} | "
-                       f"{a.max_re_lapack:.4g} | {sep} | {uni} |")
+            rh_n = "inconclusive" if a.unstable_routh is None else a.unstable_routh
+            out.append(f"| {sc} | {a.axis} | {a.verdict} | {a.max_re_mp:.6g} | {a.max_re_routh:.6g} | {rh_n} | "
+                       f"{a.sensitivity:.2g} | {a.max_re_lapack:.4g} | {sep} | {uni} |")
     out.append("")
     out.append("| scenario | loop | largest stable RK4 step [s] | time-scale gaps (ratios of consecutive |lambda| > 10) |")
     out.append("|---|---|---|---|")
     for sc, s in v.spectra.items():
         if isinstance(s, Spectrum):
-            out.append(f"| {sc} | {'stable' if s.stable else 'UNSTABLE'} | {s.rk4_step:.4g} | "
+            out.append(f"| {sc} | {s.verdict} | {s.rk4_step:.4g} | "
                        f"{', '.join(f'{x:.3g}' for x in s.time_scales)} |")
     out.append("")
     out.append("```")
@@ -210,9 +215,10 @@ def as_json(v: Verification) -> dict:
                         "worst": r.worst, "method": r.method, "detail": r.detail} for r in c.results],
         "epsilon": c.eps, "epsilon_star": c.eps_star, "epsilon_constants": c.eps_constants,
         "spectra": {sc: s if isinstance(s, str) else {
-            "stable": s.stable, "rk4_step": s.rk4_step, "time_scales": s.time_scales,
+            "verdict": s.verdict, "rk4_step": s.rk4_step, "time_scales": s.time_scales,
             "axes": [{"axis": a.axis, "max_re_mp": a.max_re_mp, "max_re_routh": a.max_re_routh,
                       "unstable_routh": a.unstable_routh, "max_re_lapack": a.max_re_lapack,
+                      "sensitivity": a.sensitivity, "verdict": a.verdict,
                       "separation": a.separation, "union_mismatch": a.union_mismatch,
                       "eig_re": [float(x.real) for x in a.eig], "eig_im": [float(x.imag) for x in a.eig]} for a in s.axes]}
             for sc, s in v.spectra.items()},
@@ -254,31 +260,42 @@ def _figure(r: C.Result, ats: list[C.AxisTerms], path: Path) -> None:
     plt.close(fig)
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
+def _clean(x):
+    """JSON without NaN: non-finite numbers become null."""
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
 
 
 def write(v: Verification, out: Path) -> Path:
-    """Figures, verify.json and report.md into ``out``; each file appears complete or not
-    at all (written beside, then renamed)."""
-    out.mkdir(parents=True, exist_ok=True)
-    figs: dict[str, str] = {}
-    ats = v.conditions.terms
-    if ats is not None:
-        for r in v.conditions.results:
-            if r.figure and r.bounds:
-                name = f"fig_{r.figure.replace('.', '_')}.png"
-                fd, tmp = tempfile.mkstemp(dir=out, prefix=f".{name}.", suffix=".png")
-                os.close(fd)
-                _figure(r, ats, Path(tmp))
-                os.chmod(tmp, 0o644)
-                os.replace(tmp, out / name)
-                figs[r.figure] = name
-    _atomic_write(out / "verify.json", json.dumps(as_json(v), indent=1, default=float) + "\n")
-    path = out / "report.md"
-    _atomic_write(path, report_text(v, figs))
-    return path
+    """Figures, verify.json and report.md into ``out``. Everything is written into a
+    scratch folder beside it first and moved in only when complete (report.md last), so
+    a failure leaves the previous set untouched."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    scratch = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}-"))
+    try:
+        figs: dict[str, str] = {}
+        ats = v.conditions.terms
+        if ats is not None:
+            for r in v.conditions.results:
+                if r.figure and r.bounds:
+                    name = f"fig_{r.figure.replace('.', '_')}.png"
+                    _figure(r, ats, scratch / name)
+                    figs[r.figure] = name
+        (scratch / "verify.json").write_text(json.dumps(_clean(as_json(v)), indent=1, allow_nan=False) + "\n")
+        (scratch / "report.md").write_text(report_text(v, figs))
+        out.mkdir(exist_ok=True)
+        for f in sorted(scratch.iterdir(), key=lambda p: p.name == "report.md"):
+            os.chmod(f, 0o644)
+            os.replace(f, out / f.name)
+    finally:
+        for f in scratch.glob("*"):
+            f.unlink()
+        scratch.rmdir()
+    return out / "report.md"

@@ -201,12 +201,20 @@ def test_cascade_spectrum_two_methods(thesis):
     """The cascade's loop: LAPACK (even balanced) reports a positive real part; the
     40-digit QR and the exact Routh test agree that it is stable, on every axis."""
     sp_ = S.spectrum(thesis, "cascaded-ehgo")
-    assert sp_.stable
+    assert sp_.verdict == "stable"
     for a in sp_.axes:
+        assert a.verdict == "stable" and a.sensitivity < 0.5 * abs(a.max_re_mp)
         assert a.unstable_routh == 0
         assert a.max_re_mp < 0 and a.max_re_routh < 0
         assert a.max_re_mp == pytest.approx(a.max_re_routh, rel=1e-6)
     assert sp_.rk4_step == pytest.approx(3.69e-9, rel=1e-2)
+
+
+def test_spectrum_inconclusive_when_methods_disagree():
+    """At eps = 1e-9 (K_t = 1e18 N/m) the double Jacobian cannot decide: the verdict says
+    so instead of guessing."""
+    sp_ = S.spectrum(load_model(MODELS / "verify_weak_force.toml"), "nonlinear")
+    assert sp_.verdict == "inconclusive" and not sp_.stable
 
 
 @pytest.mark.parametrize("scenario", ["combined-hgo", "cascaded-ehgo"])
@@ -233,10 +241,19 @@ def test_cli_writes_report_and_exit_codes(tmp_path):
     assert p.returncode == 1, p.stderr
     text = (out / "report.md").read_text()
     assert "2.3.1(a)" in text and "**FAIL**" in text
-    data = json.loads((out / "verify.json").read_text())
+    raw = (out / "verify.json").read_text()
+    assert "NaN" not in raw and "Infinity" not in raw  # strict JSON: non-finite numbers are null
+    data = json.loads(raw)
     assert not {c["id"]: c for c in data["conditions"]}["2.3.1(a)"]["passed"]
     assert sorted(f.name for f in out.glob("fig_*.png")) == sorted(
         f"fig_{x}.png" for x in ["A_1", "A_2", "A_3", "A_4", "A_5", "A_6", "A_7", "A_8", "A_9", "A_10", "A_11", "B_1"])
+
+
+def test_failed_design_still_reports_every_condition():
+    res = C.check(load_model(MODELS / "verify_undamped.toml"), grid=41)
+    assert [r.id for r in res.results] == C.ORDER
+    eps = _by_id(res)["4.2.2 (eps*)"]
+    assert not eps.passed and "no design" in eps.detail
 
 
 def test_cli_bad_input(tmp_path):
@@ -248,6 +265,11 @@ def test_cli_bad_input(tmp_path):
     assert not (tmp_path / "o").exists()
     p = _cli("--grid", "3", "--out", str(tmp_path / "o"))
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "--grid" in p.stderr
+    gap = tmp_path / "gap.toml"
+    gap.write_text((MODELS / "verify_undamped.toml").read_text().replace("contact_gap = 2e-10", "contact_gap = 2e-9 "))
+    p = _cli("--model", str(gap), "--out", str(tmp_path / "o"))
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "simulation.contact_gap" in p.stderr
+    assert not (tmp_path / "o").exists()
 
 
 def test_A54_decomposition_and_bound(thesis, checked):
