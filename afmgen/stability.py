@@ -114,7 +114,13 @@ def largest_stable_step(J: np.ndarray, L: np.ndarray, method: str, h_min: float 
             with mp.workdps(_DPS):
                 return all(_imex_radius(Jm, Lm, h) <= 1 + tol for Jm, Lm in mats)
 
-    grid = np.logspace(np.log10(h_min), np.log10(h_max), 25)
+    return largest_stable(stable, h_min, h_max)
+
+
+def largest_stable(stable, h_min: float, h_max: float, rel: float = 1.001, n_grid: int = 25) -> float:
+    """Largest h with ``stable`` true on a log grid of n_grid points from h_min up to h,
+    refined by bisection to the ratio ``rel``; 0 if h_min is unstable, h_max if all are stable."""
+    grid = np.logspace(np.log10(h_min), np.log10(h_max), n_grid)
     if not stable(grid[0]):
         return 0.0
     lo, hi = grid[0], None
@@ -125,7 +131,7 @@ def largest_stable_step(J: np.ndarray, L: np.ndarray, method: str, h_min: float 
         lo = h
     if hi is None:
         return float(h_max)
-    while hi / lo > 1.001:
+    while hi / lo > rel:
         mid = float(np.sqrt(lo * hi))
         lo, hi = (mid, hi) if stable(mid) else (lo, mid)
     return float(lo)
