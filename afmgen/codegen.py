@@ -29,7 +29,7 @@ import jinja2
 import numpy as np
 import scipy.linalg as sla
 
-from . import __version__
+from . import __version__, firmware
 from .config import ModelFile
 from .design import Design, Ops, controller, design
 from .errors import InputError
@@ -335,6 +335,7 @@ def generate(model: ModelFile, scenario: str) -> dict[str, str]:
         ("Makefile.j2", "Makefile"),
     ]:
         files[out] = env.get_template(tpl).render(**ctx)
+    files.update(firmware.sources(model, scenario, _banner(model, scenario)))
     files["design.json"] = json.dumps(description(model, scenario, d, st), indent=1, sort_keys=True) + "\n"
     files["manifest.json"] = json.dumps(manifest(files), indent=1, sort_keys=True) + "\n"
     return files

@@ -24,6 +24,7 @@ INTEGRATORS = ("euler", "heun", "rk4", "dopri5", "imex")
 CONTROLLERS = ("linear", "nonlinear", "pd")
 OBSERVERS = ("combined", "cascaded")
 COMPOSITE_FORMS = ("derived", "printed")
+SCENARIO_KEYS = ("controller", "observer", "integrator", "dt", "Ts")  # Ts: firmware sample period [s]
 
 
 
@@ -139,6 +140,11 @@ _SCHEMA: dict[str, dict[str, Any]] = {
         "contact_gap": Key("pos", "m"),
         "state_bound": Key("pos", "m"),
     },
+    "firmware": {  # the controller library generated/<scenario>/<s>_ctrl*.c (docs/firmware.md)
+        "Ts": Key("pos", "s"),
+        "u_max": Key("pos", "V", per_axis=True),
+        "law": Key("choice", choices=("thesis", "dlqr")),
+    },
 }
 
 
@@ -157,7 +163,7 @@ class ModelFile:
     values: dict[str, Any]
     scenarios: dict[str, str]
     observers: dict[str, str | None]
-    options: dict[str, dict]  # per-scenario defaults overriding [simulation]: integrator, dt
+    options: dict[str, dict]  # per-scenario defaults overriding [simulation] (integrator, dt) and [firmware] (Ts)
 
     def section(self, dotted: str) -> dict[str, Any]:
         node: Any = self.values
@@ -266,8 +272,8 @@ def _check_scenarios(where: str, table: Any) -> tuple[dict, dict, dict]:
         if not isinstance(spec, dict):
             raise InputError(f"{path}: must be a table like {{ controller = \"nonlinear\" }}")
         for k in spec:
-            if k not in ("controller", "observer", "integrator", "dt"):
-                raise InputError(f"{path}.{k}: unknown key (allowed: controller, observer, integrator, dt)")
+            if k not in SCENARIO_KEYS:
+                raise InputError(f"{path}.{k}: unknown key (allowed: {', '.join(SCENARIO_KEYS)})")
         if "controller" not in spec:
             raise InputError(f"{path}.controller: missing key")
         ctrl = spec["controller"]
@@ -281,8 +287,9 @@ def _check_scenarios(where: str, table: Any) -> tuple[dict, dict, dict]:
         opts = {}
         if "integrator" in spec:
             opts["integrator"] = _check_value(f"{path}.integrator", Key("choice", choices=INTEGRATORS), spec["integrator"])
-        if "dt" in spec:
-            opts["dt"] = _check_value(f"{path}.dt", Key("pos", "s"), spec["dt"])
+        for k in ("dt", "Ts"):
+            if k in spec:
+                opts[k] = _check_value(f"{path}.{k}", Key("pos", "s"), spec[k])
         controllers[name], observers[name], options[name] = ctrl, obs, opts
     return controllers, observers, options
 

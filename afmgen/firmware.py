@@ -1,0 +1,520 @@
+"""Firmware controller library: the scenario's controller as one sampled step, in double
+and float32, and the stability of the sampled closed loop.
+
+Everything the firmware step computes is a linear map plus, for state feedback, the
+tip-sample force (2.4):
+
+  state feedback (linear, nonlinear, pd): y = the measured plant state x (12),
+      u = K_y y + K_r ref + k_F f_ts(y_z - ref_z)          (3.26) / (4.18) / (4.21)
+  output feedback (combined-hgo, cascaded-ehgo): y = the thesis' measurements,
+      xhat' = A_o xhat + B_y y + B_u u                      (5.8) / (5.12), linear (checked)
+      u = sat(K_xhat xhat + K_r ref)                        (5.9)-(5.10) / (5.13)
+
+The maps are exact CasADi Jacobians of the laws in ``afmgen.design`` and
+``afmgen.observers``; linearity is checked, not assumed. The observer is advanced over
+one sample period Ts by its exact discretisation: u held over the period (zero-order
+hold, as the DAC applies it) and y linear between the last two samples (first-order
+hold), so  xhat_k = Phi xhat_{k-1} + G_u u_{k-1} + G_0 y_{k-1} + G_1 (y_k - y_{k-1}),
+with Phi = exp(A_o Ts) and the G from one matrix exponential of the augmented system,
+computed per axis in 50-digit arithmetic (A_o spans ~30 decades).
+
+The C holds every constant in internal units nm, us, nN, V (see UNITS): SI values
+enter and leave at the API, converted there, so that the float build's constants and
+signals stay far inside float range (in SI, R_H = 1.36e-70 J m^6 is below it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import casadi as cs
+import mpmath as mp
+import numpy as np
+
+from .config import ModelFile
+from .design import controller, design
+from .errors import InputError
+from .model import axes_from_model, f_ts, stacked_axis
+from .observers import STATE_NAMES, Observer, estimates, observer_rhs
+
+_DPS = 50
+
+# Internal unit of each SI unit (SI value = internal value * scale).
+UNITS = {
+    "m": ("nm", 1e-9),
+    "m/s": ("nm/us", 1e-3),
+    "m/s^2": ("nm/us^2", 1e3),
+    "N": ("nN", 1e-9),
+    "V": ("V", 1.0),
+}
+_OBS_UNITS = {"xhat_1t": "m", "xhat_2t": "m/s", "xhat_1p": "m", "xhat_2p": "m/s"}
+PLANT_UNITS = ["m"] * 3 + ["m/s"] * 3 + ["m"] * 3 + ["m/s"] * 3
+REF_UNITS = ["m"] * 3 + ["m/s"] * 3
+
+
+@dataclass(frozen=True)
+class Maps:
+    """The linear maps of one scenario's firmware controller (SI).
+
+    ``y_index``: the plant state entries measured (indices into x = [x_t, v_t, x_p, v_p]);
+    ``K_y`` (3 x n_y), ``K_r`` (3 x 6), ``k_F`` (3,) for state feedback; for output
+    feedback ``A_o`` (n_o x n_o), ``B_y`` (n_o x n_y), ``B_u`` (n_o x 3), ``K_x`` (3 x n_o),
+    ``K_r``, and ``xhat_units``.
+    """
+
+    y_index: list[int]
+    K_r: np.ndarray
+    K_y: np.ndarray | None = None
+    k_F: np.ndarray | None = None
+    A_o: np.ndarray | None = None
+    B_y: np.ndarray | None = None
+    B_u: np.ndarray | None = None
+    K_x: np.ndarray | None = None
+    xhat_units: tuple[str, ...] = ()
+
+    @property
+    def observer(self) -> bool:
+        return self.A_o is not None
+
+    @property
+    def y_units(self) -> list[str]:
+        return [PLANT_UNITS[i] for i in self.y_index]
+
+
+def _jac(expr, wrt, at, what: str) -> np.ndarray:
+    K = cs.jacobian(expr, wrt)
+    if cs.depends_on(K, at):
+        raise InputError(f"{what}: is not linear in its arguments, the firmware step does not apply")
+    return np.array(cs.evalf(K))
+
+
+def _measured(kind: str | None) -> list[int]:
+    """Measured plant entries: state feedback all 12; combined x_1t, x_1p; cascaded x_1p."""
+    if kind is None:
+        return list(range(12))
+    return [0, 1, 2, 6, 7, 8] if kind == "combined" else [6, 7, 8]
+
+
+_MAPS: dict[tuple[str, str], Maps] = {}
+
+
+def _build_maps(model: ModelFile, scenario: str) -> Maps:
+    v = model.values
+    d = design(v, model.scenarios[scenario])
+    from .codegen import CASADI_OPS, collapsed_law  # noqa: PLC0415 (codegen imports this module)
+
+    law = collapsed_law(d) if v["firmware"]["law"] == "thesis" else sampled_law(model, scenario)
+    axes, tip = axes_from_model(v)
+    kind = model.observers[scenario]
+    ref = cs.SX.sym("ref", 6)
+    if kind is None:
+        x = cs.SX.sym("x", 12)
+        F = cs.SX.sym("F")
+        u = controller(CASADI_OPS, d, v, lambda h: F, law=law)(x, ref)
+        args = cs.vertcat(x, ref, F)
+        if np.any(np.array(cs.evalf(cs.substitute(u, args, cs.DM.zeros(19)))) != 0):
+            raise InputError(f"scenario.{scenario}: the law is not linear, the firmware step does not apply")
+        return Maps(_measured(None), _jac(u, ref, args, scenario), K_y=_jac(u, x, args, scenario),
+                    k_F=_jac(u, F, args, scenario).ravel())
+    ob = Observer.from_model(v, kind)
+    idx = _measured(kind)
+    n_o = 3 * ob.n
+    xh = cs.SX.sym("xhat", n_o)
+    y = cs.SX.sym("y", len(idx))
+    u = cs.SX.sym("u", 3)
+    vax = stacked_axis(axes, cs.DM)
+    parts = [xh[3 * j : 3 * j + 3] for j in range(ob.n)]
+    y_t, y_p = (y[0:3], y[3:6]) if kind == "combined" else (cs.DM.zeros(3), y[0:3])
+    f_obs = cs.vertcat(*observer_rhs(vax, ob, parts, y_t, y_p, u))  # (5.8) / (5.12)
+    e1, e2, z1, z2, f_hat = estimates(vax, ob, parts, ref[0:3], ref[3:6])  # (5.9)
+    u_law = law(CASADI_OPS, cs.vertcat(e1, e2), cs.vertcat(z1, z2), cs.vertcat(0, 0, f_hat[2]))  # (5.10)/(5.13)
+    args = cs.vertcat(xh, y, u, ref)
+    zero = cs.DM.zeros(args.shape[0])
+    for what, e in (("observer", f_obs), ("law", u_law)):
+        if np.any(np.array(cs.evalf(cs.substitute(e, args, zero))) != 0):
+            raise InputError(f"observer.{kind}: the {what} is not linear, the firmware step does not apply")
+    w = f"observer.{kind}"
+    return Maps(idx, _jac(u_law, ref, args, w), A_o=_jac(f_obs, xh, args, w), B_y=_jac(f_obs, y, args, w),
+                B_u=_jac(f_obs, u, args, w), K_x=_jac(u_law, xh, args, w),
+                xhat_units=tuple(_OBS_UNITS.get(n, "m/s^2") for n in STATE_NAMES[kind] for _ in range(3)))
+
+
+def _cost_weights(values: dict, controller_name: str) -> tuple[list[float], tuple]:
+    """(q_e1, q_e2, q_z1, q_z2) of the cost J = int e'Q_e e + z'Q_z z + u'R u dt (4.19) and
+    r per axis, for a controller: the linear design's output weights enter squared (3.4)."""
+    name = values["controller"]["pd"]["weights"] if controller_name == "pd" else controller_name
+    sec = values["controller"][name]
+    q = [sec["q_e1"], sec["q_e2"], sec["q_z1"], sec["q_z2"]]
+    return ([w**2 for w in q] if name == "linear" else q), sec["r"]
+
+
+def sampled_law(model: ModelFile, scenario: str):
+    """``[firmware] law = "dlqr"``: the law u = K_e e + K_z z of the discrete-time LQR of
+    the plant (2.2) linearised at the equilibrium (f_ts'(0) on z), sampled with a
+    zero-order hold at Ts, for the scenario's cost weights (4.19) on e and z (2.11) - the
+    sampled counterpart of the thesis' continuous design, not a formula of the thesis.
+    The force F_ts is not fed forward (its slope at the equilibrium is in the model).
+    Solved per axis in the internal units; the Riccati residual is checked."""
+    import scipy.linalg as sla  # noqa: PLC0415
+
+    v = model.values
+    Ts = sample_period(model, scenario)
+    axes, _ = axes_from_model(v)
+    A, B = plant_linear(model)
+    q, r = _cost_weights(v, model.scenarios[scenario])
+    S = np.diag([UNITS[u][1] for u in ("m", "m/s", "m", "m/s")])
+    Ke, Kz = np.zeros((3, 6)), np.zeros((3, 6))
+    for a, ax in enumerate(axes):
+        ix = axis_index(12, a)
+        k_t, eps = ax.k_t, ax.eps
+        T = np.array([[1, 0, 0, 0], [0, 1, 0, 0], [-k_t, 0, k_t, 0], [0, -eps * k_t, 0, eps * k_t]])  # x -> (e, z)
+        M = np.zeros((5, 5))
+        M[:4, :4], M[:4, 4] = A[np.ix_(ix, ix)], B[ix, a]
+        E = sla.expm(M * Ts)
+        Ad, Bd = np.linalg.solve(S, E[:4, :4] @ S), np.linalg.solve(S, E[:4, 4:])
+        Q, R = S @ T.T @ np.diag(q) @ T @ S, np.array([[r[a]]])
+        P = sla.solve_discrete_are(Ad, Bd, Q, R)
+        G = R + Bd.T @ P @ Bd
+        K = -np.linalg.solve(G, Bd.T @ P @ Ad)
+        res = Ad.T @ P @ Ad - P - Ad.T @ P @ Bd @ np.linalg.solve(G, Bd.T @ P @ Ad) + Q
+        if not np.linalg.norm(res) <= 1e-8 * np.linalg.norm(P) or max(abs(np.linalg.eigvals(Ad + Bd @ K))) >= 1:
+            raise InputError(f"firmware.law: the discrete-time LQR at Ts = {Ts:g} s has no stabilising solution on axis {'xyz'[a]}")
+        K_ez = (K @ np.linalg.inv(S)) @ np.linalg.inv(T)  # V per (e_1 m, e_2 m/s, z_1 N, z_2 N/s)
+        Ke[a, a], Ke[a, 3 + a], Kz[a, a], Kz[a, 3 + a] = K_ez[0]
+
+    def law(ops, e, z, F):
+        return ops.mat(Ke) @ e + ops.mat(Kz) @ z
+
+    return law
+
+
+def maps(model: ModelFile, scenario: str) -> Maps:
+    """The firmware controller's linear maps of ``scenario`` (SI)."""
+    if scenario not in model.scenarios:
+        raise InputError(f"scenario: must be one of {', '.join(model.scenarios)}, got {scenario!r}")
+    key = (model.sha256, scenario)
+    if key not in _MAPS:
+        _MAPS[key] = _build_maps(model, scenario)
+    return _MAPS[key]
+
+
+# ---------------------------------------------------------------------------------------
+# exact discretisation, per axis in extended precision
+
+
+def axis_index(n: int, a: int) -> list[int]:
+    """Entries of axis a in a component-major vector of n entries (x, y, z interleaved)."""
+    return list(range(a, n, 3))
+
+
+def _expm_top(M: np.ndarray, Ts: float, n: int) -> mp.matrix:
+    """First n rows of exp(M Ts) as an mpmath matrix (call inside mp.workdps(_DPS))."""
+    E = mp.expm(mp.matrix(M.tolist()) * mp.mpf(Ts))
+    return E[0:n, 0 : M.shape[1]]
+
+
+@dataclass(frozen=True)
+class Discrete:
+    """xhat_k = Phi xhat_{k-1} + G_u u_{k-1} + G_0 y_{k-1} + G_1 (y_k - y_{k-1}) (SI)."""
+
+    Phi: np.ndarray
+    G_u: np.ndarray
+    G_0: np.ndarray
+    G_1: np.ndarray
+
+
+def _check_decoupled(fm: Maps) -> None:
+    n_o, n_y = fm.A_o.shape[0], fm.B_y.shape[1]
+    for a in range(3):
+        io = axis_index(n_o, a)
+        other = [i for i in range(n_o) if i not in io]
+        if (np.any(fm.A_o[np.ix_(io, other)] != 0) or np.any(np.delete(fm.B_u[io], a, axis=1) != 0)
+                or np.any(fm.B_y[np.ix_(io, [j for j in range(n_y) if j not in axis_index(n_y, a)])] != 0)):
+            raise InputError("observer: the axes are coupled, the per-axis discretisation does not apply")
+
+
+def discretise_axis(fm: Maps, Ts: float, a: int) -> dict[str, mp.matrix]:
+    """Phi, G_u, G_0, G_1 of axis a (mpmath, _DPS digits): the top block row of
+    exp([[A, B_u, B_y, 0], [0, 0, 0, 0], [0, 0, 0, I/Ts], [0, 0, 0, 0]] Ts)."""
+    n_o, n_y = fm.A_o.shape[0], fm.B_y.shape[1]
+    io, iy = axis_index(n_o, a), axis_index(n_y, a)
+    no, ny = len(io), len(iy)
+    M = np.zeros((no + 1 + 2 * ny, no + 1 + 2 * ny))
+    M[:no, :no] = fm.A_o[np.ix_(io, io)]
+    M[:no, no] = fm.B_u[io, a]
+    M[:no, no + 1 : no + 1 + ny] = fm.B_y[np.ix_(io, iy)]
+    M[no + 1 : no + 1 + ny, no + 1 + ny :] = np.eye(ny) / Ts
+    with mp.workdps(_DPS):
+        E = _expm_top(M, Ts, no)
+        return {"Phi": E[:, 0:no], "G_u": E[:, no : no + 1], "G_0": E[:, no + 1 : no + 1 + ny],
+                "G_1": E[:, no + 1 + ny : no + 1 + 2 * ny]}
+
+
+def discretise(fm: Maps, Ts: float) -> Discrete:
+    """Exact discretisation of the observer over Ts (u zero-order hold, y first-order
+    hold), assembled from the per-axis blocks (the axes are decoupled: checked)."""
+    _check_decoupled(fm)
+    n_o, n_y = fm.A_o.shape[0], fm.B_y.shape[1]
+    out = {k: np.zeros(s) for k, s in (("Phi", (n_o, n_o)), ("G_u", (n_o, 3)), ("G_0", (n_o, n_y)), ("G_1", (n_o, n_y)))}
+    for a in range(3):
+        io, iy = axis_index(n_o, a), axis_index(n_y, a)
+        blk = discretise_axis(fm, Ts, a)
+        cols = {"Phi": io, "G_u": [a], "G_0": iy, "G_1": iy}
+        for k, c in cols.items():
+            out[k][np.ix_(io, c)] = np.array(blk[k].tolist(), dtype=float)
+    return Discrete(**out)
+
+
+# ---------------------------------------------------------------------------------------
+# the sampled closed loop, linearised at the equilibrium
+
+
+def plant_linear(model: ModelFile) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the plant (2.2) at the equilibrium, with f_ts'(0) on z (SI, 12 states)."""
+    axes, tip = axes_from_model(model.values)
+    from .model import plant_rhs  # noqa: PLC0415
+
+    x = cs.SX.sym("x", 12)
+    u = cs.SX.sym("u", 3)
+    F = [0, 0, f_ts(x[2], tip, tip.z_b)]
+    dx = [plant_rhs(ax, x[i], x[3 + i], x[6 + i], x[9 + i], u[i], F[i]) for i, ax in enumerate(axes)]
+    xdot = cs.vertcat(*[dx[i][j] for j in range(4) for i in range(3)])
+    at = cs.vertcat(x, u)
+    z = cs.DM.zeros(15)
+    A = np.array(cs.evalf(cs.substitute(cs.jacobian(xdot, x), at, z)))
+    B = np.array(cs.evalf(cs.substitute(cs.jacobian(xdot, u), at, z)))
+    return A, B
+
+
+def fts_slope_si(model: ModelFile) -> float:
+    from .design import fts_slope  # noqa: PLC0415
+
+    return fts_slope(axes_from_model(model.values)[1])
+
+
+def _rounded(M: mp.matrix, dtype) -> mp.matrix:
+    """M with every entry rounded to ``dtype`` (None: unchanged)."""
+    if dtype is None:
+        return M
+    return mp.matrix([[mp.mpf(float(dtype(float(M[i, j])))) for j in range(M.cols)] for i in range(M.rows)])
+
+
+def sampled_loop(model: ModelFile, scenario: str, Ts: float, dtype=None) -> list[mp.matrix]:
+    """One-sample maps of the linearised sampled loop, one per axis (mpmath matrices).
+
+    State feedback: x_{k+1} = (A_d + B_d K) x_k. Output feedback, with
+    s_k = [x_k, xhat_{k-1}, u_{k-1}, y_{k-1}]: y_k = C x_k, xhat_k from the discretised
+    observer, u_k = K_x xhat_k (saturation inactive), x_{k+1} = A_d x_k + B_d u_k.
+    The plant is discretised exactly with u held (zero-order hold). ``dtype``
+    (np.float64, np.float32) rounds the observer coefficients as the C holds them.
+    """
+    fm = maps(model, scenario)
+    A, B = plant_linear(model)
+    k_f = fts_slope_si(model)
+    out = []
+    with mp.workdps(_DPS):
+        for a in range(3):
+            ix = axis_index(12, a)
+            Mp = np.zeros((5, 5))
+            Mp[:4, :4] = A[np.ix_(ix, ix)]
+            Mp[:4, 4] = B[ix, a]
+            E = _expm_top(Mp, Ts, 4)
+            Ad, Bd = E[:, 0:4], E[:, 4:5]
+            if not fm.observer:
+                K = fm.K_y[a, ix].copy()
+                if a == 2:
+                    K[0] += fm.k_F[2] * k_f  # f_ts linearised: d f_ts / d x_tz at 0
+                out.append(Ad + Bd * mp.matrix([K.tolist()]))
+                continue
+            n_o, n_y = fm.A_o.shape[0], len(fm.y_index)
+            io, iy = axis_index(n_o, a), axis_index(n_y, a)
+            no, ny = len(io), len(iy)
+            C = mp.zeros(ny, 4)
+            for r, j in enumerate(iy):
+                C[r, ix.index(fm.y_index[j])] = 1
+            blk = {k: _rounded(v, dtype) for k, v in discretise_axis(fm, Ts, a).items()}
+            Kx = mp.matrix([fm.K_x[a, io].tolist()])
+            n = 4 + no + 1 + ny
+            # s_k -> xhat_k = G_1 C x + Phi xhat + G_u u_prev + (G_0 - G_1) y_prev
+            X = mp.zeros(no, n)
+            blocks_ = [(0, blk["G_1"] * C), (4, blk["Phi"]), (4 + no, blk["G_u"]), (4 + no + 1, blk["G_0"] - blk["G_1"])]
+            for c0, Bk in blocks_:
+                for i in range(no):
+                    for j in range(Bk.cols):
+                        X[i, c0 + j] = Bk[i, j]
+            U = Kx * X
+            AdS = mp.zeros(4, n)
+            for i in range(4):
+                for j in range(4):
+                    AdS[i, j] = Ad[i, j]
+            Xnext = AdS + Bd * U
+            M = mp.zeros(n, n)
+            for j in range(n):
+                for i in range(4):
+                    M[i, j] = Xnext[i, j]
+                for i in range(no):
+                    M[4 + i, j] = X[i, j]
+                M[4 + no, j] = U[0, j]
+            for r in range(ny):
+                for j in range(4):
+                    M[4 + no + 1 + r, j] = C[r, j]
+            out.append(M)
+    return out
+
+
+def spectral_radius(model: ModelFile, scenario: str, Ts: float, dtype=None) -> float:
+    """Largest |eigenvalue| of the linearised sampled loop at sample period Ts [s]."""
+    loops = sampled_loop(model, scenario, Ts, dtype)
+    with mp.workdps(_DPS):
+        return max(float(max(abs(e) for e in mp.eig(M, left=False, right=False))) for M in loops)
+
+
+def largest_stable_Ts(model: ModelFile, scenario: str, Ts_min: float = 1e-11, Ts_max: float = 1e-5) -> float:
+    """Largest Ts such that the sampled loop is stable on a log grid from Ts_min up to
+    it, refined by bisection to 1e-2 relative; 0 if Ts_min is already unstable."""
+    from .stability import largest_stable  # noqa: PLC0415
+
+    return largest_stable(lambda h: spectral_radius(model, scenario, h) < 1.0, Ts_min, Ts_max, rel=1.01, n_grid=13)
+
+
+# ---------------------------------------------------------------------------------------
+# C sources
+
+
+PRECISIONS = {"double": np.float64, "float": np.float32}
+_LAW_EQ = {"linear": "(3.26)", "nonlinear": "(4.18)", "pd": "(4.21)"}
+
+
+def c_literal(x: float, real: str) -> str:
+    """A C literal of x rounded to ``real``: the shortest round-trip digits, 'f'-suffixed
+    for float. Refuses values outside the normal range of the type."""
+    dt = PRECISIONS[real]
+    r = dt(x)
+    if x == 0:
+        return "0.0" + ("f" if real == "float" else "")
+    if not (np.finfo(dt).tiny <= abs(r) <= np.finfo(dt).max):
+        raise InputError(f"firmware: constant {x!r} is outside the normal range of {real}")
+    text = np.format_float_positional(r, unique=True, trim="0") if 1e-4 <= abs(r) < 1e7 else \
+        np.format_float_scientific(r, unique=True, trim="0")
+    if text.endswith("."):
+        text += "0"
+    if "." not in text and "e" not in text:
+        text += ".0"
+    return text + ("f" if real == "float" else "")
+
+
+def sample_period(model: ModelFile, scenario: str) -> float:
+    """Ts [s] of the scenario: its own Ts, else [firmware] Ts."""
+    return model.options[scenario].get("Ts", model.values["firmware"]["Ts"])
+
+
+def _scale(units) -> np.ndarray:
+    return np.array([UNITS[u][1] for u in units])
+
+
+@dataclass(frozen=True)
+class Internal:
+    """The firmware's constants in internal units (nm, us, nN, V): the maps of
+    :class:`Maps`, scaled as M_int = diag(1/S_out) M diag(S_in), and the force (2.4)."""
+
+    y_scale: np.ndarray
+    ref_scale: np.ndarray
+    xhat_scale: np.ndarray
+    law: np.ndarray  # rows of u over [y | ref | f_ts] (state feedback) or [xhat | ref]
+    obs: np.ndarray | None  # rows of xhat_k over [xhat | u_prev | y_prev | dy]
+    z_b: float
+    c8: float
+    c2: float
+
+
+def internal(model: ModelFile, scenario: str, Ts: float | None = None) -> Internal:
+    fm = maps(model, scenario)
+    Ts = sample_period(model, scenario) if Ts is None else Ts
+    _, tip = axes_from_model(model.values)
+    sy, sr = _scale(fm.y_units), _scale(REF_UNITS)
+    s_m, s_f = UNITS["m"][1], UNITS["N"][1]
+    c8 = tip.R_H * tip.r_t / 180 / (s_f * s_m**8)  # (2.4): N m^8 -> nN nm^8
+    c2 = tip.A_H * tip.r_t / 6 / (s_f * s_m**2)  # N m^2 -> nN nm^2
+    if not fm.observer:
+        law = np.hstack([fm.K_y * sy, fm.K_r * sr, fm.k_F[:, None] * s_f])
+        return Internal(sy, sr, np.zeros(0), law, None, tip.z_b / s_m, c8, c2)
+    sx = _scale(fm.xhat_units)
+    d = discretise(fm, Ts)
+    obs = np.hstack([d.Phi * sx, d.G_u * 1.0, d.G_0 * sy, d.G_1 * sy]) / sx[:, None]
+    law = np.hstack([fm.K_x * sx, fm.K_r * sr])
+    return Internal(sy, sr, sx, law, obs, tip.z_b / s_m, c8, c2)
+
+
+NEGLIGIBLE = 1e-24  # relative to the row's largest coefficient, internal units
+
+
+def _rows(M: np.ndarray, names: list[str], real: str) -> list[list[tuple[str, str]]]:
+    """Sparse rows of M as (literal, operand) terms. A term whose coefficient is below
+    NEGLIGIBLE times the row's largest is left out: in the internal units all signals are
+    within a few decades of 1, so such a term is far below the double rounding of the sum
+    (the cascade's discretised observer at 2e-13 s has entries of 1e-36)."""
+    out = []
+    for row in M:
+        big = np.max(np.abs(row)) if row.size else 0.0
+        out.append([(c_literal(c, real), names[j]) for j, c in enumerate(row) if c != 0 and abs(c) >= NEGLIGIBLE * big])
+    return out
+
+
+def _y_doc(fm: Maps, kind: str | None) -> list[str]:
+    if kind is None:
+        return ["y[12]:  x_t(3) m, v_t(3) m/s, x_p(3) m, v_p(3) m/s   the measured plant state (2.2)"]
+    if kind == "combined":
+        return ["y[6]:   x_1t(3) m, x_1p(3) m   measured tip and piezotube positions (5.8)"]
+    return ["y[3]:   x_1p(3) m   measured piezotube position (5.12)"]
+
+
+def sources(model: ModelFile, scenario: str, banner: str) -> dict[str, str]:
+    """``<p>_ctrl.c/.h`` (double, API prefix <p>) and ``<p>_ctrl_f32.c/.h`` (float,
+    prefix <p>_f32), rendered from one template pair."""
+    from .codegen import _env, _observer_state_doc, c_name  # noqa: PLC0415
+
+    fm = maps(model, scenario)
+    kind = model.observers[scenario]
+    Ts = sample_period(model, scenario)
+    it = internal(model, scenario, Ts)
+    sim = model.values["simulation"]
+    s_m = UNITS["m"][1]
+    n_y, n_o = len(fm.y_index), len(fm.xhat_units)
+    p = c_name(scenario)
+    env = _env()
+    files = {}
+    for real, suffix in (("double", ""), ("float", "_f32")):
+        q = p + suffix
+        lit = lambda x: c_literal(x, real)  # noqa: E731
+        if fm.observer:
+            names = [f"ctx->xhat[{j}]" for j in range(n_o)] + [f"ctx->u_prev[{j}]" for j in range(3)] + \
+                [f"ctx->y_prev[{j}]" for j in range(n_y)] + [f"dy[{j}]" for j in range(n_y)]
+            obs_rows = _rows(it.obs, names, real)
+            law_rows = _rows(it.law, [f"xn[{j}]" for j in range(n_o)] + [f"ri[{j}]" for j in range(6)], real)
+            states = STATE_NAMES[kind]
+            tip_x, piezo_x = 3 * states.index("xhat_1t"), 3 * states.index("xhat_1p")
+            pos = "xn"
+        else:
+            obs_rows = []
+            law_rows = _rows(it.law, [f"yi[{j}]" for j in range(n_y)] + [f"ri[{j}]" for j in range(6)] + ["f_ts"], real)
+            tip_x, piezo_x, pos = 0, 6, "yi"
+        ctx = dict(
+            banner=banner, scenario=scenario, controller=model.scenarios[scenario], observer=kind, real=real,
+            q=q, Q=q.upper(), file_suffix=suffix, q_header=f"{p}_ctrl{suffix}.h",
+            Ts_text=f"{Ts:g}", Ts_lit=lit(Ts), z_b_text=f"{it.z_b * s_m:.5g}",
+            contact_gap_text=f"{sim['contact_gap']:g}", state_bound_text=f"{sim['state_bound']:g}",
+            n_y=n_y, n_o=n_o, y_index=fm.y_index, y_doc=_y_doc(fm, kind), obs_states=_observer_state_doc(kind),
+            ctx_reals=(n_o + n_y + 6) if fm.observer else 6,
+            stack_reals=(2 * n_y + n_o + 9) if fm.observer else (n_y + 13),
+            u_max=[lit(x) for x in model.values["firmware"]["u_max"]],
+            zero=lit(0.0), one=lit(1.0),
+            y_in=[lit(1 / s) for s in it.y_scale], ref_in=[lit(1 / s) for s in it.ref_scale],
+            xhat_in=[lit(1 / s) for s in it.xhat_scale],
+            obs_rows=obs_rows, law_rows=law_rows, law_eq=_LAW_EQ.get(model.scenarios[scenario], ""),
+            z_b=lit(it.z_b), c8=lit(it.c8), c2=lit(it.c2),
+            contact_gap=lit(sim["contact_gap"] / s_m), state_bound=lit(sim["state_bound"] / s_m),
+            uses_force=bool(fm.k_F is not None and np.any(fm.k_F != 0)),
+            pos=pos, tip_x=tip_x, tip_z=tip_x + 2, piezo_x=piezo_x,
+        )
+        files[f"{p}_ctrl{suffix}.h"] = env.get_template("ctrl.h.j2").render(**ctx)
+        files[f"{p}_ctrl{suffix}.c"] = env.get_template("ctrl.c.j2").render(**ctx)
+    return files
