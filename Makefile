@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install tools generate test demo bench clean
+.PHONY: install tools fw-tools firmware generate test demo bench clean
 
 # Idempotent: creates .venv at the repo root and installs afmgen (editable) once, and
 # again only when pyproject.toml changes.
@@ -25,7 +25,21 @@ tools:
 	else apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq clang libclang-rt-dev cppcheck >/dev/null \
 	    || echo "make tools: could not install clang/cppcheck; the safety tests will fail and say so"; fi
 
-test: install tools
+# Cross toolchain and emulator for the firmware checks (Cortex-M4 build, qemu run), from Debian.
+fw-tools:
+	@if command -v arm-none-eabi-gcc >/dev/null && command -v arm-none-eabi-size >/dev/null \
+	    && command -v qemu-system-arm >/dev/null; then :; \
+	else apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+	    gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm >/dev/null \
+	    || echo "make fw-tools: could not install gcc-arm-none-eabi/qemu-system-arm; the firmware tests will fail and say so"; fi
+
+# The firmware controller library's checks (also part of `make test`), then the table of
+# sizes, instruction counts, float-vs-double errors and stable sample periods.
+firmware: install tools fw-tools
+	$(BIN)/python -m pytest -q tests/test_firmware.py
+	$(BIN)/python -m afmgen.fwcheck
+
+test: install tools fw-tools
 	$(BIN)/python -m pytest -q
 
 demo: install generate
