@@ -144,6 +144,8 @@ _SCHEMA: dict[str, dict[str, Any]] = {
         "Ts": Key("pos", "s"),
         "u_max": Key("pos", "V", per_axis=True),
         "law": Key("choice", choices=("thesis", "dlqr")),
+        "dlqr_weights": Key("choice", choices=("linear", "nonlinear")),
+        "eps_h_scale": Key("pos", "1"),
     },
 }
 

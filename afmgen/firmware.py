@@ -25,7 +25,7 @@ signals stay far inside float range (in SI, R_H = 1.36e-70 J m^6 is below it).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import casadi as cs
 import mpmath as mp
 import numpy as np
@@ -116,6 +116,7 @@ def _build_maps(model: ModelFile, scenario: str) -> Maps:
         return Maps(_measured(None), _jac(u, ref, args, scenario), K_y=_jac(u, x, args, scenario),
                     k_F=_jac(u, F, args, scenario).ravel())
     ob = Observer.from_model(v, kind)
+    ob = replace(ob, eps_h=ob.eps_h * v["firmware"]["eps_h_scale"])  # 1 = the thesis' eps_h
     idx = _measured(kind)
     n_o = 3 * ob.n
     xh = cs.SX.sym("xhat", n_o)
@@ -138,10 +139,10 @@ def _build_maps(model: ModelFile, scenario: str) -> Maps:
                 xhat_units=tuple(_OBS_UNITS.get(n, "m/s^2") for n in STATE_NAMES[kind] for _ in range(3)))
 
 
-def _cost_weights(values: dict, controller_name: str) -> tuple[list[float], tuple]:
+def _cost_weights(values: dict, name: str) -> tuple[list[float], tuple]:
     """(q_e1, q_e2, q_z1, q_z2) of the cost J = int e'Q_e e + z'Q_z z + u'R u dt (4.19) and
-    r per axis, for a controller: the linear design's output weights enter squared (3.4)."""
-    name = values["controller"]["pd"]["weights"] if controller_name == "pd" else controller_name
+    r per axis, from a controller section: the linear design's output weights enter
+    squared (3.4)."""
     sec = values["controller"][name]
     q = [sec["q_e1"], sec["q_e2"], sec["q_z1"], sec["q_z2"]]
     return ([w**2 for w in q] if name == "linear" else q), sec["r"]
@@ -149,18 +150,20 @@ def _cost_weights(values: dict, controller_name: str) -> tuple[list[float], tupl
 
 def sampled_law(model: ModelFile, scenario: str):
     """``[firmware] law = "dlqr"``: the law u = K_e e + K_z z of the discrete-time LQR of
-    the plant (2.2) linearised at the equilibrium (f_ts'(0) on z), sampled with a
-    zero-order hold at Ts, for the scenario's cost weights (4.19) on e and z (2.11) - the
-    sampled counterpart of the thesis' continuous design, not a formula of the thesis.
-    The force F_ts is not fed forward (its slope at the equilibrium is in the model).
+    the plant's mechanics (2.2) (F_ts = 0), sampled with a zero-order hold at Ts, for the
+    cost weights (4.19) on e and z (2.11) of the controller section named by
+    ``[firmware] dlqr_weights``: the sampled counterpart of the
+    thesis' continuous design, not a formula of the thesis. Like the PD tuning
+    (design.pd_design) it leaves the force out: designed on f_ts'(0) = 5.7 N/m it leans on
+    a spring the real force does not provide 3 nm away, and z diverges from Table 3.2.
     Solved per axis in the internal units; the Riccati residual is checked."""
     import scipy.linalg as sla  # noqa: PLC0415
 
     v = model.values
     Ts = sample_period(model, scenario)
     axes, _ = axes_from_model(v)
-    A, B = plant_linear(model)
-    q, r = _cost_weights(v, model.scenarios[scenario])
+    A, B = plant_linear(model, force=False)
+    q, r = _cost_weights(v, v["firmware"]["dlqr_weights"])
     S = np.diag([UNITS[u][1] for u in ("m", "m/s", "m", "m/s")])
     Ke, Kz = np.zeros((3, 6)), np.zeros((3, 6))
     for a, ax in enumerate(axes):
@@ -268,14 +271,15 @@ def discretise(fm: Maps, Ts: float) -> Discrete:
 # the sampled closed loop, linearised at the equilibrium
 
 
-def plant_linear(model: ModelFile) -> tuple[np.ndarray, np.ndarray]:
-    """(A, B) of the plant (2.2) at the equilibrium, with f_ts'(0) on z (SI, 12 states)."""
+def plant_linear(model: ModelFile, force: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the plant (2.2) at the equilibrium, with f_ts'(0) on z unless not
+    ``force`` (the mechanics alone) (SI, 12 states)."""
     axes, tip = axes_from_model(model.values)
     from .model import plant_rhs  # noqa: PLC0415
 
     x = cs.SX.sym("x", 12)
     u = cs.SX.sym("u", 3)
-    F = [0, 0, f_ts(x[2], tip, tip.z_b)]
+    F = [0, 0, f_ts(x[2], tip, tip.z_b) if force else 0]
     dx = [plant_rhs(ax, x[i], x[3 + i], x[6 + i], x[9 + i], u[i], F[i]) for i, ax in enumerate(axes)]
     xdot = cs.vertcat(*[dx[i][j] for j in range(4) for i in range(3)])
     at = cs.vertcat(x, u)

@@ -136,6 +136,55 @@ def closed_loop(lb: Lib, out: Path, n_steps: int, u_max, record_every: int, n_du
             "status_d": counts[0:4], "status_f": counts[4:8], "dump": dump}
 
 
+def variant_tree(model, scenario: str, folder: Path) -> Lib:
+    """The firmware sources of a model variant (another Ts, law, eps_h_scale) in folder,
+    with the committed plant kernels of the scenario beside them (they do not depend on
+    the [firmware] keys), for closed_loop."""
+    from .firmware import sources  # noqa: PLC0415
+
+    lb = lib(scenario, folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, text in sources(model, scenario, "").items():
+        (folder / name).write_text(text)
+    for ext in ("kernels.c", "kernels.h", "sim.c", "sim.h"):
+        shutil.copy(GENERATED_DIR / scenario / f"{lb.p}_{ext}", folder / f"{lb.p}_{ext}")
+    return lb
+
+
+# The 1 MHz option of docs/firmware.md: discrete-time LQR at Ts = 1e-6 s and, for the
+# combined observer, eps_h = 1000 * 1e-10 = 1e-7.
+MHZ_CHANGES = {("firmware", "Ts"): 1e-6, ("firmware", "law"): "dlqr", ("firmware", "eps_h_scale"): 1000.0}
+MHZ_SCENARIOS = ["linear", "nonlinear", "pd", "combined-hgo"]
+
+
+def one_megahertz(model, out: Path, t_end: float = 2e-3) -> list[dict]:
+    """Per scenario of MHZ_SCENARIOS: the 1 MHz option's sampled-loop radius, its closed
+    loop on the nonlinear plant (double and float controllers) and the thesis' continuous
+    closed loop at the same times: max_axes |e_1| / e_0 at 0.1, 0.5, 1 and 2 ms."""
+    from .config import with_changes  # noqa: PLC0415
+    from .firmware import spectral_radius  # noqa: PLC0415
+    from .runtime import simulate  # noqa: PLC0415
+
+    var = with_changes(model, MHZ_CHANGES, "1 MHz")
+    e0 = np.max(np.abs(model.values["initial"]["x_t"]))
+    rows = []
+    for sc in MHZ_SCENARIOS:
+        lb = variant_tree(var, sc, out / f"mhz-{sc}")
+        n = int(round(t_end / 1e-6))
+        cl = closed_loop(lb, lb.folder, n, u_bound(model, sc), 100, substeps=200)
+        dt = {**model.values["simulation"], **model.options[sc]}["dt"]
+        c = simulate(model, sc, t_end=t_end, dt=dt, record_every=int(round(1e-4 / dt)))
+        at = {}
+        for t in (1e-4, 5e-4, 1e-3, 2e-3):
+            i, j = int(np.argmin(abs(cl["t"] - t))), int(np.argmin(abs(c.t - t)))
+            at[t] = {"1MHz": float(np.max(np.abs(cl["x_t_d"][i])) / e0), "thesis": float(np.max(np.abs(c.x_t[j])) / e0)}
+        rows.append({"scenario": sc, "radius_1us": spectral_radius(var, sc, 1e-6),
+                     "radius_1us_float": spectral_radius(var, sc, 1e-6, np.float32),
+                     "tip_dev_pct": (100 * cl["dev"] / e0).tolist(), "error": at, "x_t_end": cl["x_t_end"].tolist(),
+                     "peak_u_1MHz": cl["umax"], "peak_u_thesis": float(np.max(np.abs(c.u)))})
+    return rows
+
+
 def vectors_header(dump: Path, u_max, path: Path) -> int:
     """Write the C header of test vectors (y, ref per step, SI) from a closed-loop dump."""
     d = np.atleast_2d(np.loadtxt(dump))
@@ -254,6 +303,17 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def markdown_mhz(rows: list[dict]) -> str:
+    lines = ["1 MHz option (law = dlqr, eps_h_scale = 1000): max_axes |e_1|/e_0, 1 MHz firmware / thesis continuous",
+             "", "| scenario | radius at 1 us (double, float) | 0.1 ms | 0.5 ms | 1 ms | 2 ms | float vs double tip [% e0] | peak |u| [V] 1 MHz / thesis |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        cells = [f"{v['1MHz']:.2g} / {v['thesis']:.2g}" for v in r["error"].values()]
+        lines.append(f"| {r['scenario']} | {r['radius_1us']:.5f}, {r['radius_1us_float']:.5f} | " + " | ".join(cells)
+                     + f" | {max(r['tip_dev_pct']):.2g} | {r['peak_u_1MHz']:.3g} / {r['peak_u_thesis']:.3g} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     from .config import load_model  # noqa: PLC0415
 
@@ -262,6 +322,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = table(load_model(), out)
     (out / "firmware.json").write_text(json.dumps(rows, indent=1) + "\n")
     text = markdown(rows)
+    mhz = one_megahertz(load_model(), out)
+    (out / "firmware_1mhz.json").write_text(json.dumps(mhz, indent=1) + "\n")
+    text += "\n" + markdown_mhz(mhz)
     (out / "firmware.md").write_text(text)
     print(text)
     return 0

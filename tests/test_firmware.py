@@ -7,7 +7,6 @@ test` and `make firmware`); a missing tool fails its test with that reason.
 
 import ctypes
 import re
-import shutil
 import subprocess
 
 import numpy as np
@@ -225,12 +224,7 @@ def test_sample_period_bound_in_time_domain(model, tmp_path):
     out = {}
     for f in (0.8, 1.3):
         var = with_changes(model, {("firmware", "Ts"): f * h}, f"Ts x{f}")
-        d = tmp_path / f"x{f}"
-        d.mkdir()
-        for name, text in fw.sources(var, "nonlinear", "").items():
-            (d / name).write_text(text)
-        for name in ("nonlinear_kernels.c", "nonlinear_kernels.h", "nonlinear_sim.c", "nonlinear_sim.h"):
-            shutil.copy(fc.GENERATED_DIR / "nonlinear" / name, d / name)
+        d = fc.variant_tree(var, "nonlinear", tmp_path / f"x{f}").folder
         n = int(round(2e-5 / (f * h)))
         out[f] = fc.closed_loop(fc.lib("nonlinear", d), d, n, [1e30] * 3, n, substeps=20)
     assert np.all(np.abs(out[0.8]["x_t_end"]) < E0)
@@ -307,3 +301,27 @@ def test_bare_metal_example_runs_in_qemu(tmp_path):
 def test_bad_sample_period_is_one_line_error(model):
     with pytest.raises(InputError, match=r"^firmware.Ts: must be a finite number > 0 \[s\], got -1e-06$"):
         with_changes(model, {("firmware", "Ts"): -1e-6}, "bad")
+
+
+@pytest.fixture(scope="module")
+def mhz(model, tmp_path_factory):
+    return {r["scenario"]: r for r in fc.one_megahertz(model, tmp_path_factory.mktemp("fw-1mhz"))}
+
+
+@pytest.mark.parametrize("scenario", fc.MHZ_SCENARIOS)
+def test_one_megahertz_option(model, scenario, mhz):
+    """law = "dlqr" with eps_h_scale = 1000 at Ts = 1e-6 s: the sampled loop is stable in
+    both precisions; on the nonlinear plant the tip error falls below 1e-3 of e_0 within
+    2 ms and the float controller tracks the double one within 1 % of e_0."""
+    r = mhz[scenario]
+    assert r["radius_1us"] < 0.99 and r["radius_1us_float"] < 0.99
+    assert r["error"][2e-3]["1MHz"] < 1e-3
+    assert max(r["tip_dev_pct"]) < 1.0
+    print(scenario, r["error"])
+
+
+def test_one_megahertz_thesis_law_is_unstable(model):
+    """With the thesis' own laws no scenario is stable at 1 MHz (the reason for the option)."""
+    var = with_changes(model, {("firmware", "Ts"): 1e-6}, "1 MHz thesis law")
+    for sc in fc.MHZ_SCENARIOS:
+        assert fw.spectral_radius(var, sc, 1e-6) > 1.5, sc
