@@ -173,7 +173,7 @@ def one_megahertz(model, out: Path, t_end: float = 2e-3) -> list[dict]:
         n = int(round(t_end / 1e-6))
         cl = closed_loop(lb, lb.folder, n, u_bound(model, sc), 100, substeps=200)
         dt = {**model.values["simulation"], **model.options[sc]}["dt"]
-        c = simulate(model, sc, t_end=t_end, dt=dt, record_every=int(round(1e-4 / dt)))
+        c = simulate(model, sc, t_end=t_end, dt=dt, record_every=int(round(1e-6 / dt)))
         at = {}
         for t in (1e-4, 5e-4, 1e-3, 2e-3):
             i, j = int(np.argmin(abs(cl["t"] - t))), int(np.argmin(abs(c.t - t)))
