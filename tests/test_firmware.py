@@ -124,7 +124,7 @@ def test_qemu_cortex_m4_matches_host(scenario, loops, tmp_path):
     assert 100 < timing["float"] < timing["double"] < 1e5
     v = fc.parse_vectors(host)
     rel = np.max(np.abs(v["u_f"] - v["u_d"])) / np.max(np.abs(v["u_d"]))
-    assert np.all(np.isfinite(v["u_d"])) and (rel <= 1e-2 if scenario in STABLE_IN_FLOAT else rel > 0)
+    assert np.all(np.isfinite(v["u_d"])) and rel <= 1e-2  # the cascade's float drift needs longer than 200 samples
     print(f"{scenario}: {timing['double']:.0f} / {timing['float']:.0f} instructions per step (double / float), "
           f"max|u_f - u_d|/max|u| = {rel:.3g}")
 

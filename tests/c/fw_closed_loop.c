@@ -16,12 +16,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 
-#define CAT(a, b) a##b
-#define XCAT(a, b) CAT(a, b)
-#define PD(x) XCAT(XCAT(P, _), x)
-#define PF(x) XCAT(XCAT(P, _f32_), x)
-#define QD(x) XCAT(XCAT(PU, _), x)
-#define QF(x) XCAT(XCAT(PU, _F32_), x)
+#include "fw_prefix.h"
 
 static casadi_int iw[64];
 static casadi_real w[4096];

@@ -10,11 +10,7 @@
 #include CTRL_F
 #include VECTORS
 
-#define CAT(a, b) a##b
-#define XCAT(a, b) CAT(a, b)
-#define PD(x) XCAT(XCAT(P, _), x)
-#define PF(x) XCAT(XCAT(P, _f32_), x)
-#define QD(x) XCAT(XCAT(PU, _), x)
+#include "fw_prefix.h"
 
 #ifdef __arm__
 #include "semihost.h"
