@@ -26,6 +26,7 @@ signals stay far inside float range (in SI, R_H = 1.36e-70 J m^6 is below it).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+
 import casadi as cs
 import mpmath as mp
 import numpy as np

@@ -9,7 +9,6 @@ raises :class:`ToolMissing` naming it (the tests fail with that reason).
 from __future__ import annotations
 
 import json
-import re
 import shutil
 import subprocess
 import sys
