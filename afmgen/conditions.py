@@ -299,6 +299,7 @@ class Result:
     figure: str | None = None
     bounds: list[Bound] = field(default_factory=list)
     found: dict[str, "BoundResult"] = field(default_factory=dict)
+    matrix: np.ndarray | None = None  # a matrix the condition is about (the (4.17) blocks)
 
 
 # (id, title, statement, figure, middle term, bounds); denominators: "psi", "psi2",
@@ -626,10 +627,12 @@ def rank_condition(model: ModelFile) -> Result:
     A, Bv = sp.Matrix(bl["A22"]), sp.Matrix(bl["B2"])
     det = sp.factor(sp.Matrix.hstack(Bv, A * Bv).det())
     z2rows = {f"A_2^{k} B_2 (z_2 row, x)": float(blk[3, 0]) for k, blk in enumerate(blocks_)}
-    return Result("4.2.2 (4.17)", "rank [B_2, A_2 B_2, ..., A_2^5 B_2] = 6",
-                  r"\operatorname{rank}[B_2, A_2 B_2, \dots, A_2^5 B_2] = 6", sp.latex(det), rank == 6,
-                  {"rank": rank, "smallest singular value (column-scaled)": float(sv[-1]), **z2rows}, {},
-                  f"SVD of the column-scaled matrix; exact per-axis det [b, A_22 b] = {sp.latex(det)}")
+    res = Result("4.2.2 (4.17)", "rank [B_2, A_2 B_2, ..., A_2^5 B_2] = 6",
+                 r"\operatorname{rank}[B_2, A_2 B_2, \dots, A_2^5 B_2] = 6", sp.latex(det), rank == 6,
+                 {"rank": rank, "smallest singular value (column-scaled)": float(sv[-1]), **z2rows}, {},
+                 f"SVD of the column-scaled matrix; exact per-axis det [b, A_22 b] = {sp.latex(det)}")
+    res.matrix = C  # the 6x18 matrix, printed block by block in the report
+    return res
 
 
 # ---------------------------------------------------------------------------------------

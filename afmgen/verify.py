@@ -151,6 +151,14 @@ def report_text(v: Verification, figures: dict[str, str]) -> str:
         out.append(f"- method: {r.method}")
         if r.detail:
             out.append(f"- why it fails: {r.detail}")
+        if r.matrix is not None:
+            out.append("")
+            out.append("Blocks A_2^k B_2 (6x3 each; rows z_1 x, y, z then z_2 x, y, z; columns u_x, u_y, u_z):")
+            out.append("")
+            for k in range(r.matrix.shape[1] // 3):
+                blk = r.matrix[:, 3 * k : 3 * k + 3]
+                rows = " \\\\ ".join(" & ".join(f"{x:.3g}" for x in row) for row in blk)
+                out.append(f"$$ A_2^{{{k}}} B_2 = \\begin{{bmatrix}} {rows} \\end{{bmatrix}} $$")
         if r.figure and r.figure in figures:
             out.append("")
             out.append(f"![Figure {r.figure}]({figures[r.figure]})")

@@ -42,9 +42,14 @@ def test_rank_and_printed_blocks(checked):
     r = _by_id(checked)["4.2.2 (4.17)"]
     assert r.passed and r.constants["rank"] == 6
     printed = [2.67e3, -1.07e7, -1.33e15, 1.07e19, 6.67e26, -8.00e30]  # (B.4), z_2 rows
+    assert r.matrix.shape == (6, 18)
     for k, want in enumerate(printed):
         got = r.constants[f"A_2^{k} B_2 (z_2 row, x)"]
         assert float(f"{got:.3g}") == pytest.approx(want, rel=1e-12), k
+        blk = r.matrix[:, 3 * k : 3 * k + 3]
+        assert np.allclose(blk[3:6], want * np.eye(3), rtol=5e-3)  # diagonal per axis, same on x, y, z
+        if k:
+            assert np.allclose(blk[0:3], printed[k - 1] * np.eye(3), rtol=5e-3)  # z_1 rows: the previous block's z_2
 
 
 def test_every_condition_has_a_verdict_and_constants(checked):
