@@ -63,6 +63,8 @@ def verify(model: ModelFile, grid: int | None = None, progress: bool = False, ce
 def _fmt(x) -> str:
     if isinstance(x, (int, np.integer)):
         return str(int(x))
+    if isinstance(x, float) and not np.isfinite(x):
+        return "n/a" if np.isnan(x) else str(x)
     return f"{x:.4g}" if isinstance(x, float) else str(x)
 
 
