@@ -119,7 +119,7 @@ def axis_terms(ax: Axis, tip: Tip, mats: dict[str, np.ndarray], a: int, widths, 
     if exact:
         ax = Axis(**{k: num(getattr(ax, k)) for k in Axis.__dataclass_fields__})
     b = {k: sp.Matrix(val) for k, val in blocks(ax).items()}
-    A1, A2, A2s, B2 = b["A12"], b["A22"], b["A22s"], b["B2"]
+    A1, A2s, B2 = b["A12"], b["A22s"], b["B2"]  # the thesis' A_1 is the model's A12
     P_s, P_f, Q_z = blk("P_s"), blk("P_f"), blk("Q_z")
     R = sp.Matrix([[num(mats["R"][a, a])]])
     w1, w2, wz1, wz2 = (num(w) for w in widths)
