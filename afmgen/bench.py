@@ -266,7 +266,7 @@ def _jitcode_row(case, T, n, ref, repeats):
         import jitcode  # noqa: PLC0415
     except ImportError:
         return {"method": "jitcode", "note": "not installed (pip install '.[bench]')"}
-    from .model import f_ts, plant_rhs  # noqa: PLC0415
+    from .model import f_ts, plant_vector  # noqa: PLC0415
 
     par, K = _hw_params(case)
     axes, tip = axes_from_model(case.model.values)
@@ -275,8 +275,7 @@ def _jitcode_row(case, T, n, ref, repeats):
     z = [axes[i].k_t * (y[6 + i] - y[i]) for i in range(3)] + [axes[i].eps * axes[i].k_t * (y[9 + i] - y[3 + i]) for i in range(3)]
     F = [0, 0, f_ts(y[2], tip)]
     u = [sum(K[i, j] * v for j, v in enumerate(e + z + F)) for i in range(3)]
-    dx = [plant_rhs(ax, y[i], y[3 + i], y[6 + i], y[9 + i], u[i], F[i]) for i, ax in enumerate(axes)]
-    f_sym = [dx[i][j] for j in range(4) for i in range(3)]
+    f_sym = plant_vector(axes, y, u, F)
     t0 = time.perf_counter()
     ode = jitcode.jitcode(f_sym, verbose=False)
     with tempfile.TemporaryDirectory() as tmp, contextlib.chdir(tmp):  # its setup() reads the cwd

@@ -33,6 +33,7 @@ import numpy as np
 import sympy as sp
 
 from .model import Tip
+from .symbolic import z_b_exact
 
 INF = np.inf
 BUDGET = 400_000  # cell evaluations per bound
@@ -113,7 +114,8 @@ def _G(e1: I, tip: Tip, z_b: float) -> I:
 
 def exact_z_b(tip: Tip) -> float:
     """z_b from z_b^6 = R_H/(30 A_H), correctly rounded (60-digit root)."""
-    return float(sp.Float(sp.Rational(tip.R_H) / (30 * sp.Rational(tip.A_H)), 60) ** sp.Rational(1, 6))
+    exact = z_b_exact(Tip(A_H=sp.Rational(tip.A_H), R_H=sp.Rational(tip.R_H), r_t=sp.Rational(tip.r_t)))
+    return float(sp.N(exact, 60))
 
 
 # ---------------------------------------------------------------------------------------

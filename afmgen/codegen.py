@@ -36,7 +36,7 @@ from .errors import InputError
 from .paths import TEMPLATE_DIR
 from .stability import axis_blocks
 from .tableaux import INTEGRATORS
-from .model import axes_from_model, f_ts, initial_state, plant_rhs, raster_reference, stacked_axis
+from .model import axes_from_model, f_ts, initial_state, plant_vector, raster_reference, stacked_axis
 from .observers import STATE_NAMES, Observer, estimates, observer_rhs
 
 N_X = 12  # x_t(3) m, v_t(3) m/s, x_p(3) m, v_p(3) m/s
@@ -161,8 +161,7 @@ def kernels(model: ModelFile, scenario: str) -> tuple[dict[str, cs.Function], De
     x = w[0:N_X]
     u = cs.SX.sym("u", N_U)
     F = [0, 0, f_ts(x[2], tip, z_b)]
-    dx = [plant_rhs(ax, x[i], x[3 + i], x[6 + i], x[9 + i], u[i], F[i]) for i, ax in enumerate(axes)]
-    xdot = cs.vertcat(*[dx[i][j] for j in range(4) for i in range(3)])
+    xdot = cs.vertcat(*plant_vector(axes, x, u, F))
     fun_plant = cs.Function(f"{p}_plant", [x, u], [cs.densify(xdot)], ["x", "u"], ["xdot"], opts)
 
     law = collapsed_law(d)

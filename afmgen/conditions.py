@@ -31,10 +31,10 @@ import scipy.optimize as so
 import sympy as sp
 
 from .config import ModelFile
-from .design import nonlinear_design
+from .design import nonlinear_design, slow_matrices
 from .errors import InputError
-from .model import Axis, Tip, a1, a2, axes_from_model, blocks, f_ts
-from .symbolic import axis_symbols, tip_symbols
+from .model import Axis, Tip, a1, a2, axes_from_model, blocks, f_ts, stacked_blocks
+from .symbolic import axis_symbols, slow_reduction, tip_symbols, z_b_exact
 
 AXES = ("x", "y", "z")
 TOL = 1e-9  # a sampled lower bound counts as positive when it exceeds TOL x the median |ratio| on its axis
@@ -146,11 +146,6 @@ def axis_terms(ax: Axis, tip: Tip, mats: dict[str, np.ndarray], a: int, widths, 
     nrm = lambda v: sp.sqrt((v.T * v)[0])  # noqa: E731
     psi = nrm(We * e)
     force = f_ts(E1, tip) if a == 2 and not exact else sp.Integer(0)
-    # fast-subsystem remainder of (2.11): (A_2 - A_2s) z_s / eps, O(1) as eps -> 0
-    D_eps = sp.Matrix([[0, 0], [-ax.eps * ax.k_p / ax.m_p, -ax.c_p / ax.m_p]])  # = (A_2 - A_2s)/eps, (2.11), (4.2)
-    # dz_s/de through F_ts(e_1): the chain rule on the substituted force
-    z_s_f = z_s.subs(FTS, force)
-    J_zs = z_s_f.jacobian(e)
     t = {
         "psi": psi,
         "a_1": nrm(We * a_1),
@@ -169,9 +164,15 @@ def axis_terms(ax: Axis, tip: Tip, mats: dict[str, np.ndarray], a: int, widths, 
         "A54_w": nrm(Wz.inv() * 2 * (Q_z * z_s + K.T * R * u_s)),  # A.5.4: linear part in z_f
         "A27": 2 * (g * abar)[0],  # (A.27)
         "abar": nrm(We * abar),
-        "beta2": 2 * (zf.T * P_f * (D_eps * z_s_f - J_zs * abar.subs(FTS, force)))[0],
-        "gamma": 2 * (zf.T * P_f * J_zs * A1 * zf)[0],
     }
+    if not exact:  # the constants of epsilon* (ez-space: the exact terms are never used for them)
+        # fast-subsystem remainder of (2.11): (A_2 - A_2s) z_s / eps, O(1) as eps -> 0
+        D_eps = sp.Matrix([[0, 0], [-ax.eps * ax.k_p / ax.m_p, -ax.c_p / ax.m_p]])  # = (A_2 - A_2s)/eps, (2.11), (4.2)
+        # dz_s/de through F_ts(e_1): the chain rule on the substituted force
+        z_s_f = z_s.subs(FTS, force)
+        J_zs = z_s_f.jacobian(e)
+        t["beta2"] = 2 * (zf.T * P_f * (D_eps * z_s_f - J_zs * abar.subs(FTS, force)))[0]
+        t["gamma"] = 2 * (zf.T * P_f * J_zs * A1 * zf)[0]
     return AxisTerms(a, t, force, tuple(float(w) for w in widths), has_force=a == 2)
 
 
@@ -189,7 +190,9 @@ class Extremum:
     dropped: int  # samples where the ratio was not finite
 
 
-def _numeric(expr: sp.Expr, at: AxisTerms) -> Callable:
+def numeric(expr: sp.Expr, at: AxisTerms) -> Callable:
+    """numpy function (e_1, e_2, theta) of a term on axis ``at``, F_ts substituted; NaN/inf
+    where it is not defined."""
     f = sp.lambdify((E1, E2, TH), expr.subs(FTS, at.force), modules="numpy", cse=True)
 
     def fn(e1, e2, th):
@@ -365,7 +368,8 @@ EPS_BOUNDS = [
 ]
 
 
-def _expr(name: str, at: AxisTerms) -> sp.Expr:
+def bound_term(name: str, at: AxisTerms) -> sp.Expr:
+    """The expression a Bound names: a term, "one", "psi2", "|t|", "-t" or "t^2"."""
     t = at.terms
     if name == "one":
         return sp.Integer(1)
@@ -400,7 +404,7 @@ def exact_extremum(b: Bound, at: AxisTerms) -> tuple[float, bool] | None:
     terms are not of that kind."""
     if b.space != "e":
         return None
-    num, den = (_expr(k, at) for k in (b.num, b.den))
+    num, den = (bound_term(k, at) for k in (b.num, b.den))
     if at.has_force and (num.has(FTS) or den.has(FTS)):
         return None  # not a quadratic form in e on the z axis
     num, den = num.subs(FTS, 0), den.subs(FTS, 0)
@@ -455,7 +459,7 @@ def _certify_z(b: Bound, at: AxisTerms, constant: float, tip: Tip):
 
     if at.widths[0] >= tip.z_b:
         return None
-    num, den = _expr(b.num, at), _expr(b.den, at)
+    num, den = bound_term(b.num, at), bound_term(b.den, at)
     root = b.den == "psi"
     Hn = quadratic3(num**2 if root else num, E1, E2, FTS)
     Hd = quadratic3(den**2 if root else den, E1, E2, FTS)
@@ -481,7 +485,7 @@ def _certify_z(b: Bound, at: AxisTerms, constant: float, tip: Tip):
 
 
 def _bound(b: Bound, ats: list[AxisTerms], grid, exact_ats: list[AxisTerms | None], tip: Tip | None = None) -> BoundResult:
-    per = [extremum(_numeric(_expr(b.num, at), at), _numeric(_expr(b.den, at), at), at, b.kind, b.space, grid) for at in ats]
+    per = [extremum(numeric(bound_term(b.num, at), at), numeric(bound_term(b.den, at), at), at, b.kind, b.space, grid) for at in ats]
     values, meets, exact, sampled = [], [], {}, {}
     for a, ex in enumerate(per):
         sampled[AXES[a]] = ex.value
@@ -540,7 +544,7 @@ def _symbolic_checks(model: ModelFile, dom: Domain, mats: dict | None, design_er
     # its only pole at gap 0; A_2, A_2s are constant and invertible (det = sigma_z1 > 0).
     gap_min = tip.z_b - dom.e1[2]
     ts = tip_symbols()
-    z_b = (ts.R_H / (30 * ts.A_H)) ** sp.Rational(1, 6)  # Tip.z_b with the exponent exact
+    z_b = z_b_exact(ts)
     e = sp.Symbol("e_1z", real=True)
     den = sp.denom(sp.together(f_ts(e, ts, z_b)))
     poles = sorted({r for f, _ in sp.factor_list(den)[1] if f.has(e) for r in sp.solve(f, e)}, key=str)
@@ -564,7 +568,7 @@ def _symbolic_checks(model: ModelFile, dom: Domain, mats: dict | None, design_er
     out.append(Result("2.3.1(b)", "a_1(0) = 0, a_2(0) = 0, p(0) = 0", r"a_1(0) = 0,\ a_2(0) = 0,\ p(0) = 0",
                       sp.latex(F0), ok, {"f_ts(0) [N]": float(f_ts(0.0, tip))}, {},
                       "symbolic: f_ts(0) simplifies to 0 with z_b = (R_H/(30 A_H))^(1/6); p is a quadratic form"))
-    _, a0_, _, (e1s, e2s, Fs, _) = _slow_symbolic()
+    _, a0_, _, (e1s, e2s, Fs, _) = slow_reduction()
     a00 = [sp.simplify(x.subs({e1s: 0, e2s: 0, Fs: F0})) for x in a0_]
     out.append(Result("A.2.2", "a_0(0) = 0  (A.4)", r"a_0(0) = 0", sp.latex(sp.Matrix(a00)), all(x == 0 for x in a00),
                       {"|a_0(0)|": 0.0 if all(x == 0 for x in a00) else float("nan")}, {},
@@ -576,7 +580,7 @@ def _symbolic_checks(model: ModelFile, dom: Domain, mats: dict | None, design_er
     lam = [nl["q_z1"], nl["q_z2"], *nl["r"]]
     out.append(Result("2.3.1(d)", "Q_z and R positive definite", r"Q_z \succ 0,\ R \succ 0", "", min(lam) > 0,
                       {"min eig(Q_z), eig(R)": float(min(lam))}, {}, "eigenvalues of the diagonal weights (Table 4.1)"))
-    A0 = _A0_stacked(axes)
+    A0 = slow_matrices(stacked_blocks(axes))[0]
     ev = np.linalg.eigvals(A0)
     hurwitz = bool(np.max(ev.real) < 0)
     consts = {"max Re eig(A_0) [1/s]": float(np.max(ev.real))}
@@ -593,27 +597,12 @@ def _symbolic_checks(model: ModelFile, dom: Domain, mats: dict | None, design_er
     return out
 
 
-def _slow_symbolic():
-    from .symbolic import slow_reduction  # noqa: PLC0415
-
-    return slow_reduction()
-
-
-def _A0_stacked(axes) -> np.ndarray:
-    from .model import stacked_blocks  # noqa: PLC0415
-
-    b = stacked_blocks(axes)
-    return b["A11"] - b["A12"] @ np.linalg.solve(b["A22s"], b["A21"])
-
-
 def rank_condition(model: ModelFile) -> Result:
     """Assumption 4.2.2 (4.17): rank [B_2, A_2 B_2, ..., A_2^5 B_2] = 6.
 
     Two methods: the SVD of the column-scaled 6x18 matrix, and the exact rank of the
     per-axis 2x2 controllability matrix [b, A_22 b] with symbolic parameters (its
     determinant is -b_2^2, nonzero for positive K_t*, T, M_p)."""
-    from .model import stacked_blocks  # noqa: PLC0415
-
     axes, _ = axes_from_model(model.values)
     b = stacked_blocks(axes)
     A2, B2 = b["A22"], b["B2"]
@@ -695,7 +684,7 @@ def check(model: ModelFile, grid: int | None = None, progress: Callable[[str], N
                   + (f"; {dropped} samples not finite (dropped)" if dropped else ""))
         detail = "" if ok else "; ".join(
             f"{b.name} = {consts[b.name]:.4g} (worst point {worst[b.name]})" for b, br in zip(bounds, brs) if not br.meets)
-        results.append(Result(cid, title, stmt, _display(_expr(middle, ats[2]), ats[2]), ok, consts, worst, method,
+        results.append(Result(cid, title, stmt, _display(bound_term(middle, ats[2]), ats[2]), ok, consts, worst, method,
                               detail, fig, bounds, {b.name: found[f"{cid}:{b.name}"] for b in bounds}))
     # Theorem 4.2.2: composite Lyapunov function nu = (1-d) V_s + d W, W = z_f'P_f z_f
     # (Kokotovic, Khalil & O'Reilly ch. 7; Khalil, Nonlinear Systems, Thm 11.3):

@@ -71,6 +71,13 @@ def _weights(sec: dict):
     return q, r
 
 
+def slow_matrices(b: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """A_0, B_0 of the slow subsystem (3.10)/(4.4): eps = 0 in (2.11) and z_s eliminated
+    with A_2s, from the stacked blocks ``b``; F_ts left out (a_0's nonlinear part)."""
+    iA22s = np.linalg.inv(b["A22s"])
+    return b["A11"] - b["A12"] @ iA22s @ b["A21"], b["B1"] - b["A12"] @ iA22s @ b["B2"]
+
+
 def linear_design(values: dict) -> Design:
     """Linear near-optimal composite control of chapter 3.
 
@@ -87,8 +94,7 @@ def linear_design(values: dict) -> Design:
     M2 = np.block([[Z3, Z3], [Z3, Z3], [qz1 * I3, Z3], [Z3, qz2 * I3]])
     A11, A12, A21, A22, A22s, B1, B2 = (b[k] for k in ("A11", "A12", "A21", "A22", "A22s", "B1", "B2"))
     iA22s = np.linalg.inv(A22s)
-    A0 = A11 - A12 @ iA22s @ A21  # (3.10)
-    B0 = B1 - A12 @ iA22s @ B2
+    A0, B0 = slow_matrices(b)  # (3.10)
     M0 = M1 - M2 @ iA22s @ A21
     N0 = -M2 @ iA22s @ B2
     R0 = R + N0.T @ N0  # (3.12)
@@ -134,8 +140,7 @@ def nonlinear_design(values: dict) -> Design:
     A11, A12, A21, A2, A2s, B2 = (b[k] for k in ("A11", "A12", "A21", "A22", "A22s", "B2"))
     f2 = b["f2"]
     iA2s = np.linalg.inv(A2s)
-    A0 = A11 - A12 @ iA2s @ A21  # linear part of a_0 (4.4)
-    B0 = -A12 @ iA2s @ B2  # (4.4)
+    A0, B0 = slow_matrices(b)  # (4.4); A0 is the linear part of a_0
     P_s = lyap(A0, Q_e)  # (4.9)
     S0 = B2.T @ iA2s.T @ Q_z @ iA2s  # s_0(e) = S0 a_2(e) (4.5), s = 0
     R0 = R + S0 @ B2  # (4.5)

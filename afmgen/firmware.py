@@ -34,7 +34,7 @@ import numpy as np
 from .config import ModelFile
 from .design import controller, design
 from .errors import InputError
-from .model import axes_from_model, f_ts, stacked_axis
+from .model import axes_from_model, f_ts, plant_vector, stacked_axis
 from .observers import STATE_NAMES, Observer, estimates, observer_rhs
 
 _DPS = 50
@@ -276,13 +276,10 @@ def plant_linear(model: ModelFile, force: bool = True) -> tuple[np.ndarray, np.n
     """(A, B) of the plant (2.2) at the equilibrium, with f_ts'(0) on z unless not
     ``force`` (the mechanics alone) (SI, 12 states)."""
     axes, tip = axes_from_model(model.values)
-    from .model import plant_rhs  # noqa: PLC0415
-
     x = cs.SX.sym("x", 12)
     u = cs.SX.sym("u", 3)
     F = [0, 0, f_ts(x[2], tip, tip.z_b) if force else 0]
-    dx = [plant_rhs(ax, x[i], x[3 + i], x[6 + i], x[9 + i], u[i], F[i]) for i, ax in enumerate(axes)]
-    xdot = cs.vertcat(*[dx[i][j] for j in range(4) for i in range(3)])
+    xdot = cs.vertcat(*plant_vector(axes, x, u, F))
     at = cs.vertcat(x, u)
     z = cs.DM.zeros(15)
     A = np.array(cs.evalf(cs.substitute(cs.jacobian(xdot, x), at, z)))

@@ -91,6 +91,13 @@ def plant_rhs(ax: Axis, x_t, v_t, x_p, v_p, u, F):
     return v_t, a_t, v_p, a_p
 
 
+def plant_vector(axes, x, u, F) -> list:
+    """The 3-axis plant (2.2): d/dt of x = [x_t(3), v_t(3), x_p(3), v_p(3)], component-major
+    like x, from :func:`plant_rhs` per axis; ``F`` = [F_x, F_y, F_z] [N]."""
+    dx = [plant_rhs(ax, x[i], x[3 + i], x[6 + i], x[9 + i], u[i], F[i]) for i, ax in enumerate(axes)]
+    return [dx[i][j] for j in range(4) for i in range(3)]
+
+
 def vibration_rhs(ax: Axis, x1, x2, z1, zbar2, u, F):
     """Vibration form (2.3) on one axis with the unscaled K_t: returns (dx1, dx2, dz1, dzbar2)."""
     m_t, m_p, k_t, k_p, c_t, c_p = ax.m_t, ax.m_p, ax.k_t, ax.k_p, ax.c_t, ax.c_p

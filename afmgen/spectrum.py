@@ -239,16 +239,28 @@ def _abscissa_or_nan(cp) -> float:
         return float("nan")
 
 
+_LOOPS: dict[tuple[str, str], tuple] = {}
+
+
+def _loop(model: ModelFile, scenario: str):
+    """(Structure, per-axis 40-digit eigenvalues) of a scenario's loop, computed once per
+    model and scenario (the observer scenarios reuse their state-feedback loop's)."""
+    key = (model.sha256, scenario)
+    if key not in _LOOPS:
+        st = kernels(model, scenario)[2]
+        _LOOPS[key] = (st, stability.eigenvalues(st.J))
+    return _LOOPS[key]
+
+
 def spectrum(model: ModelFile, scenario: str) -> Spectrum:
-    _, _, st = kernels(model, scenario)
+    st, eigs = _loop(model, scenario)
     J = st.J
     blocks = stability.axis_blocks(J)
-    eigs = stability.eigenvalues(J)
     sf = None
     if st.observer:  # the state-feedback loop of the same controller, for the separation check
         ctrl = model.scenarios[scenario]
         names = [n for n in model.scenarios if model.scenarios[n] == ctrl and model.observers[n] is None]
-        sf = stability.eigenvalues(kernels(model, names[0])[2].J) if names else None
+        sf = _loop(model, names[0])[1] if names else None
     out = []
     for a, idx in enumerate(blocks):
         Jb = J[np.ix_(idx, idx)]

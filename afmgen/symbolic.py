@@ -23,6 +23,13 @@ def tip_symbols() -> Tip:
     return Tip(A_H=A_H, R_H=R_H, r_t=r_t)
 
 
+def z_b_exact(tip: Tip):
+    """z_b = (R_H/(30 A_H))^(1/6) (Tip.z_b) with the exponent exact: on symbols, a closed
+    form for which f_ts(0) simplifies to 0; on rationals, a number to evaluate at any
+    precision."""
+    return (tip.R_H / (30 * tip.A_H)) ** sp.Rational(1, 6)
+
+
 def mat(nested) -> sp.Matrix:
     return sp.Matrix(nested)
 

@@ -253,13 +253,13 @@ def _figure(r: C.Result, ats: list[C.AxisTerms], path: Path) -> None:
     scale = 1 / max(abs(e1w) / at.widths[0], abs(e2w) / at.widths[1], 1e-300)  # reach the edge of D
     e1, e2, tt = s * e1w * scale, s * e2w * scale, np.full_like(s, th)
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
-    num = C._numeric(C._expr(b0.num, at), at)(e1, e2, tt)
+    num = C.numeric(C.bound_term(b0.num, at), at)(e1, e2, tt)
     ax.plot(s, num, "k", lw=2, label=f"{b0.num} (the condition's term)")
     for b in r.bounds:
         br = r.found[b.name]
-        den = C._numeric(C._expr(b.den, at), at)(e1, e2, tt)
+        den = C.numeric(C.bound_term(b.den, at), at)(e1, e2, tt)
         if b.num != b0.num:
-            ax.plot(s, C._numeric(C._expr(b.num, at), at)(e1, e2, tt), lw=1.5, label=b.num)
+            ax.plot(s, C.numeric(C.bound_term(b.num, at), at)(e1, e2, tt), lw=1.5, label=b.num)
         ax.plot(s, br.value * den, "--", label=f"{'-' if b.flip else ''}{b.name} x {b.den}")
     ax.set_yscale("symlog", linthresh=max(1e-30, float(np.nanmax(np.abs(num))) * 1e-6))
     ax.set_xlabel(f"s: e = s e_edge, e_edge = ({e1w * scale:.3g} m, {e2w * scale:.3g} m/s), axis {w['axis']}")

@@ -161,8 +161,8 @@ def test_per_axis_constants_bound_the_full_box(thesis, checked):
     rng = np.random.default_rng(1)
     num = den = 0.0
     for at in checked.terms:
-        n = C._numeric(at.terms["A6"], at)
-        dn = C._numeric(at.terms["psi"] ** 2, at)
+        n = C.numeric(at.terms["A6"], at)
+        dn = C.numeric(at.terms["psi"] ** 2, at)
         e1 = rng.uniform(-1, 1, 4000) * at.widths[0]
         e2 = rng.uniform(-1, 1, 4000) * at.widths[1]
         num, den = num + n(e1, e2, 0 * e1), den + dn(e1, e2, 0 * e1)
@@ -366,8 +366,8 @@ def test_certify_proves_and_refutes_on_z(thesis, certified):
     F = sp.Rational(tip.R_H) * sp.Rational(tip.r_t) / 180 / (zb + e1) ** 8 - sp.Rational(tip.A_H) * sp.Rational(tip.r_t) / 6 / (zb + e1) ** 2
     assert at.terms["A16"].subs({C.E1: e1, C.E2: e2, C.FTS: F}).evalf(50) > 0
     # the proved c_1 holds at random points of the z box (floats)
-    n = C._numeric(at.terms["A6"], at)
-    d = C._numeric(at.terms["psi"] ** 2, at)
+    n = C.numeric(at.terms["A6"], at)
+    d = C.numeric(at.terms["psi"] ** 2, at)
     rng = np.random.default_rng(4)
     v1, v2 = rng.uniform(-1, 1, 20000), rng.uniform(-1, 1, 20000)
     ratio = n(v1 * at.widths[0], v2 * at.widths[1], 0 * v1) / d(v1 * at.widths[0], v2 * at.widths[1], 0 * v1)
