@@ -37,7 +37,7 @@ fw-tools:
 # sizes, instruction counts, float-vs-double errors and stable sample periods.
 firmware: install tools fw-tools
 	$(BIN)/python -m pytest -q tests/test_firmware.py
-	$(BIN)/python -m afmgen.fwcheck
+	$(BIN)/python -m afmgen.tools.fwcheck
 
 test: install tools fw-tools
 	$(BIN)/python -m pytest -q

@@ -1,3 +1,54 @@
-"""afmgen: symbolic AFM model and near-optimal controllers turned into verified, embeddable C."""
+"""afmgen: symbolic AFM model and near-optimal controllers turned into verified, embeddable C.
+
+The public Python API (documented in docs/api.md)::
+
+    import afmgen
+    model = afmgen.load_model()                                  # models/thesis.toml
+    soft = afmgen.with_changes(model, {("plant", "epsilon"): 0.05}, "eps 0.05")
+    desc = afmgen.describe(model, "nonlinear")                   # design solved once
+    res = afmgen.simulate(model, "nonlinear", reference="raster", t_end=1e-3)
+    res.t, res.x_t, res.x_ref, res.e_1, res.u                    # SI arrays
+    afmgen.write_npz(res, "run.npz")
+    files = afmgen.generate(model, "nonlinear")                  # {file name: text}
+    checked = afmgen.verify(model)
+
+The stages, one subpackage each, in the direction data flows: ``spec`` (model file ->
+typed model), ``physics`` (model and observer equations), ``design`` (laws, loop,
+sampled-data design, the scenario description), ``codegen`` (description -> C and
+Python files), ``run`` (build, C loop, numpy loop), ``verify`` and ``report``
+(analysis of designs and runs), ``tools`` (benchmark, firmware checks).
+"""
 
 __version__ = "0.1.0"
+
+# name -> module that defines it; imported on first use, so that `import afmgen` (and
+# the command line) stays fast and the stages import each other in one direction only.
+_API = {
+    "load_model": "afmgen.spec",
+    "parse_model": "afmgen.spec",
+    "with_changes": "afmgen.spec",
+    "ModelFile": "afmgen.spec",
+    "describe": "afmgen.design",
+    "Description": "afmgen.design",
+    "simulate": "afmgen.run.runtime",
+    "Result": "afmgen.run.runtime",
+    "write_npz": "afmgen.run.runtime",
+    "summary": "afmgen.run.runtime",
+    "generate": "afmgen.codegen",
+    "write_tree": "afmgen.codegen",
+    "verify": "afmgen.verify",
+    "AfmgenError": "afmgen.errors",
+    "InputError": "afmgen.errors",
+    "BuildError": "afmgen.errors",
+    "SimulationFault": "afmgen.errors",
+}
+
+__all__ = ["__version__", *_API]
+
+
+def __getattr__(name: str):
+    if name in _API:
+        import importlib  # noqa: PLC0415
+
+        return getattr(importlib.import_module(_API[name]), name)
+    raise AttributeError(f"module 'afmgen' has no attribute {name!r}")

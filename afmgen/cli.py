@@ -10,7 +10,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from .errors import AfmgenError, InputError, SimulationFault
+from afmgen import __version__
+from afmgen.errors import AfmgenError, InputError, SimulationFault
 
 
 class _Parser(argparse.ArgumentParser):
@@ -39,9 +40,10 @@ def _positive_int(text):
 
 
 def _parser() -> argparse.ArgumentParser:
-    from .config import INTEGRATORS  # noqa: PLC0415
+    from afmgen.spec.schema import INTEGRATORS  # noqa: PLC0415
 
     p = _Parser(prog="afmgen", description="AFM near-optimal control: generate C, simulate, verify.")
+    p.add_argument("--version", action="version", version=f"afmgen {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("simulate", help="run a scenario's closed loop in generated C")
@@ -85,8 +87,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _simulate(args) -> int:
-    from .config import load_model  # noqa: PLC0415
-    from .runtime import check_out_path, simulate, summary, write_npz  # noqa: PLC0415
+    from afmgen.spec import load_model  # noqa: PLC0415
+    from afmgen.run.runtime import check_out_path, simulate, summary, write_npz  # noqa: PLC0415
 
     model = load_model(args.model)
     if args.out is not None:
@@ -115,15 +117,14 @@ def _simulate(args) -> int:
 
 
 def _generate(args) -> int:
-    from .codegen import generate, write_tree  # noqa: PLC0415
-    from .config import load_model  # noqa: PLC0415
-    from .paths import GENERATED_DIR  # noqa: PLC0415
+    from afmgen.codegen import generate, write_tree  # noqa: PLC0415
+    from afmgen.spec import load_model  # noqa: PLC0415
+    from afmgen.paths import GENERATED_DIR  # noqa: PLC0415
 
     model = load_model(args.model)
     names = args.scenarios or list(model.scenarios)
     for n in names:
-        if n not in model.scenarios:
-            raise InputError(f"scenario: must be one of {', '.join(model.scenarios)}, got {n!r}")
+        model.scenario(n)  # InputError naming the known scenarios
     out = _out_folder(args.out or GENERATED_DIR)
     trees = {n: generate(model, n) for n in names}  # everything generated before anything is written
     for n, files in trees.items():
@@ -143,7 +144,7 @@ def _out_folder(path) -> Path:
 
 
 def _bench(args) -> int:
-    from .bench import main as bench_main  # noqa: PLC0415
+    from afmgen.tools.bench import main as bench_main  # noqa: PLC0415
 
     if args.out is not None and not Path(args.out).is_dir():
         raise InputError(f"--out: folder {args.out!r} does not exist")
@@ -152,8 +153,8 @@ def _bench(args) -> int:
 
 
 def _report(args) -> int:
-    from .config import load_model  # noqa: PLC0415
-    from .report import build  # noqa: PLC0415
+    from afmgen.spec import load_model  # noqa: PLC0415
+    from afmgen.report.document import build  # noqa: PLC0415
 
     model = load_model(args.model)
     build(model, _out_folder(args.out), quick=args.quick)
@@ -161,9 +162,9 @@ def _report(args) -> int:
 
 
 def _verify(args) -> int:
-    from .config import load_model  # noqa: PLC0415
-    from .paths import REPO_ROOT  # noqa: PLC0415
-    from .verify import table, verify, write  # noqa: PLC0415
+    from afmgen.spec import load_model  # noqa: PLC0415
+    from afmgen.paths import REPO_ROOT  # noqa: PLC0415
+    from afmgen.verify.check import table, verify, write  # noqa: PLC0415
 
     model = load_model(args.model)
     if args.grid is not None and args.grid < 9:
@@ -183,9 +184,9 @@ def _verify(args) -> int:
 
 
 def _figures(args) -> int:
-    from .config import load_model  # noqa: PLC0415
-    from .figures import scenario_groups  # noqa: PLC0415
-    from .runtime import simulate  # noqa: PLC0415
+    from afmgen.spec import load_model  # noqa: PLC0415
+    from afmgen.report.figures import scenario_groups  # noqa: PLC0415
+    from afmgen.run.runtime import simulate  # noqa: PLC0415
 
     model = load_model(args.model)
     out = _out_folder(args.out)

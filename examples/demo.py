@@ -1,7 +1,7 @@
 """`make demo`: run every scenario of the thesis model on both references, write results.
 
 Writes out/<scenario>_<reference>.npz and out/summary.md, prints the summary, then
-writes the figures and out/report.md (afmgen.report), and runs `afmgen verify` into
+writes the figures and out/report.md (afmgen.report.document), and runs `afmgen verify` into
 out/verify/ (its table goes into the summary too).
 """
 
@@ -10,11 +10,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from afmgen.config import load_model
+from afmgen.spec.schema import load_model
 from afmgen.errors import AfmgenError
-from afmgen.report import build
-from afmgen.runtime import REFERENCES, simulate, summary, write_npz
-from afmgen.verify import table, verify, write
+from afmgen.report.document import build
+from afmgen.run.runtime import REFERENCES, simulate, summary, write_npz
+from afmgen.verify.check import table, verify, write
 
 OUT = Path(__file__).resolve().parent.parent / "out"
 

@@ -10,7 +10,7 @@ sys.path.insert(0, str(ROOT))
 
 @pytest.fixture(scope="session")
 def model():
-    from afmgen.config import load_model
+    from afmgen.spec.schema import load_model
 
     return load_model()
 

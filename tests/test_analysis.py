@@ -1,9 +1,9 @@
-"""Metrics and sweep code of afmgen.analysis on small cases (no pictures' pixels)."""
+"""Metrics and sweep code of afmgen.report.analysis on small cases (no pictures' pixels)."""
 
 import numpy as np
 import pytest
 
-from afmgen import analysis as A
+from afmgen.report import analysis as A
 
 
 def test_settling_time_of_an_exponential():
@@ -24,23 +24,23 @@ def test_composite_cost_against_a_closed_form(model):
     """Synthetic run: e(t) = e0 exp(-t/tau), constant z and u. The integral is
     e0'W e0 tau/2 (1 - exp(-2T/tau)) + T (z'Q_z z + u'R u), with W = 1/4 P_s B_0 R_0^-1 B_0' P_s
     written per axis as a sum of outer products of P_s's e_2 columns (B_0 acts on e_2 only)."""
-    from afmgen.design import design
-    from afmgen.model import axes_from_model
-    from afmgen.runtime import Result
+    from afmgen.design.laws import design
+    from afmgen.physics.model import axes_from_model
+    from afmgen.run.runtime import Result
 
     tau, T = 1e-5, 4e-4
     t = np.linspace(0, T, 400_001)
     e0 = np.array([3e-9, 2e-9, 1e-9, 0, 0, 0])
     z1 = np.array([1e-9, 2e-9, -1e-9])  # N
     u = np.array([0.1, -0.2, 0.3])  # V
-    axes, _ = axes_from_model(model.values)
+    axes, _ = axes_from_model(model.plant)
     k_t = np.array([ax.k_t for ax in axes])
     x = np.zeros((t.size, 12))
     x[:, 0:3] = np.outer(np.exp(-t / tau), e0[0:3])
     x[:, 6:9] = x[:, 0:3] + z1 / k_t  # z_1 = K_t (x_p - x_t), z_2 = 0
     res = Result(t=t, x=x, u=np.tile(u, (t.size, 1)), f_ts=np.zeros(t.size), ref=np.zeros((t.size, 6)))
     J, V = A.composite_cost(model, res)
-    m = design(model.values, "nonlinear").matrices
+    m = design(model, "nonlinear").matrices
     P = m["P_s"]
     W = sum(0.25 * (ax.T / (ax.m_p + ax.m_t)) ** 2 / m["R0"][i, i] * np.outer(P[:, 3 + i], P[:, 3 + i]) for i, ax in enumerate(axes))
     want = e0 @ W @ e0 * tau / 2 * (1 - np.exp(-2 * T / tau)) + T * (m["Q_z"][0, 0] * z1 @ z1 + u @ m["R"] @ u)
@@ -78,7 +78,7 @@ def test_epsilon_sweep_small(model):
 
 
 def test_trajectory_distance_on_common_times(model):
-    from afmgen.runtime import simulate
+    from afmgen.run.runtime import simulate
 
     a = simulate(model, "nonlinear", t_end=1e-5, record_every=100)
     b = simulate(model, "nonlinear", t_end=1e-5, record_every=50)

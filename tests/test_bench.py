@@ -5,7 +5,7 @@ import ctypes
 import numpy as np
 import pytest
 
-from afmgen import bench
+from afmgen.tools import bench
 
 
 @pytest.mark.parametrize("scenario", ["linear", "nonlinear", "pd"])
@@ -51,7 +51,7 @@ def test_numpy_output_feedback_loop_equals_generated(model, scenario):
     """The numpy closed loop with observer and saturation (written from the same
     observer functions and the law as written, not collapsed) matches the generated RHS
     at random states, and the generated RK4 loop over 500 steps at a stable step."""
-    from afmgen.numpy_loop import closed_loop, rk4
+    from afmgen.run.numpy_loop import closed_loop, rk4
 
     case = bench._Case(model, scenario)
     f = closed_loop(model, scenario, case.p)

@@ -2,12 +2,15 @@
 
 import json
 
+import difflib
+
 import numpy as np
 import pytest
 
-from afmgen.codegen import generate, kernels
+from afmgen.codegen import generate
+from afmgen.design import describe
 from afmgen.paths import GENERATED_DIR
-from afmgen.runtime import simulator
+from afmgen.run.runtime import simulator
 
 SCENARIOS = ["linear", "nonlinear", "pd", "combined-hgo", "cascaded-ehgo"]
 STATE_FEEDBACK = ["linear", "nonlinear", "pd"]
@@ -23,7 +26,8 @@ def _random_states(rng, n, n_w=12):
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_generated_c_matches_casadi(model, scenario):
     """C kernels (through the generated wrapper) agree with CasADi's own evaluation to 1e-12."""
-    fns, _, st = kernels(model, scenario)
+    st = describe(model, scenario).loop
+    fns = st.functions
     sim, _ = simulator(model, scenario)
     rng = np.random.default_rng(7)
     p_ref = np.array([5e-9, 1e-3, 1e-9, 1.5, 1.5, 1.5])
@@ -46,7 +50,12 @@ def test_committed_generated_tree_is_reproduced(model, scenario):
     on_disk = sorted(p.name for p in folder.iterdir() if p.is_file() and p.name not in built)
     assert on_disk == sorted(files)
     for name, text in files.items():
-        assert (folder / name).read_text() == text, name
+        old = (folder / name).read_text()
+        if old != text:
+            diff = "".join(difflib.unified_diff(old.splitlines(True), text.splitlines(True),
+                                                f"generated/{scenario}/{name}", "regenerated", n=2))
+            pytest.fail(f"generated/{scenario}/{name} differs from what afmgen generates now; if the change "
+                        f"is intended, run `make generate` and commit generated/.\n{diff[:6000]}")
 
 
 def test_banner_names_model_and_hash(model):
@@ -66,9 +75,9 @@ def test_design_json_holds_the_gains_in_the_code(model):
     sim, _ = simulator(model, "nonlinear")
     rng = np.random.default_rng(3)
     x = _random_states(rng, 1)[0]
-    from afmgen.model import axes_from_model, f_ts
+    from afmgen.physics.model import axes_from_model, f_ts
 
-    axes, tip = axes_from_model(model.values)
+    axes, tip = axes_from_model(model.plant)
     k_t = np.array([ax.k_t for ax in axes])
     e = np.concatenate([x[0:3], x[3:6]])
     z = np.concatenate([k_t * (x[6:9] - x[0:3]), axes[0].eps * k_t * (x[9:12] - x[3:6])])
@@ -80,11 +89,11 @@ def test_design_json_holds_the_gains_in_the_code(model):
 @pytest.mark.parametrize("scenario", STATE_FEEDBACK)
 def test_collapsed_law_equals_the_definitions(model, scenario):
     """The linear map emitted into C equals the law built from its definitions (1e-12)."""
-    from afmgen.codegen import collapsed_law
-    from afmgen.design import NUMPY_OPS, design
+    from afmgen.design.laws import NUMPY_OPS, design
+    from afmgen.design.loop import collapsed_law, law_matrix
 
-    d = design(model.values, model.scenarios[scenario])
-    fast = collapsed_law(d)
+    d = design(model, model.scenarios[scenario].controller)
+    fast = collapsed_law(d, law_matrix(d))
     assert fast is not d.law
     rng = np.random.default_rng(11)
     for _ in range(20):
@@ -97,8 +106,9 @@ def test_collapsed_law_equals_the_definitions(model, scenario):
 
 def test_nonlinear_law_is_not_collapsed(model):
     """A law that is not linear in (e, z, F_ts) is emitted as written."""
-    from afmgen.codegen import collapsed_law
-    from afmgen.design import Design
+    from afmgen.design.laws import Design
+    from afmgen.design.loop import collapsed_law, law_matrix
 
     d = Design("toy", {}, {}, lambda ops, e, z, F: e[0:3] * e[3:6] + F)
-    assert collapsed_law(d) is d.law
+    assert law_matrix(d) is None
+    assert collapsed_law(d, law_matrix(d)) is d.law

@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from afmgen.config import load_model, parse_model
+from afmgen.spec.schema import load_model, parse_model
 from afmgen.errors import InputError
 from afmgen.paths import DEFAULT_MODEL
 
@@ -88,10 +88,15 @@ def test_bad_model_files(text, message):
 
 def test_thesis_model_loads():
     m = load_model()
-    p = m.values["plant"]
-    assert p["m_p"] == (3.75e-3,) * 3 and p["R_H"] == 1.3596e-70
-    assert m.scenarios == {"linear": "linear", "nonlinear": "nonlinear", "pd": "pd", "combined-hgo": "nonlinear", "cascaded-ehgo": "nonlinear"}
-    assert m.observers["combined-hgo"] == "combined" and m.observers["pd"] is None
+    p = m.plant
+    assert p.m_p == (3.75e-3,) * 3 and p.R_H == 1.3596e-70
+    assert {n: s.controller for n, s in m.scenarios.items()} == {
+        "linear": "linear", "nonlinear": "nonlinear", "pd": "pd", "combined-hgo": "nonlinear", "cascaded-ehgo": "nonlinear"}
+    assert m.scenarios["combined-hgo"].observer == "combined" and m.scenarios["pd"].observer is None
+    # merged options: the scenario's own integrator/dt/Ts over [simulation] and [firmware]
+    assert m.scenarios["cascaded-ehgo"].options.dt == 2e-9 and m.scenarios["cascaded-ehgo"].Ts == 2e-13
+    assert m.scenarios["combined-hgo"].options.integrator == "imex" and m.scenarios["pd"].options.dt == 1e-9
+    assert m.scenarios["pd"].Ts == m.firmware.Ts == 1e-9
 
 
 def _cli(*args, cwd=None):

@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from afmgen import design as D
-from afmgen.linalg import lyap
-from afmgen.model import axes_from_model, stacked_blocks
+from afmgen.design import laws as D
+from afmgen.design.linalg import lyap
+from afmgen.physics.model import axes_from_model, stacked_blocks
 
 
 def test_controllability_blocks_match_B4(model):
     """[B_2, A_2 B_2, ..., A_2^5 B_2] (4.17): rank 6, entries of (B.4) to 3 digits."""
-    b = stacked_blocks(axes_from_model(model.values)[0])
+    b = stacked_blocks(axes_from_model(model.plant)[0])
     A2, B2 = b["A22"], b["B2"]
     blocks = [np.linalg.matrix_power(A2, k) @ B2 for k in range(6)]
     # (B.4) prints the z_2-row entry of each block's x column (row 3 of 6)
@@ -27,7 +27,7 @@ def test_controllability_blocks_match_B4(model):
 
 @pytest.mark.parametrize("controller", ["linear", "nonlinear", "pd"])
 def test_residuals(model, controller):
-    d = D.design(model.values, controller)
+    d = D.design(model, controller)
     assert d.residuals
     for name, r in d.residuals.items():
         assert r <= 1e-9, name
@@ -39,13 +39,13 @@ def test_fast_riccati_gain_against_closed_form(model):
     With A = [[0, 1], [-a, -c]], Q = diag(q1, q2), R = r: p12 = (-a + sqrt(a^2 + q1 b^2/r)) r/b^2
     and p22 = (-c + sqrt(c^2 + (2 p12 + q2) b^2 / r)) r / b^2, so G_2 = -b [p12, p22] / r.
     """
-    d = D.design(model.values, "linear")
-    sec = model.values["controller"]["linear"]
-    ax = axes_from_model(model.values)[0][0]
+    d = D.design(model, "linear")
+    sec = model.weights["linear"]
+    ax = axes_from_model(model.plant)[0][0]
     a = (ax.k_t_star * ax.m_p / ax.m_t + ax.k_t_star + ax.eps**2 * ax.k_p) / ax.m_p
     c = ax.eps * ax.c_p / ax.m_p
-    b, r = ax.b_2, sec["r"][0]
-    q1, q2 = sec["q_z1"] ** 2, sec["q_z2"] ** 2
+    b, r = ax.b_2, sec.r[0]
+    q1, q2 = sec.q_z1 ** 2, sec.q_z2 ** 2
     # sqrt(a^2 + x) - a computed without cancellation
     x1 = q1 * b**2 / r
     p12 = x1 / (np.sqrt(a**2 + x1) + a) * r / b**2
@@ -57,7 +57,7 @@ def test_fast_riccati_gain_against_closed_form(model):
 
 
 def test_lyapunov_Ps_against_scipy(model):
-    d = D.design(model.values, "nonlinear")
+    d = D.design(model, "nonlinear")
     A0, Q_e = d.matrices["A0"], d.matrices["Q_e"]
     P_ref = sla.solve_continuous_lyapunov(A0.T, -Q_e)
     assert np.allclose(d.matrices["P_s"], P_ref, rtol=1e-8, atol=0)
@@ -73,15 +73,15 @@ def _lin_cost(A, B, K, Q, R, x0):
 
 def test_pd_gains_are_optimal_for_their_cost(model):
     """No perturbation of the tuned PD gains lowers the linearised cost from Table 3.2."""
-    d = D.design(model.values, "pd")
-    sec = model.values["controller"][model.values["controller"]["pd"]["weights"]]
-    ax = axes_from_model(model.values)[0][0]
+    d = D.design(model, "pd")
+    sec = model.weights[model.pd_weights]
+    ax = axes_from_model(model.plant)[0][0]
     A, B = D.linearised_axis(ax)
-    Q = np.diag([sec["q_e1"], sec["q_e2"], sec["q_z1"], sec["q_z2"]])
-    R = np.array([[sec["r"][0]]])
+    Q = np.diag([sec.q_e1, sec.q_e2, sec.q_z1, sec.q_z2])
+    R = np.array([[sec.r[0]]])
     K = np.array([[d.matrices[k][0, 0] for k in ("K_pe", "K_de", "K_pz", "K_dz")]])
-    ini = model.values["initial"]
-    x0 = np.array([ini["x_t"][0], ini["v_t"][0], ini["z_1"][0], ini["z_2"][0]])
+    ini = model.initial
+    x0 = np.array([ini.x_t[0], ini.v_t[0], ini.z_1[0], ini.z_2[0]])
     J0 = _lin_cost(A, B, K, Q, R, x0)
     rng = np.random.default_rng(1)
     for _ in range(20):
@@ -93,7 +93,7 @@ def test_pd_gains_are_optimal_for_their_cost(model):
 def test_composite_forms_differ_only_slightly(model):
     """The printed G_1 of (3.26) and the derived one agree to ~1e-8 here (G_2 A^-1 B_2 is tiny)
     but are not the same matrix."""
-    d = D.design(model.values, "linear")
+    d = D.design(model, "linear")
     G1d, G1p = d.matrices["G1_derived"], d.matrices["G1_printed"]
     assert not np.allclose(G1d, G1p, rtol=1e-12, atol=0)
     assert np.allclose(G1d, G1p, rtol=1e-7, atol=0)
@@ -101,7 +101,7 @@ def test_composite_forms_differ_only_slightly(model):
 
 def test_laws_equal_their_closed_forms(model):
     """The linear law built from its definitions is G_1 e + G_2 z (derived G_1), numerically."""
-    d = D.design(model.values, "linear")
+    d = D.design(model, "linear")
     rng = np.random.default_rng(2)
     for _ in range(5):
         e = rng.standard_normal(6) * np.array([1e-9] * 3 + [1e-3] * 3)
@@ -113,9 +113,9 @@ def test_laws_equal_their_closed_forms(model):
 
 def test_force_slope_at_equilibrium(model):
     """f_ts'(0) in closed form (docs/design.md quotes -5.67 N/m) against a central difference."""
-    from afmgen.model import f_ts
+    from afmgen.physics.model import f_ts
 
-    _, tip = axes_from_model(model.values)
+    _, tip = axes_from_model(model.plant)
     h = 1e-14
     fd = (f_ts(h, tip) - f_ts(-h, tip)) / (2 * h)
     assert D.fts_slope(tip) == pytest.approx(fd, rel=1e-5)

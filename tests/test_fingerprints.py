@@ -14,7 +14,7 @@ SCENARIOS = ["linear", "nonlinear", "pd", "combined-hgo", "cascaded-ehgo"]
 @pytest.mark.parametrize("reference", ["zero", "raster"])
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_results_are_bit_identical_to_fingerprints(model, scenario, reference):
-    from afmgen.runtime import simulate
+    from afmgen.run.runtime import simulate
 
     ref = np.load(FINGERPRINTS / f"{scenario}_{reference}.npz")
     r = simulate(model, scenario, reference=reference, t_end=1e-4, record_every=400)

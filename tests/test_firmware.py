@@ -13,13 +13,16 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from afmgen import firmware as fw
-from afmgen import fwcheck as fc
-from afmgen.config import with_changes
+from afmgen.codegen.render import c_literal
+from afmgen.design import describe
+from afmgen.design import sampled as fw
+from afmgen.design.laws import fts_slope
+from afmgen.tools import fwcheck as fc
+from afmgen.spec.schema import with_changes
 from afmgen.errors import InputError
-from afmgen.numpy_loop import rk4
-from afmgen.runtime import simulate
-from afmgen.stability import eigenvalues
+from afmgen.run.numpy_loop import rk4
+from afmgen.run.runtime import simulate
+from afmgen.design.stability import eigenvalues
 
 SCENARIOS = ["linear", "nonlinear", "pd", "combined-hgo", "cascaded-ehgo"]
 STABLE_IN_FLOAT = ["linear", "nonlinear", "pd", "combined-hgo"]
@@ -81,14 +84,14 @@ def test_constants_well_inside_float_range(model, scenario):
     vals = [abs(float(v)) for v in re.findall(r"(?<![\w.])(\d+\.\d*(?:e[+-]?\d+)?)f", code)]
     nz = [v for v in vals if v != 0]
     assert 1e-30 <= min(nz) and max(nz) <= 1e30, (min(nz), max(nz))
-    it = fw.internal(model, scenario)
-    p = model.values["plant"]
-    assert it.c8 == pytest.approx(p["R_H"] * p["r_t"] / 180 * 1e81, rel=1e-12)  # nN nm^8: 113.3
+    it = describe(model, scenario).firmware.internal
+    p = model.plant
+    assert it.c8 == pytest.approx(p.R_H * p.r_t / 180 * 1e81, rel=1e-12)  # nN nm^8: 113.3
     assert it.c8 == pytest.approx(113.3, rel=1e-3)
-    assert it.c2 == pytest.approx(p["A_H"] * p["r_t"] / 6 * 1e27, rel=1e-12)  # nN nm^2: 4.6625
+    assert it.c2 == pytest.approx(p.A_H * p.r_t / 6 * 1e27, rel=1e-12)  # nN nm^2: 4.6625
     assert it.z_b == pytest.approx(1.7019, rel=1e-4)  # nm
     with pytest.raises(InputError, match="outside the normal range of float"):
-        fw.c_literal(p["R_H"] * p["r_t"] / 180, "float")  # the same constant in SI: 1.1e-79
+        c_literal(p.R_H * p.r_t / 180, "float")  # the same constant in SI: 1.1e-79
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
@@ -144,8 +147,8 @@ def test_cascade_float_fails_as_the_analysis_predicts(model, loops):
     with its coefficients rounded to float it is unstable at every Ts (spectral radius
     > 1), so the float controller leaves the double one: the issue's 1 % bound is not met
     (docs/firmware.md)."""
-    Ts = fw.sample_period(model, "cascaded-ehgo")
-    assert fw.spectral_radius(model, "cascaded-ehgo", Ts) < 1 < fw.spectral_radius(model, "cascaded-ehgo", Ts, np.float32)
+    Ts = model.scenarios["cascaded-ehgo"].Ts
+    assert fw.spectral_radius(describe(model, "cascaded-ehgo"), Ts) < 1 < fw.spectral_radius(describe(model, "cascaded-ehgo"), Ts, np.float32)
     assert np.max(loops["cascaded-ehgo"]["dev"]) > 0.01 * E0
 
 
@@ -156,7 +159,7 @@ def test_double_firmware_matches_continuous_simulation(model, scenario, loops):
     tip error at every recorded sample."""
     r = loops[scenario]
     Ts = r["t"][1] - r["t"][0]
-    dt = {**model.values["simulation"], **model.options[scenario]}["dt"]
+    dt = model.scenarios[scenario].options.dt
     c = simulate(model, scenario, t_end=r["t"][-1], dt=dt, record_every=int(round(Ts / dt)))
     k = min(len(c.t), len(r["t"]))
     assert k >= 10 and np.allclose(c.t[:k], r["t"][:k], rtol=0, atol=1e-15)
@@ -166,10 +169,10 @@ def test_double_firmware_matches_continuous_simulation(model, scenario, loops):
 def _scipy_radius(model, scenario, Ts):
     """Spectral radius of the sampled state-feedback loop with scipy's expm and numpy's
     eigvals on the whole 12-state loop (no axis split, double precision)."""
-    A, B = fw.plant_linear(model)
-    fm = fw.maps(model, scenario)
+    A, B = fw.plant_linear(describe(model, scenario))
+    fm = describe(model, scenario).firmware.maps
     K = fm.K_y.copy()
-    K[:, 2] += fm.k_F * fw.fts_slope_si(model)
+    K[:, 2] += fm.k_F * fts_slope(describe(model, scenario).tip)
     E = sla.expm(np.block([[A, B], [np.zeros((3, 15))]]) * Ts)
     return max(abs(np.linalg.eigvals(E[:12, :12] + E[:12, 12:] @ K)))
 
@@ -179,17 +182,15 @@ def test_sampled_loop_radius_second_method(model, scenario):
     """The 50-digit per-axis radius agrees with scipy/numpy on the full loop, and for a
     short Ts it is exp(Ts * spectral abscissa of the continuous loop) (closed form)."""
     for Ts in (1e-9, 5e-9, 2e-8, 1e-7, 1e-6):
-        assert fw.spectral_radius(model, scenario, Ts) == pytest.approx(_scipy_radius(model, scenario, Ts), rel=1e-9)
-    from afmgen.codegen import kernels  # noqa: PLC0415
-
-    alpha = max(ev.real.max() for ev in eigenvalues(kernels(model, scenario)[2].J))
-    assert fw.spectral_radius(model, scenario, 1e-11) == pytest.approx(np.exp(1e-11 * alpha), abs=1e-12)
+        assert fw.spectral_radius(describe(model, scenario), Ts) == pytest.approx(_scipy_radius(model, scenario, Ts), rel=1e-9)
+    alpha = max(ev.real.max() for ev in eigenvalues(describe(model, scenario).loop.J))
+    assert fw.spectral_radius(describe(model, scenario), 1e-11) == pytest.approx(np.exp(1e-11 * alpha), abs=1e-12)
 
 
 def test_observer_discretisation_second_method(model):
     """Phi, G_u, G_0, G_1 of the combined observer over Ts = 1e-9 s (poles at -3e10 1/s)
     equal a fine RK4 integration of (5.8) with u held and y linear in time."""
-    fm = fw.maps(model, "combined-hgo")
+    fm = describe(model, "combined-hgo").firmware.maps
     Ts = 1e-9
     d = fw.discretise(fm, Ts)
     io, iy = fw.axis_index(15, 2), fw.axis_index(6, 2)
@@ -209,17 +210,17 @@ def test_observer_discretisation_second_method(model):
 def test_largest_stable_sample_period(model, scenario):
     """The reported bound separates stable from unstable sample periods, and is far
     below the 1e-6 s (1 MHz) of a real AFM controller for every thesis scenario."""
-    h = fw.largest_stable_Ts(model, scenario, Ts_min=1e-14)
+    h = fw.largest_stable_Ts(describe(model, scenario), Ts_min=1e-14)
     assert 0 < h < 1e-7
-    assert fw.spectral_radius(model, scenario, 0.97 * h) < 1 < fw.spectral_radius(model, scenario, 1.05 * h)
-    assert fw.spectral_radius(model, scenario, 1e-6) > 1
+    assert fw.spectral_radius(describe(model, scenario), 0.97 * h) < 1 < fw.spectral_radius(describe(model, scenario), 1.05 * h)
+    assert fw.spectral_radius(describe(model, scenario), 1e-6) > 1
 
 
 def test_sample_period_bound_in_time_domain(model, tmp_path):
     """The nonlinear loop generated at 0.8x its largest stable Ts converges on the
     nonlinear plant; generated at 1.3x it diverges (no saturation: the tip error grows
     beyond 3 nm)."""
-    h = fw.largest_stable_Ts(model, "nonlinear")
+    h = fw.largest_stable_Ts(describe(model, "nonlinear"))
     assert h == pytest.approx(2.355e-8, rel=2e-2)
     out = {}
     for f in (0.8, 1.3):
@@ -279,7 +280,7 @@ def test_header_documents_the_interface(model, scenario):
         h = (lb.folder / f"{lb.p}_ctrl{suffix}.h").read_text()
         q = (lb.p + suffix).upper()
         Ts = float(re.search(rf"#define {q}_TS (\S+?)f? ", h).group(1))
-        assert Ts == pytest.approx(fw.sample_period(model, scenario), rel=1e-7)
+        assert Ts == pytest.approx(model.scenarios[scenario].Ts, rel=1e-7)
         for s in ("ref[6]: x_1*(3) m, x_2*(3) m/s", "u[3]:   V", "nm, us, nN, V", f"{q}_CTX_REALS", f"{q}_STACK_REALS",
                   f"{q}_Y_INDEX", f"typedef {prec} {lb.p}{suffix}_real;"):
             assert s in h, (prec, s)
@@ -324,4 +325,4 @@ def test_one_megahertz_thesis_law_is_unstable(model):
     """With the thesis' own laws no scenario is stable at 1 MHz (the reason for the option)."""
     var = with_changes(model, {("firmware", "Ts"): 1e-6}, "1 MHz thesis law")
     for sc in fc.MHZ_SCENARIOS:
-        assert fw.spectral_radius(var, sc, 1e-6) > 1.5, sc
+        assert fw.spectral_radius(describe(var, sc), 1e-6) > 1.5, sc

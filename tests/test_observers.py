@@ -7,18 +7,18 @@ import numpy as np
 import pytest
 
 from afmgen.errors import InputError
-from afmgen.model import axes_from_model
-from afmgen.observers import Observer, observer_rhs
-from afmgen.runtime import simulate
-from afmgen.stability import eigenvalues, largest_stable_step
+from afmgen.physics.model import axes_from_model
+from afmgen.physics.observers import Observer, observer_rhs
+from afmgen.run.runtime import simulate
+from afmgen.design.stability import eigenvalues, largest_stable_step
 
 
 def _error_matrix(model, kind, literal):
     """d(observer rhs)/d(xhat) of one axis (x): the observer is linear, so its columns are
     the right-hand side at the unit vectors (measurements and input zero), in 50 digits."""
-    ax = axes_from_model(model.values)[0][0]
-    sec = dict(model.values["observer"][kind])
-    ob = Observer(kind, sec["eps_h"], sec["alpha"], sec["beta"], literal, sec.get("rho", 1.0))
+    ax = axes_from_model(model.plant)[0][0]
+    g = model.observers[kind]
+    ob = Observer(kind, g.eps_h, g.alpha, g.beta, literal, g.rho)
     n = ob.n
     A = mp.matrix(n, n)
     with mp.workdps(50):
@@ -32,7 +32,7 @@ def _error_matrix(model, kind, literal):
 
 
 def _mp_axis(ax):
-    from afmgen.model import Axis
+    from afmgen.physics.model import Axis
 
     return Axis(**{k: mp.mpf(getattr(ax, k)) for k in Axis.__dataclass_fields__})
 
@@ -167,7 +167,7 @@ def test_cli_refuses_an_unstable_step(tmp_path):
 def test_literal_observers_are_refused_as_unstable(scenario):
     """As printed (literal = true), both output-feedback loops are unstable at the origin;
     the run is refused with the spectral abscissa unless forced."""
-    from afmgen.config import parse_model
+    from afmgen.spec.schema import parse_model
     from afmgen.paths import DEFAULT_MODEL
 
     text = DEFAULT_MODEL.read_text().replace("literal = false", "literal = true")

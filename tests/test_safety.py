@@ -14,11 +14,12 @@ import sys
 import numpy as np
 import pytest
 
-from afmgen.build import compile_tree, ensure_built
+from afmgen.run.build import compile_tree, ensure_built
 from afmgen.codegen import c_name
+from afmgen.design import describe
 from afmgen.errors import BuildError
 from afmgen.paths import GENERATED_DIR
-from afmgen.runtime import simulate
+from afmgen.run.runtime import simulate
 
 SCENARIOS = ["linear", "nonlinear", "pd", "combined-hgo", "cascaded-ehgo"]
 HARNESS = os.path.join(os.path.dirname(__file__), "c", "fuzz_loop.c")
@@ -101,7 +102,7 @@ def test_no_compiler_is_a_build_error(model, tmp_path, monkeypatch):
     monkeypatch.setenv("AFMGEN_CACHE_DIR", str(tmp_path))
     monkeypatch.setenv("CC", "no-such-cc")
     with pytest.raises(BuildError, match="C compiler 'no-such-cc' not found"):
-        ensure_built(model, "pd")
+        ensure_built(describe(model, "pd"))
 
 
 def test_compiler_error_is_reported(tmp_path):

@@ -7,17 +7,18 @@ import sys
 import numpy as np
 import pytest
 
-from afmgen import runtime
-from afmgen.build import ensure_built
+from afmgen.run import runtime
+from afmgen.design import describe
+from afmgen.run.build import ensure_built
 from afmgen.errors import SimulationFault
-from afmgen.model import axes_from_model, initial_state
-from afmgen.numpy_loop import closed_loop, rk4
-from afmgen.runtime import reference_parameters, simulate, simulator
+from afmgen.physics.model import axes_from_model, initial_state
+from afmgen.run.numpy_loop import closed_loop, rk4
+from afmgen.run.runtime import reference_parameters, simulate, simulator
 
 
 def test_initial_state_from_table_3_2(model):
     """x_p = x_t + z_1/K_t, v_p = v_t + z_2/(eps K_t): 3e-9 + 1e-8/100 m."""
-    x0 = initial_state(model.values)
+    x0 = initial_state(model)
     assert np.allclose(x0[0:3], 3e-9)
     assert np.allclose(x0[6:9], 3e-9 + 1e-10, rtol=1e-14)
     assert np.all(x0[3:6] == 0) and np.all(x0[9:12] == 0)
@@ -39,7 +40,7 @@ def test_other_controllers_converge(model, scenario):
 def test_c_loop_matches_numpy_rk4(model, scenario, reference):
     """The generated RK4 loop and a numpy RK4 of the same equations agree over 3000 steps."""
     p_ref = reference_parameters(model, reference)
-    x0 = initial_state(model.values)
+    x0 = initial_state(model)
     want = rk4(closed_loop(model, scenario, p_ref), x0, 0.0, 1e-9, 3000)
     sim, _ = simulator(model, scenario)
     got = sim.run(x0, 0, 1e-9, 3000, 3000, "rk4", p_ref)["x_final"]
@@ -50,7 +51,7 @@ def test_c_loop_matches_numpy_rk4(model, scenario, reference):
 def test_integrators_converge_at_their_order(model):
     """Halving dt shrinks the error against a fine dopri5 run by ~2^order."""
     sim, _ = simulator(model, "nonlinear")
-    x0 = initial_state(model.values)
+    x0 = initial_state(model)
     T = 2e-7  # euler is stable for dt < 2/8.4e7 s
     ref = sim.run(x0, 0, T / 4096, 4096, 4096, "dopri5")["x_final"]
     for name, order in (("euler", 1), ("heun", 2), ("rk4", 4)):
@@ -87,15 +88,15 @@ def test_npz_output(model, tmp_path):
     assert meta["scenario"] == "linear" and meta["integrator"] == "rk4" and meta["dt"] == 1e-9
     assert meta["model_sha256"] == model.sha256 and len(meta["code_sha256"]) == 64
     # f_ts is (2.4) at the recorded tip height
-    _, tip = axes_from_model(model.values)
-    from afmgen.model import f_ts
+    _, tip = axes_from_model(model.plant)
+    from afmgen.physics.model import f_ts
 
     assert np.allclose(data["f_ts"], f_ts(data["x_t"][:, 2], tip), rtol=1e-12)
 
 
 def test_fault_at_the_initial_state(model):
     """A tip started inside the contact gap is refused before the first step."""
-    x0 = initial_state(model.values)
+    x0 = initial_state(model)
     x0[2] = -1.6e-9  # gap 0.1 nm, below simulation.contact_gap (0.2 nm)
     with pytest.raises(SimulationFault) as info:
         simulate(model, "nonlinear", t_end=1e-5, dt=1e-11, record_every=10, x0=x0)
@@ -109,7 +110,7 @@ def test_jump_to_contact_mid_run_keeps_rows(model):
     below 1.1 m/s) is stopped when the gap
     falls below simulation.contact_gap; the rows up to the fault are finite and kept,
     including the last good state."""
-    x0 = initial_state(model.values)
+    x0 = initial_state(model)
     x0[2], x0[5], x0[11] = 1e-9, -5.0, -5.0
     with pytest.raises(SimulationFault) as info:
         simulate(model, "nonlinear", t_end=1e-6, dt=1e-12, record_every=50, x0=x0)
@@ -117,11 +118,11 @@ def test_jump_to_contact_mid_run_keeps_rows(model):
     fault = res.meta["fault"]
     assert "jump-to-contact" in str(info.value)
     assert fault["step"] > 1 and fault["t"] == pytest.approx(fault["step"] * 1e-12)
-    z_b = axes_from_model(model.values)[1].z_b
-    assert z_b + fault["state"][2] <= model.values["simulation"]["contact_gap"]
+    z_b = axes_from_model(model.plant)[1].z_b
+    assert z_b + fault["state"][2] <= model.simulation.contact_gap
     assert len(res.t) >= 2 and np.all(np.isfinite(res.x))
     assert res.t[-1] == pytest.approx((fault["step"] - 1) * 1e-12)  # the last good state
-    assert np.all(z_b + res.x[:, 2] > model.values["simulation"]["contact_gap"])
+    assert np.all(z_b + res.x[:, 2] > model.simulation.contact_gap)
 
 
 def test_divergence_mid_run_is_a_fault(model):
@@ -137,18 +138,18 @@ def test_divergence_mid_run_is_a_fault(model):
 
 
 def test_build_cache(model):
-    a = ensure_built(model, "pd")
-    b = ensure_built(model, "pd")
+    a = ensure_built(describe(model, "pd"))
+    b = ensure_built(describe(model, "pd"))
     assert b.cached and b.lib == a.lib and b.code_sha256 == a.code_sha256
 
 
 def test_corrupted_cache_entry_is_rebuilt(model, tmp_path, monkeypatch):
     # a private cache: this process must not have the library mapped while we damage it
     monkeypatch.setenv("AFMGEN_CACHE_DIR", str(tmp_path))
-    a = ensure_built(model, "linear")
+    a = ensure_built(describe(model, "linear"))
     assert not a.cached
     a.lib.write_bytes(b"not a library")
-    b = ensure_built(model, "linear")
+    b = ensure_built(describe(model, "linear"))
     assert not b.cached
     assert b.lib.read_bytes() != b"not a library"
 
@@ -156,8 +157,8 @@ def test_corrupted_cache_entry_is_rebuilt(model, tmp_path, monkeypatch):
 def test_concurrent_builds_agree(model, tmp_path):
     """Two processes building the same scenario into an empty cache get the same library."""
     code = (
-        "from afmgen.config import load_model; from afmgen.build import ensure_built;"
-        "b = ensure_built(load_model(), 'pd'); print(b.code_sha256, b.lib, b.cached)"
+        "from afmgen.spec import load_model; from afmgen.design import describe; from afmgen.run.build import ensure_built;"
+        "b = ensure_built(describe(load_model(), 'pd')); print(b.code_sha256, b.lib, b.cached)"
     )
     env = {"AFMGEN_CACHE_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"}
     procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True) for _ in range(2)]

@@ -2,8 +2,8 @@
 
 import sympy as sp
 
-from afmgen.model import a2, blocks, f_ts, plant_rhs, sp_rhs, vibration_rhs
-from afmgen.symbolic import axis_symbols, mat, slow_reduction, tip_symbols
+from afmgen.physics.model import a2, blocks, f_ts, plant_rhs, sp_rhs, vibration_rhs
+from afmgen.physics.symbolic import axis_symbols, mat, slow_reduction, tip_symbols
 
 
 def test_vibration_form_equals_plant():
@@ -88,7 +88,7 @@ def test_composite_law_forms():
 
 def test_fast_subsystem_is_4_12_at_eps_zero():
     """eps dz_f/dt = A_2 z_f + B_2 u_f + (A_2 - A_2s) z_s with e frozen; the remainder is O(eps)."""
-    from afmgen.symbolic import fast_subsystem
+    from afmgen.physics.symbolic import fast_subsystem
 
     ax = axis_symbols()
     z_s, *_ = slow_reduction(ax)

@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from afmgen import conditions as C
-from afmgen import spectrum as S
-from afmgen.config import load_model
-from afmgen.design import fts_slope, nonlinear_design
-from afmgen.model import axes_from_model, stacked_blocks
+from afmgen.verify import conditions as C
+from afmgen.verify import spectrum as S
+from afmgen.spec import load_model
+from afmgen.design.laws import fts_slope, nonlinear_design
+from afmgen.physics.model import axes_from_model, stacked_blocks
 
 MODELS = Path(__file__).parent / "models"
 
@@ -77,8 +77,8 @@ def _axis(M, a):
 def test_linear_bounds_match_closed_forms(thesis, checked):
     """A.4.1, A.5.1, A.5.2, A.5.3 are linear in e and z_f: their best constants are matrix
     norms / eigenvalues, computed here with numpy from the design (x axis)."""
-    d = nonlinear_design(thesis.values).matrices
-    axes, _ = axes_from_model(thesis.values)
+    d = nonlinear_design(thesis).matrices
+    axes, _ = axes_from_model(thesis.plant)
     b = stacked_blocks(axes)
     We, Wz = _weights(checked.domain, 0)
     P_s, P_f, A1, B2 = _axis(d["P_s"], 0), _axis(d["P_f"], 0), _axis(b["A12"], 0), b["B2"][[0, 3]][:, [0]]
@@ -95,8 +95,8 @@ def test_linear_bounds_match_closed_forms(thesis, checked):
 def _slow_loop(thesis, k_F=0.0):
     """numpy: the slow closed loop abar_0 = (A_0 + B_0 K_s) e of (4.4)/(4.10), with F_ts
     linearised as k_F e_1z; and the quadratic form of (A.6)."""
-    d = nonlinear_design(thesis.values).matrices
-    axes, _ = axes_from_model(thesis.values)
+    d = nonlinear_design(thesis).matrices
+    axes, _ = axes_from_model(thesis.plant)
     b = stacked_blocks(axes)
     sel = np.zeros((3, 6))
     sel[2, 2] = 1
@@ -132,7 +132,7 @@ def test_slow_bounds_second_method(thesis, checked):
 def test_dVs_indefinite_on_z(thesis, checked):
     """With f_ts'(0) the z axis' dV_s/dt is indefinite already in the linearisation (numpy),
     so A.4.2, A.6 and B.1 fail on z for any domain; they hold on x and y."""
-    Ab, P_s, _ = _slow_loop(thesis, k_F=fts_slope(axes_from_model(thesis.values)[1]))
+    Ab, P_s, _ = _slow_loop(thesis, k_F=fts_slope(axes_from_model(thesis.plant)[1]))
     S_ = P_s @ Ab
     assert np.linalg.eigvalsh(_axis(S_ + S_.T, 2)).max() > 0
     assert np.linalg.eigvals(_axis(Ab, 2)).real.max() < 0  # the slow loop itself is stable
@@ -281,8 +281,8 @@ def test_A54_decomposition_and_bound(thesis, checked):
     """A.5.4's left side, evaluated as printed (numpy, x axis), equals z_f'Mz_f + 2w'z_f
     (the decomposition behind delta_1, delta_2) and stays below delta_1 psi_f^2 + delta_2
     psi psi_f at random points."""
-    d = nonlinear_design(thesis.values).matrices
-    axes, _ = axes_from_model(thesis.values)
+    d = nonlinear_design(thesis).matrices
+    axes, _ = axes_from_model(thesis.plant)
     b = stacked_blocks(axes)
     iA2s = np.linalg.inv(b["A22s"])
     Qz, R, R0, P_s, P_f, B0, B2 = d["Q_z"], d["R"], d["R0"], d["P_s"], d["P_f"], d["B0"], b["B2"]
@@ -318,7 +318,7 @@ def test_interval_enclosures():
     mpmath with the exact z_b), and products."""
     import mpmath as mp
 
-    from afmgen import certify as Z
+    from afmgen.verify import certify as Z
 
     rng = np.random.default_rng(3)
     lo = rng.uniform(-7, 7, 500)
@@ -327,7 +327,7 @@ def test_interval_enclosures():
     for t in np.linspace(0, 1, 7):
         x = lo + t * (hi - lo)
         assert np.all(cI.lo <= np.cos(x)) and np.all(np.cos(x) <= cI.hi)
-    tip = axes_from_model(load_model().values)[1]
+    tip = axes_from_model(load_model().plant)[1]
     zb = Z.exact_z_b(tip)
     a = rng.uniform(-1.5e-9, 1.4e-9, 200)
     b = a + rng.uniform(0, 1e-10, 200)
@@ -360,7 +360,7 @@ def test_certify_proves_and_refutes_on_z(thesis, certified):
     assert a1.status == "counterexample" and not r["A.4.2"].passed
     # the counterexample, evaluated independently in 50 digits: dV_s/de abar_0 > 0 there
     at = certified.terms[2]
-    tip = axes_from_model(thesis.values)[1]
+    tip = axes_from_model(thesis.plant)[1]
     e1, e2 = (sp.Float(x, 50) for x in a1.point)
     zb = (sp.Rational(tip.R_H) / (30 * sp.Rational(tip.A_H))) ** sp.Rational(1, 6)
     F = sp.Rational(tip.R_H) * sp.Rational(tip.r_t) / 180 / (zb + e1) ** 8 - sp.Rational(tip.A_H) * sp.Rational(tip.r_t) / 6 / (zb + e1) ** 2

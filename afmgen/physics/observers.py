@@ -1,7 +1,7 @@
 """Observers of chapter 5 and the estimates they hand to the controller (5.9).
 
-Written once, on generic arithmetic, like ``afmgen.model``: the functions act on one
-axis or, with :func:`afmgen.model.stacked_axis`, on all three elementwise. Observer
+Written once, on generic arithmetic, like ``afmgen.physics.model``: the functions act on one
+axis or, with :func:`afmgen.physics.model.stacked_axis`, on all three elementwise. Observer
 states per axis (all estimates, SI):
 
   combined (5.8):  [x^_1t m, x^_2t m/s, sigma^ m/s^2, x^_1p m, x^_2p m/s]
@@ -21,7 +21,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .model import Axis
+from afmgen.physics.model import Axis
+from afmgen.spec.types import ModelFile
 
 STATE_NAMES = {
     "combined": ("xhat_1t", "xhat_2t", "sigma", "xhat_1p", "xhat_2p"),
@@ -46,9 +47,9 @@ class Observer:
         return len(STATE_NAMES[self.kind])
 
     @staticmethod
-    def from_model(values: dict, kind: str) -> "Observer":
-        sec = values["observer"][kind]
-        return Observer(kind, sec["eps_h"], sec["alpha"], sec["beta"], sec["literal"], sec.get("rho", 1.0))
+    def from_model(model: ModelFile, kind: str) -> "Observer":
+        g = model.observers[kind]
+        return Observer(kind, g.eps_h, g.alpha, g.beta, g.literal, g.rho)
 
 
 def combined_rhs(ax: Axis, ob: Observer, xh, y_t, y_p, u):

@@ -23,7 +23,7 @@ from fractions import Fraction
 import mpmath as mp
 import numpy as np
 
-from .tableaux import IMEX_DELTA, IMEX_GAMMA, INTEGRATORS
+from afmgen.spec.tableaux import IMEX_DELTA, IMEX_GAMMA, INTEGRATORS
 
 _DPS = 40
 _TABLEAU = {m.name: m for m in INTEGRATORS}

@@ -1,6 +1,6 @@
 """Analysis stage: metrics, sweeps and the thesis' claims, measured on the generated loop.
 
-Everything here reads results of ``afmgen.runtime.simulate``; sweeps run in parallel over
+Everything here reads results of ``afmgen.run.runtime.simulate``; sweeps run in parallel over
 the local cores (a process pool) with a tqdm progress bar.
 """
 
@@ -13,11 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import ModelFile, with_changes
-from .design import design
-from .errors import AfmgenError
-from .model import axes_from_model, initial_state
-from .runtime import Result, simulate, simulator, stable_step  # noqa: F401  (simulate: used by report)
+from afmgen.spec.schema import with_changes
+from afmgen.spec.types import ModelFile
+from afmgen.design.laws import design
+from afmgen.errors import AfmgenError
+from afmgen.design.description import describe
+from afmgen.physics.model import axes_from_model, initial_state
+from afmgen.run.runtime import Result, simulate, simulator, stable_step  # noqa: F401  (simulate: used by report)
 
 EPSILONS = (0.1, 0.05, 0.02, 0.01)
 
@@ -47,7 +49,7 @@ def trapezoid(t: np.ndarray, y: np.ndarray) -> float:
 
 def sp_coordinates(model: ModelFile, res: Result) -> tuple[np.ndarray, np.ndarray]:
     """(e (N, 6), z (N, 6)) of (2.11) from a result's plant rows."""
-    axes, _ = axes_from_model(model.values)
+    axes, _ = axes_from_model(model.plant)
     k_t = np.array([ax.k_t for ax in axes])
     eps = axes[0].eps
     e = np.hstack([res.x_t - res.ref[:, 0:3], res.v_t - res.ref[:, 3:6]])
@@ -59,7 +61,7 @@ def composite_cost(model: ModelFile, res: Result) -> tuple[float, float]:
     """(J_c, V_s(e_0)): the composite cost (4.19) along the run, with s = 0 and
     p(e) = 1/4 e'P_s B_0 R_0^-1 B_0' P_s e (A.1), against the slow value V_s = e_0'P_s e_0
     (Theorem 4.2.1). Weights and P_s of the nonlinear design (Table 4.1)."""
-    d = design(model.values, "nonlinear")
+    d = design(model, "nonlinear")
     m = d.matrices
     W = 0.25 * m["P_s"] @ m["B0"] @ np.linalg.solve(m["R0"], m["B0"].T) @ m["P_s"]
     e, z = sp_coordinates(model, res)
@@ -113,8 +115,7 @@ def run_all(runs: list[Run], workers: int | None = None, desc: str = "runs") -> 
 
 def stable_dt(model: ModelFile, scenario: str, dt_max: float = 1e-9) -> float:
     """dt_max, or half the RK4 stability bound when that is smaller, to 2 digits."""
-    _, built = simulator(model, scenario)
-    h, _ = stable_step(built, "rk4")
+    h, _ = stable_step(describe(model, scenario), "rk4")
     dt = min(dt_max, 0.5 * h)
     mag = 10 ** np.floor(np.log10(dt))
     return float(np.floor(dt / mag * 10) / 10 * mag)
@@ -154,8 +155,7 @@ def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_
     failed only if it fails at the smallest (``refined``: the earlier outcomes)."""
     heights_nm = heights_nm if heights_nm is not None else (-1.4, -1.2, -1.0, -0.8, -0.5, 0.5, 1, 3, 10, 30, 100, 300, 1000)
     laterals_nm = laterals_nm if laterals_nm is not None else (0.0, 3.0, 30.0, 300.0, 3000.0)
-    base = initial_state(model.values)
-    axes, _ = axes_from_model(model.values)
+    base = initial_state(model)
     runs = []
     for c in ("linear", "nonlinear"):
         for h in heights_nm:
@@ -179,7 +179,7 @@ def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_
     # The step check linearises at the origin; near contact the force's own stiffness
     # (f_ts' reaches 2.4e7 N/m at a 0.32 nm gap) makes the default step too large, so a
     # failure counts only if it persists at smaller steps.
-    dt0 = model.values["simulation"]["dt"]
+    dt0 = model.simulation.dt
     outcome = {r.label: outcome_of(*done[r.label]) for r in runs}
     refined = {}
     for factor in (5, 25):

@@ -2,7 +2,7 @@
 
 Runs every scenario (raster reference, as the thesis' figures; and zero reference for the
 settling times), the epsilon sweeps, the controller comparison and the region of
-attraction, draws the figures (afmgen.figures) and writes a Markdown report with the
+attraction, draws the figures (afmgen.report.figures) and writes a Markdown report with the
 figures inlined, the parameter set, the generated-code hashes and the deviations from
 the thesis.
 """
@@ -14,19 +14,19 @@ from pathlib import Path
 
 import numpy as np
 
-from . import analysis as A
-from . import figures as F
-from .config import ModelFile
-from .model import axes_from_model, initial_state
+from afmgen.report.document import analysis as A
+from afmgen.report.document import figures as F
+from afmgen.spec.types import ModelFile
+from afmgen.physics.model import axes_from_model, initial_state
 
 def deviations(model: ModelFile) -> list[str]:
     """The deviations from the printed thesis, with this model's numbers."""
-    sec, ras = model.values["output_feedback"], model.values["reference"]["raster"]
+    sec, ras = model.output_feedback, model.raster
     return BASE_DEVIATIONS + [
-        f"Saturation bound: {sec['saturation_margin']:g} x the peak |u| of the state-feedback scenario "
-        f"'{sec['saturation_source']}' (the thesis reads it off Fig. 4.9).",
-        f"Raster reference: afmgen's choice ({ras['amplitude_x'] * 1e9:g} nm triangle, {ras['line_period'] * 1e3:g} ms line, "
-        f"{ras['line_step_y'] * 1e9:g} nm steps); the thesis does not specify it.",
+        f"Saturation bound: {sec.saturation_margin:g} x the peak |u| of the state-feedback scenario "
+        f"'{sec.saturation_source}' (the thesis reads it off Fig. 4.9).",
+        f"Raster reference: afmgen's choice ({ras.amplitude_x * 1e9:g} nm triangle, {ras.line_period * 1e3:g} ms line, "
+        f"{ras.line_step_y * 1e9:g} nm steps); the thesis does not specify it.",
     ]
 
 
@@ -52,7 +52,7 @@ def build(model: ModelFile, out: Path, quick: bool = False) -> Path:
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)
     say = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
-    t_end = 1e-3 if quick else model.values["simulation"]["t_end"]
+    t_end = 1e-3 if quick else model.simulation.t_end
 
     say("report: scenarios (raster and zero reference) ...")
     runs = []
@@ -77,7 +77,7 @@ def build(model: ModelFile, out: Path, quick: bool = False) -> Path:
         roa = A.region_of_attraction(
             model, heights_nm=(-1.5, -1.48, -1.45, -1.42, -1.38, -1.35, -1.3, -1.2, -1.0, -0.5, 0.5, 1, 3, 10, 100, 1000),
             laterals_nm=(0.0, 30.0, 3000.0))
-    roa_fig = F.roa_figure(roa, fig_dir, axes_from_model(model.values)[1].z_b * 1e9)
+    roa_fig = F.roa_figure(roa, fig_dir, axes_from_model(model.plant)[1].z_b * 1e9)
 
     text = _render(model, out, results, figure_groups, sweep, eps_figs, comp_fig, roa, roa_fig, t_end)
     path = out / "report.md"
@@ -101,8 +101,8 @@ def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig
              + "; ".join(f"{sc} " + "/".join(f"{s * 1e6:.0f}" for s in v) + " µs" for sc, v in settle.items())
              + f" | {'holds' if worst < 5e-3 else 'does not hold'}: slowest {worst * 1e6:.0f} µs |")
     b, grid = roa["boundary"], roa["grid"]
-    ini = model.values["initial"]
-    h0, l0 = ini["x_t"][2] * 1e9, ini["x_t"][0] * 1e9  # Table 3.2 height and lateral start [nm]
+    ini = model.initial
+    h0, l0 = ini.x_t[2] * 1e9, ini.x_t[0] * 1e9  # Table 3.2 height and lateral start [nm]
     # raised: neither coordinate below Table 3.2's start, at least one above it
     raised = [(h, lat) for h in roa["heights_nm"] for lat in roa["laterals_nm"] if h >= h0 and lat >= l0 and (h > h0 or lat > l0)]
     lin_raised = [(h, lat) for h, lat in raised if grid[("linear", float(h), float(lat))] != "converged"]
@@ -121,7 +121,7 @@ def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig
               for c in ("linear", "nonlinear")}
     L.append("| \"when the initial conditions were raised … the system would go unstable with the linear controller\" (3.4) | "
              f"grid x_tz,0 ∈ {roa['heights_nm']} nm × x_tx,0 ∈ {roa['laterals_nm']} nm from Table 3.2 (x_tz above "
-             f"z_b = {axes_from_model(model.values)[1].z_b * 1e9:.4g} nm; failures confirmed down to dt = {roa['dt_finest']:.2g} s): "
+             f"z_b = {axes_from_model(model.plant)[1].z_b * 1e9:.4g} nm; failures confirmed down to dt = {roa['dt_finest']:.2g} s): "
              f"outcomes linear {counts['linear']}, nonlinear {counts['nonlinear']} | {verdict} |")
     rows = [r for r in sweep["table"] if r["controller"] == "nonlinear" and "J_c" in r]
     if rows:
@@ -167,16 +167,16 @@ def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig
               f"{meta['integrator']} dt = {meta['dt']:g} s, generated code sha256 `{meta['code_sha256'][:16]}…`.", ""]
         L += [f"![{p.stem}]({_rel(p, out)})" for p in files] + [""]
     # parameters, hashes, deviations
-    p = model.values["plant"]
-    axes, tip = axes_from_model(model.values)
+    p = model.plant
+    axes, tip = axes_from_model(model.plant)
     L += ["## Parameter set", "", "| symbol | value | unit |", "|---|---|---|"]
     for k, unit in (("m_t", "kg"), ("m_p", "kg"), ("k_t_star", "N/m"), ("k_p", "N/m"), ("c_t", "N s/m"), ("c_p", "N s/m"),
                     ("T", "N/V"), ("r_t", "m"), ("A_H", "J"), ("R_H", "J m^6"), ("epsilon", "1")):
-        v = p[k]
+        v = getattr(p, k)
         shown = (f"{v[0]:g}" if len(set(v)) == 1 else " / ".join(f"{x:g}" for x in v)) if isinstance(v, tuple) else f"{v:g}"
         L.append(f"| {k} | {shown} | {unit} |")
     L += [f"| K_t = K_t*/ε² | {axes[0].k_t:g} | N/m |", f"| z_b | {tip.z_b:.5g} | m |",
-          f"| initial state (x_t, v_t, x_p, v_p) | {', '.join(f'{x:.3g}' for x in initial_state(model.values)[[0, 3, 6, 9]])} | SI |", ""]
+          f"| initial state (x_t, v_t, x_p, v_p) | {', '.join(f'{x:.3g}' for x in initial_state(model)[[0, 3, 6, 9]])} | SI |", ""]
     L += ["## Generated-code hashes", "", "| scenario | code sha256 |", "|---|---|"]
     for sc in model.scenarios:
         L.append(f"| {sc} | `{results[(sc, 'raster')].meta['code_sha256']}` |")

@@ -10,24 +10,23 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import ModelFile
-from .design import NUMPY_OPS, controller, design
-from .model import axes_from_model, f_ts, plant_rhs, raster_reference, stacked_axis
-from .observers import Observer, estimates, observer_rhs
+from afmgen.design.description import describe
+from afmgen.design.laws import NUMPY_OPS, controller
+from afmgen.physics.model import f_ts, plant_rhs, raster_reference, stacked_axis
+from afmgen.physics.observers import estimates, observer_rhs
+from afmgen.spec.types import ModelFile
 
 
 def closed_loop(model: ModelFile, scenario: str, p_ref: np.ndarray):
     """f(t, w) -> dw/dt of the closed loop (2.2) with the scenario's controller (and, for
     output feedback, its observer (5.8)/(5.12) and the saturated law (5.10)/(5.13)), in
-    numpy; p_ref = run-time parameters (afmgen.runtime.reference_parameters)."""
-    v = model.values
-    d = design(v, model.scenarios[scenario])
-    axes, tip = axes_from_model(v)
+    numpy; p_ref = run-time parameters (afmgen.run.runtime.reference_parameters). Built
+    from the design's law as written, not the collapsed map the C evaluates."""
+    desc = describe(model, scenario)
+    d, tip, ob = desc.design, desc.tip, desc.observer
     z_b = tip.z_b
-    vec = stacked_axis(axes)
-    law = controller(NUMPY_OPS, d, v, lambda h: f_ts(h, tip, z_b))
-    kind = model.observers[scenario]
-    ob = Observer.from_model(v, kind) if kind else None
+    vec = stacked_axis(list(desc.axes))
+    law = controller(NUMPY_OPS, d, list(desc.axes), lambda h: f_ts(h, tip, z_b))
     u_max = np.asarray(p_ref[3:6], dtype=float)
 
     def f(t, w):

@@ -1,6 +1,6 @@
 """Numeric controller design (chapters 3 and 4, and the PD baseline (4.21)).
 
-Input: a validated model (``afmgen.config``). Output: a :class:`Design` holding the
+Input: a validated, typed model (``afmgen.spec``). Output: a :class:`Design` holding the
 solved matrices (Riccati/Lyapunov solutions, gains), their relative residuals, and a
 ``law`` that builds the control input u [V] from e, z and F_ts on any arithmetic (CasADi
 SX for code generation, numpy for reference integration). Every composite law is built
@@ -18,9 +18,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .errors import InputError
-from .linalg import care as _care, care_residual, lyap, lyap_residual
-from .model import Axis, Tip, axes_from_model, blocks, stacked_axis, stacked_blocks, to_sp_coordinates
+from afmgen.errors import InputError
+from afmgen.design.linalg import care as _care, care_residual, lyap, lyap_residual
+from afmgen.physics.model import Axis, Tip, axes_from_model, blocks, stacked_axis, stacked_blocks, to_sp_coordinates
+from afmgen.spec.types import ModelFile, Weights
 
 GAIN_DIGITS = 12
 
@@ -36,7 +37,7 @@ def round_sig(a: np.ndarray, digits: int = GAIN_DIGITS) -> np.ndarray:
     return out
 
 
-@dataclass
+@dataclass(frozen=True)
 class Design:
     """Result of one controller design.
 
@@ -65,10 +66,16 @@ class Ops:
 NUMPY_OPS = Ops(mat=np.asarray, vec=np.array, vcat=lambda xs: np.concatenate([np.atleast_1d(x) for x in xs]))
 
 
-def _weights(sec: dict):
-    q = [sec["q_e1"], sec["q_e2"], sec["q_z1"], sec["q_z2"]]
-    r = np.diag(sec["r"])
-    return q, r
+def _weights(w: Weights):
+    return [w.q_e1, w.q_e2, w.q_z1, w.q_z2], np.diag(w.r)
+
+
+def cost_weights(model: ModelFile, name: str) -> tuple[list[float], np.ndarray]:
+    """(q_e1, q_e2, q_z1, q_z2) of the state cost J = int e'Q_e e + z'Q_z z + u'R u dt
+    (4.19), and R, from the weights of controller ``name``: the linear design's are
+    output weights (y = M e, (3.4)-(3.5)), so the cost holds their squares."""
+    q, R = _weights(model.weights[name])
+    return ([w**2 for w in q] if name == "linear" else q), R
 
 
 def slow_matrices(b: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -78,15 +85,15 @@ def slow_matrices(b: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return b["A11"] - b["A12"] @ iA22s @ b["A21"], b["B1"] - b["A12"] @ iA22s @ b["B2"]
 
 
-def linear_design(values: dict) -> Design:
+def linear_design(model: ModelFile) -> Design:
     """Linear near-optimal composite control of chapter 3.
 
     Slow problem (3.10)-(3.18) with the cross term N_0' M_0, fast problem (3.19)-(3.25),
     composite (3.26). ``M_1``, ``M_2`` are the 12x6 output maps of (3.4) (the thesis prints
     them 4x4-blocked; y has 12 entries), so the weights enter the cost squared.
     """
-    sec = values["controller"]["linear"]
-    axes, _ = axes_from_model(values)
+    sec = model.weights["linear"]
+    axes, _ = axes_from_model(model.plant)
     b = stacked_blocks(axes)
     (qe1, qe2, qz1, qz2), R = _weights(sec)
     I3, Z3 = np.eye(3), np.zeros((3, 3))
@@ -108,7 +115,7 @@ def linear_design(values: dict) -> Design:
     G1_printed = (np.eye(3) - G2 @ np.linalg.inv(A22) @ B2) @ G0 + G2 @ np.linalg.inv(A22) @ A21  # (3.26) as printed
     residuals = {"P_s (3.18)": care_residual(P_s, A0, B0, Q_s, R0, S_s), "P_f (3.25)": care_residual(P_f, A22, B2, Q_f, R)}
 
-    form = sec["composite"]
+    form = sec.composite
     G0r, G2r = round_sig(G0), round_sig(G2)
     Ar = round_sig(iA22s @ A21)
     Br = round_sig(iA22s @ B2)
@@ -125,14 +132,14 @@ def linear_design(values: dict) -> Design:
     return Design("linear", mats, residuals, law, notes={"composite": form})
 
 
-def nonlinear_design(values: dict) -> Design:
+def nonlinear_design(model: ModelFile) -> Design:
     """Nonlinear near-optimal composite control of chapter 4 with s(e) = 0.
 
     P_s from the Lyapunov equation (4.9), u_s (4.10) with s_0 (4.5), z_s (4.3),
     P_f from the Riccati equation (4.16), u_f (4.15), composite (4.18).
     """
-    sec = values["controller"]["nonlinear"]
-    axes, _ = axes_from_model(values)
+    sec = model.weights["nonlinear"]
+    axes, _ = axes_from_model(model.plant)
     b = stacked_blocks(axes)
     (qe1, qe2, qz1, qz2), R = _weights(sec)
     Q_e = np.diag([qe1] * 3 + [qe2] * 3)
@@ -148,7 +155,7 @@ def nonlinear_design(values: dict) -> Design:
     K_f = -np.linalg.solve(R, B2.T @ P_f)  # (4.15)
     residuals = {"P_s (4.9)": lyap_residual(P_s, A0, Q_e), "P_f (4.16)": care_residual(P_f, A2, B2, Q_z, R)}
 
-    form = sec["composite"]
+    form = sec.composite
     iA = iA2s if form == "derived" else np.linalg.inv(A2)  # (4.18) prints A_2^-1
     A21r, f2r = round_sig(A21), round_sig(f2)
     S0r = round_sig(S0)
@@ -187,7 +194,7 @@ def fts_slope(tip: Tip) -> float:
     return -8 * tip.R_H * tip.r_t / (180 * zb**9) + 2 * tip.A_H * tip.r_t / (6 * zb**3)
 
 
-def pd_design(values: dict) -> Design:
+def pd_design(model: ModelFile) -> Design:
     """PD baseline (4.21): u = K_pe e_1 + K_de e_2 + K_pz z_1 + K_dz z_2, diagonal gains.
 
     Tuning (the thesis gives no gains): on each axis the four gains act on all four states
@@ -199,12 +206,9 @@ def pd_design(values: dict) -> Design:
     real force does not provide 3 nm away, and the loop diverges from Table 3.2. The
     weights are those of the section named by ``controller.pd.weights``. See docs/design.md.
     """
-    src = values["controller"]["pd"]["weights"]
-    sec = values["controller"][src]
-    (qe1, qe2, qz1, qz2), R = _weights(sec)
-    if src == "linear":  # (3.4)-(3.5): output weights, the cost holds their squares
-        qe1, qe2, qz1, qz2 = qe1**2, qe2**2, qz1**2, qz2**2
-    axes, _ = axes_from_model(values)
+    src = model.pd_weights
+    (qe1, qe2, qz1, qz2), R = cost_weights(model, src)
+    axes, _ = axes_from_model(model.plant)
     Q = np.diag([qe1, qe2, qz1, qz2])
     gains, residuals, Ps = [], {}, []
     for i, ax in enumerate(axes):
@@ -231,14 +235,23 @@ def pd_design(values: dict) -> Design:
 DESIGNERS = {"linear": linear_design, "nonlinear": nonlinear_design, "pd": pd_design}
 
 
-def design(values: dict, controller: str) -> Design:
-    """Design the named controller ("linear", "nonlinear" or "pd") for a validated model."""
+_DESIGNS: dict[tuple[str, str], Design] = {}
+
+
+def design(model: ModelFile, controller: str) -> Design:
+    """Design the named controller ("linear", "nonlinear" or "pd") for a validated model.
+
+    Solved once per (model content hash, controller) in a process: the scenarios that
+    share a controller (the observer loops reuse the nonlinear law) share its design."""
     if controller not in DESIGNERS:
         raise InputError(f"controller: must be one of {', '.join(DESIGNERS)}, got {controller!r}")
-    return DESIGNERS[controller](values)
+    key = (model.sha256, controller)
+    if key not in _DESIGNS:
+        _DESIGNS[key] = DESIGNERS[controller](model)
+    return _DESIGNS[key]
 
 
-def controller(ops: Ops, d: Design, values: dict, fts_fn: Callable, law: Callable | None = None) -> Callable:
+def controller(ops: Ops, d: Design, axes: list[Axis], fts_fn: Callable, law: Callable | None = None) -> Callable:
     """u(x, ref) [V] of design ``d`` at physical state x (12) and reference
     ref = [x_1*(3), x_2*(3)]. ``law`` replaces ``d.law`` (e.g. by its collapsed form).
 
@@ -246,7 +259,7 @@ def controller(ops: Ops, d: Design, values: dict, fts_fn: Callable, law: Callabl
     law; ``fts_fn(x1z)`` supplies f_ts (2.4) on the same arithmetic. The per-model
     constants are computed once, here, not per call.
     """
-    vax = stacked_axis(axes_from_model(values)[0], ops.vec)
+    vax = stacked_axis(axes, ops.vec)
 
     def u(x, ref):
         x_t = x[0:3]

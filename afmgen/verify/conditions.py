@@ -1,8 +1,8 @@
 """The assumptions behind Theorems 4.2.1 and 4.2.2 (Appendices A and B), checked over a domain.
 
 Each condition is built as sympy expressions from the same objects the code generator
-uses: the per-axis blocks and a_1, a_2 of ``afmgen.model`` and the solved matrices of the
-nonlinear design (``afmgen.design``), with the thesis' choices s = 0 and
+uses: the per-axis blocks and a_1, a_2 of ``afmgen.physics.model`` and the solved matrices of the
+nonlinear design (``afmgen.design.laws``), with the thesis' choices s = 0 and
 p = 1/4 e'P_s B_0 R_0^-1 B_0'P_s e (A.1). Nothing is retyped from the thesis' expanded
 forms (A.5)-(A.27); those are the same quantities multiplied out.
 
@@ -30,11 +30,11 @@ import numpy as np
 import scipy.optimize as so
 import sympy as sp
 
-from .config import ModelFile
-from .design import nonlinear_design, slow_matrices
-from .errors import InputError
-from .model import Axis, Tip, a1, a2, axes_from_model, blocks, f_ts, stacked_blocks
-from .symbolic import axis_symbols, slow_reduction, tip_symbols, z_b_exact
+from afmgen.spec.types import ModelFile
+from afmgen.design.laws import design, slow_matrices
+from afmgen.errors import InputError
+from afmgen.physics.model import Axis, Tip, a1, a2, axes_from_model, blocks, f_ts, stacked_blocks
+from afmgen.physics.symbolic import axis_symbols, slow_reduction, tip_symbols, z_b_exact
 
 AXES = ("x", "y", "z")
 TOL = 1e-9  # a sampled lower bound counts as positive when it exceeds TOL x the median |ratio| on its axis
@@ -65,15 +65,14 @@ def domain(model: ModelFile) -> Domain:
     e_2: omega_s |e_1| with omega_s = sqrt(K_p/(M_p + M_t)) the slow natural frequency
     of (4.4), z_1: |z_1,0|, z_2: omega_f |z_1| with omega_f = sqrt(sigma_z1s), the fast
     natural frequency of (4.12) in the stretched time."""
-    v = model.values
-    if "verify" in v:
-        s = v["verify"]
-        return Domain(s["e_1"], s["e_2"], s["z_1"], s["z_2"], f"[verify] of {model.name}")
-    axes, tip = axes_from_model(v)
-    ini, gap = v["initial"], v["simulation"]["contact_gap"]
+    if model.verify is not None:
+        s = model.verify
+        return Domain(s.e_1, s.e_2, s.z_1, s.z_2, f"[verify] of {model.name}")
+    axes, tip = axes_from_model(model.plant)
+    ini, gap = model.initial, model.simulation.contact_gap
     e1, e2, z1, z2 = [], [], [], []
     for i, ax in enumerate(axes):
-        w1 = abs(ini["x_t"][i]) or tip.z_b / 2
+        w1 = abs(ini.x_t[i]) or tip.z_b / 2
         if i == 2:
             if gap >= tip.z_b:
                 raise InputError(f"{model.name}: simulation.contact_gap: must be below z_b = {tip.z_b:.4g} m to size the "
@@ -81,7 +80,7 @@ def domain(model: ModelFile) -> Domain:
             w1 = min(w1, tip.z_b - gap)
         e1.append(w1)
         e2.append(np.sqrt(ax.k_p / (ax.m_p + ax.m_t)) * w1)
-        wz = abs(ini["z_1"][i]) or ax.k_t * w1
+        wz = abs(ini.z_1[i]) or ax.k_t * w1
         z1.append(wz)
         s_z1s = -float(blocks(ax)["A22s"][1][0])
         z2.append(np.sqrt(s_z1s) * wz)
@@ -442,11 +441,11 @@ class BoundResult:
     worst: Extremum
     exact: dict[str, float]  # axis -> exact constant (x, y when applicable)
     sampled: dict[str, float]  # axis -> sampled constant
-    certificate: object | None = None  # afmgen.certify.Certificate of the z axis (--certify)
+    certificate: object | None = None  # afmgen.verify.certify.Certificate of the z axis (--certify)
 
 
 def _certify_z(b: Bound, at: AxisTerms, constant: float, tip: Tip):
-    """Interval proof of the z-axis bound (``afmgen.certify``).
+    """Interval proof of the z-axis bound (``afmgen.verify.certify``).
 
     When the sampled verdict holds, the proof is of the verdict with a margin: the
     sampled constant halved (a lower bound; doubled for an upper one). A counterexample
@@ -455,7 +454,7 @@ def _certify_z(b: Bound, at: AxisTerms, constant: float, tip: Tip):
     0) is refuted by a certified counterexample, or proved after all.
     Returns (certificate, best constant seen) or None where the terms are not of the
     form the prover handles (or D reaches the sample)."""
-    from .certify import certify, exact_z_b, quadratic3, ratio_at  # noqa: PLC0415
+    from afmgen.verify.certify import certify, exact_z_b, quadratic3, ratio_at  # noqa: PLC0415
 
     if at.widths[0] >= tip.z_b:
         return None
@@ -537,8 +536,7 @@ def _display(expr: sp.Expr, at: AxisTerms) -> str:
 
 
 def _symbolic_checks(model: ModelFile, dom: Domain, mats: dict | None, design_error: str | None) -> list[Result]:
-    v = model.values
-    axes, tip = axes_from_model(v)
+    axes, tip = axes_from_model(model.plant)
     out = []
     # 2.3.1(a): differentiability on D. f_ts (2.4) is rational in the gap z_b + e_1z with
     # its only pole at gap 0; A_2, A_2s are constant and invertible (det = sigma_z1 > 0).
@@ -576,8 +574,8 @@ def _symbolic_checks(model: ModelFile, dom: Domain, mats: dict | None, design_er
     out.append(Result("A.3.2", "V_s(0) = 0", r"V_s(0) = 0^T P_s\, 0 = 0", "0", True, {"V_s(0)": 0.0}, {},
                       "symbolic: V_s = e^T P_s e is a quadratic form"))
     # 2.3.1(d): Q_z, R positive definite; and the slow Lyapunov design (4.9) exists with P_s > 0
-    nl = v["controller"]["nonlinear"]
-    lam = [nl["q_z1"], nl["q_z2"], *nl["r"]]
+    nl = model.weights["nonlinear"]
+    lam = [nl.q_z1, nl.q_z2, *nl.r]
     out.append(Result("2.3.1(d)", "Q_z and R positive definite", r"Q_z \succ 0,\ R \succ 0", "", min(lam) > 0,
                       {"min eig(Q_z), eig(R)": float(min(lam))}, {}, "eigenvalues of the diagonal weights (Table 4.1)"))
     A0 = slow_matrices(stacked_blocks(axes))[0]
@@ -603,7 +601,7 @@ def rank_condition(model: ModelFile) -> Result:
     Two methods: the SVD of the column-scaled 6x18 matrix, and the exact rank of the
     per-axis 2x2 controllability matrix [b, A_22 b] with symbolic parameters (its
     determinant is -b_2^2, nonzero for positive K_t*, T, M_p)."""
-    axes, _ = axes_from_model(model.values)
+    axes, _ = axes_from_model(model.plant)
     b = stacked_blocks(axes)
     A2, B2 = b["A22"], b["B2"]
     blocks_ = [np.linalg.matrix_power(A2, k) @ B2 for k in range(6)]
@@ -644,16 +642,15 @@ def check(model: ModelFile, grid: int | None = None, progress: Callable[[str], N
     ``certify``: prove the z-axis e-space bounds by interval branch and bound."""
     say = progress or (lambda s: None)
     dom = domain(model)
-    v = model.values
-    axes, tip = axes_from_model(v)
+    axes, tip = axes_from_model(model.plant)
     try:
-        d = nonlinear_design(v)
+        d = design(model, "nonlinear")
         mats, err = d.matrices, None
     except InputError as exc:
         mats, err = None, str(exc)
     results = _symbolic_checks(model, dom, mats, err)
     results.append(rank_condition(model))
-    eps = v["plant"]["epsilon"]
+    eps = model.plant.epsilon
     if mats is None:
         for cid, title, stmt, fig, *_ in DOMAIN_CONDITIONS:
             results.append(Result(cid, title, stmt, "", False, {}, {}, "not evaluated", f"no design: {err}", fig))

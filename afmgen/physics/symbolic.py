@@ -1,6 +1,6 @@
 """sympy views of the model: symbols, the slow reduction solved symbolically, proofs.
 
-The expressions come from the same functions as the generated code (``afmgen.model``),
+The expressions come from the same functions as the generated code (``afmgen.physics.model``),
 evaluated on sympy symbols instead of CasADi SX.
 """
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from .model import Axis, Tip, a1, a2, blocks
+from afmgen.physics.model import Axis, Tip, a1, a2, blocks
 
 
 def axis_symbols() -> Axis:

@@ -16,8 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .errors import InputError
-from .paths import DEFAULT_MODEL
+from afmgen.errors import InputError
+from afmgen.paths import DEFAULT_MODEL
+from afmgen.spec.types import ModelFile, typed
 
 AXES = ("x", "y", "z")
 INTEGRATORS = ("euler", "heun", "rk4", "dopri5", "imex")
@@ -160,30 +161,6 @@ _OPTIONAL: dict[str, dict[str, Any]] = {
 }
 
 
-@dataclass(frozen=True)
-class ModelFile:
-    """A validated model file.
-
-    ``values`` mirrors the TOML tables with per-axis keys expanded to 3-tuples (x, y, z);
-    ``scenarios`` maps a scenario name to its controller name, ``observers`` to its
-    observer name (None for state feedback). ``sha256`` is the hash of
-    the file's bytes, ``name`` the file name used in banners (never a full path).
-    """
-
-    name: str
-    sha256: str
-    values: dict[str, Any]
-    scenarios: dict[str, str]
-    observers: dict[str, str | None]
-    options: dict[str, dict]  # per-scenario defaults overriding [simulation] (integrator, dt) and [firmware] (Ts)
-
-    def section(self, dotted: str) -> dict[str, Any]:
-        node: Any = self.values
-        for part in dotted.split("."):
-            node = node[part]
-        return node
-
-
 def _check_number(where: str, key: Key, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputError(f"{where}: must be {key.describe()}{_unit(key)}, got {value!r}")
@@ -273,10 +250,10 @@ def _check_table(where: str, schema: dict[str, Any], table: Any) -> dict[str, An
     return out
 
 
-def _check_scenarios(where: str, table: Any) -> tuple[dict, dict, dict]:
+def _check_scenarios(where: str, table: Any) -> dict[str, dict]:
     if not isinstance(table, dict) or not table:
         raise InputError(f"{where}: must be a non-empty table of scenarios")
-    controllers, observers, options = {}, {}, {}
+    entries = {}
     for name, spec in table.items():
         path = f"{where}.{name}"
         if not name.replace("-", "").replace("_", "").isalnum() or not name[0].isalpha():
@@ -302,8 +279,8 @@ def _check_scenarios(where: str, table: Any) -> tuple[dict, dict, dict]:
         for k in ("dt", "Ts"):
             if k in spec:
                 opts[k] = _check_value(f"{path}.{k}", Key("pos", "s"), spec[k])
-        controllers[name], observers[name], options[name] = ctrl, obs, opts
-    return controllers, observers, options
+        entries[name] = {"controller": ctrl, "observer": obs, **opts}
+    return entries
 
 
 def parse_model(text: str, name: str = "<string>") -> ModelFile:
@@ -332,18 +309,18 @@ def parse_model(text: str, name: str = "<string>") -> ModelFile:
     if "scenarios" not in raw:
         raise InputError(f"{name}: scenarios: missing key")
     try:
-        scenarios, observers, options = _check_scenarios("scenarios", raw["scenarios"])
+        values["scenarios"] = scenarios = _check_scenarios("scenarios", raw["scenarios"])
         src = values["output_feedback"]["saturation_source"]
-        if src not in scenarios or observers[src] is not None:
+        if src not in scenarios or scenarios[src]["observer"] is not None:
             raise InputError(
                 f"output_feedback.saturation_source: must name a state-feedback scenario "
-                f"({', '.join(n for n in scenarios if observers[n] is None)}), got {src!r}"
+                f"({', '.join(n for n, e in scenarios.items() if e['observer'] is None)}), got {src!r}"
             )
         _check_consistency(values)
     except InputError as exc:
         raise InputError(f"{name}: {exc}") from None
     digest = hashlib.sha256(text.encode()).hexdigest()
-    return ModelFile(name=name, sha256=digest, values=values, scenarios=scenarios, observers=observers, options=options)
+    return typed(name, digest, values)
 
 
 def _check_consistency(values: dict[str, Any]) -> None:
@@ -370,9 +347,7 @@ def with_changes(model: ModelFile, changes: dict[tuple[str, ...], Any], label: s
     """A variant of a validated model with some values replaced, e.g.
     ``{("plant", "epsilon"): 0.05}``; each new value is validated against the schema.
     The variant's hash (which keys the build cache) covers the base file and the changes."""
-    import copy  # noqa: PLC0415
-
-    values = copy.deepcopy(model.values)
+    values = model.parameters()
     for path, value in changes.items():
         node, schema = values, _SCHEMA
         for part in path[:-1]:
@@ -381,5 +356,4 @@ def with_changes(model: ModelFile, changes: dict[tuple[str, ...], Any], label: s
         node[path[-1]] = _check_value(".".join(path), key, list(value) if isinstance(value, tuple) else value)
     _check_consistency(values)
     digest = hashlib.sha256((model.sha256 + repr(sorted(changes.items()))).encode()).hexdigest()
-    return ModelFile(name=f"{model.name} [{label}]", sha256=digest, values=values, scenarios=model.scenarios,
-                     observers=model.observers, options=model.options)
+    return typed(f"{model.name} [{label}]", digest, values)

@@ -5,7 +5,7 @@ For each scenario, on the same model, zero reference and step, one run measures:
   * a hand-written C RK4 of the same equations (bench/handwritten.c; state feedback);
   * CasADi's own routes: the RK4 step as a CasADi Function called per step from Python,
     and the same step ``mapaccum``-ed over all steps in one call;
-  * numpy per-step RK4 (afmgen.numpy_loop);
+  * numpy per-step RK4 (afmgen.run.numpy_loop);
   * scipy's solve_ivp (Radau, BDF, LSODA) on the generated right-hand side via ctypes;
   * jitcode (symengine -> C -> scipy's adaptive integrators; state feedback), if installed.
 Each row: ns per step (adaptive methods: per step of the scenario's dt of simulated
@@ -31,11 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .build import CFLAGS, compile_tree, compiler, ensure_built
-from .config import ModelFile, load_model
-from .model import axes_from_model, initial_state
-from .paths import REPO_ROOT
-from .runtime import reference_parameters, saturation_bound, simulator, stable_step
+from afmgen.run.build import CFLAGS, compile_tree, compiler, ensure_built
+from afmgen.spec import ModelFile, load_model
+from afmgen.codegen import render
+from afmgen.design.description import describe
+from afmgen.paths import REPO_ROOT
+from afmgen.run.runtime import reference_parameters, saturation_bound, simulator, stable_step
 
 BENCH_DIR = REPO_ROOT / "bench"
 
@@ -68,12 +69,13 @@ class _Case:
     def __init__(self, model: ModelFile, scenario: str):
         self.model, self.scenario = model, scenario
         self.sim, self.built = simulator(model, scenario)
-        opts = {**model.values["simulation"], **model.options[scenario]}
-        self.dt, self.integrator = opts["dt"], opts["integrator"]
-        obs = model.observers[scenario]
+        self.desc = describe(model, scenario)
+        opts = self.desc.scenario.options
+        self.dt, self.integrator = opts.dt, opts.integrator
+        obs = self.desc.scenario.observer
         u_max = saturation_bound(model, "zero") if obs else (np.inf,) * 3
         self.p = reference_parameters(model, "zero", u_max)
-        self.x0 = np.concatenate([initial_state(model.values), np.zeros(self.sim_nw() - 12)])
+        self.x0 = self.desc.x0
         self.observer = obs
 
     def sim_nw(self):
@@ -85,7 +87,7 @@ class _Case:
 
 def _reference(case: _Case, T: float) -> np.ndarray:
     """High-accuracy solution at T: generated dopri5 at dt/8 (inside its stability bound)."""
-    h_max, _ = stable_step(case.built, "dopri5")
+    h_max, _ = stable_step(case.desc, "dopri5")
     h = min(case.dt / 8, 0.5 * h_max)
     n = int(np.ceil(T / h))
     return case.run_c("dopri5", T / n, n)
@@ -108,22 +110,20 @@ def _handwritten_lib(tmp: Path):
 
 
 def _hw_params(case: _Case):
-    axes, tip = axes_from_model(case.model.values)
+    axes, tip = case.desc.axes, case.desc.tip
     par = []
     for ax in axes:
         par += [ax.m_t, ax.m_p, ax.k_t, ax.k_p, ax.c_t, ax.c_p, ax.T, ax.eps]
     par += [tip.R_H * tip.r_t / 180, tip.A_H * tip.r_t / 6, tip.z_b]
-    gains = json.loads((case.built.path / "design.json").read_text())["controller_notes"]["law_gains"]
-    K = np.hstack([np.array(gains["K_e"]), np.array(gains["K_z"]), np.array(gains["K_F"])])
+    K = case.desc.law_gains
     return np.array(par), np.ascontiguousarray(K)
 
 
 def _casadi_step(case: _Case):
     import casadi as cs  # noqa: PLC0415
 
-    from .codegen import kernels  # noqa: PLC0415
-
-    fns, _, st = kernels(case.model, case.scenario)
+    st = case.desc.loop
+    fns = st.functions
     w = cs.SX.sym("w", st.n_w)
     t = cs.SX.sym("t")
     h = case.dt
@@ -155,7 +155,7 @@ def bench_scenario(model: ModelFile, scenario: str, quick: bool, tmp: Path) -> d
     # 1. the generated loop, every integrator stable at dt (row 1: the scenario's default)
     integrators = [case.integrator] + [m for m in ("euler", "heun", "rk4", "dopri5", "imex") if m != case.integrator]
     for m in integrators:
-        h, _ = stable_step(case.built, m)
+        h, _ = stable_step(case.desc, m)
         if case.dt > h:
             rows.append({"method": f"generated C, {m}", "note": f"unstable at dt = {case.dt:g} s (bound {h:.3g} s)"})
             continue
@@ -187,7 +187,7 @@ def bench_scenario(model: ModelFile, scenario: str, quick: bool, tmp: Path) -> d
             x = step(x, k * case.dt)
         return np.array(x).ravel()
 
-    h_rk4, _ = stable_step(case.built, "rk4")
+    h_rk4, _ = stable_step(case.desc, "rk4")
     rk4_note = "" if case.dt <= h_rk4 else f"RK4 is beyond its stability bound ({h_rk4:.3g} s) here: diverging"
     wall, x = _median_time(per_call, repeats)
     add("CasADi Function per step (Python loop)", n_short, wall, x, ref_short, _peak_mem(per_call), rk4_note)
@@ -203,7 +203,7 @@ def bench_scenario(model: ModelFile, scenario: str, quick: bool, tmp: Path) -> d
     add("CasADi mapaccum (one call)", n_short, wall, x, ref_short, _peak_mem(mapacc), rk4_note)
 
     # 4. numpy per-step RK4
-    from .numpy_loop import closed_loop, rk4  # noqa: PLC0415
+    from afmgen.run.numpy_loop import closed_loop, rk4  # noqa: PLC0415
 
     f_np = closed_loop(model, scenario, case.p)
     n_np = max(100, n_short // 4)
@@ -266,10 +266,10 @@ def _jitcode_row(case, T, n, ref, repeats):
         import jitcode  # noqa: PLC0415
     except ImportError:
         return {"method": "jitcode", "note": "not installed (pip install '.[bench]')"}
-    from .model import f_ts, plant_vector  # noqa: PLC0415
+    from afmgen.physics.model import f_ts, plant_vector  # noqa: PLC0415
 
     par, K = _hw_params(case)
-    axes, tip = axes_from_model(case.model.values)
+    axes, tip = case.desc.axes, case.desc.tip
     y = [jitcode.y(i) for i in range(12)]
     e = y[0:6]
     z = [axes[i].k_t * (y[6 + i] - y[i]) for i in range(3)] + [axes[i].eps * axes[i].k_t * (y[9 + i] - y[3 + i]) for i in range(3)]
@@ -294,10 +294,8 @@ def _jitcode_row(case, T, n, ref, repeats):
 
 
 def _build_times(model: ModelFile, scenario: str, tmp: Path) -> dict:
-    from .codegen import generate  # noqa: PLC0415
-
     t = time.perf_counter()
-    files = generate(model, scenario)
+    files = render(describe(model, scenario))
     gen_s = time.perf_counter() - t
     d = tmp / f"cold-{scenario}"
     d.mkdir()
@@ -307,7 +305,7 @@ def _build_times(model: ModelFile, scenario: str, tmp: Path) -> dict:
     compile_tree(d, files, d / "lib.so", d / "log")
     cc_s = time.perf_counter() - t
     t = time.perf_counter()
-    ensure_built(model, scenario)
+    ensure_built(describe(model, scenario))
     cached_s = time.perf_counter() - t
     return {"generate_s": gen_s, "compile_s": cc_s, "cached_rebuild_s": cached_s}
 

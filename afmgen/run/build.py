@@ -1,10 +1,13 @@
 """Build stage: compile a scenario's generated C into a shared library, cached by content.
 
 A cache entry is a folder ``<cache>/<key>/`` holding the generated files, ``lib.so`` and
-``build.json`` (the compiler command, and the sha256 of ``lib.so``). The key hashes what
-determines the library: the model file's bytes, the scenario, afmgen's own source and
-templates, CasADi's version, the compiler and its flags. An unchanged description is
-neither regenerated nor recompiled. Entries are built in a temporary folder and renamed
+``build.json`` (the compiler command, and the sha256 of every file). The key hashes what
+determines the library: the scenario's description (``design.json``), the templates and
+the code generator that prints them, CasADi's version, the compiler and its flags. An
+unchanged description is neither regenerated nor recompiled, and editing a module that
+does not print code (figures, reports) rebuilds nothing. An entry is never written to
+after it is validated: results derived from a build (stability bounds, peaks) live in
+their own cache (``afmgen.run.derived``). Entries are built in a temporary folder and renamed
 into place under a per-key file lock, so two processes building the same scenario wait
 for each other and never load a half-written library; an entry whose ``lib.so`` does not
 match its recorded hash is rebuilt.
@@ -26,9 +29,9 @@ from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
-from .config import ModelFile
-from .errors import BuildError
-from .paths import PACKAGE_DIR, TEMPLATE_DIR
+from afmgen.design.description import Description
+from afmgen.errors import BuildError
+from afmgen.paths import PACKAGE_DIR, TEMPLATE_DIR
 
 CFLAGS = ["-O2", "-std=c99", "-fPIC", "-ffp-contract=off"]
 
@@ -48,13 +51,20 @@ def compiler() -> str:
     return cc
 
 
-def _source_fingerprint() -> str:
-    h = hashlib.sha256()
-    for d, pattern in ((PACKAGE_DIR, "*.py"), (TEMPLATE_DIR, "*.j2")):
-        for f in sorted(d.glob(pattern)):
-            h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
-    h.update(metadata.version("casadi").encode())
-    return h.hexdigest()
+_PRINTER: str | None = None
+
+
+def _printer_fingerprint() -> str:
+    """sha256 of the templates, the code generator's modules and CasADi's version."""
+    global _PRINTER
+    if _PRINTER is None:
+        h = hashlib.sha256()
+        for d, pattern in ((PACKAGE_DIR / "codegen", "*.py"), (TEMPLATE_DIR, "*.j2")):
+            for f in sorted(d.glob(pattern)):
+                h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+        h.update(metadata.version("casadi").encode())
+        _PRINTER = h.hexdigest()
+    return _PRINTER
 
 
 def _compiler_identity(cc: str) -> str:
@@ -65,9 +75,15 @@ def _compiler_identity(cc: str) -> str:
     return cc + "\n" + out
 
 
-def cache_key(model: ModelFile, scenario: str) -> str:
+_IDENTITY: dict[str, str] = {}
+
+
+def cache_key(desc: Description) -> str:
+    """The build cache key of a scenario: (description, printer, compiler, flags)."""
     cc = compiler()
-    parts = [model.sha256, scenario, _source_fingerprint(), _compiler_identity(cc), " ".join(CFLAGS)]
+    if cc not in _IDENTITY:
+        _IDENTITY[cc] = _compiler_identity(cc)
+    parts = [desc.sha256, _printer_fingerprint(), _IDENTITY[cc], " ".join(CFLAGS)]
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
 
 
@@ -122,11 +138,11 @@ def compile_tree(src: Path, files: dict[str, str], out: Path, log: Path) -> list
     return [cc, *CFLAGS, "-shared", "-o", out.name, *sources, "-lm"]
 
 
-def ensure_built(model: ModelFile, scenario: str) -> Built:
+def ensure_built(desc: Description) -> Built:
     """Return the compiled scenario, generating and compiling it only on a cache miss."""
     root = cache_root()
     root.mkdir(parents=True, exist_ok=True)
-    key = cache_key(model, scenario)
+    key = cache_key(desc)
     entry = root / key
     hit = _valid(entry)
     if hit is not None:
@@ -136,9 +152,9 @@ def ensure_built(model: ModelFile, scenario: str) -> Built:
         hit = _valid(entry)  # another process may have built it while we waited
         if hit is not None:
             return hit
-        from .codegen import code_hash, generate  # noqa: PLC0415  (imports CasADi)
+        from afmgen.codegen import code_hash, render  # noqa: PLC0415  (the printer, only on a miss)
 
-        files = generate(model, scenario)
+        files = render(desc)
         tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=root))
         try:
             for name, text in files.items():

@@ -1,5 +1,6 @@
-"""Firmware controller library: the scenario's controller as one sampled step, in double
-and float32, and the stability of the sampled closed loop.
+"""Sampled-data design: the scenario's controller as one step of period Ts (the firmware
+controller library), the stability of the sampled closed loop, and the firmware's
+constants in internal units. The C printing is ``afmgen.codegen.ctrl``.
 
 Everything the firmware step computes is a linear map plus, for state feedback, the
 tip-sample force (2.4):
@@ -26,16 +27,22 @@ signals stay far inside float range (in SI, R_H = 1.36e-70 J m^6 is below it).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import casadi as cs
 import mpmath as mp
 import numpy as np
+import scipy.linalg as sla
 
-from .config import ModelFile
-from .design import controller, design
-from .errors import InputError
-from .model import axes_from_model, f_ts, plant_vector, stacked_axis
-from .observers import STATE_NAMES, Observer, estimates, observer_rhs
+from afmgen.design.laws import controller, cost_weights, fts_slope
+from afmgen.design.loop import CASADI_OPS
+from afmgen.design.stability import largest_stable
+from afmgen.errors import InputError
+from afmgen.physics.model import f_ts, plant_vector, stacked_axis
+from afmgen.physics.observers import STATE_NAMES, estimates, observer_rhs
+
+if TYPE_CHECKING:
+    from afmgen.design.description import Description
 
 _DPS = 50
 
@@ -95,29 +102,24 @@ def _measured(kind: str | None) -> list[int]:
     return [0, 1, 2, 6, 7, 8] if kind == "combined" else [6, 7, 8]
 
 
-_MAPS: dict[tuple[str, str], Maps] = {}
-
-
-def _build_maps(model: ModelFile, scenario: str) -> Maps:
-    v = model.values
-    d = design(v, model.scenarios[scenario])
-    from .codegen import CASADI_OPS, collapsed_law  # noqa: PLC0415 (codegen imports this module)
-
-    law = collapsed_law(d) if v["firmware"]["law"] == "thesis" else sampled_law(model, scenario)
-    axes, tip = axes_from_model(v)
-    kind = model.observers[scenario]
+def maps(desc: Description) -> Maps:
+    """The firmware controller's linear maps of a scenario (SI): exact CasADi Jacobians
+    of its law (the thesis' collapsed law, or the "dlqr" law) and of its observer."""
+    model, d, axes = desc.model, desc.design, desc.axes
+    law = desc.law if model.firmware.law == "thesis" else sampled_law(desc)
+    kind = desc.scenario.observer
+    scenario = desc.scenario.name
     ref = cs.SX.sym("ref", 6)
     if kind is None:
         x = cs.SX.sym("x", 12)
         F = cs.SX.sym("F")
-        u = controller(CASADI_OPS, d, v, lambda h: F, law=law)(x, ref)
+        u = controller(CASADI_OPS, d, axes, lambda h: F, law=law)(x, ref)
         args = cs.vertcat(x, ref, F)
         if np.any(np.array(cs.evalf(cs.substitute(u, args, cs.DM.zeros(19)))) != 0):
             raise InputError(f"scenario.{scenario}: the law is not linear, the firmware step does not apply")
         return Maps(_measured(None), _jac(u, ref, args, scenario), K_y=_jac(u, x, args, scenario),
                     k_F=_jac(u, F, args, scenario).ravel())
-    ob = Observer.from_model(v, kind)
-    ob = replace(ob, eps_h=ob.eps_h * v["firmware"]["eps_h_scale"])  # 1 = the thesis' eps_h
+    ob = replace(desc.observer, eps_h=desc.observer.eps_h * model.firmware.eps_h_scale)  # 1 = the thesis' eps_h
     idx = _measured(kind)
     n_o = 3 * ob.n
     xh = cs.SX.sym("xhat", n_o)
@@ -140,16 +142,7 @@ def _build_maps(model: ModelFile, scenario: str) -> Maps:
                 xhat_units=tuple(_OBS_UNITS.get(n, "m/s^2") for n in STATE_NAMES[kind] for _ in range(3)))
 
 
-def _cost_weights(values: dict, name: str) -> tuple[list[float], tuple]:
-    """(q_e1, q_e2, q_z1, q_z2) of the cost J = int e'Q_e e + z'Q_z z + u'R u dt (4.19) and
-    r per axis, from a controller section: the linear design's output weights enter
-    squared (3.4)."""
-    sec = values["controller"][name]
-    q = [sec["q_e1"], sec["q_e2"], sec["q_z1"], sec["q_z2"]]
-    return ([w**2 for w in q] if name == "linear" else q), sec["r"]
-
-
-def sampled_law(model: ModelFile, scenario: str):
+def sampled_law(desc: Description):
     """``[firmware] law = "dlqr"``: the law u = K_e e + K_z z of the discrete-time LQR of
     the plant's mechanics (2.2) (F_ts = 0), sampled with a zero-order hold at Ts, for the
     cost weights (4.19) on e and z (2.11) of the controller section named by
@@ -158,13 +151,11 @@ def sampled_law(model: ModelFile, scenario: str):
     (design.pd_design) it leaves the force out: designed on f_ts'(0) = 5.7 N/m it leans on
     a spring the real force does not provide 3 nm away, and z diverges from Table 3.2.
     Solved per axis in the internal units; the Riccati residual is checked."""
-    import scipy.linalg as sla  # noqa: PLC0415
-
-    v = model.values
-    Ts = sample_period(model, scenario)
-    axes, _ = axes_from_model(v)
-    A, B = plant_linear(model, force=False)
-    q, r = _cost_weights(v, v["firmware"]["dlqr_weights"])
+    Ts = desc.scenario.Ts
+    axes = desc.axes
+    A, B = plant_linear(desc, force=False)
+    q, R_all = cost_weights(desc.model, desc.model.firmware.dlqr_weights)
+    r = np.diag(R_all)
     S = np.diag([UNITS[u][1] for u in ("m", "m/s", "m", "m/s")])
     Ke, Kz = np.zeros((3, 6)), np.zeros((3, 6))
     for a, ax in enumerate(axes):
@@ -189,16 +180,6 @@ def sampled_law(model: ModelFile, scenario: str):
         return ops.mat(Ke) @ e + ops.mat(Kz) @ z
 
     return law
-
-
-def maps(model: ModelFile, scenario: str) -> Maps:
-    """The firmware controller's linear maps of ``scenario`` (SI)."""
-    if scenario not in model.scenarios:
-        raise InputError(f"scenario: must be one of {', '.join(model.scenarios)}, got {scenario!r}")
-    key = (model.sha256, scenario)
-    if key not in _MAPS:
-        _MAPS[key] = _build_maps(model, scenario)
-    return _MAPS[key]
 
 
 # ---------------------------------------------------------------------------------------
@@ -272,10 +253,10 @@ def discretise(fm: Maps, Ts: float) -> Discrete:
 # the sampled closed loop, linearised at the equilibrium
 
 
-def plant_linear(model: ModelFile, force: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def plant_linear(desc: Description, force: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) of the plant (2.2) at the equilibrium, with f_ts'(0) on z unless not
     ``force`` (the mechanics alone) (SI, 12 states)."""
-    axes, tip = axes_from_model(model.values)
+    axes, tip = desc.axes, desc.tip
     x = cs.SX.sym("x", 12)
     u = cs.SX.sym("u", 3)
     F = [0, 0, f_ts(x[2], tip, tip.z_b) if force else 0]
@@ -287,12 +268,6 @@ def plant_linear(model: ModelFile, force: bool = True) -> tuple[np.ndarray, np.n
     return A, B
 
 
-def fts_slope_si(model: ModelFile) -> float:
-    from .design import fts_slope  # noqa: PLC0415
-
-    return fts_slope(axes_from_model(model.values)[1])
-
-
 def _rounded(M: mp.matrix, dtype) -> mp.matrix:
     """M with every entry rounded to ``dtype`` (None: unchanged)."""
     if dtype is None:
@@ -300,7 +275,7 @@ def _rounded(M: mp.matrix, dtype) -> mp.matrix:
     return mp.matrix([[mp.mpf(float(dtype(float(M[i, j])))) for j in range(M.cols)] for i in range(M.rows)])
 
 
-def sampled_loop(model: ModelFile, scenario: str, Ts: float, dtype=None) -> list[mp.matrix]:
+def sampled_loop(desc: Description, Ts: float, dtype=None) -> list[mp.matrix]:
     """One-sample maps of the linearised sampled loop, one per axis (mpmath matrices).
 
     State feedback: x_{k+1} = (A_d + B_d K) x_k. Output feedback, with
@@ -309,9 +284,9 @@ def sampled_loop(model: ModelFile, scenario: str, Ts: float, dtype=None) -> list
     The plant is discretised exactly with u held (zero-order hold). ``dtype``
     (np.float64, np.float32) rounds the observer coefficients as the C holds them.
     """
-    fm = maps(model, scenario)
-    A, B = plant_linear(model)
-    k_f = fts_slope_si(model)
+    fm = desc.firmware.maps
+    A, B = plant_linear(desc)
+    k_f = fts_slope(desc.tip)
     out = []
     with mp.workdps(_DPS):
         for a in range(3):
@@ -363,50 +338,21 @@ def sampled_loop(model: ModelFile, scenario: str, Ts: float, dtype=None) -> list
     return out
 
 
-def spectral_radius(model: ModelFile, scenario: str, Ts: float, dtype=None) -> float:
+def spectral_radius(desc: Description, Ts: float, dtype=None) -> float:
     """Largest |eigenvalue| of the linearised sampled loop at sample period Ts [s]."""
-    loops = sampled_loop(model, scenario, Ts, dtype)
+    loops = sampled_loop(desc, Ts, dtype)
     with mp.workdps(_DPS):
         return max(float(max(abs(e) for e in mp.eig(M, left=False, right=False))) for M in loops)
 
 
-def largest_stable_Ts(model: ModelFile, scenario: str, Ts_min: float = 1e-11, Ts_max: float = 1e-5) -> float:
+def largest_stable_Ts(desc: Description, Ts_min: float = 1e-11, Ts_max: float = 1e-5) -> float:
     """Largest Ts such that the sampled loop is stable on a log grid from Ts_min up to
     it, refined by bisection to 1e-2 relative; 0 if Ts_min is already unstable."""
-    from .stability import largest_stable  # noqa: PLC0415
-
-    return largest_stable(lambda h: spectral_radius(model, scenario, h) < 1.0, Ts_min, Ts_max, rel=1.01, n_grid=13)
+    return largest_stable(lambda h: spectral_radius(desc, h) < 1.0, Ts_min, Ts_max, rel=1.01, n_grid=13)
 
 
 # ---------------------------------------------------------------------------------------
 # C sources
-
-
-PRECISIONS = {"double": np.float64, "float": np.float32}
-_LAW_EQ = {"linear": "(3.26)", "nonlinear": "(4.18)", "pd": "(4.21)"}
-
-
-def c_literal(x: float, real: str) -> str:
-    """A C literal of x rounded to ``real``: the shortest round-trip digits, 'f'-suffixed
-    for float. Refuses values outside the normal range of the type."""
-    dt = PRECISIONS[real]
-    r = dt(x)
-    if x == 0:
-        return "0.0" + ("f" if real == "float" else "")
-    if not (np.finfo(dt).tiny <= abs(r) <= np.finfo(dt).max):
-        raise InputError(f"firmware: constant {x!r} is outside the normal range of {real}")
-    text = np.format_float_positional(r, unique=True, trim="0") if 1e-4 <= abs(r) < 1e7 else \
-        np.format_float_scientific(r, unique=True, trim="0")
-    if text.endswith("."):
-        text += "0"
-    if "." not in text and "e" not in text:
-        text += ".0"
-    return text + ("f" if real == "float" else "")
-
-
-def sample_period(model: ModelFile, scenario: str) -> float:
-    """Ts [s] of the scenario: its own Ts, else [firmware] Ts."""
-    return model.options[scenario].get("Ts", model.values["firmware"]["Ts"])
 
 
 def _scale(units) -> np.ndarray:
@@ -428,10 +374,9 @@ class Internal:
     c2: float
 
 
-def internal(model: ModelFile, scenario: str, Ts: float | None = None) -> Internal:
-    fm = maps(model, scenario)
-    Ts = sample_period(model, scenario) if Ts is None else Ts
-    _, tip = axes_from_model(model.values)
+def internal(fm: Maps, desc: Description, Ts: float) -> Internal:
+    """The firmware's constants at sample period Ts [s] in internal units."""
+    tip = desc.tip
     sy, sr = _scale(fm.y_units), _scale(REF_UNITS)
     s_m, s_f = UNITS["m"][1], UNITS["N"][1]
     c8 = tip.R_H * tip.r_t / 180 / (s_f * s_m**8)  # (2.4): N m^8 -> nN nm^8
@@ -446,77 +391,18 @@ def internal(model: ModelFile, scenario: str, Ts: float | None = None) -> Intern
     return Internal(sy, sr, sx, law, obs, tip.z_b / s_m, c8, c2)
 
 
-NEGLIGIBLE = 1e-24  # relative to the row's largest coefficient, internal units
 
 
-def _rows(M: np.ndarray, names: list[str], real: str) -> list[list[tuple[str, str]]]:
-    """Sparse rows of M as (literal, operand) terms. A term whose coefficient is below
-    NEGLIGIBLE times the row's largest is left out: in the internal units all signals are
-    within a few decades of 1, so such a term is far below the double rounding of the sum
-    (the cascade's discretised observer at 2e-13 s has entries of 1e-36)."""
-    out = []
-    for row in M:
-        big = np.max(np.abs(row)) if row.size else 0.0
-        out.append([(c_literal(c, real), names[j]) for j, c in enumerate(row) if c != 0 and abs(c) >= NEGLIGIBLE * big])
-    return out
+@dataclass(frozen=True)
+class FirmwareDesign:
+    """What the firmware library of a scenario is made from: its maps (SI), its sample
+    period Ts [s], and the constants in internal units at that Ts."""
+
+    maps: Maps
+    Ts: float
+    internal: Internal
 
 
-def _y_doc(fm: Maps, kind: str | None) -> list[str]:
-    if kind is None:
-        return ["y[12]:  x_t(3) m, v_t(3) m/s, x_p(3) m, v_p(3) m/s   the measured plant state (2.2)"]
-    if kind == "combined":
-        return ["y[6]:   x_1t(3) m, x_1p(3) m   measured tip and piezotube positions (5.8)"]
-    return ["y[3]:   x_1p(3) m   measured piezotube position (5.12)"]
-
-
-def sources(model: ModelFile, scenario: str, banner: str) -> dict[str, str]:
-    """``<p>_ctrl.c/.h`` (double, API prefix <p>) and ``<p>_ctrl_f32.c/.h`` (float,
-    prefix <p>_f32), rendered from one template pair."""
-    from .codegen import _env, _observer_state_doc, c_name  # noqa: PLC0415
-
-    fm = maps(model, scenario)
-    kind = model.observers[scenario]
-    Ts = sample_period(model, scenario)
-    it = internal(model, scenario, Ts)
-    sim = model.values["simulation"]
-    s_m = UNITS["m"][1]
-    n_y, n_o = len(fm.y_index), len(fm.xhat_units)
-    p = c_name(scenario)
-    env = _env()
-    files = {}
-    for real, suffix in (("double", ""), ("float", "_f32")):
-        q = p + suffix
-        lit = lambda x: c_literal(x, real)  # noqa: E731
-        if fm.observer:
-            names = [f"ctx->xhat[{j}]" for j in range(n_o)] + [f"ctx->u_prev[{j}]" for j in range(3)] + \
-                [f"ctx->y_prev[{j}]" for j in range(n_y)] + [f"dy[{j}]" for j in range(n_y)]
-            obs_rows = _rows(it.obs, names, real)
-            law_rows = _rows(it.law, [f"xn[{j}]" for j in range(n_o)] + [f"ri[{j}]" for j in range(6)], real)
-            states = STATE_NAMES[kind]
-            tip_x, piezo_x = 3 * states.index("xhat_1t"), 3 * states.index("xhat_1p")
-            pos = "xn"
-        else:
-            obs_rows = []
-            law_rows = _rows(it.law, [f"yi[{j}]" for j in range(n_y)] + [f"ri[{j}]" for j in range(6)] + ["f_ts"], real)
-            tip_x, piezo_x, pos = 0, 6, "yi"
-        ctx = dict(
-            banner=banner, scenario=scenario, controller=model.scenarios[scenario], observer=kind, real=real,
-            q=q, Q=q.upper(), file_suffix=suffix, q_header=f"{p}_ctrl{suffix}.h",
-            Ts_text=f"{Ts:g}", Ts_lit=lit(Ts), z_b_text=f"{it.z_b * s_m:.5g}",
-            contact_gap_text=f"{sim['contact_gap']:g}", state_bound_text=f"{sim['state_bound']:g}",
-            n_y=n_y, n_o=n_o, y_index=fm.y_index, y_doc=_y_doc(fm, kind), obs_states=_observer_state_doc(kind),
-            ctx_reals=(n_o + n_y + 6) if fm.observer else 6,
-            stack_reals=(2 * n_y + n_o + 9) if fm.observer else (n_y + 13),
-            u_max=[lit(x) for x in model.values["firmware"]["u_max"]],
-            zero=lit(0.0), one=lit(1.0),
-            y_in=[lit(1 / s) for s in it.y_scale], ref_in=[lit(1 / s) for s in it.ref_scale],
-            xhat_in=[lit(1 / s) for s in it.xhat_scale],
-            obs_rows=obs_rows, law_rows=law_rows, law_eq=_LAW_EQ.get(model.scenarios[scenario], ""),
-            z_b=lit(it.z_b), c8=lit(it.c8), c2=lit(it.c2),
-            contact_gap=lit(sim["contact_gap"] / s_m), state_bound=lit(sim["state_bound"] / s_m),
-            uses_force=bool(fm.k_F is not None and np.any(fm.k_F != 0)),
-            pos=pos, tip_x=tip_x, tip_z=tip_x + 2, piezo_x=piezo_x,
-        )
-        files[f"{p}_ctrl{suffix}.h"] = env.get_template("ctrl.h.j2").render(**ctx)
-        files[f"{p}_ctrl{suffix}.c"] = env.get_template("ctrl.c.j2").render(**ctx)
-    return files
+def firmware_design(desc: Description) -> FirmwareDesign:
+    fm = maps(desc)
+    return FirmwareDesign(fm, desc.scenario.Ts, internal(fm, desc, desc.scenario.Ts))

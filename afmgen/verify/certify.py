@@ -1,7 +1,7 @@
 """`afmgen verify --certify`: prove the z-axis bounds on the box by interval branch and bound.
 
 On x and y (and on z for the terms without F_ts) every e-space bound is a ratio of
-quadratic forms, decided exactly by ``afmgen.conditions.exact_extremum``. On z, F_ts(e_1)
+quadratic forms, decided exactly by ``afmgen.verify.conditions.exact_extremum``. On z, F_ts(e_1)
 enters, and the sampled constant is only a search result. Here it is proved, or
 refuted by a certified counterexample.
 
@@ -32,8 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from .model import Tip
-from .symbolic import z_b_exact
+from afmgen.physics.model import Tip
+from afmgen.physics.symbolic import z_b_exact
 
 INF = np.inf
 BUDGET = 400_000  # cell evaluations per bound

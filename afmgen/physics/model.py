@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from afmgen.spec.types import ModelFile, Plant
+
 
 @dataclass(frozen=True)
 class Axis:
@@ -193,23 +195,14 @@ def raster_reference(t, amplitude_x, line_period, line_step_y, m):
 # numeric views
 
 
-def axes_from_model(values: dict) -> tuple[list[Axis], Tip]:
-    """The three numeric :class:`Axis` objects and the :class:`Tip` of a validated model."""
-    p = values["plant"]
+def axes_from_model(p: Plant) -> tuple[list[Axis], Tip]:
+    """The three numeric :class:`Axis` objects and the :class:`Tip` of a model's plant."""
     axes = [
-        Axis(
-            m_t=p["m_t"],
-            m_p=p["m_p"][i],
-            k_t_star=p["k_t_star"][i],
-            k_p=p["k_p"][i],
-            c_t=p["c_t"][i],
-            c_p=p["c_p"][i],
-            T=p["T"][i],
-            eps=p["epsilon"],
-        )
+        Axis(m_t=p.m_t, m_p=p.m_p[i], k_t_star=p.k_t_star[i], k_p=p.k_p[i], c_t=p.c_t[i], c_p=p.c_p[i], T=p.T[i],
+             eps=p.epsilon)
         for i in range(3)
     ]
-    return axes, Tip(A_H=p["A_H"], R_H=p["R_H"], r_t=p["r_t"])
+    return axes, Tip(A_H=p.A_H, R_H=p.R_H, r_t=p.r_t)
 
 
 def stacked_axis(axes: list[Axis], vec=np.array) -> Axis:
@@ -240,9 +233,9 @@ def stacked_blocks(axes: list[Axis]) -> dict[str, np.ndarray]:
     return {k: stack_axes([p[k] for p in per]) for k in per[0]}
 
 
-def initial_state(values: dict) -> np.ndarray:
+def initial_state(model: ModelFile) -> np.ndarray:
     """Physical initial state [x_t(3), v_t(3), x_p(3), v_p(3)] from Table 3.2 (SI)."""
-    axes, _ = axes_from_model(values)
-    ini = values["initial"]
-    cols = [from_initial(ax, ini["x_t"][i], ini["v_t"][i], ini["z_1"][i], ini["z_2"][i]) for i, ax in enumerate(axes)]
+    axes, _ = axes_from_model(model.plant)
+    ini = model.initial
+    cols = [from_initial(ax, ini.x_t[i], ini.v_t[i], ini.z_1[i], ini.z_2[i]) for i, ax in enumerate(axes)]
     return np.array([cols[i][j] for j in range(4) for i in range(3)], dtype=float)

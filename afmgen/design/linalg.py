@@ -14,7 +14,7 @@ import mpmath as mp
 import numpy as np
 import scipy.linalg as sla
 
-from .errors import InputError
+from afmgen.errors import InputError
 
 _DPS = 50
 

@@ -19,11 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .build import Built, ensure_built
-from .config import INTEGRATORS, ModelFile
-from .errors import InputError, SimulationFault
-from .model import axes_from_model, initial_state, raster_reference
-from .observers import STATE_NAMES
+from afmgen.design.description import Description, describe
+from afmgen.design.stability import eigenvalues, largest_stable_step
+from afmgen.errors import InputError, SimulationFault
+from afmgen.physics.model import raster_reference
+from afmgen.physics.observers import STATE_NAMES
+from afmgen.run.build import Built, ensure_built
+from afmgen.run.derived import cached
+from afmgen.spec.schema import INTEGRATORS
+from afmgen.spec.types import ModelFile
 
 REFERENCES = ("zero", "raster")
 CHUNK_STEPS = 10_000_000
@@ -70,8 +74,23 @@ class Result:
         """Tip position error e_1 = x_t - x_1* (N, 3) [m]."""
         return self.x_t - self.ref[:, 0:3]
 
+    @property
+    def e_1(self):
+        """Tip position error e_1 = x_t - x_1* (N, 3) [m] (the same as ``e1``)."""
+        return self.e1
+
+    @property
+    def x_ref(self):
+        """Reference position x_1* (N, 3) [m]."""
+        return self.ref[:, 0:3]
+
+    @property
+    def v_ref(self):
+        """Reference velocity x_2* (N, 3) [m/s]."""
+        return self.ref[:, 3:6]
+
     def observer_state(self, name: str) -> np.ndarray:
-        """(N, 3) observer component ``name`` (see afmgen.observers.STATE_NAMES)."""
+        """(N, 3) observer component ``name`` (see afmgen.physics.observers.STATE_NAMES)."""
         names = STATE_NAMES[self.meta["observer"]]
         j = names.index(name)
         return self.x[:, 12 + 3 * j : 12 + 3 * j + 3]
@@ -104,11 +123,11 @@ def _load_wrapper(built: Built):
 def reference_parameters(model: ModelFile, reference: str, u_max=(np.inf,) * 3) -> np.ndarray:
     """Run-time parameters p = [amplitude_x m, line_period s, line_step_y m, u_max (3) V]
     of a named reference and a saturation bound (default: none)."""
-    ras = model.values["reference"]["raster"]
+    ras = model.raster
     if reference == "raster":
-        ref = [ras["amplitude_x"], ras["line_period"], ras["line_step_y"]]
+        ref = [ras.amplitude_x, ras.line_period, ras.line_step_y]
     elif reference == "zero":
-        ref = [0.0, ras["line_period"], 0.0]
+        ref = [0.0, ras.line_period, 0.0]
     else:
         raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
     return np.array([*ref, *u_max], dtype=float)
@@ -118,50 +137,29 @@ def saturation_bound(model: ModelFile, reference: str) -> np.ndarray:
     """u_max [V] per axis for output feedback (5.10)/(5.13): saturation_margin times the
     peak |u| of the state-feedback run of ``output_feedback.saturation_source`` (the thesis
     reads it off Fig. 4.9), same reference, the model file's default horizon and step.
-    The peak is kept in the source scenario's cache entry."""
-    sec = model.values["output_feedback"]
-    src = sec["saturation_source"]
-    cache = ensure_built(model, src).path / f"peak_u_{reference}.json"
-    try:
-        peak = np.array(json.loads(cache.read_text()), dtype=float)
-    except (OSError, ValueError):
-        peak = np.max(np.abs(simulate(model, src, reference=reference).u), axis=0)
-        _write_json(cache, peak.tolist())
-    return sec["saturation_margin"] * peak
+    The peak is kept in the derived-results cache, keyed by the source's description."""
+    sec = model.output_feedback
+    src = describe(model, sec.saturation_source)
+
+    def peak():
+        return np.max(np.abs(simulate(model, src.name, reference=reference).u), axis=0).tolist()
+
+    return sec.saturation_margin * np.array(cached([src.sha256, "peak_u", reference], peak), dtype=float)
 
 
-def _write_json(path: Path, data) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".json")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=1, sort_keys=True)
-    os.replace(tmp, path)
-
-
-def stable_step(built: Built, integrator: str) -> float:
+def stable_step(desc: Description, integrator: str) -> tuple[float, float]:
     """(largest stable step [s] of ``integrator``, largest real part of the eigenvalues
-    [1/s]) of the scenario's linearised loop, computed once per build (afmgen.stability)
-    and kept in the cache entry."""
-    cache = built.path / "stability.json"
-    try:
-        known = json.loads(cache.read_text())
-    except (OSError, ValueError):
-        known = {}
-    if integrator not in known or "abscissa" not in known:
-        from .stability import eigenvalues, largest_stable_step  # noqa: PLC0415
-
-        lin = json.loads((built.path / "design.json").read_text())["linearisation"]
-        J, L = np.array(lin["J"]), np.array(lin["L"])
-        known["abscissa"] = max(float(ev.real.max()) for ev in eigenvalues(J))
-        known[integrator] = largest_stable_step(J, L, integrator)
-        _write_json(cache, known)
-    return float(known[integrator]), float(known["abscissa"])
+    [1/s]) of the scenario's linearised loop (afmgen.design.stability), computed once per
+    description and kept in the derived-results cache."""
+    J, L = desc.loop.J, desc.loop.L
+    h = cached([desc.sha256, "largest_stable_step", integrator], lambda: largest_stable_step(J, L, integrator))
+    a = cached([desc.sha256, "abscissa"], lambda: max(float(ev.real.max()) for ev in eigenvalues(J)))
+    return float(h), float(a)
 
 
 def simulator(model: ModelFile, scenario: str):
     """The compiled closed loop of ``scenario`` (built on first use) and its build info."""
-    if scenario not in model.scenarios:
-        raise InputError(f"scenario: must be one of {', '.join(model.scenarios)}, got {scenario!r}")
-    built = ensure_built(model, scenario)
+    built = ensure_built(describe(model, scenario))
     return _load_wrapper(built), built
 
 
@@ -185,13 +183,12 @@ def simulate(
     (InputError) unless ``force``. Raises SimulationFault (carrying the truncated result)
     on a numerical fault.
     """
-    if scenario not in model.scenarios:
-        raise InputError(f"scenario: must be one of {', '.join(model.scenarios)}, got {scenario!r}")
-    sim = {**model.values["simulation"], **model.options[scenario]}
-    t_end = sim["t_end"] if t_end is None else t_end
-    dt = sim["dt"] if dt is None else dt
-    integrator = sim["integrator"] if integrator is None else integrator
-    record_every = sim["record_every"] if record_every is None else record_every
+    sc = model.scenario(scenario)
+    sim = sc.options
+    t_end = sim.t_end if t_end is None else t_end
+    dt = sim.dt if dt is None else dt
+    integrator = sim.integrator if integrator is None else integrator
+    record_every = sim.record_every if record_every is None else record_every
     for name, val in (("--t-end", t_end), ("--dt", dt)):
         if not (isinstance(val, (int, float)) and np.isfinite(val) and val > 0):
             raise InputError(f"{name}: must be a finite number > 0 s, got {val!r}")
@@ -201,21 +198,23 @@ def simulate(
         raise InputError(f"--integrator: must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
     if not isinstance(record_every, int) or not 1 <= record_every < 2**62:
         raise InputError(f"--record-every: must be an integer in [1, 2**62), got {record_every!r}")
-    observer = model.observers[scenario]
+    observer = sc.observer
     n_w = 12 + (3 * len(STATE_NAMES[observer]) if observer else 0)
     if reference not in REFERENCES:
         raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
-    x0 = np.concatenate([initial_state(model.values), np.zeros(n_w - 12)]) if x0 is None else np.asarray(x0, dtype=float)
+    desc = describe(model, scenario)
+    x0 = desc.x0 if x0 is None else np.asarray(x0, dtype=float)
     if x0.shape != (n_w,):
         raise InputError(f"x0: must have {n_w} entries (x_t, v_t, x_p, v_p, observer states), got shape {x0.shape}")
     if not t_end / dt < 2**62:
         raise InputError(f"--t-end/--dt: the number of steps must be below 2**62, got {t_end / dt:.3g}")
     n_steps = int(round(t_end / dt))
-    limits = np.array([sim["contact_gap"], sim["state_bound"]])
+    limits = np.array([sim.contact_gap, sim.state_bound])
 
     wall0 = time.perf_counter()
-    simr, built = simulator(model, scenario)
-    h_stable, abscissa = stable_step(built, integrator)
+    built = ensure_built(desc)
+    simr = _load_wrapper(built)
+    h_stable, abscissa = stable_step(desc, integrator)
     if abscissa >= 0 and not force:
         raise InputError(
             f"{scenario}: the linearised closed loop is unstable (largest real part of its eigenvalues "
@@ -254,7 +253,7 @@ def simulate(
     ref = np.column_stack(raster_reference(t, *p_ref[0:3], np)) if len(t) else np.zeros((0, 6))
     meta = {
         "scenario": scenario,
-        "controller": model.scenarios[scenario],
+        "controller": sc.controller,
         "model_file": model.name,
         "model_sha256": model.sha256,
         "code_sha256": built.code_sha256,
@@ -262,7 +261,7 @@ def simulate(
         "reference": reference,
         "u_max": u_max.tolist() if observer else None,
         "largest_stable_step": h_stable,
-        "m_t": model.values["plant"]["m_t"],
+        "m_t": model.plant.m_t,
         "dt": dt,
         "t_end": n_steps * dt,
         "integrator": integrator,
@@ -277,7 +276,7 @@ def simulate(
         at_start = len(out["t"]) == 0  # the state handed to the loop was already bad
         step_fault = done if at_start else done + 1
         t_fault = step_fault * dt
-        z_b = axes_from_model(model.values)[1].z_b
+        z_b = desc.z_b
         msg = (
             f"simulation: {STATUS_TEXT.get(status, 'fault')} at t = {t_fault:.6g} s (step {step_fault}); "
             f"x_t = [{', '.join(f'{v:.4g}' for v in bad[0:3])}] m, gap z_b + x_tz = {z_b + bad[2]:.4g} m, "

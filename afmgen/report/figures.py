@@ -16,10 +16,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .analysis import sp_coordinates  # noqa: E402
-from .config import ModelFile  # noqa: E402
-from .model import axes_from_model  # noqa: E402
-from .runtime import Result  # noqa: E402
+from afmgen.report.analysis import sp_coordinates  # noqa: E402
+from afmgen.spec.types import ModelFile  # noqa: E402
+from afmgen.physics.model import axes_from_model  # noqa: E402
+from afmgen.run.runtime import Result  # noqa: E402
 
 AXES = ("x", "y", "z")
 US = 1e6  # s -> µs
@@ -92,7 +92,7 @@ def scenario_groups(model: ModelFile, res: Result, out: Path) -> list[Path]:
         files.append(_three_panels(f"{sc}: piezotube velocity and its estimate (cf. Figs. 5.4/5.16)", "x_2p [mm/s]",
                                    [("x_2p", t, res.v_p * 1e3, solid), ("x^_2p", t, a["vhat_p"] * 1e3, dashed)], out / f"{sc}_piezo_velocity_estimate.png"))
         if "sigma_1" in a:
-            axes_ = axes_from_model(model.values)[0]
+            axes_ = axes_from_model(model.plant)[0]
             k = np.array([ax.k_t / ax.m_p for ax in axes_])  # M_p^-1 K_t per axis
             files.append(_three_panels(f"{sc}: virtual output sigma_1 (cf. Fig. 5.23)", "sigma_1 [m/s^2]",
                                        [("sigma^_1", t, a["sigma_1"], solid), ("M_p^-1 K_t x_1t", t, k * res.x_t, dashed)], out / f"{sc}_sigma1.png"))

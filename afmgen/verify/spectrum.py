@@ -1,12 +1,12 @@
 """Closed-loop spectrum of every scenario, computed so that it can be trusted.
 
-J is the exact Jacobian of the generated closed loop at the equilibrium (CasADi AD,
-``afmgen.codegen.kernels``). Its entries span ~40 decades and LAPACK's backward-stable
+J is the exact Jacobian of the generated closed loop at the equilibrium (CasADi AD, the
+``loop`` of the scenario's description, ``afmgen.design.describe``). Its entries span ~40 decades and LAPACK's backward-stable
 ``eig`` returns spurious unstable eigenvalues on the cascaded loop even after balancing
 (+2.7e7 1/s where the loop is stable). Two methods that do not share arithmetic:
 
 1. **extended precision**: QR eigenvalues of each axis block in 40-digit mpmath
-   (``afmgen.stability.eigenvalues``);
+   (``afmgen.design.stability.eigenvalues``);
 2. **exact Routh-Hurwitz**: the characteristic polynomial of each axis block in exact
    rational arithmetic (the doubles of J are rationals), then Routh's array in
    fractions. It decides stability exactly, and the spectral abscissa (largest real
@@ -30,11 +30,12 @@ import sympy as sp
 from sympy import QQ
 from sympy.polys.matrices import DomainMatrix
 
-from . import stability
-from .codegen import kernels
-from .config import ModelFile
-from .model import Axis, axes_from_model, plant_rhs, to_sp_coordinates
-from .observers import Observer, observer_rhs
+from afmgen.design.laws import stability as stability
+from afmgen.design.description import describe
+from afmgen.physics.observers import estimates
+from afmgen.spec.types import ModelFile
+from afmgen.physics.model import Axis, axes_from_model, plant_rhs, to_sp_coordinates
+from afmgen.physics.observers import Observer, observer_rhs
 
 AXES = ("x", "y", "z")
 
@@ -130,8 +131,8 @@ class Spectrum:
 def observer_error_matrix(model: ModelFile, kind: str, axis: int) -> np.ndarray:
     """Jacobian of the observer's right-hand side in its own states (input and
     measurements held): the error dynamics when the observer's model matches the plant."""
-    axes, _ = axes_from_model(model.values)
-    ob = Observer.from_model(model.values, kind)
+    axes, _ = axes_from_model(model.plant)
+    ob = Observer.from_model(model, kind)
     xh = cs.SX.sym("xh", ob.n)
     xt, xp, u = cs.SX.sym("xt"), cs.SX.sym("xp"), cs.SX.sym("u")
     f = cs.vertcat(*observer_rhs(axes[axis], ob, [xh[i] for i in range(ob.n)], xt, xp, u))
@@ -152,17 +153,13 @@ def separation_exact(model: ModelFile, scenario: str, axis: int) -> float:
     double matrix K of the generated code (u = K [e; z; F_ts]). Exact rational arithmetic
     throughout, except that eps_h^rho of the cascade is irrational: there the arithmetic
     is 60-digit."""
-    from .codegen import law_matrix  # noqa: PLC0415
-    from .design import design  # noqa: PLC0415
-    from .observers import estimates  # noqa: PLC0415
-
-    v = model.values
-    ax = _exact_axis(axes_from_model(v)[0][axis])
-    ob = Observer.from_model(v, model.observers[scenario])
+    desc = describe(model, scenario)
+    ax = _exact_axis(desc.axes[axis])
+    ob = desc.observer
     eps_h = sp.Rational(ob.eps_h) if ob.rho == 1 else sp.Float(ob.eps_h, 60)
     ob = Observer(ob.kind, eps_h, tuple(map(sp.Rational, ob.alpha)), tuple(map(sp.Rational, ob.beta)),
                   ob.literal, sp.Rational(ob.rho))
-    K = law_matrix(design(v, model.scenarios[scenario]))
+    K = desc.law_gains
     k = [sp.Rational(float(K[axis, c])) for c in (axis, 3 + axis, 6 + axis, 9 + axis)]  # e_1, e_2, z_1, z_2
     x = sp.symbols("x_t v_t x_p v_p")
     xh = sp.symbols(f"xh0:{ob.n}")
@@ -243,11 +240,11 @@ _LOOPS: dict[tuple[str, str], tuple] = {}
 
 
 def _loop(model: ModelFile, scenario: str):
-    """(Structure, per-axis 40-digit eigenvalues) of a scenario's loop, computed once per
+    """(Loop, per-axis 40-digit eigenvalues) of a scenario's loop, computed once per
     model and scenario (the observer scenarios reuse their state-feedback loop's)."""
     key = (model.sha256, scenario)
     if key not in _LOOPS:
-        st = kernels(model, scenario)[2]
+        st = describe(model, scenario).loop
         _LOOPS[key] = (st, stability.eigenvalues(st.J))
     return _LOOPS[key]
 
@@ -258,8 +255,8 @@ def spectrum(model: ModelFile, scenario: str) -> Spectrum:
     blocks = stability.axis_blocks(J)
     sf = None
     if st.observer:  # the state-feedback loop of the same controller, for the separation check
-        ctrl = model.scenarios[scenario]
-        names = [n for n in model.scenarios if model.scenarios[n] == ctrl and model.observers[n] is None]
+        ctrl = model.scenarios[scenario].controller
+        names = [n for n, s in model.scenarios.items() if s.controller == ctrl and s.observer is None]
         sf = _loop(model, names[0])[1] if names else None
     out = []
     for a, idx in enumerate(blocks):

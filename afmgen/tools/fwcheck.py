@@ -1,6 +1,6 @@
 """Checks of the firmware controller library: compilers, symbols, Cortex-M4 build and
 qemu run, host closed loop. ``tests/test_firmware.py`` asserts on what these functions
-return; ``python -m afmgen.fwcheck`` (``make firmware``) prints the per-scenario table.
+return; ``python -m afmgen.tools.fwcheck`` (``make firmware``) prints the per-scenario table.
 
 Each function runs the tools in a folder it is given and returns numbers; a missing tool
 raises :class:`ToolMissing` naming it (the tests fail with that reason).
@@ -17,9 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .codegen import c_name
-from .errors import AfmgenError
-from .paths import GENERATED_DIR, REPO_ROOT
+from afmgen.codegen.ctrl import sources as ctrl_sources
+from afmgen.codegen.render import c_name
+from afmgen.design.description import describe
+from afmgen.design.sampled import largest_stable_Ts, spectral_radius
+from afmgen.spec.schema import with_changes
+from afmgen.errors import AfmgenError
+from afmgen.paths import GENERATED_DIR, REPO_ROOT
 
 WARN = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-Wdouble-promotion", "-Wfloat-conversion"]
 ARM = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
@@ -139,11 +143,9 @@ def variant_tree(model, scenario: str, folder: Path) -> Lib:
     """The firmware sources of a model variant (another Ts, law, eps_h_scale) in folder,
     with the committed plant kernels of the scenario beside them (they do not depend on
     the [firmware] keys), for closed_loop."""
-    from .firmware import sources  # noqa: PLC0415
-
     lb = lib(scenario, folder)
     folder.mkdir(parents=True, exist_ok=True)
-    for name, text in sources(model, scenario, "").items():
+    for name, text in ctrl_sources(describe(model, scenario)).items():
         (folder / name).write_text(text)
     for ext in ("kernels.c", "kernels.h", "sim.c", "sim.h"):
         shutil.copy(GENERATED_DIR / scenario / f"{lb.p}_{ext}", folder / f"{lb.p}_{ext}")
@@ -160,24 +162,22 @@ def one_megahertz(model, out: Path, t_end: float = 2e-3) -> list[dict]:
     """Per scenario of MHZ_SCENARIOS: the 1 MHz option's sampled-loop radius, its closed
     loop on the nonlinear plant (double and float controllers) and the thesis' continuous
     closed loop at the same times: max_axes |e_1| / e_0 at 0.1, 0.5, 1 and 2 ms."""
-    from .config import with_changes  # noqa: PLC0415
-    from .firmware import spectral_radius  # noqa: PLC0415
-    from .runtime import simulate  # noqa: PLC0415
+    from afmgen.run.runtime import simulate  # noqa: PLC0415  (builds: only for the table)
 
     var = with_changes(model, MHZ_CHANGES, "1 MHz")
-    e0 = np.max(np.abs(model.values["initial"]["x_t"]))
+    e0 = np.max(np.abs(model.initial.x_t))
     rows = []
     for sc in MHZ_SCENARIOS:
         lb = variant_tree(var, sc, out / f"mhz-{sc}")
         n = int(round(t_end / 1e-6))
         cl = closed_loop(lb, lb.folder, n, u_bound(model, sc), 100, substeps=200)
-        dt = {**model.values["simulation"], **model.options[sc]}["dt"]
+        dt = model.scenarios[sc].options.dt
         c = simulate(model, sc, t_end=t_end, dt=dt, record_every=int(round(1e-6 / dt)))
         at = {}
         for t in (1e-4, 5e-4, 1e-3, 2e-3):
             i, j = int(np.argmin(abs(cl["t"] - t))), int(np.argmin(abs(c.t - t)))
             at[t] = {"1MHz": float(np.max(np.abs(cl["x_t_d"][i])) / e0), "thesis": float(np.max(np.abs(c.x_t[j])) / e0)}
-        rows.append({"scenario": sc, "radius_1us": spectral_radius(var, sc, 1e-6),
+        rows.append({"scenario": sc, "radius_1us": spectral_radius(describe(var, sc), 1e-6),
                      "radius_1us_float": spectral_radius(var, sc, 1e-6, np.float32),
                      "tip_dev_pct": (100 * cl["dev"] / e0).tolist(), "error": at, "x_t_end": cl["x_t_end"].tolist(),
                      "peak_u_1MHz": cl["umax"], "peak_u_thesis": float(np.max(np.abs(c.u)))})
@@ -240,9 +240,7 @@ def parse_vectors(lines: list[str]) -> dict:
 def horizon(model, scenario: str) -> tuple[int, int]:
     """(steps, record_every) of the closed-loop check: 200 us at the thesis' 1e-9 s, or
     1 us at a shorter Ts (the cascade's 2e-13 s), ten recorded rows per microsecond."""
-    from .firmware import sample_period  # noqa: PLC0415
-
-    Ts = sample_period(model, scenario)
+    Ts = model.scenarios[scenario].Ts
     t_end = 2e-4 if Ts >= 1e-9 else 1e-6
     n = int(round(t_end / Ts))
     return n, max(1, int(round(1e-7 / Ts)))
@@ -251,17 +249,15 @@ def horizon(model, scenario: str) -> tuple[int, int]:
 def u_bound(model, scenario: str) -> np.ndarray:
     """u_max of the checks: the thesis' saturation bound for output feedback (the one the
     continuous simulation uses), the model file's [firmware] u_max otherwise."""
-    if model.observers[scenario]:
-        from .runtime import saturation_bound  # noqa: PLC0415
+    if model.scenarios[scenario].observer:
+        from afmgen.run.runtime import saturation_bound  # noqa: PLC0415
 
         return saturation_bound(model, "zero")
-    return np.array(model.values["firmware"]["u_max"])
+    return np.array(model.firmware.u_max)
 
 
 def table(model, out: Path) -> list[dict]:
     """Every number of the closing note, per scenario."""
-    from .firmware import largest_stable_Ts, sample_period  # noqa: PLC0415
-
     rows = []
     for sc in model.scenarios:
         lb = lib(sc)
@@ -275,15 +271,15 @@ def table(model, out: Path) -> list[dict]:
         vectors_header(cl["dump"], u_max, hdr)
         steps, timing = vectors_qemu(lb, hdr, d)
         v = parse_vectors(steps)
-        e0 = np.abs(np.array(model.values["initial"]["x_t"]))
+        e0 = np.abs(np.array(model.initial.x_t))
         rows.append({
-            "scenario": sc, "Ts": sample_period(model, sc),
+            "scenario": sc, "Ts": model.scenarios[sc].Ts,
             "m4": {k: {x: m4[k][x] for x in ("text", "data", "bss")} for k in m4},
             "insn_per_step": {k: round(timing[k], 1) for k in ("double", "float")},
             "du_vectors": float(np.max(np.abs(v["u_f"] - v["u_d"])) / np.max(np.abs(v["u_d"]))),
             "du_closed_loop": cl["du"] / cl["umax"],
             "tip_dev_pct": (100 * cl["dev"] / e0).tolist(),
-            "largest_stable_Ts": largest_stable_Ts(model, sc, Ts_min=1e-14),
+            "largest_stable_Ts": largest_stable_Ts(describe(model, sc), Ts_min=1e-14),
         })
     return rows
 
@@ -314,7 +310,7 @@ def markdown_mhz(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .config import load_model  # noqa: PLC0415
+    from afmgen.spec.schema import load_model  # noqa: PLC0415
 
     out = REPO_ROOT / "out" / "firmware"
     out.mkdir(parents=True, exist_ok=True)

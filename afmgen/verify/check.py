@@ -1,8 +1,8 @@
 """`afmgen verify`: every assumption of the design checked, with constants, and the
 closed-loop spectra; writes report.md, verify.json and Figures A.1-A.11, B.1.
 
-Stages: ``afmgen.conditions`` (Appendices A and B over the domain D, epsilon*),
-``afmgen.spectrum`` (eigenvalues by two methods, separation, stable RK4 step). This
+Stages: ``afmgen.verify.conditions`` (Appendices A and B over the domain D, epsilon*),
+``afmgen.verify.spectrum`` (eigenvalues by two methods, separation, stable RK4 step). This
 module only assembles, draws and writes. Exit status of the command: 0 when every
 condition holds and every scenario's loop is stable, 1 otherwise, 2 for bad input.
 """
@@ -22,10 +22,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from . import conditions as C  # noqa: E402
-from .config import ModelFile  # noqa: E402
-from .errors import AfmgenError  # noqa: E402
-from .spectrum import Spectrum, spectrum  # noqa: E402
+from afmgen.verify.check import conditions as C  # noqa: E402
+from afmgen.spec.types import ModelFile  # noqa: E402
+from afmgen.errors import AfmgenError  # noqa: E402
+from afmgen.verify.spectrum import Spectrum, spectrum  # noqa: E402
 
 
 @dataclass

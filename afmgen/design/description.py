@@ -1,0 +1,153 @@
+"""One scenario, described once: parameters, designed law, observer, loop, firmware maps.
+
+``describe(model, scenario)`` is the only way later stages (code generation, build,
+run, verify, report) see a scenario. It validates the choice, solves the design once,
+assembles the closed loop once, and returns a frozen :class:`Description`, memoised by
+the model's content hash and the scenario name. Its JSON form (:meth:`Description.json`)
+is written as ``design.json`` next to the generated code and is the context the C and
+Python templates are rendered from; its sha256 keys the build cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any, Callable
+
+import casadi as cs
+import numpy as np
+import scipy.linalg as sla
+
+from afmgen import __version__
+from afmgen.design.laws import Design, design
+from afmgen.design.loop import N_P, N_U, N_X, Loop, assemble, collapsed_law, law_matrix
+from afmgen.design.sampled import FirmwareDesign, firmware_design
+from afmgen.physics.model import Axis, Tip, axes_from_model, initial_state
+from afmgen.physics.observers import STATE_NAMES, Observer
+from afmgen.spec.types import ModelFile, Scenario
+
+
+@dataclass(frozen=True, eq=False)
+class Description:
+    """Everything that determines a scenario's code and runs (SI throughout).
+
+    ``law`` is the control law u(e, z, F_ts) [V] as the generated C evaluates it (the
+    linear map ``law_gains`` = K with u = K [e; z; F_ts] when the law is linear, the
+    law as written otherwise); ``loop`` the CasADi kernels and Jacobians; ``x0`` the
+    initial state [x_t, v_t, x_p, v_p, observer states] of Table 3.2; ``firmware`` the
+    sampled-data design of the controller library, computed on first use.
+    """
+
+    model: ModelFile
+    scenario: Scenario
+    axes: tuple[Axis, Axis, Axis]
+    tip: Tip
+    design: Design
+    law_gains: np.ndarray | None
+    law: Callable[..., Any]
+    observer: Observer | None
+    loop: Loop
+    x0: np.ndarray
+
+    @property
+    def name(self) -> str:
+        return self.scenario.name
+
+    @property
+    def z_b(self) -> float:
+        """Force equilibrium z_b [m] of (2.4)."""
+        return float(self.tip.z_b)
+
+    @cached_property
+    def firmware(self) -> FirmwareDesign:
+        return firmware_design(self)
+
+    def json(self) -> dict[str, Any]:
+        """The description as plain JSON data (the content of ``design.json``)."""
+        return self._json
+
+    @cached_property
+    def _json(self) -> dict[str, Any]:
+        sc, lp, fw = self.scenario, self.loop, self.firmware
+        K = self.law_gains
+        gains = {} if K is None else {"law_gains": {"K_e": K[:, 0:6].tolist(), "K_z": K[:, 6:12].tolist(),
+                                                     "K_F": K[:, 12:15].tolist()}}
+        Ls, (scale, _) = sla.matrix_balance(lp.L, permute=False, separate=True)
+        params = self.model.parameters()
+        params.pop("scenarios")
+        it, fm = fw.internal, fw.maps
+        return {
+            "afmgen_version": __version__,
+            "casadi_version": cs.__version__,
+            "model_file": self.model.name,
+            "model_sha256": self.model.sha256,
+            "scenario": sc.name,
+            "controller": self.design.controller,
+            "controller_notes": {**self.design.notes, **gains},
+            "parameters": _jsonable(params),
+            "options": {"t_end": sc.options.t_end, "dt": sc.options.dt, "integrator": sc.options.integrator,
+                        "record_every": sc.options.record_every, "contact_gap": sc.options.contact_gap,
+                        "state_bound": sc.options.state_bound, "Ts": sc.Ts},
+            "design_matrices": _jsonable(self.design.matrices),
+            "design_residuals": self.design.residuals,
+            "observer": lp.observer,
+            "observer_states": list(STATE_NAMES[lp.observer]) if lp.observer else [],
+            "n_x": N_X,
+            "n_u": N_U,
+            "n_p": N_P,
+            "n_w": lp.n_w,
+            "z_b": self.z_b,
+            "x0": self.x0.tolist(),
+            "linearisation": {"J": lp.J.tolist(), "L": lp.L.tolist(), "imex_scaling": scale.tolist(),
+                              "L_scaled": Ls.tolist()},
+            "firmware": {
+                "Ts": fw.Ts,
+                "y_index": list(fm.y_index),
+                "y_units": fm.y_units,
+                "xhat_units": list(fm.xhat_units),
+                "uses_force": bool(fm.k_F is not None and np.any(fm.k_F != 0)),
+                "internal": {
+                    "y_scale": it.y_scale.tolist(), "ref_scale": it.ref_scale.tolist(),
+                    "xhat_scale": it.xhat_scale.tolist(), "law": it.law.tolist(),
+                    "obs": None if it.obs is None else it.obs.tolist(),
+                    "z_b": it.z_b, "c8": it.c8, "c2": it.c2,
+                },
+            },
+        }
+
+    @cached_property
+    def sha256(self) -> str:
+        """Content hash of :meth:`json` (keys the build cache)."""
+        return hashlib.sha256(json.dumps(self.json(), sort_keys=True).encode()).hexdigest()
+
+
+def _jsonable(a):
+    if isinstance(a, np.ndarray):
+        return a.tolist()
+    if isinstance(a, dict):
+        return {k: _jsonable(v) for k, v in a.items()}
+    if isinstance(a, (list, tuple)):
+        return [_jsonable(v) for v in a]
+    return a
+
+
+_MEMO: dict[tuple[str, str], Description] = {}
+
+
+def describe(model: ModelFile, scenario: str) -> Description:
+    """The :class:`Description` of ``scenario`` in ``model`` (InputError for an unknown
+    scenario), built once per (model content hash, scenario) in a process."""
+    sc = model.scenario(scenario)
+    key = (model.sha256, scenario)
+    if key not in _MEMO:
+        axes, tip = axes_from_model(model.plant)
+        d = design(model, sc.controller)
+        K = law_matrix(d)
+        law = collapsed_law(d, K)
+        ob = Observer.from_model(model, sc.observer) if sc.observer else None
+        loop = assemble(model, sc, d, ob, axes, tip, law)
+        x0 = np.concatenate([initial_state(model), np.zeros(loop.n_o)])
+        _MEMO[key] = Description(model, sc, tuple(axes), tip, d, K, law, ob, loop, x0)
+    return _MEMO[key]

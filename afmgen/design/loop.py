@@ -1,0 +1,159 @@
+"""The closed loop of a scenario, assembled once as CasADi Functions, and its linear forms.
+
+Input: the typed model, the scenario, its design (``afmgen.design.laws``) and observer.
+Output: a :class:`Loop` holding the kernels that the code generator prints and the
+loop's Jacobians (SI). Parameters and gains are numbers here: the C holds numbers, not
+symbols.
+
+Kernels (CasADi work-vector ABI, prefix = C name of the scenario):
+  <p>_f_ts(x1z) -> f_ts [N]                                    (2.4)
+  <p>_reference(t, p_ref) -> [x_1* (3) m, x_2* (3) m/s]        raster / zero reference
+  <p>_plant(x, u) -> dx/dt                                      (2.2)
+  <p>_control(t, w, p_ref) -> u [V]                             controller of the scenario
+  <p>_rhs(t, w, p_ref) -> dw/dt of the closed loop              (2.2) with u = control
+  <p>_rhs_explicit(t, w, p_ref) -> the part IMEX treats explicitly
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as cs
+import numpy as np
+
+from afmgen.design.laws import Design, Ops, controller
+from afmgen.errors import InputError
+from afmgen.physics.model import Axis, Tip, f_ts, plant_vector, raster_reference, stacked_axis
+from afmgen.physics.observers import Observer, estimates, observer_rhs
+from afmgen.spec.types import ModelFile, Scenario
+
+N_X = 12  # x_t(3) m, v_t(3) m/s, x_p(3) m, v_p(3) m/s
+N_U = 3
+N_P = 6  # run-time parameters: raster amplitude_x [m], line_period [s], line_step_y [m], u_max (3) [V]
+
+CASADI_OPS = Ops(
+    mat=lambda m: cs.sparsify(cs.DM(np.asarray(m, dtype=float))),
+    vec=lambda xs: cs.DM(xs),
+    vcat=lambda xs: cs.vertcat(*xs),
+)
+
+
+def law_matrix(d: Design) -> np.ndarray | None:
+    """K with u = K [e; z; F_ts] for the design's law, or None when the law is not linear.
+
+    K is the exact CasADi Jacobian of the law built from its definitions. Linearity is
+    checked, not assumed: the Jacobian must not depend on its arguments and the law must
+    vanish at the origin.
+    """
+    w = cs.SX.sym("w", 15)
+    u = d.law(CASADI_OPS, w[0:6], w[6:12], w[12:15])
+    K = cs.jacobian(u, w)
+    if cs.depends_on(K, w) or np.any(np.array(cs.evalf(cs.substitute(u, w, cs.DM.zeros(15)))) != 0):
+        return None
+    return np.array(cs.evalf(K))
+
+
+def collapsed_law(d: Design, K: np.ndarray | None):
+    """The design's law as the linear map K it is (``K`` from :func:`law_matrix`), else
+    (K None) the law as written. The laws of afmgen are linear in (e, z, F_ts): u_s, z_s
+    and u_f are matrix products of them; emitting K instead of the chain of products
+    cuts the control law's operations about four-fold in the generated C."""
+    if K is None:
+        return d.law
+    Ke, Kz, KF = K[:, 0:6], K[:, 6:12], K[:, 12:15]
+
+    def law(ops: Ops, e, z, F):
+        return ops.mat(Ke) @ e + ops.mat(Kz) @ z + ops.mat(KF) @ F
+
+    return law
+
+
+@dataclass(frozen=True)
+class Loop:
+    """The kernels, shapes and linear implicit part of a scenario's closed loop.
+
+    w = [x (12); xhat (n_o)], observer components component-major like x. ``L`` is the
+    (n_w x n_w) Jacobian of the loop with the input u held, at the equilibrium (the
+    observers are linear in w; checked): the part the IMEX integrator treats implicitly.
+    ``J`` is the closed loop's Jacobian at the equilibrium w = 0, zero reference.
+    ``functions`` maps a kernel's short name (f_ts, reference, plant, control, rhs,
+    rhs_explicit) to its CasADi Function.
+    """
+
+    functions: dict
+    n_w: int
+    n_o: int
+    observer: str | None
+    L: np.ndarray
+    J: np.ndarray
+
+
+def _constant_jacobian(expr, wrt, what: str) -> np.ndarray:
+    K = cs.jacobian(expr, wrt)
+    if cs.depends_on(K, wrt):
+        raise InputError(f"{what}: is not linear in its state, the IMEX split does not apply")
+    return np.array(cs.evalf(K))
+
+
+def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axes: list[Axis], tip: Tip,
+             law) -> Loop:
+    """The CasADi kernels of scenario ``sc`` with control law ``law`` (the collapsed form
+    of ``d``'s law, see :func:`collapsed_law`) and the loop's Jacobians."""
+    p = sc.c_name
+    z_b = tip.z_b
+    opts = {"cse": True}
+    obs_kind = sc.observer
+    n_o = 3 * ob.n if ob else 0
+    n_w = N_X + n_o
+
+    x1z = cs.SX.sym("x1z")
+    fun_fts = cs.Function(f"{p}_f_ts", [x1z], [f_ts(x1z, tip, z_b)], ["x1z"], ["f_ts"], opts)
+
+    t = cs.SX.sym("t")
+    pr = cs.SX.sym("p", N_P)
+    ref = cs.vertcat(*raster_reference(t, pr[0], pr[1], pr[2], cs))
+    fun_ref = cs.Function(f"{p}_reference", [t, pr], [cs.densify(ref)], ["t", "p"], ["ref"], opts)
+
+    w = cs.SX.sym("w", n_w)
+    x = w[0:N_X]
+    u = cs.SX.sym("u", N_U)
+    F = [0, 0, f_ts(x[2], tip, z_b)]
+    xdot = cs.vertcat(*plant_vector(axes, x, u, F))
+    fun_plant = cs.Function(f"{p}_plant", [x, u], [cs.densify(xdot)], ["x", "u"], ["xdot"], opts)
+
+    if ob is None:
+        u_law = controller(CASADI_OPS, d, axes, lambda h: f_ts(h, tip, z_b), law=law)(x, ref)
+        obs_dot = cs.SX(0, 1)
+        L_o, B_u = np.zeros((0, n_w)), np.zeros((0, N_U))
+    else:
+        vax = stacked_axis(axes, cs.DM)
+        xh = [w[N_X + 3 * j : N_X + 3 * j + 3] for j in range(ob.n)]
+        e1, e2, z1, z2, f_hat = estimates(vax, ob, xh, ref[0:3], ref[3:6])  # (5.9)
+        F_hat = cs.vertcat(0, 0, f_hat[2])  # F_ts = [0, 0, f_ts]: the estimate on z
+        u_raw = law(CASADI_OPS, cs.vertcat(e1, e2), cs.vertcat(z1, z2), F_hat)  # (5.10)/(5.13)
+        u_law = cs.fmin(cs.fmax(u_raw, -pr[3:6]), pr[3:6])  # sat, bound per axis
+        f_obs = cs.vertcat(*observer_rhs(vax, ob, xh, x[0:3], x[6:9], u))  # u: the applied input
+        L_o = _constant_jacobian(f_obs, w, f"observer.{obs_kind}")
+        B_u = _constant_jacobian(f_obs, u, f"observer.{obs_kind}")
+        obs_dot = cs.substitute(f_obs, u, u_law)
+    # Implicit part of the IMEX method: the loop's Jacobian with the input held, at the
+    # equilibrium (plant with f_ts'(0); observer exactly, it is linear). The input path
+    # (controller gains, saturation) and the plant's nonlinear remainder stay explicit.
+    plant_u = fun_plant(x, u)
+    L_p = np.array(cs.evalf(cs.substitute(cs.jacobian(plant_u, w), w, cs.DM.zeros(n_w))))
+    L = np.vstack([L_p, L_o])
+    plant_cl = fun_plant(x, u_law)
+    expl = cs.vertcat(plant_cl - cs.mtimes(cs.sparsify(cs.DM(L_p)), w), cs.mtimes(cs.sparsify(cs.DM(B_u)), u_law))
+    wdot = cs.vertcat(plant_cl, obs_dot)
+    # outputs densified: the C loop reads every output as a dense vector, whereas CasADi
+    # writes only structural non-zeros of a sparse output
+    fun_ctrl = cs.Function(f"{p}_control", [t, w, pr], [cs.densify(u_law)], ["t", "w", "p"], ["u"], opts)
+    fun_rhs = cs.Function(f"{p}_rhs", [t, w, pr], [cs.densify(wdot)], ["t", "w", "p"], ["wdot"], opts)
+    fun_expl = cs.Function(f"{p}_rhs_explicit", [t, w, pr], [cs.densify(expl)], ["t", "w", "p"], ["wdot"], opts)
+    fns = {"f_ts": fun_fts, "reference": fun_ref, "plant": fun_plant, "control": fun_ctrl, "rhs": fun_rhs,
+           "rhs_explicit": fun_expl}
+    p0 = cs.DM([0.0, model.raster.line_period, 0.0, np.inf, np.inf, np.inf])
+    J = np.array(cs.evalf(cs.substitute(cs.jacobian(wdot, w), cs.vertcat(t, w, pr), cs.vertcat(0, cs.DM.zeros(n_w), p0))))
+    return Loop(functions=fns, n_w=n_w, n_o=n_o, observer=obs_kind, L=L, J=J)
+
+

@@ -1,0 +1,35 @@
+"""A content-addressed cache of results derived from a description (largest stable
+steps, spectral abscissae, peak inputs): ``<cache>/derived/<sha256>.json``, written
+atomically, never inside a build entry. The key is the hash of the description and of
+what was asked, so a stale value cannot be read."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from typing import Any, Callable
+
+from afmgen.run.build import cache_root
+
+
+def cached(parts: list[str], compute: Callable[[], Any]) -> Any:
+    """The JSON value stored under the hash of ``parts``, computed and stored on a miss."""
+    key = hashlib.sha256("\0".join(parts).encode()).hexdigest()
+    folder = cache_root() / "derived"
+    path = folder / f"{key}.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        pass
+    value = compute()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{key}.", suffix=".json")
+        with os.fdopen(fd, "w") as fh:
+            json.dump(value, fh, sort_keys=True)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a read-only cache only costs the recomputation
+    return value
