@@ -112,3 +112,22 @@ def test_nonlinear_law_is_not_collapsed(model):
     d = Design("toy", {}, {}, lambda ops, e, z, F: e[0:3] * e[3:6] + F)
     assert law_matrix(d) is None
     assert collapsed_law(d, law_matrix(d)) is d.law
+
+
+def test_generating_a_scenario_solves_its_design_once(model, monkeypatch):
+    """One `generate` of an output-feedback scenario (sim target, firmware maps, design.json)
+    calls the controller's designer exactly once, and a second scenario with the same
+    controller reuses that design."""
+    from afmgen.design import description as Dd
+    from afmgen.design import laws as L
+    from afmgen.spec import with_changes
+
+    fresh = with_changes(model, {("plant", "A_H"): model.plant.A_H}, "same values, new hash")
+    calls = []
+    real = L.DESIGNERS["nonlinear"]
+    monkeypatch.setitem(L.DESIGNERS, "nonlinear", lambda m: calls.append(m.sha256) or real(m))
+    generate(fresh, "combined-hgo")
+    assert calls == [fresh.sha256]
+    generate(fresh, "nonlinear")
+    assert calls == [fresh.sha256]
+    assert Dd.describe(fresh, "nonlinear") is Dd.describe(fresh, "nonlinear")

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from afmgen.report.document import analysis as A
-from afmgen.report.document import figures as F
+from afmgen.report import analysis as A
+from afmgen.report import figures as F
 from afmgen.spec.types import ModelFile
 from afmgen.physics.model import axes_from_model, initial_state
 

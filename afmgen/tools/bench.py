@@ -33,7 +33,7 @@ import numpy as np
 
 from afmgen.run.build import CFLAGS, compile_tree, compiler, ensure_built
 from afmgen.spec import ModelFile, load_model
-from afmgen.codegen import render
+from afmgen.codegen import render as render_files
 from afmgen.design.description import describe
 from afmgen.paths import REPO_ROOT
 from afmgen.run.runtime import reference_parameters, saturation_bound, simulator, stable_step
@@ -295,7 +295,7 @@ def _jitcode_row(case, T, n, ref, repeats):
 
 def _build_times(model: ModelFile, scenario: str, tmp: Path) -> dict:
     t = time.perf_counter()
-    files = render(describe(model, scenario))
+    files = render_files(describe(model, scenario))
     gen_s = time.perf_counter() - t
     d = tmp / f"cold-{scenario}"
     d.mkdir()

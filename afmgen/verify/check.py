@@ -22,7 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from afmgen.verify.check import conditions as C  # noqa: E402
+from afmgen.verify import conditions as C  # noqa: E402
 from afmgen.spec.types import ModelFile  # noqa: E402
 from afmgen.errors import AfmgenError  # noqa: E402
 from afmgen.verify.spectrum import Spectrum, spectrum  # noqa: E402

@@ -30,7 +30,7 @@ import sympy as sp
 from sympy import QQ
 from sympy.polys.matrices import DomainMatrix
 
-from afmgen.design.laws import stability as stability
+from afmgen.design import stability
 from afmgen.design.description import describe
 from afmgen.physics.observers import estimates
 from afmgen.spec.types import ModelFile

@@ -1,0 +1,37 @@
+"""The documented Python API (docs/api.md) and its example run as a user would run them."""
+
+import runpy
+import sys
+
+import numpy as np
+
+import afmgen
+from conftest import ROOT
+
+
+def test_api_example_runs(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["api.py", str(tmp_path)])
+    try:
+        runpy.run_path(str(ROOT / "examples" / "api.py"), run_name="__main__")
+    except SystemExit as exc:
+        assert exc.code == 0
+    out = capsys.readouterr().out
+    assert "wrote" in out and (tmp_path / "nonlinear_raster.npz").exists()
+    data = np.load(tmp_path / "nonlinear_raster.npz")
+    assert data["x_t"].shape[1] == 3
+
+
+def test_result_names_the_reference_and_e_1(model):
+    res = afmgen.simulate(model, "nonlinear", reference="raster", t_end=2e-5, record_every=100)
+    assert np.array_equal(res.e_1, res.x_t - res.x_ref)
+    assert res.x_ref.shape == res.v_ref.shape == (len(res.t), 3)
+    # the raster's x reference is the triangle of amplitude 5 nm starting at 0, rising at 4A/T
+    ras = model.raster
+    assert np.allclose(res.v_ref[1:, 0], 4 * ras.amplitude_x / ras.line_period)
+    assert np.allclose(res.x_ref[:, 0], 4 * ras.amplitude_x / ras.line_period * res.t, rtol=0, atol=1e-21)
+
+
+def test_public_names_resolve():
+    for name in afmgen.__all__:
+        assert getattr(afmgen, name) is not None
+    assert afmgen.describe is afmgen.design.describe
