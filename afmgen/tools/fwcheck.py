@@ -178,7 +178,7 @@ def one_megahertz(model, out: Path, t_end: float = 2e-3) -> list[dict]:
             i, j = int(np.argmin(abs(cl["t"] - t))), int(np.argmin(abs(c.t - t)))
             at[t] = {"1MHz": float(np.max(np.abs(cl["x_t_d"][i])) / e0), "thesis": float(np.max(np.abs(c.x_t[j])) / e0)}
         rows.append({"scenario": sc, "radius_1us": spectral_radius(describe(var, sc), 1e-6),
-                     "radius_1us_float": spectral_radius(var, sc, 1e-6, np.float32),
+                     "radius_1us_float": spectral_radius(describe(var, sc), 1e-6, np.float32),
                      "tip_dev_pct": (100 * cl["dev"] / e0).tolist(), "error": at, "x_t_end": cl["x_t_end"].tolist(),
                      "peak_u_1MHz": cl["umax"], "peak_u_thesis": float(np.max(np.abs(c.u)))})
     return rows
