@@ -131,3 +131,158 @@ def test_generating_a_scenario_solves_its_design_once(model, monkeypatch):
     generate(fresh, "nonlinear")
     assert calls == [fresh.sha256]
     assert Dd.describe(fresh, "nonlinear") is Dd.describe(fresh, "nonlinear")
+
+
+def _macros(text):
+    """{name: value} of the object-like #define lines of a C header."""
+    import re
+
+    return dict(re.findall(r"^#define (\w+) (\S+)", text, flags=re.M))
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_generated_code_states_the_facts(model, scenario, tmp_path):
+    """Status codes and integrator ids of the generated headers and wrapper are those of
+    afmgen.spec.facts, and afmgen.run.runtime's texts cover every fault."""
+    from afmgen.spec import facts
+    from afmgen.codegen import c_name
+    from afmgen.run.runtime import STATUS_TEXT
+
+    files = generate(model, scenario)
+    p = c_name(scenario)
+    P = p.upper()
+    sim = _macros(files[f"{p}_sim.h"])
+    for s in facts.SimStatus:
+        assert sim[f"{P}_SIM_{s.name}"] == str(int(s))
+    assert sim[f"{P}_SIM_NSTATUS"] == str(len(facts.SimStatus))
+    for m in facts.INTEGRATORS:
+        assert sim[f"{P}_SIM_{m.name.upper()}"] == str(m.id)
+    assert sim[f"{P}_SIM_NINTEGRATORS"] == str(len(facts.INTEGRATORS))
+    default = model.scenarios[scenario].options.integrator
+    assert sim[f"{P}_SIM_INTEGRATOR"] == f"{P}_SIM_{default.upper()}"
+    for suffix in ("", "_f32"):
+        ctrl = _macros(files[f"{p}_ctrl{suffix}.h"])
+        Q = f"{(p + suffix).upper()}_CTRL_"
+        assert {n: v for n, v in ctrl.items() if n.removeprefix(Q) in facts.CtrlStatus.__members__} == \
+            {f"{Q}{s.name}": str(int(s)) for s in facts.CtrlStatus}
+        assert ctrl[f"{Q}NSTATUS"] == str(len(facts.CtrlStatus))
+    import importlib.util
+
+    path = tmp_path / f"{p}_wrapper.py"
+    path.write_text(files[path.name])
+    spec = importlib.util.spec_from_file_location(f"facts_{p}_wrapper", path)
+    wrapper = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(wrapper)
+    assert wrapper.INTEGRATORS == facts.INTEGRATOR_ID
+    assert wrapper.STATUS == {int(s): s.short for s in facts.SimStatus}
+    assert set(STATUS_TEXT) == {int(s) for s in facts.SimStatus if s is not facts.SimStatus.OK}
+
+
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror"]
+
+
+def _compiler(name):
+    import shutil
+
+    path = shutil.which(name)
+    if path is None:
+        pytest.fail(f"{name} is not installed (make tools installs clang from Debian's packages)")
+    return path
+
+
+def _defined(cc, header, folder):
+    """Macros a header defines beyond the compiler's own."""
+    import subprocess
+
+    def dump(src):
+        r = subprocess.run([cc, "-std=c99", "-E", "-dM", f"-I{folder}", "-x", "c", "-"], input=src,
+                           capture_output=True, text=True, timeout=120, check=True)
+        return {line.split()[1].split("(")[0] for line in r.stdout.splitlines() if line.startswith("#define ")}
+
+    return dump(f'#include "{header}"\n') - dump("")
+
+
+@pytest.mark.parametrize("cc", ["gcc", "clang"])
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_sim_and_ctrl_headers_share_one_translation_unit(scenario, cc, tmp_path):
+    """<p>_sim.h, <p>_kernels.h, <p>_ctrl.h and <p>_ctrl_f32.h of the committed tree are
+    included in one translation unit and compiled strictly; each header's macros carry
+    its own prefix (<P>_SIM_, <P>_CTRL_, <P>_F32_CTRL_), so no name is defined twice."""
+    import subprocess
+
+    from afmgen.codegen import c_name
+
+    cc = _compiler(cc)
+    p = c_name(scenario)
+    P = p.upper()
+    folder = GENERATED_DIR / scenario
+    prefix = {f"{p}_sim.h": f"{P}_SIM_", f"{p}_ctrl.h": f"{P}_CTRL_", f"{p}_ctrl_f32.h": f"{P}_F32_CTRL_"}
+    seen = {}
+    for header in [*prefix, f"{p}_kernels.h"]:
+        names = _defined(cc, header, folder)
+        assert names, header
+        if header in prefix:
+            assert all(n.startswith(prefix[header]) for n in names), (header, sorted(names))
+        for other, theirs in seen.items():
+            assert not names & theirs, (header, other, sorted(names & theirs))
+        seen[header] = names
+    src = tmp_path / "both.c"
+    src.write_text(
+        "".join(f'#include "{h}"\n' for h in seen)
+        + f"typedef char sim_and_ctrl_side_by_side[({P}_SIM_OK == {P}_CTRL_OK && {P}_CTRL_OK == {P}_F32_CTRL_OK"
+        f" && {P}_SIM_NU == {P}_CTRL_NU && {P}_CTRL_NU == {P}_F32_CTRL_NU) ? 1 : -1];\n"
+        f"int both(void) {{\n  {p}_ctx c;\n  {p}_f32_ctx f;\n  double x[{P}_SIM_NW];\n"
+        f"  {p}_init(&c, 0);\n  {p}_f32_init(&f, 0);\n  x[0] = {p}_x0[0];\n"
+        f"  return (int)sizeof(sim_and_ctrl_side_by_side) + (x[0] > 0.0) + {P}_SIM_INTEGRATOR + {P}_CTRL_NSTATUS;\n}}\n")
+    r = subprocess.run([cc, *STRICT, "-c", f"-I{folder}", "-o", str(tmp_path / "both.o"), str(src)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+
+
+def _generated_scenarios():
+    return sorted(p.name for p in GENERATED_DIR.iterdir() if p.is_dir())
+
+
+@pytest.mark.parametrize("cc", ["gcc", "clang"])
+@pytest.mark.parametrize("scenario", _generated_scenarios())
+def test_every_generated_c_file_compiles_warning_free(scenario, cc, tmp_path):
+    """Every .c file of the committed generated/<scenario>/ (CasADi kernels included)
+    compiles with `-std=c99 -Wall -Wextra -Wpedantic -Werror -c -I<folder>` without a
+    single diagnostic, under gcc and under clang."""
+    import subprocess
+
+    cc = _compiler(cc)
+    folder = GENERATED_DIR / scenario
+    sources = sorted(folder.glob("*.c"))
+    assert any(s.name.endswith("_kernels.c") for s in sources), sources
+    for src in sources:
+        r = subprocess.run([cc, *STRICT, "-c", f"-I{folder}", str(src)], cwd=tmp_path, capture_output=True, text=True,
+                           timeout=300)
+        assert r.returncode == 0 and r.stderr == "", (src.name, r.stderr[-3000:])
+
+
+def test_void_unused_parameters():
+    """Only parameters a body does not mention are voided, after the declarations; one-line
+    functions, prototypes and preprocessor lines are left alone."""
+    from afmgen.codegen.sim import void_unused_parameters
+
+    src = "\n".join([
+        "int f(const double** arg, double* w, int mem) {",
+        "  double a0, a1;",
+        "  int k;",
+        "  a0 = arg[0][0];",
+        "  return 0;",
+        "}",
+        "void g(int mem) {",
+        "}",
+        "int h(void) {",
+        "  return 0;",
+        "}",
+        "double sq(double x) { return x*x;}",
+        "int proto(int a, int b);",
+        "#define M(x) (x) {",
+        "",
+    ])
+    want = src.replace("  int k;\n", "  int k;\n  (void)w; (void)mem;\n").replace("void g(int mem) {\n",
+                                                                                     "void g(int mem) {\n  (void)mem;\n")
+    assert void_unused_parameters(src) == want

@@ -23,6 +23,7 @@ from afmgen.errors import InputError
 from afmgen.run.numpy_loop import rk4
 from afmgen.run.runtime import simulate
 from afmgen.design.stability import eigenvalues
+from afmgen.spec.facts import CtrlStatus
 
 SCENARIOS = ["linear", "nonlinear", "pd", "combined-hgo", "cascaded-ehgo"]
 STABLE_IN_FLOAT = ["linear", "nonlinear", "pd", "combined-hgo"]
@@ -138,7 +139,7 @@ def test_float_controller_tracks_double(scenario, loops):
     the initial error of the double controller's, over 200 us at Ts = 1e-9 s."""
     r = loops[scenario]
     assert np.all(r["dev"] <= 0.01 * E0), r["dev"] / E0
-    assert r["status_f"][2] == 0 and r["status_f"][3] == 0
+    assert r["status_f"][CtrlStatus.NONFINITE_INPUT] == 0 and r["status_f"][CtrlStatus.OUT_OF_RANGE] == 0
     assert np.all(np.abs(r["x_t_end"]) < 0.05 * E0)  # and the loop converges
 
 
@@ -252,7 +253,7 @@ def test_status_codes(scenario, prec, tmp_path):
     step.restype = ctypes.c_int
     getattr(so, f"{q}_init")(ctx, None)
     y, ref, u = (real * n_y)(), (real * 6)(), (real * 3)()
-    assert step(ctx, y, ref, u) == 0 and max(map(abs, u)) < 1e-6  # V: f_ts(0) rounded
+    assert step(ctx, y, ref, u) == CtrlStatus.OK and max(map(abs, u)) < 1e-6  # V: f_ts(0) rounded
     y[0] = 20e-9 if scenario == "nonlinear" else 0.0
     if scenario != "nonlinear":
         for _ in range(50):  # let the observer see the offset
@@ -262,15 +263,15 @@ def test_status_codes(scenario, prec, tmp_path):
             status = step(ctx, y, ref, u)
     else:
         status = step(ctx, y, ref, u)
-    assert status == 1 and abs(u[0]) == pytest.approx(10.0)
+    assert status == CtrlStatus.SATURATED and abs(u[0]) == pytest.approx(10.0)
     held = list(u)
     y[1] = float("nan")
-    assert step(ctx, y, ref, u) == 2 and list(u) == held
+    assert step(ctx, y, ref, u) == CtrlStatus.NONFINITE_INPUT and list(u) == held
     y[1] = 0.0
     y[2] = -1.6e-9  # m: the gap z_b + x_tz = 0.1 nm is below contact_gap
     for _ in range(1 if scenario == "nonlinear" else 50):
         status = step(ctx, y, ref, u)
-    assert status == 3
+    assert status == CtrlStatus.OUT_OF_RANGE
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
@@ -279,10 +280,10 @@ def test_header_documents_the_interface(model, scenario):
     for prec, suffix in fc.PRECISIONS.items():
         h = (lb.folder / f"{lb.p}_ctrl{suffix}.h").read_text()
         q = (lb.p + suffix).upper()
-        Ts = float(re.search(rf"#define {q}_TS (\S+?)f? ", h).group(1))
+        Ts = float(re.search(rf"#define {q}_CTRL_TS (\S+?)f? ", h).group(1))
         assert Ts == pytest.approx(model.scenarios[scenario].Ts, rel=1e-7)
-        for s in ("ref[6]: x_1*(3) m, x_2*(3) m/s", "u[3]:   V", "nm, us, nN, V", f"{q}_CTX_REALS", f"{q}_STACK_REALS",
-                  f"{q}_Y_INDEX", f"typedef {prec} {lb.p}{suffix}_real;"):
+        for s in ("ref[6]: x_1*(3) m, x_2*(3) m/s", "u[3]:   V", "nm, us, nN, V", f"{q}_CTRL_CTX_REALS", f"{q}_CTRL_STACK_REALS",
+                  f"{q}_CTRL_Y_INDEX", f"typedef {prec} {lb.p}{suffix}_real;"):
             assert s in h, (prec, s)
 
 

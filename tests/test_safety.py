@@ -98,6 +98,30 @@ def test_fuzz_the_loop(scenario, tmp_path):
     print(f"{scenario}: {runs} fuzz inputs, no finding")
 
 
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_failing_kernel_is_reported(scenario, tmp_path):
+    """Every kernel call's return is checked: a CasADi kernel that fails (here: wrappers
+    that fail after a budget of calls, tests/c/kernel_fault.c) stops the loop with
+    KERNEL_ERROR, steps and x_final those before the failed step, for every integrator
+    and for the control kernel while recording; the eval functions report it too."""
+    gcc = _tool("gcc")
+    p, d, _ = _sources(scenario)
+    flags = ["-std=c99", "-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all", f"-I{d}"]
+    renames = [f"-D{p}_{k}=failing_{k}" for k in ("rhs", "rhs_explicit", "control")]
+    harness = os.path.join(os.path.dirname(__file__), "c", "kernel_fault.c")
+    objs = []
+    for src, extra in ((str(d / f"{p}_sim.c"), renames), (str(d / f"{p}_kernels.c"), []),
+                       (harness, [f'-DSIM_HEADER="{p}_sim.h"', f'-DKERNELS_HEADER="{p}_kernels.h"', f"-DP={p}",
+                                  f"-DPU={p.upper()}"])):
+        objs.append(str(tmp_path / (os.path.basename(src) + ".o")))
+        subprocess.run([gcc, *flags, *extra, "-c", "-o", objs[-1], src], check=True, timeout=600)
+    exe = tmp_path / "kernel_fault"
+    subprocess.run([gcc, *flags, "-o", str(exe), *objs, "-lm"], check=True, timeout=600)
+    r = subprocess.run([str(exe)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0 and r.stderr == "", (r.returncode, r.stderr[-2000:])
+    assert "kernel faults reported for 5 integrators" in r.stdout
+
+
 def test_no_compiler_is_a_build_error(model, tmp_path, monkeypatch):
     monkeypatch.setenv("AFMGEN_CACHE_DIR", str(tmp_path))
     monkeypatch.setenv("CC", "no-such-cc")

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from afmgen.codegen.render import banner, c_literal, c_name, environment, observer_state_doc
+from afmgen.codegen.render import banner, c_literal, c_name, environment, observer_state_doc, state_rows, status_rows
 from afmgen.design.description import Description
 from afmgen.design.sampled import UNITS
+from afmgen.spec import facts
 
 _LAW_EQ = {"linear": "(3.26)", "nonlinear": "(4.18)", "pd": "(4.21)"}
 NEGLIGIBLE = 1e-24  # relative to the row's largest coefficient, internal units
@@ -30,7 +31,8 @@ def _rows(M: np.ndarray, names: list[str], real: str) -> list[list[tuple[str, st
 
 def _y_doc(kind: str | None) -> list[str]:
     if kind is None:
-        return ["y[12]:  x_t(3) m, v_t(3) m/s, x_p(3) m, v_p(3) m/s   the measured plant state (2.2)"]
+        states = ", ".join(f"{n}(3) {u}" for n, u in facts.PLANT_STATES)
+        return [f"y[{facts.N_X}]:  {states}   the measured plant state (2.2)"]
     if kind == "combined":
         return ["y[6]:   x_1t(3) m, x_1p(3) m   measured tip and piezotube positions (5.8)"]
     return ["y[3]:   x_1p(3) m   measured piezotube position (5.12)"]
@@ -68,7 +70,6 @@ def sources(desc: Description) -> dict[str, str]:
             banner=banner(j), scenario=scenario, controller=controller, observer=kind, real=real,
             q=q, Q=q.upper(), file_suffix=suffix, q_header=f"{p}_ctrl{suffix}.h",
             Ts_text=f"{Ts:g}", Ts_lit=lit(Ts), z_b_text=f"{it['z_b'] * s_m:.5g}",
-            contact_gap_text=f"{opts['contact_gap']:g}", state_bound_text=f"{opts['state_bound']:g}",
             n_y=n_y, n_o=n_o, y_index=fw["y_index"], y_doc=_y_doc(kind), obs_states=observer_state_doc(j["observer_states"]),
             ctx_reals=(n_o + n_y + 6) if kind else 6,
             stack_reals=(2 * n_y + n_o + 9) if kind else (n_y + 13),
@@ -80,7 +81,10 @@ def sources(desc: Description) -> dict[str, str]:
             z_b=lit(it["z_b"]), c8=lit(it["c8"]), c2=lit(it["c2"]),
             contact_gap=lit(opts["contact_gap"] / s_m), state_bound=lit(opts["state_bound"] / s_m),
             uses_force=fw["uses_force"],
-            pos=pos, tip_x=tip_x, tip_z=tip_x + 2, piezo_x=piezo_x,
+            pos=pos, tip_x=tip_x, tip_z=tip_x + 2, piezo_x=piezo_x, **state_rows(),
+            ctrl_status=status_rows(facts.CtrlStatus, which="estimated" if kind else "measured",
+                                    contact_gap=f"{opts['contact_gap']:g}", state_bound=f"{opts['state_bound']:g}",
+                                    estimate=", or a non-finite estimate" if kind else ""),
         )
         files[f"{p}_ctrl{suffix}.h"] = env.get_template("ctrl.h.j2").render(**ctx)
         files[f"{p}_ctrl{suffix}.c"] = env.get_template("ctrl.c.j2").render(**ctx)

@@ -11,15 +11,26 @@ import numpy as np
 from afmgen import __version__
 from afmgen.errors import InputError
 from afmgen.paths import TEMPLATE_DIR
+from afmgen.spec import facts
 
-# observer state -> SI unit (sigma estimates are accelerations)
-OBSERVER_UNITS = {"xhat_1t": "m", "xhat_2t": "m/s", "xhat_1p": "m", "xhat_2p": "m/s"}
 PRECISIONS = {"double": np.float64, "float": np.float32}
 
 
 def observer_state_doc(names: list[str]) -> list[tuple[str, str]]:
     """(name, SI unit) of each observer state."""
-    return [(n, OBSERVER_UNITS.get(n, "m/s^2")) for n in names]
+    return [(n, facts.observer_unit(n)) for n in names]
+
+
+def status_rows(enum, **fmt) -> list[dict]:
+    """A status enum of afmgen.spec.facts for the templates: name, value and comment (its
+    format fields filled from ``fmt``), and, where the enum has them, short and text."""
+    return [dict(name=s.name, value=int(s), comment=s.comment.format(**fmt), short=getattr(s, "short", ""),
+                 text=getattr(s, "text", "")) for s in enum]
+
+
+def state_rows() -> dict:
+    """Names and units of the plant state and the reference (facts) for the templates."""
+    return dict(plant_states=list(facts.PLANT_STATES), reference_states=list(facts.REFERENCE_STATES))
 
 
 def c_name(scenario: str) -> str:

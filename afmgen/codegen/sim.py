@@ -8,19 +8,17 @@ code generator.
 
 from __future__ import annotations
 
+import re
 import tempfile
 from pathlib import Path
 
 import casadi as cs
 import numpy as np
 
-from afmgen.codegen.render import banner, c_double, c_frac, c_name, environment, observer_state_doc
+from afmgen.codegen.render import banner, c_double, c_frac, c_name, environment, observer_state_doc, state_rows, status_rows
 from afmgen.design.description import Description
 from afmgen.design.stability import axis_blocks
-from afmgen.spec.tableaux import INTEGRATORS
-
-INTEGRATOR_IDS = {m.name: i for i, m in enumerate(INTEGRATORS)}
-IMEX_ID = len(INTEGRATORS)  # IMEX ARS(2,2,2), written out in templates/sim.c.j2
+from afmgen.spec import facts
 
 TEMPLATES = [
     ("sim.h.j2", "{p}_sim.h"),
@@ -31,14 +29,72 @@ TEMPLATES = [
 ]
 
 
+# A function definition of CasADi's C with its opening brace ending the line (not indented,
+# not a preprocessor line), and a declaration among the first lines of a body.
+_C_DEFINITION = re.compile(r"^(?![\s#])[^;{}()]*\b\w+\(([^()]*)\)\s*\{$")
+_C_DECLARATION = re.compile(r"^  (?:const )?(?:casadi_real|casadi_int|int|double)\b[^()=]*;$")
+VOIDED_NOTE = "/* afmgen: (void) lines mark parameters that a function does not use (codegen.void_unused_parameters). */\n"
+
+
+def void_unused_parameters(src: str) -> str:
+    """CasADi's C keeps the full signature of every entry point whether its body uses the
+    parameters or not (iw, w, mem of the kernels; mem of *_release), which
+    -Wall -Wextra reports as unused parameters; CodeGenerator (casadi 3.8.2) has no option
+    against it. After the leading declarations of each function body this inserts one
+    line ``(void)name;`` per parameter that the body does not mention. Only whole
+    function definitions of the form CasADi writes are touched (signature line ending in
+    ``{``, body closed by ``}`` in column 0); nothing that is computed changes."""
+    lines = src.split("\n")
+    out, i = [], 0
+    while i < len(lines):
+        m = _C_DEFINITION.match(lines[i])
+        out.append(lines[i])
+        i += 1
+        if not m:
+            continue
+        end = i
+        while end < len(lines) and lines[end] != "}":
+            end += 1
+        body = lines[i:end]
+        params = [re.findall(r"\w+", q)[-1] for q in m.group(1).split(",") if q.strip() not in ("", "void")]
+        unused = [n for n in params if not any(re.search(rf"\b{n}\b", line) for line in body)]
+        k = 0
+        while k < len(body) and _C_DECLARATION.match(body[k]):
+            k += 1
+        out += body[:k] + (["  " + " ".join(f"(void){n};" for n in unused)] if unused else []) + body[k:]
+        i = end
+    return "\n".join(out)
+
+
 def kernel_sources(fns: dict[str, cs.Function], p: str) -> dict[str, str]:
-    """``<p>_kernels.c/.h``: the CasADi Functions printed by CasADi (work-vector ABI)."""
+    """``<p>_kernels.c/.h``: the CasADi Functions printed by CasADi (work-vector ABI),
+    with the parameters a function does not use marked ``(void)`` (warning-free C)."""
     cg = cs.CodeGenerator(f"{p}_kernels", {"with_header": True})
     for f in fns.values():
         cg.add(f)
     with tempfile.TemporaryDirectory() as tmp:
         cg.generate(tmp + "/")
-        return {name: (Path(tmp) / name).read_text() for name in (f"{p}_kernels.c", f"{p}_kernels.h")}
+        out = {name: (Path(tmp) / name).read_text() for name in (f"{p}_kernels.c", f"{p}_kernels.h")}
+    out[f"{p}_kernels.c"] = VOIDED_NOTE + void_unused_parameters(out[f"{p}_kernels.c"])
+    return out
+
+
+def integrator_rows() -> list[dict]:
+    """facts.INTEGRATORS for the templates: every id, and the explicit tableaux with
+    their coefficients as C literals (zeros left out)."""
+    rows = []
+    for m in facts.INTEGRATORS:
+        row = dict(name=m.name, id=m.id, order=m.order, comment=m.comment, explicit=m.explicit)
+        if m.explicit:
+            tab = m.tableau
+            row.update(
+                stages=len(tab.c),
+                c=[c_frac(c) for c in tab.c],
+                a=[[(k, c_frac(a)) for k, a in enumerate(r) if a != 0] for r in tab.a],
+                b=[(k, c_frac(b)) for k, b in enumerate(tab.b) if b != 0],
+            )
+        rows.append(row)
+    return rows
 
 
 def context(j: dict, fns: dict[str, cs.Function]) -> dict:
@@ -64,7 +120,7 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         n_p=j["n_p"],
         observer=j["observer"],
         obs_states=observer_state_doc(j["observer_states"]),
-        imex_id=IMEX_ID,
+        **state_rows(),
         D=[c_double(x) for x in lin["imex_scaling"]],
         Ls=[c_double(x) for row in lin["L_scaled"] for x in row],
         L_rows=[[(k, c_double(c)) for k, c in enumerate(row) if c != 0] for row in lin["L"]],
@@ -74,24 +130,15 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         max_iw=max(s["iw"] for s in sizes.values()),
         max_arg=max(s["arg"] for s in sizes.values()),
         max_res=max(s["res"] for s in sizes.values()),
-        integrators=[
-            dict(
-                name=m.name,
-                id=i,
-                order=m.order,
-                stages=len(m.c),
-                c=[c_frac(c) for c in m.c],
-                a=[[(k, c_frac(a)) for k, a in enumerate(row) if a != 0] for row in m.a],
-                b=[(k, c_frac(b)) for k, b in enumerate(m.b) if b != 0],
-            )
-            for i, m in enumerate(INTEGRATORS)
-        ],
+        integrators=integrator_rows(),
+        sim_status=status_rows(facts.SimStatus),
+        sim_code={s.name: int(s) for s in facts.SimStatus},
         z_b=c_double(j["z_b"]),
         x0=[c_double(a) for a in j["x0"]],
         dt=c_double(opts["dt"]),
         t_end=c_double(opts["t_end"]),
         record_every=opts["record_every"],
-        default_integrator=INTEGRATOR_IDS.get(opts["integrator"], IMEX_ID),
+        default_integrator=opts["integrator"],  # a name of facts.INTEGRATORS (checked on load)
         p_raster=[c_double(ras["amplitude_x"]), c_double(ras["line_period"]), c_double(ras["line_step_y"])],
         contact_gap=c_double(opts["contact_gap"]),
         state_bound=c_double(opts["state_bound"]),

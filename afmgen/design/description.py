@@ -26,6 +26,7 @@ from afmgen.design.loop import N_P, N_U, N_X, Loop, assemble, collapsed_law, law
 from afmgen.design.sampled import FirmwareDesign, firmware_design
 from afmgen.physics.model import Axis, Tip, axes_from_model, initial_state
 from afmgen.physics.observers import STATE_NAMES, Observer
+from afmgen.spec import facts
 from afmgen.spec.types import ModelFile, Scenario
 
 
@@ -92,6 +93,7 @@ class Description:
                         "state_bound": sc.options.state_bound, "Ts": sc.Ts},
             "design_matrices": _jsonable(self.design.matrices),
             "design_residuals": self.design.residuals,
+            "integrators": list(facts.INTEGRATOR_NAMES),
             "observer": lp.observer,
             "observer_states": list(STATE_NAMES[lp.observer]) if lp.observer else [],
             "n_x": N_X,

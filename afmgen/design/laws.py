@@ -99,7 +99,7 @@ def linear_design(model: ModelFile) -> Design:
     I3, Z3 = np.eye(3), np.zeros((3, 3))
     M1 = np.block([[qe1 * I3, Z3], [Z3, qe2 * I3], [Z3, Z3], [Z3, Z3]])
     M2 = np.block([[Z3, Z3], [Z3, Z3], [qz1 * I3, Z3], [Z3, qz2 * I3]])
-    A11, A12, A21, A22, A22s, B1, B2 = (b[k] for k in ("A11", "A12", "A21", "A22", "A22s", "B1", "B2"))
+    A21, A22, A22s, B2 = (b[k] for k in ("A21", "A22", "A22s", "B2"))
     iA22s = np.linalg.inv(A22s)
     A0, B0 = slow_matrices(b)  # (3.10)
     M0 = M1 - M2 @ iA22s @ A21
@@ -144,7 +144,7 @@ def nonlinear_design(model: ModelFile) -> Design:
     (qe1, qe2, qz1, qz2), R = _weights(sec)
     Q_e = np.diag([qe1] * 3 + [qe2] * 3)
     Q_z = np.diag([qz1] * 3 + [qz2] * 3)
-    A11, A12, A21, A2, A2s, B2 = (b[k] for k in ("A11", "A12", "A21", "A22", "A22s", "B2"))
+    A21, A2, A2s, B2 = (b[k] for k in ("A21", "A22", "A22s", "B2"))
     f2 = b["f2"]
     iA2s = np.linalg.inv(A2s)
     A0, B0 = slow_matrices(b)  # (4.4); A0 is the linear part of a_0

@@ -25,9 +25,10 @@ from afmgen.design.laws import Design, Ops, controller
 from afmgen.errors import InputError
 from afmgen.physics.model import Axis, Tip, f_ts, plant_vector, raster_reference, stacked_axis
 from afmgen.physics.observers import Observer, estimates, observer_rhs
+from afmgen.spec import facts
 from afmgen.spec.types import ModelFile, Scenario
 
-N_X = 12  # x_t(3) m, v_t(3) m/s, x_p(3) m, v_p(3) m/s
+N_X = facts.N_X  # plant states: facts.PLANT_STATES, three axes each
 N_U = 3
 N_P = 6  # run-time parameters: raster amplitude_x [m], line_period [s], line_step_y [m], u_max (3) [V]
 

@@ -40,6 +40,7 @@ from afmgen.design.stability import largest_stable
 from afmgen.errors import InputError
 from afmgen.physics.model import f_ts, plant_vector, stacked_axis
 from afmgen.physics.observers import STATE_NAMES, estimates, observer_rhs
+from afmgen.spec import facts
 
 if TYPE_CHECKING:
     from afmgen.design.description import Description
@@ -54,9 +55,8 @@ UNITS = {
     "N": ("nN", 1e-9),
     "V": ("V", 1.0),
 }
-_OBS_UNITS = {"xhat_1t": "m", "xhat_2t": "m/s", "xhat_1p": "m", "xhat_2p": "m/s"}
-PLANT_UNITS = ["m"] * 3 + ["m/s"] * 3 + ["m"] * 3 + ["m/s"] * 3
-REF_UNITS = ["m"] * 3 + ["m/s"] * 3
+PLANT_UNITS = list(facts.PLANT_UNITS)
+REF_UNITS = list(facts.REFERENCE_UNITS)
 
 
 @dataclass(frozen=True)
@@ -139,7 +139,7 @@ def maps(desc: Description) -> Maps:
     w = f"observer.{kind}"
     return Maps(idx, _jac(u_law, ref, args, w), A_o=_jac(f_obs, xh, args, w), B_y=_jac(f_obs, y, args, w),
                 B_u=_jac(f_obs, u, args, w), K_x=_jac(u_law, xh, args, w),
-                xhat_units=tuple(_OBS_UNITS.get(n, "m/s^2") for n in STATE_NAMES[kind] for _ in range(3)))
+                xhat_units=tuple(facts.observer_unit(n) for n in STATE_NAMES[kind] for _ in range(3)))
 
 
 def sampled_law(desc: Description):

@@ -125,9 +125,12 @@ def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig
              f"outcomes linear {counts['linear']}, nonlinear {counts['nonlinear']} | {verdict} |")
     rows = [r for r in sweep["table"] if r["controller"] == "nonlinear" and "J_c" in r]
     if rows:
+        gap = [abs(r["J_c"] / r["V_s"] - 1) for r in rows]
+        shrinks = all(b_ < a_ for a_, b_ in zip(gap, gap[1:]))
+        verdict = "|J_c/V_s − 1| shrinks at every step of ε toward 0" if shrinks else "|J_c/V_s − 1| does not shrink monotonically with ε"
         L.append("| near-optimality, J_c → V_s(e_0) as ε → 0 (Theorem 4.2.1) | "
                  + "; ".join(f"ε = {r['epsilon']:g}: J_c/V_s = {r['J_c'] / r['V_s']:.4f}" for r in rows)
-                 + f" | {'|J_c/V_s − 1| shrinks at every step of ε toward 0' if all(abs(b_['J_c'] / b_['V_s'] - 1) < abs(a_['J_c'] / a_['V_s'] - 1) for a_, b_ in zip(rows, rows[1:])) else '|J_c/V_s − 1| does not shrink monotonically with ε'}"
+                 + f" | {verdict}"
                  + f" ({rows[0]['J_c'] / rows[0]['V_s']:.4g} → {rows[-1]['J_c'] / rows[-1]['V_s']:.4g})"
                  + ("" if abs(rows[-1]["J_c"] / rows[-1]["V_s"] - 1) < 0.05 else "; not within 5 % of 1 at the smallest ε") + " |")
     sf = results.get(("nonlinear", "raster"))
@@ -142,7 +145,8 @@ def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig
             when = f"after the saturation ends (t = {t_sat * 1e6:.3g} µs)" if t_sat > 0 else "over the whole run (no recorded row saturated)"
             L.append(f"| output feedback recovers state feedback (ch. 5), {sc} | {when}: "
                      "max abs(x_t^OF − x_t^SF) = " + "/".join(f"{v * 1e9:.3g}" for v in d) + " nm (x/y/z) against peaks "
-                     + "/".join(f"{v * 1e9:.3g}" for v in peak) + f" nm | {'recovers (within 2 % per axis)' if ok else 'differs by more than 2 % of the state-feedback peak'} |")
+                     + "/".join(f"{v * 1e9:.3g}" for v in peak)
+                     + f" nm | {'recovers (within 2 % per axis)' if ok else 'differs by more than 2 % of the state-feedback peak'} |")
     L.append("")
     # sweep table
     L += ["## Sweeps", "", "### ε comparison (Figs. 3.11, 4.11; z_1,0 = 0)", "",

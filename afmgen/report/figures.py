@@ -74,7 +74,8 @@ def scenario_groups(model: ModelFile, res: Result, out: Path) -> list[Path]:
         _three_panels(f"{sc}: piezotube velocity x_2p (cf. Figs. 3.4/4.4)", "x_2p [mm/s]",
                       [("x_2p", t, res.v_p * 1e3, solid)], out / f"{sc}_piezo_velocity.png"),
         _three_panels(f"{sc}: vibration force z_1 (cf. Figs. 3.5/4.5)", "z_1 [nN]", [("z_1", t, z[:, 0:3] * 1e9, solid)], out / f"{sc}_z1.png"),
-        _three_panels(f"{sc}: scaled vibration rate z_2 (cf. Figs. 3.6/4.6)", "z_2 [nN/µs]", [("z_2", t, z[:, 3:6] * 1e9 / US, solid)], out / f"{sc}_z2.png"),
+        _three_panels(f"{sc}: scaled vibration rate z_2 (cf. Figs. 3.6/4.6)", "z_2 [nN/µs]", [("z_2", t, z[:, 3:6] * 1e9 / US, solid)],
+                      out / f"{sc}_z2.png"),
         _three_panels(f"{sc}: tip position error e_1 (cf. Figs. 3.7/4.7)", "e_1 [nm]", [("e_1", t, e[:, 0:3] * 1e9, solid)], out / f"{sc}_e1.png"),
         _three_panels(f"{sc}: tip velocity error e_2 (cf. Figs. 3.8/4.8)", "e_2 [mm/s]", [("e_2", t, e[:, 3:6] * 1e3, solid)], out / f"{sc}_e2.png"),
         _three_panels(f"{sc}: control effort u (cf. Figs. 3.9/4.9)", "u [V]", [("u", t, res.u, solid)], out / f"{sc}_u.png"),
@@ -86,11 +87,13 @@ def scenario_groups(model: ModelFile, res: Result, out: Path) -> list[Path]:
         files.append(_three_panels(f"{sc}: tip position and its estimate (cf. Figs. 5.1/5.13)", "x_1t [nm]",
                                    [("x_1t", t, res.x_t * 1e9, solid), ("x^_1t", t, a["xhat_t"] * 1e9, dashed)], out / f"{sc}_tip_estimate.png"))
         files.append(_three_panels(f"{sc}: tip velocity and its estimate (cf. Figs. 5.2/5.14)", "x_2t [mm/s]",
-                                   [("x_2t", t, res.v_t * 1e3, solid), ("x^_2t", t, a["vhat_t"] * 1e3, dashed)], out / f"{sc}_tip_velocity_estimate.png"))
+                                   [("x_2t", t, res.v_t * 1e3, solid), ("x^_2t", t, a["vhat_t"] * 1e3, dashed)],
+                                   out / f"{sc}_tip_velocity_estimate.png"))
         files.append(_three_panels(f"{sc}: piezotube position and its estimate (cf. Figs. 5.3/5.15)", "x_1p [nm]",
                                    [("x_1p", t, res.x_p * 1e9, solid), ("x^_1p", t, a["xhat_p"] * 1e9, dashed)], out / f"{sc}_piezo_estimate.png"))
         files.append(_three_panels(f"{sc}: piezotube velocity and its estimate (cf. Figs. 5.4/5.16)", "x_2p [mm/s]",
-                                   [("x_2p", t, res.v_p * 1e3, solid), ("x^_2p", t, a["vhat_p"] * 1e3, dashed)], out / f"{sc}_piezo_velocity_estimate.png"))
+                                   [("x_2p", t, res.v_p * 1e3, solid), ("x^_2p", t, a["vhat_p"] * 1e3, dashed)],
+                                   out / f"{sc}_piezo_velocity_estimate.png"))
         if "sigma_1" in a:
             axes_ = axes_from_model(model.plant)[0]
             k = np.array([ax.k_t / ax.m_p for ax in axes_])  # M_p^-1 K_t per axis

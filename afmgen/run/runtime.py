@@ -26,18 +26,13 @@ from afmgen.physics.model import raster_reference
 from afmgen.physics.observers import STATE_NAMES
 from afmgen.run.build import Built, ensure_built
 from afmgen.run.derived import cached
+from afmgen.spec.facts import SimStatus
 from afmgen.spec.schema import INTEGRATORS
 from afmgen.spec.types import ModelFile
 
 REFERENCES = ("zero", "raster")
 CHUNK_STEPS = 10_000_000
-STATUS_TEXT = {
-    1: "non-finite state (NaN or inf), likely a step beyond the method's stability bound (forced) or an unstable loop",
-    2: "jump-to-contact: the tip-sample gap z_b + x_tz fell below simulation.contact_gap "
-    "(the attraction won over the cantilever and the controller)",
-    3: "divergence: |x_t| or |x_p| exceeded simulation.state_bound, likely an unstable loop or step",
-    4: "bad argument to the C loop",
-}
+STATUS_TEXT = {int(s): s.text for s in SimStatus if s is not SimStatus.OK}  # the C loop's faults, in words
 
 
 @dataclass
@@ -228,7 +223,7 @@ def simulate(
     u_max = saturation_bound(model, reference) if observer else np.full(3, np.inf)
     p_ref = reference_parameters(model, reference, u_max)
     chunk = max(1, CHUNK_STEPS // record_every) * record_every
-    parts, done, x, status, bar = [], 0, x0, 0, None
+    parts, done, x, status, bar = [], 0, x0, SimStatus.OK, None
     if progress and n_steps > chunk:
         from tqdm import tqdm  # noqa: PLC0415
 
@@ -242,7 +237,7 @@ def simulate(
         status = out["status"]
         if bar is not None:
             bar.update(out["steps"])
-        if status != 0 or done >= n_steps:
+        if status != SimStatus.OK or done >= n_steps:
             break
         x = out["x_final"]
     if bar is not None:
@@ -267,11 +262,11 @@ def simulate(
         "integrator": integrator,
         "record_every": record_every,
         "steps": done,
-        "truncated": status != 0,
+        "truncated": status != SimStatus.OK,
         "status": STATUS_TEXT.get(status, "ok"),
     }
     result = Result(t=t, x=rec["x"], u=rec["u"], f_ts=rec["f_ts"], ref=ref, meta=meta, wall_s=wall, steps=done)
-    if status != 0:
+    if status != SimStatus.OK:
         bad = out["x_final"]
         at_start = len(out["t"]) == 0  # the state handed to the loop was already bad
         step_fault = done if at_start else done + 1

@@ -18,10 +18,11 @@ from typing import Any
 
 from afmgen.errors import InputError
 from afmgen.paths import DEFAULT_MODEL
+from afmgen.spec.facts import INTEGRATOR_NAMES
 from afmgen.spec.types import ModelFile, typed
 
 AXES = ("x", "y", "z")
-INTEGRATORS = ("euler", "heun", "rk4", "dopri5", "imex")
+INTEGRATORS = INTEGRATOR_NAMES  # afmgen.spec.facts.INTEGRATORS, in id order
 CONTROLLERS = ("linear", "nonlinear", "pd")
 OBSERVERS = ("combined", "cascaded")
 COMPOSITE_FORMS = ("derived", "printed")

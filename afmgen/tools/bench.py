@@ -33,6 +33,7 @@ import numpy as np
 
 from afmgen.run.build import CFLAGS, compile_tree, compiler, ensure_built
 from afmgen.spec import ModelFile, load_model
+from afmgen.spec.schema import INTEGRATORS
 from afmgen.codegen import render as render_files
 from afmgen.design.description import describe
 from afmgen.paths import REPO_ROOT
@@ -153,7 +154,7 @@ def bench_scenario(model: ModelFile, scenario: str, quick: bool, tmp: Path) -> d
         })
 
     # 1. the generated loop, every integrator stable at dt (row 1: the scenario's default)
-    integrators = [case.integrator] + [m for m in ("euler", "heun", "rk4", "dopri5", "imex") if m != case.integrator]
+    integrators = [case.integrator] + [m for m in INTEGRATORS if m != case.integrator]
     for m in integrators:
         h, _ = stable_step(case.desc, m)
         if case.dt > h:
@@ -268,7 +269,7 @@ def _jitcode_row(case, T, n, ref, repeats):
         return {"method": "jitcode", "note": "not installed (pip install '.[bench]')"}
     from afmgen.physics.model import f_ts, plant_vector  # noqa: PLC0415
 
-    par, K = _hw_params(case)
+    K = case.desc.law_gains
     axes, tip = case.desc.axes, case.desc.tip
     y = [jitcode.y(i) for i in range(12)]
     e = y[0:6]
@@ -344,8 +345,10 @@ def render(results: dict) -> str:
     for sc in results["scenarios"]:
         b = sc["build"]
         out += [f"## {sc['scenario']} (dt = {sc['dt']:g} s, row 1 = generated {sc['default_integrator']})", "",
-                f"Code generation {b['generate_s']:.2f} s, compilation {b['compile_s']:.2f} s, cached rebuild {b['cached_rebuild_s'] * 1e3:.1f} ms.", "",
-                "| method | steps | ns/step | wall [s] | ratio to row 1 | peak Python heap [kB] | tip diff to row 1 [m] | tip diff to reference [m] | note |",
+                f"Code generation {b['generate_s']:.2f} s, compilation {b['compile_s']:.2f} s, "
+                f"cached rebuild {b['cached_rebuild_s'] * 1e3:.1f} ms.", "",
+                "| method | steps | ns/step | wall [s] | ratio to row 1 | peak Python heap [kB] | tip diff to row 1 [m] "
+                "| tip diff to reference [m] | note |",
                 "|---|---|---|---|---|---|---|---|---|"]
         for r in sc["rows"]:
             if "wall_s" not in r:

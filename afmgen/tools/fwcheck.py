@@ -21,6 +21,7 @@ from afmgen.codegen.ctrl import sources as ctrl_sources
 from afmgen.codegen.render import c_name
 from afmgen.design.description import describe
 from afmgen.design.sampled import largest_stable_Ts, spectral_radius
+from afmgen.spec.facts import CtrlStatus
 from afmgen.spec.schema import with_changes
 from afmgen.errors import AfmgenError
 from afmgen.paths import GENERATED_DIR, REPO_ROOT
@@ -134,9 +135,10 @@ def closed_loop(lb: Lib, out: Path, n_steps: int, u_max, record_every: int, n_du
     rows = np.array(rows)
     s = [float(v) for v in summ[:8]]
     counts = [int(v) for v in summ[8:]]
+    n = len(CtrlStatus)  # steps per status code, double then float
     return {"t": rows[:, 0], "x_t_d": rows[:, 1:4], "x_t_f": rows[:, 4:7], "u_d": rows[:, 7:10], "u_f": rows[:, 10:13],
             "dev": np.array(s[0:3]), "du": s[3], "umax": s[4], "x_t_end": np.array(s[5:8]),
-            "status_d": counts[0:4], "status_f": counts[4:8], "dump": dump}
+            "status_d": counts[0:n], "status_f": counts[n : 2 * n], "dump": dump}
 
 
 def variant_tree(model, scenario: str, folder: Path) -> Lib:
@@ -300,7 +302,8 @@ def markdown(rows: list[dict]) -> str:
 
 def markdown_mhz(rows: list[dict]) -> str:
     lines = ["1 MHz option (law = dlqr, eps_h_scale = 1000): max_axes |e_1|/e_0, 1 MHz firmware / thesis continuous",
-             "", "| scenario | radius at 1 us (double, float) | 0.1 ms | 0.5 ms | 1 ms | 2 ms | float vs double tip [% e0] | peak |u| [V] 1 MHz / thesis |",
+             "", "| scenario | radius at 1 us (double, float) | 0.1 ms | 0.5 ms | 1 ms | 2 ms | float vs double tip [% e0] "
+                 "| peak |u| [V] 1 MHz / thesis |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         cells = [f"{v['1MHz']:.2g} / {v['thesis']:.2g}" for v in r["error"].values()]

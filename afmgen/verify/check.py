@@ -185,11 +185,13 @@ def report_text(v: Verification, figures: dict[str, str]) -> str:
     out.append("Jacobian of the generated loop at the equilibrium (CasADi AD). Method 1: 40-digit QR (mpmath) per axis; "
                "method 2: exact rational characteristic polynomial, Routh's array, abscissa by bisection. "
                "A verdict needs both to agree (to 1e-6) and the sign of max Re to survive relative perturbations "
-               "of J's entries by 4 ulps (sensitivity); otherwise it is inconclusive. LAPACK (double, balanced) is shown only for contrast. Separation: coefficient mismatch of "
+               "of J's entries by 4 ulps (sensitivity); otherwise it is inconclusive. LAPACK (double, balanced) is shown only "
+               "for contrast. Separation: coefficient mismatch of "
                "charpoly(J) = charpoly(state feedback) x charpoly(observer error) rebuilt in exact arithmetic; "
                "union: distance of the double-J eigenvalues from that union (the loop's sensitivity to the rounding of J).")
     out.append("")
-    out.append("| scenario | axis | verdict | max Re (mp) [1/s] | max Re (Routh) [1/s] | Re>0 roots (Routh) | sensitivity [1/s] | LAPACK [1/s] | separation | union |")
+    out.append("| scenario | axis | verdict | max Re (mp) [1/s] | max Re (Routh) [1/s] | Re>0 roots (Routh) | sensitivity [1/s] "
+               "| LAPACK [1/s] | separation | union |")
     out.append("|---|---|---|---|---|---|---|---|---|---|")
     for sc, s in v.spectra.items():
         if isinstance(s, str):

@@ -32,9 +32,9 @@ void cascaded_ehgo_init(cascaded_ehgo_ctx* ctx, const cascaded_ehgo_real* x0_hat
   ctx->u_prev[0] = 0.0;
   ctx->u_prev[1] = 0.0;
   ctx->u_prev[2] = 0.0;
-  ctx->u_max[0] = CASCADED_EHGO_U_MAX_X;
-  ctx->u_max[1] = CASCADED_EHGO_U_MAX_Y;
-  ctx->u_max[2] = CASCADED_EHGO_U_MAX_Z;
+  ctx->u_max[0] = CASCADED_EHGO_CTRL_U_MAX_X;
+  ctx->u_max[1] = CASCADED_EHGO_CTRL_U_MAX_Y;
+  ctx->u_max[2] = CASCADED_EHGO_CTRL_U_MAX_Z;
 }
 
 /* 1 when v is finite (NaN and inf fail v - v == 0) */
@@ -43,14 +43,14 @@ static int cascaded_ehgo_finite(cascaded_ehgo_real v) { return v - v == 0.0; }
 int cascaded_ehgo_step(cascaded_ehgo_ctx* ctx, const cascaded_ehgo_real* y, const cascaded_ehgo_real* ref, cascaded_ehgo_real* u) {
   cascaded_ehgo_real yi[3], ri[6], v[3];
   cascaded_ehgo_real dy[3], xn[18];
-  int i, status = CASCADED_EHGO_OK;
+  int i, status = CASCADED_EHGO_CTRL_OK;
   for (i = 0; i < 3; ++i) {
-    if (!cascaded_ehgo_finite(y[i])) status = CASCADED_EHGO_NONFINITE_INPUT;
+    if (!cascaded_ehgo_finite(y[i])) status = CASCADED_EHGO_CTRL_NONFINITE_INPUT;
   }
   for (i = 0; i < 6; ++i) {
-    if (!cascaded_ehgo_finite(ref[i])) status = CASCADED_EHGO_NONFINITE_INPUT;
+    if (!cascaded_ehgo_finite(ref[i])) status = CASCADED_EHGO_CTRL_NONFINITE_INPUT;
   }
-  if (status != CASCADED_EHGO_OK) {
+  if (status != CASCADED_EHGO_CTRL_OK) {
     u[0] = ctx->u_prev[0];
     u[1] = ctx->u_prev[1];
     u[2] = ctx->u_prev[2];
@@ -120,25 +120,25 @@ int cascaded_ehgo_step(cascaded_ehgo_ctx* ctx, const cascaded_ehgo_real* y, cons
   v[1] = -2.4999294124599998 * xn[1] + -31.637411788999998 * xn[4] + 2.0592661722793006 * xn[10] + 9.591301234576859 * xn[13] + 0.440663240180699 * ri[1] + 22.04611055442314 * ri[4];
   v[2] = -2.4999294124599998 * xn[2] + -31.637411788999998 * xn[5] + 2.0592661722793006 * xn[11] + 9.591301234576859 * xn[14] + 0.044118746115585236 * xn[17] + 0.440663240180699 * ri[2] + 22.04611055442314 * ri[5];
   for (i = 0; i < 18; ++i) {
-    if (!cascaded_ehgo_finite(xn[i])) status = CASCADED_EHGO_OUT_OF_RANGE;
+    if (!cascaded_ehgo_finite(xn[i])) status = CASCADED_EHGO_CTRL_OUT_OF_RANGE;
   }
   /* range of the state the law used */
-  if (!(1.7019044643598933 + xn[11] > 0.19999999999999998)) status = CASCADED_EHGO_OUT_OF_RANGE;
+  if (!(1.7019044643598933 + xn[11] > 0.19999999999999998)) status = CASCADED_EHGO_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
-    if (!(xn[9 + i] <= 1000000.0 && xn[9 + i] >= -1000000.0)) status = CASCADED_EHGO_OUT_OF_RANGE;
-    if (!(xn[0 + i] <= 1000000.0 && xn[0 + i] >= -1000000.0)) status = CASCADED_EHGO_OUT_OF_RANGE;
+    if (!(xn[9 + i] <= 1000000.0 && xn[9 + i] >= -1000000.0)) status = CASCADED_EHGO_CTRL_OUT_OF_RANGE;
+    if (!(xn[0 + i] <= 1000000.0 && xn[0 + i] >= -1000000.0)) status = CASCADED_EHGO_CTRL_OUT_OF_RANGE;
   }
   for (i = 0; i < 3; ++i) {
     cascaded_ehgo_real m = ctx->u_max[i];
     if (v[i] > m) {
       v[i] = m;
-      if (status == CASCADED_EHGO_OK) status = CASCADED_EHGO_SATURATED;
+      if (status == CASCADED_EHGO_CTRL_OK) status = CASCADED_EHGO_CTRL_SATURATED;
     } else if (v[i] < -m) {
       v[i] = -m;
-      if (status == CASCADED_EHGO_OK) status = CASCADED_EHGO_SATURATED;
+      if (status == CASCADED_EHGO_CTRL_OK) status = CASCADED_EHGO_CTRL_SATURATED;
     } else if (!cascaded_ehgo_finite(v[i])) {
       v[i] = 0.0;
-      status = CASCADED_EHGO_OUT_OF_RANGE;
+      status = CASCADED_EHGO_CTRL_OUT_OF_RANGE;
     }
   }
   u[0] = v[0];

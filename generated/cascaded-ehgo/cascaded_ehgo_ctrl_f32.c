@@ -32,9 +32,9 @@ void cascaded_ehgo_f32_init(cascaded_ehgo_f32_ctx* ctx, const cascaded_ehgo_f32_
   ctx->u_prev[0] = 0.0f;
   ctx->u_prev[1] = 0.0f;
   ctx->u_prev[2] = 0.0f;
-  ctx->u_max[0] = CASCADED_EHGO_F32_U_MAX_X;
-  ctx->u_max[1] = CASCADED_EHGO_F32_U_MAX_Y;
-  ctx->u_max[2] = CASCADED_EHGO_F32_U_MAX_Z;
+  ctx->u_max[0] = CASCADED_EHGO_F32_CTRL_U_MAX_X;
+  ctx->u_max[1] = CASCADED_EHGO_F32_CTRL_U_MAX_Y;
+  ctx->u_max[2] = CASCADED_EHGO_F32_CTRL_U_MAX_Z;
 }
 
 /* 1 when v is finite (NaN and inf fail v - v == 0) */
@@ -43,14 +43,14 @@ static int cascaded_ehgo_f32_finite(cascaded_ehgo_f32_real v) { return v - v == 
 int cascaded_ehgo_f32_step(cascaded_ehgo_f32_ctx* ctx, const cascaded_ehgo_f32_real* y, const cascaded_ehgo_f32_real* ref, cascaded_ehgo_f32_real* u) {
   cascaded_ehgo_f32_real yi[3], ri[6], v[3];
   cascaded_ehgo_f32_real dy[3], xn[18];
-  int i, status = CASCADED_EHGO_F32_OK;
+  int i, status = CASCADED_EHGO_F32_CTRL_OK;
   for (i = 0; i < 3; ++i) {
-    if (!cascaded_ehgo_f32_finite(y[i])) status = CASCADED_EHGO_F32_NONFINITE_INPUT;
+    if (!cascaded_ehgo_f32_finite(y[i])) status = CASCADED_EHGO_F32_CTRL_NONFINITE_INPUT;
   }
   for (i = 0; i < 6; ++i) {
-    if (!cascaded_ehgo_f32_finite(ref[i])) status = CASCADED_EHGO_F32_NONFINITE_INPUT;
+    if (!cascaded_ehgo_f32_finite(ref[i])) status = CASCADED_EHGO_F32_CTRL_NONFINITE_INPUT;
   }
-  if (status != CASCADED_EHGO_F32_OK) {
+  if (status != CASCADED_EHGO_F32_CTRL_OK) {
     u[0] = ctx->u_prev[0];
     u[1] = ctx->u_prev[1];
     u[2] = ctx->u_prev[2];
@@ -120,25 +120,25 @@ int cascaded_ehgo_f32_step(cascaded_ehgo_f32_ctx* ctx, const cascaded_ehgo_f32_r
   v[1] = -2.4999294f * xn[1] + -31.637411f * xn[4] + 2.059266f * xn[10] + 9.591301f * xn[13] + 0.44066325f * ri[1] + 22.04611f * ri[4];
   v[2] = -2.4999294f * xn[2] + -31.637411f * xn[5] + 2.059266f * xn[11] + 9.591301f * xn[14] + 0.044118747f * xn[17] + 0.44066325f * ri[2] + 22.04611f * ri[5];
   for (i = 0; i < 18; ++i) {
-    if (!cascaded_ehgo_f32_finite(xn[i])) status = CASCADED_EHGO_F32_OUT_OF_RANGE;
+    if (!cascaded_ehgo_f32_finite(xn[i])) status = CASCADED_EHGO_F32_CTRL_OUT_OF_RANGE;
   }
   /* range of the state the law used */
-  if (!(1.7019044f + xn[11] > 0.2f)) status = CASCADED_EHGO_F32_OUT_OF_RANGE;
+  if (!(1.7019044f + xn[11] > 0.2f)) status = CASCADED_EHGO_F32_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
-    if (!(xn[9 + i] <= 1000000.0f && xn[9 + i] >= -1000000.0f)) status = CASCADED_EHGO_F32_OUT_OF_RANGE;
-    if (!(xn[0 + i] <= 1000000.0f && xn[0 + i] >= -1000000.0f)) status = CASCADED_EHGO_F32_OUT_OF_RANGE;
+    if (!(xn[9 + i] <= 1000000.0f && xn[9 + i] >= -1000000.0f)) status = CASCADED_EHGO_F32_CTRL_OUT_OF_RANGE;
+    if (!(xn[0 + i] <= 1000000.0f && xn[0 + i] >= -1000000.0f)) status = CASCADED_EHGO_F32_CTRL_OUT_OF_RANGE;
   }
   for (i = 0; i < 3; ++i) {
     cascaded_ehgo_f32_real m = ctx->u_max[i];
     if (v[i] > m) {
       v[i] = m;
-      if (status == CASCADED_EHGO_F32_OK) status = CASCADED_EHGO_F32_SATURATED;
+      if (status == CASCADED_EHGO_F32_CTRL_OK) status = CASCADED_EHGO_F32_CTRL_SATURATED;
     } else if (v[i] < -m) {
       v[i] = -m;
-      if (status == CASCADED_EHGO_F32_OK) status = CASCADED_EHGO_F32_SATURATED;
+      if (status == CASCADED_EHGO_F32_CTRL_OK) status = CASCADED_EHGO_F32_CTRL_SATURATED;
     } else if (!cascaded_ehgo_f32_finite(v[i])) {
       v[i] = 0.0f;
-      status = CASCADED_EHGO_F32_OUT_OF_RANGE;
+      status = CASCADED_EHGO_F32_CTRL_OUT_OF_RANGE;
     }
   }
   u[0] = v[0];

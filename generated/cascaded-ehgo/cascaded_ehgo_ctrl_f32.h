@@ -4,12 +4,12 @@
 /* Firmware controller of scenario 'cascaded-ehgo' (controller: nonlinear, observer: cascaded), float precision.
  *
  * Static and re-entrant: no globals, no heap, no libc; all state is in cascaded_ehgo_f32_ctx,
- * which the caller owns (CASCADED_EHGO_F32_CTX_REALS reals and one int); one step uses
- * CASCADED_EHGO_F32_STACK_REALS reals of stack.
+ * which the caller owns (CASCADED_EHGO_F32_CTRL_CTX_REALS reals and one int); one step uses
+ * CASCADED_EHGO_F32_CTRL_STACK_REALS reals of stack.
  *
- * Call cascaded_ehgo_f32_step once per sample period CASCADED_EHGO_F32_TS = 2e-13 s, at a fixed rate; the
+ * Call cascaded_ehgo_f32_step once per sample period CASCADED_EHGO_F32_CTRL_TS = 2e-13 s, at a fixed rate; the
  * u it returns is to be held (zero-order hold) until the next call.
- * One step advances the cascaded observer by its exact discretisation over CASCADED_EHGO_F32_TS
+ * One step advances the cascaded observer by its exact discretisation over CASCADED_EHGO_F32_CTRL_TS
  * (u held over the period, y linear between the last two samples, fixed at generation)
  * and then evaluates the output-feedback law on the estimates, saturated at u_max.
  *
@@ -30,21 +30,24 @@ extern "C" {
 
 typedef float cascaded_ehgo_f32_real;
 
-#define CASCADED_EHGO_F32_TS 2.0e-13f /* s, sample period of one step */
-#define CASCADED_EHGO_F32_NY 3     /* measurements y */
-#define CASCADED_EHGO_F32_NREF 6
-#define CASCADED_EHGO_F32_NU 3
-/* y[i] is entry CASCADED_EHGO_F32_Y_INDEX[i] of the plant state x = [x_t(3), v_t(3), x_p(3), v_p(3)] */
-#define CASCADED_EHGO_F32_Y_INDEX { 6, 7, 8 }
-#define CASCADED_EHGO_F32_NXHAT 18  /* observer states */
+#define CASCADED_EHGO_F32_CTRL_TS 2.0e-13f /* s, sample period of one step */
+#define CASCADED_EHGO_F32_CTRL_NY 3     /* measurements y */
+#define CASCADED_EHGO_F32_CTRL_NREF 6
+#define CASCADED_EHGO_F32_CTRL_NU 3
+/* y[i] is entry CASCADED_EHGO_F32_CTRL_Y_INDEX[i] of the plant state x = [x_t(3), v_t(3), x_p(3), v_p(3)] */
+#define CASCADED_EHGO_F32_CTRL_Y_INDEX { 6, 7, 8 }
+#define CASCADED_EHGO_F32_CTRL_NXHAT 18  /* observer states */
 
-/* Status codes of cascaded_ehgo_f32_step, most severe first. */
-#define CASCADED_EHGO_F32_OK 0
-#define CASCADED_EHGO_F32_SATURATED 1       /* |u_i| was clipped to u_max[i] */
-#define CASCADED_EHGO_F32_NONFINITE_INPUT 2 /* y or ref held NaN or inf: nothing updated, u = the previous u */
-#define CASCADED_EHGO_F32_OUT_OF_RANGE 3    /* the estimated state left the model's range: tip gap
-                                     z_b + x_tz <= 2e-10 m or |x_t|, |x_p| > 0.001 m,
-                                     or a non-finite estimate; u is still computed (and clipped) */
+/* Status codes of cascaded_ehgo_f32_step: OK, then by severity (0 .. CASCADED_EHGO_F32_CTRL_NSTATUS - 1). */
+#define CASCADED_EHGO_F32_CTRL_OK 0
+#define CASCADED_EHGO_F32_CTRL_SATURATED 1 /* |u_i| was clipped to u_max[i] */
+#define CASCADED_EHGO_F32_CTRL_NONFINITE_INPUT 2 /* y or ref held NaN or inf: nothing updated, u =
+                                                    the previous u */
+#define CASCADED_EHGO_F32_CTRL_OUT_OF_RANGE 3 /* the estimated state left the model's range: tip gap
+                                                 z_b + x_tz <= 2e-10 m or |x_t|, |x_p| > 0.001 m, or
+                                                 a non-finite estimate; u is still computed (and
+                                                 clipped) */
+#define CASCADED_EHGO_F32_CTRL_NSTATUS 4
 
 /* Controller memory (internal units). Fill with cascaded_ehgo_f32_init; u_max may be changed between steps. */
 typedef struct {
@@ -55,13 +58,13 @@ typedef struct {
   int started;           /* 0 until the first step */
 } cascaded_ehgo_f32_ctx;
 
-#define CASCADED_EHGO_F32_CTX_REALS 27
-#define CASCADED_EHGO_F32_STACK_REALS 33
+#define CASCADED_EHGO_F32_CTRL_CTX_REALS 27
+#define CASCADED_EHGO_F32_CTRL_STACK_REALS 33
 
 /* Default saturation bound, V per axis (model file [firmware] u_max). */
-#define CASCADED_EHGO_F32_U_MAX_X 10.0f
-#define CASCADED_EHGO_F32_U_MAX_Y 10.0f
-#define CASCADED_EHGO_F32_U_MAX_Z 10.0f
+#define CASCADED_EHGO_F32_CTRL_U_MAX_X 10.0f
+#define CASCADED_EHGO_F32_CTRL_U_MAX_Y 10.0f
+#define CASCADED_EHGO_F32_CTRL_U_MAX_Z 10.0f
 
 /* Reset the controller: u_prev = 0, u_max = the defaults above, and the estimate to
  * x0_hat[18] in SI:

@@ -19,76 +19,86 @@ typedef struct {
   double minv[900];     /* IMEX: (I - h gamma Ls)^-1, Ls = D^-1 L D */
 } cascaded_ehgo_work;
 
-static void cascaded_ehgo_call(int (*f)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int),
-                         cascaded_ehgo_work* wk, double t, const double* x, const double* p, double* out) {
+/* One kernel evaluation f(t, x, p) -> out. CasADi kernels return 0 on success: any other
+ * value is CASCADED_EHGO_SIM_KERNEL_ERROR. */
+static int cascaded_ehgo_call(int (*f)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int),
+                        cascaded_ehgo_work* wk, double t, const double* x, const double* p, double* out) {
   wk->arg[0] = &t;
   wk->arg[1] = x;
   wk->arg[2] = p;
   wk->res[0] = out;
-  f(wk->arg, wk->res, wk->iw, wk->w, 0);
+  return f(wk->arg, wk->res, wk->iw, wk->w, 0) == 0 ? CASCADED_EHGO_SIM_OK : CASCADED_EHGO_SIM_KERNEL_ERROR;
 }
 
-static void cascaded_ehgo_output(cascaded_ehgo_work* wk, double t, const double* x, const double* p, double* u, double* f) {
+/* u and f_ts at (t, x); CASCADED_EHGO_SIM_OK or CASCADED_EHGO_SIM_KERNEL_ERROR. */
+static int cascaded_ehgo_output(cascaded_ehgo_work* wk, double t, const double* x, const double* p, double* u, double* f) {
   double x1z = x[2];
-  cascaded_ehgo_call(cascaded_ehgo_control, wk, t, x, p, u);
+  int status = cascaded_ehgo_call(cascaded_ehgo_control, wk, t, x, p, u);
+  if (status != CASCADED_EHGO_SIM_OK) return status;
   wk->arg[0] = &x1z;
   wk->res[0] = f;
-  cascaded_ehgo_f_ts(wk->arg, wk->res, wk->iw, wk->w, 0);
+  return cascaded_ehgo_f_ts(wk->arg, wk->res, wk->iw, wk->w, 0) == 0 ? CASCADED_EHGO_SIM_OK : CASCADED_EHGO_SIM_KERNEL_ERROR;
 }
 
-typedef void (*cascaded_ehgo_step_fn)(cascaded_ehgo_work*, double, double, const double*, double*);
+/* One step of size h from (t, x), x updated in place; on CASCADED_EHGO_SIM_KERNEL_ERROR x is left
+ * unchanged (every stage is evaluated before x is written). */
+typedef int (*cascaded_ehgo_step_fn)(cascaded_ehgo_work*, double, double, const double*, double*);
 
 /* euler: explicit Runge-Kutta, order 1. */
-static void cascaded_ehgo_step_euler(cascaded_ehgo_work* wk, double t, double h, const double* p, double* x) {
+static int cascaded_ehgo_step_euler(cascaded_ehgo_work* wk, double t, double h, const double* p, double* x) {
   double k[1][30];
   int i;
-  cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t, x, p, k[0]);
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t, x, p, k[0]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) x[i] += h * (1.0 * k[0][i]);
+  return CASCADED_EHGO_SIM_OK;
 }
 
 /* heun: explicit Runge-Kutta, order 2. */
-static void cascaded_ehgo_step_heun(cascaded_ehgo_work* wk, double t, double h, const double* p, double* x) {
+static int cascaded_ehgo_step_heun(cascaded_ehgo_work* wk, double t, double h, const double* p, double* x) {
   double k[2][30];
   double xs[30];
   int i;
-  cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t, x, p, k[0]);
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t, x, p, k[0]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) xs[i] = x[i] + h * (1.0 * k[0][i]);
-  cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + 1.0 * h, xs, p, k[1]);
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + 1.0 * h, xs, p, k[1]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) x[i] += h * ((1.0/2.0) * k[0][i] + (1.0/2.0) * k[1][i]);
+  return CASCADED_EHGO_SIM_OK;
 }
 
 /* rk4: explicit Runge-Kutta, order 4. */
-static void cascaded_ehgo_step_rk4(cascaded_ehgo_work* wk, double t, double h, const double* p, double* x) {
+static int cascaded_ehgo_step_rk4(cascaded_ehgo_work* wk, double t, double h, const double* p, double* x) {
   double k[4][30];
   double xs[30];
   int i;
-  cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t, x, p, k[0]);
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t, x, p, k[0]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) xs[i] = x[i] + h * ((1.0/2.0) * k[0][i]);
-  cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + (1.0/2.0) * h, xs, p, k[1]);
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + (1.0/2.0) * h, xs, p, k[1]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) xs[i] = x[i] + h * ((1.0/2.0) * k[1][i]);
-  cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + (1.0/2.0) * h, xs, p, k[2]);
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + (1.0/2.0) * h, xs, p, k[2]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) xs[i] = x[i] + h * (1.0 * k[2][i]);
-  cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + 1.0 * h, xs, p, k[3]);
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + 1.0 * h, xs, p, k[3]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) x[i] += h * ((1.0/6.0) * k[0][i] + (1.0/3.0) * k[1][i] + (1.0/3.0) * k[2][i] + (1.0/6.0) * k[3][i]);
+  return CASCADED_EHGO_SIM_OK;
 }
 
 /* dopri5: explicit Runge-Kutta, order 5. */
-static void cascaded_ehgo_step_dopri5(cascaded_ehgo_work* wk, double t, double h, const double* p, double* x) {
+static int cascaded_ehgo_step_dopri5(cascaded_ehgo_work* wk, double t, double h, const double* p, double* x) {
   double k[6][30];
   double xs[30];
   int i;
-  cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t, x, p, k[0]);
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t, x, p, k[0]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) xs[i] = x[i] + h * ((1.0/5.0) * k[0][i]);
-  cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + (1.0/5.0) * h, xs, p, k[1]);
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + (1.0/5.0) * h, xs, p, k[1]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) xs[i] = x[i] + h * ((3.0/40.0) * k[0][i] + (9.0/40.0) * k[1][i]);
-  cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + (3.0/10.0) * h, xs, p, k[2]);
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + (3.0/10.0) * h, xs, p, k[2]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) xs[i] = x[i] + h * ((44.0/45.0) * k[0][i] + (-56.0/15.0) * k[1][i] + (32.0/9.0) * k[2][i]);
-  cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + (4.0/5.0) * h, xs, p, k[3]);
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + (4.0/5.0) * h, xs, p, k[3]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) xs[i] = x[i] + h * ((19372.0/6561.0) * k[0][i] + (-25360.0/2187.0) * k[1][i] + (64448.0/6561.0) * k[2][i] + (-212.0/729.0) * k[3][i]);
-  cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + (8.0/9.0) * h, xs, p, k[4]);
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + (8.0/9.0) * h, xs, p, k[4]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) xs[i] = x[i] + h * ((9017.0/3168.0) * k[0][i] + (-355.0/33.0) * k[1][i] + (46732.0/5247.0) * k[2][i] + (49.0/176.0) * k[3][i] + (-5103.0/18656.0) * k[4][i]);
-  cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + 1.0 * h, xs, p, k[5]);
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + 1.0 * h, xs, p, k[5]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) x[i] += h * ((35.0/384.0) * k[0][i] + (500.0/1113.0) * k[2][i] + (125.0/192.0) * k[3][i] + (-2187.0/6784.0) * k[4][i] + (11.0/84.0) * k[5][i]);
+  return CASCADED_EHGO_SIM_OK;
 }
 
 /* IMEX Runge-Kutta ARS(2,2,2) (Ascher, Ruuth, Spiteri 1997), order 2. The implicit
@@ -97,8 +107,8 @@ static void cascaded_ehgo_step_dopri5(cascaded_ehgo_work* wk, double t, double h
  * tableau takes the rest: the input path u(w) and the plant's nonlinear remainder
  * (kernel cascaded_ehgo_rhs_explicit). Stage equations (I - h gamma L) Y = r are solved with
  * (I - h gamma Ls)^-1 in the balanced coordinates Ls = D^-1 L D (D: powers of two). */
-#define CASCADED_EHGO_GAMMA (1.0 - 0.70710678118654752440)
-#define CASCADED_EHGO_DELTA (1.0 - 1.0 / (2.0 * CASCADED_EHGO_GAMMA))
+#define CASCADED_EHGO_SIM_GAMMA (1.0 - 0.70710678118654752440)
+#define CASCADED_EHGO_SIM_DELTA (1.0 - 1.0 / (2.0 * CASCADED_EHGO_SIM_GAMMA))
 
 static const double cascaded_ehgo_D[30] = { 9.5367431640625e-07, 9.5367431640625e-07, 9.5367431640625e-07, 8.0, 8.0, 8.0, 1.1102230246251565e-16, 1.1102230246251565e-16, 1.1102230246251565e-16, 1.862645149230957e-09, 1.862645149230957e-09, 1.862645149230957e-09, 7.105427357601002e-15, 7.105427357601002e-15, 7.105427357601002e-15, 7.62939453125e-06, 7.62939453125e-06, 7.62939453125e-06, 2048.0, 2048.0, 2048.0, 0.0625, 0.0625, 0.0625, 2097152.0, 2097152.0, 2097152.0, 35184372088832.0, 35184372088832.0, 35184372088832.0 };
 static const double cascaded_ehgo_Ls[900] = { 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5960464.477539062, 0.0, 0.0, -3500.0, 0.0, 0.0, 0.0006938893903907227, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5960464.477539062, 0.0, 0.0, -3500.0, 0.0, 0.0, 0.0006938893903907227, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -6298719.821634561, 0.0, 0.0, -3500.0, 0.0, 0.0, 0.0006938893903907227, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 16777216.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 16777216.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 16777216.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 13653333.333333332, 0.0, 0.0, 0.0, 0.0, 0.0, -95.36902109781902, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 13653333.333333332, 0.0, 0.0, 0.0, 0.0, 0.0, -95.36902109781902, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 13653333.333333332, 0.0, 0.0, 0.0, 0.0, 0.0, -95.36902109781902, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 23548935.2954023, 0.0, 0.0, 0.0, 0.0, 0.0, -1507131858.9057472, 0.0, 0.0, 1073741824.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 23548935.2954023, 0.0, 0.0, 0.0, 0.0, 0.0, -1507131858.9057472, 0.0, 0.0, 1073741824.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 23548935.2954023, 0.0, 0.0, 0.0, 0.0, 0.0, -1507131858.9057472, 0.0, 0.0, 1073741824.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 10099801.568550345, 0.0, 0.0, 0.0, 0.0, 0.0, -646387301.877363, 0.0, 0.0, -40000.0, 0.0, 0.0, 268435456.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 10099801.568550345, 0.0, 0.0, 0.0, 0.0, 0.0, -646387301.877363, 0.0, 0.0, -40000.0, 0.0, 0.0, 268435456.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 10099801.568550345, 0.0, 0.0, 0.0, 0.0, 0.0, -646387301.877363, 0.0, 0.0, -40000.0, 0.0, 0.0, 268435456.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 5155033.927271469, 0.0, 0.0, 0.0, 0.0, 0.0, -329922171.345374, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 27306666.666666664, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 5155033.927271469, 0.0, 0.0, 0.0, 0.0, 0.0, -329922171.345374, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 27306666.666666664, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 5155033.927271469, 0.0, 0.0, 0.0, 0.0, 0.0, -329922171.345374, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 27306666.666666664, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 73728000.0, 0.0, 0.0, -60000000.0, 0.0, 0.0, 33554432.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 73728000.0, 0.0, 0.0, -60000000.0, 0.0, 0.0, 33554432.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 73728000.0, 0.0, 0.0, -60000000.0, 0.0, 0.0, 33554432.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.6940658945086004e-07, 0.0, 0.0, 0.0, 0.0, 0.0, 40283203.12500001, 0.0, 0.0, -34272670.74584961, 0.0, 0.0, -3500.0, 0.0, 0.0, 16777216.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.6940658945086004e-07, 0.0, 0.0, 0.0, 0.0, 0.0, 40283203.12500001, 0.0, 0.0, -34272670.74584961, 0.0, 0.0, -3500.0, 0.0, 0.0, 16777216.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.6940658945086004e-07, 0.0, 0.0, 0.0, 0.0, 0.0, 40283203.12500001, 0.0, 0.0, -34272670.74584961, 0.0, 0.0, -3500.0, 0.0, 0.0, 16777216.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 13096723.70553017, 0.0, 0.0, -10658141.036401505, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 13096723.70553017, 0.0, 0.0, -10658141.036401505, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 13096723.70553017, 0.0, 0.0, -10658141.036401505, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 };
@@ -137,7 +147,8 @@ static void cascaded_ehgo_L_apply(const double* w, double* out) {
   out[29] = 2.2500000000000006e+17 * w[20] + -6.000000000000001e+21 * w[23];
 }
 
-/* minv = (I - hg Ls)^-1 by Gauss-Jordan elimination with partial pivoting; 0 on success. */
+/* minv = (I - hg Ls)^-1 by Gauss-Jordan elimination with partial pivoting; CASCADED_EHGO_SIM_OK, or
+ * CASCADED_EHGO_SIM_BAD_ARGUMENT when the matrix is singular in double. */
 static int cascaded_ehgo_imex_setup(cascaded_ehgo_work* wk, double hg) {
   double a[30][60];
   int i, j, k, piv;
@@ -156,7 +167,7 @@ static int cascaded_ehgo_imex_setup(cascaded_ehgo_work* wk, double hg) {
         piv = i;
       }
     }
-    if (!(best > 0.0)) return 1;
+    if (!(best > 0.0)) return CASCADED_EHGO_SIM_BAD_ARGUMENT;
     if (piv != k) {
       for (j = 0; j < 60; ++j) {
         double tmp = a[k][j];
@@ -176,7 +187,7 @@ static int cascaded_ehgo_imex_setup(cascaded_ehgo_work* wk, double hg) {
   for (i = 0; i < 30; ++i) {
     for (j = 0; j < 30; ++j) wk->minv[i * 30 + j] = a[i][30 + j];
   }
-  return 0;
+  return CASCADED_EHGO_SIM_OK;
 }
 
 /* y = D minv D^-1 r, i.e. (I - h gamma L) y = r */
@@ -202,38 +213,40 @@ static void cascaded_ehgo_imex_solve(const cascaded_ehgo_work* wk, const double*
   }
 }
 
-static void cascaded_ehgo_step_imex(cascaded_ehgo_work* wk, double t, double h, const double* p, double* x) {
+static int cascaded_ehgo_step_imex(cascaded_ehgo_work* wk, double t, double h, const double* p, double* x) {
   double ke1[30], ke2[30], ki2[30], r[30], y2[30];
   int i;
-  const double g = CASCADED_EHGO_GAMMA, d = CASCADED_EHGO_DELTA;
-  cascaded_ehgo_call(cascaded_ehgo_rhs_explicit, wk, t, x, p, ke1);
+  const double g = CASCADED_EHGO_SIM_GAMMA, d = CASCADED_EHGO_SIM_DELTA;
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs_explicit, wk, t, x, p, ke1) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) r[i] = x[i] + h * g * ke1[i];
   cascaded_ehgo_imex_solve(wk, r, y2);
-  cascaded_ehgo_call(cascaded_ehgo_rhs_explicit, wk, t + g * h, y2, p, ke2);
+  if (cascaded_ehgo_call(cascaded_ehgo_rhs_explicit, wk, t + g * h, y2, p, ke2) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   cascaded_ehgo_L_apply(y2, ki2);
   for (i = 0; i < 30; ++i) r[i] = x[i] + h * (d * ke1[i] + (1.0 - d) * ke2[i] + (1.0 - g) * ki2[i]);
   cascaded_ehgo_imex_solve(wk, r, x);
+  return CASCADED_EHGO_SIM_OK;
 }
 
-/* 0 when w is finite and the plant inside the limits, else the status code. */
+/* CASCADED_EHGO_SIM_OK when w is finite and the plant inside the limits, else the fault's code. */
 static int cascaded_ehgo_check(const double* x, const double* limits) {
   int i;
   for (i = 0; i < 30; ++i) {
-    if (!(x[i] - x[i] == 0.0)) return CASCADED_EHGO_NONFINITE;
+    if (!(x[i] - x[i] == 0.0)) return CASCADED_EHGO_SIM_NONFINITE;
   }
-  if (CASCADED_EHGO_Z_B + x[2] <= limits[0]) return CASCADED_EHGO_CONTACT;
+  if (CASCADED_EHGO_SIM_Z_B + x[2] <= limits[0]) return CASCADED_EHGO_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i]) > limits[1] || fabs(x[6 + i]) > limits[1]) return CASCADED_EHGO_DIVERGED;
+    if (fabs(x[i]) > limits[1] || fabs(x[6 + i]) > limits[1]) return CASCADED_EHGO_SIM_DIVERGED;
   }
-  return CASCADED_EHGO_OK;
+  return CASCADED_EHGO_SIM_OK;
 }
 
-static void cascaded_ehgo_record(cascaded_ehgo_work* wk, double t, const double* x, const double* p, long long row,
-                           double* rec_t, double* rec_x, double* rec_u, double* rec_f) {
+/* Write row (t, x, u, f_ts); CASCADED_EHGO_SIM_OK, or CASCADED_EHGO_SIM_KERNEL_ERROR (the row is then not to be counted). */
+static int cascaded_ehgo_record(cascaded_ehgo_work* wk, double t, const double* x, const double* p, long long row,
+                          double* rec_t, double* rec_x, double* rec_u, double* rec_f) {
   int i;
   rec_t[row] = t;
   for (i = 0; i < 30; ++i) rec_x[row * 30 + i] = x[i];
-  cascaded_ehgo_output(wk, t, x, p, rec_u + row * 3, rec_f + row);
+  return cascaded_ehgo_output(wk, t, x, p, rec_u + row * 3, rec_f + row);
 }
 
 int cascaded_ehgo_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
@@ -244,41 +257,47 @@ int cascaded_ehgo_simulate(const double* x0, long long step0, double dt, long lo
   cascaded_ehgo_step_fn step;
   double x[30];
   long long n, rows = 0;
-  int i, status = CASCADED_EHGO_OK;
+  int i, status = CASCADED_EHGO_SIM_OK;
 
   *n_rows = 0;
   *steps_done = 0;
   for (i = 0; i < 30; ++i) x_final[i] = x0[i]; /* defined on every return */
-  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return CASCADED_EHGO_BAD_ARGUMENT;
+  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return CASCADED_EHGO_SIM_BAD_ARGUMENT;
   switch (integrator) {
-    case 0: step = cascaded_ehgo_step_euler; break;
-    case 1: step = cascaded_ehgo_step_heun; break;
-    case 2: step = cascaded_ehgo_step_rk4; break;
-    case 3: step = cascaded_ehgo_step_dopri5; break;
-    case 4: step = cascaded_ehgo_step_imex; break;
-    default: return CASCADED_EHGO_BAD_ARGUMENT;
+    case CASCADED_EHGO_SIM_EULER: step = cascaded_ehgo_step_euler; break;
+    case CASCADED_EHGO_SIM_HEUN: step = cascaded_ehgo_step_heun; break;
+    case CASCADED_EHGO_SIM_RK4: step = cascaded_ehgo_step_rk4; break;
+    case CASCADED_EHGO_SIM_DOPRI5: step = cascaded_ehgo_step_dopri5; break;
+    case CASCADED_EHGO_SIM_IMEX: step = cascaded_ehgo_step_imex; break;
+    default: return CASCADED_EHGO_SIM_BAD_ARGUMENT;
   }
   for (i = 0; i < 30; ++i) x[i] = x0[i];
   status = cascaded_ehgo_check(x, limits);
-  if (status == CASCADED_EHGO_OK && integrator == 4 && cascaded_ehgo_imex_setup(&wk, dt * CASCADED_EHGO_GAMMA) != 0) {
-    return CASCADED_EHGO_BAD_ARGUMENT; /* dt so large that I - h gamma L is singular in double */
+  if (status == CASCADED_EHGO_SIM_OK && integrator == CASCADED_EHGO_SIM_IMEX) {
+    status = cascaded_ehgo_imex_setup(&wk, dt * CASCADED_EHGO_SIM_GAMMA);
+    if (status != CASCADED_EHGO_SIM_OK) return status; /* dt so large that I - h gamma L is singular in double */
   }
-  if (status == CASCADED_EHGO_OK && rows < max_rows) cascaded_ehgo_record(&wk, (double)step0 * dt, x, p, rows++, rec_t, rec_x, rec_u, rec_f);
-  for (n = 1; n <= n_steps && status == CASCADED_EHGO_OK; ++n) {
+  if (status == CASCADED_EHGO_SIM_OK && rows < max_rows) {
+    status = cascaded_ehgo_record(&wk, (double)step0 * dt, x, p, rows, rec_t, rec_x, rec_u, rec_f);
+    if (status == CASCADED_EHGO_SIM_OK) ++rows;
+  }
+  for (n = 1; n <= n_steps && status == CASCADED_EHGO_SIM_OK; ++n) {
     double x_prev[30];
     for (i = 0; i < 30; ++i) x_prev[i] = x[i];
-    step(&wk, (double)(step0 + n - 1) * dt, dt, p, x);
-    status = cascaded_ehgo_check(x, limits);
-    if (status != CASCADED_EHGO_OK) {
+    status = step(&wk, (double)(step0 + n - 1) * dt, dt, p, x);
+    if (status == CASCADED_EHGO_SIM_OK) status = cascaded_ehgo_check(x, limits);
+    if (status != CASCADED_EHGO_SIM_OK) {
       /* keep the last good state as a row unless it is already the last row */
-      if (n > 1 && (n - 1) % record_every != 0 && rows < max_rows) {
-        cascaded_ehgo_record(&wk, (double)(step0 + n - 1) * dt, x_prev, p, rows++, rec_t, rec_x, rec_u, rec_f);
+      if (n > 1 && (n - 1) % record_every != 0 && rows < max_rows &&
+          cascaded_ehgo_record(&wk, (double)(step0 + n - 1) * dt, x_prev, p, rows, rec_t, rec_x, rec_u, rec_f) == CASCADED_EHGO_SIM_OK) {
+        ++rows;
       }
       break;
     }
     *steps_done = n;
     if ((n % record_every == 0 || n == n_steps) && rows < max_rows) {
-      cascaded_ehgo_record(&wk, (double)(step0 + n) * dt, x, p, rows++, rec_t, rec_x, rec_u, rec_f);
+      status = cascaded_ehgo_record(&wk, (double)(step0 + n) * dt, x, p, rows, rec_t, rec_x, rec_u, rec_f);
+      if (status == CASCADED_EHGO_SIM_OK) ++rows;
     }
   }
   for (i = 0; i < 30; ++i) x_final[i] = x[i];
@@ -288,13 +307,11 @@ int cascaded_ehgo_simulate(const double* x0, long long step0, double dt, long lo
 
 int cascaded_ehgo_eval_rhs(double t, const double* x, const double* p, double* xdot) {
   cascaded_ehgo_work wk;
-  cascaded_ehgo_call(cascaded_ehgo_rhs, &wk, t, x, p, xdot);
-  return 0;
+  return cascaded_ehgo_call(cascaded_ehgo_rhs, &wk, t, x, p, xdot);
 }
 
 int cascaded_ehgo_eval_control(double t, const double* x, const double* p, double* u) {
   cascaded_ehgo_work wk;
   double f;
-  cascaded_ehgo_output(&wk, t, x, p, u, &f);
-  return 0;
+  return cascaded_ehgo_output(&wk, t, x, p, u, &f);
 }

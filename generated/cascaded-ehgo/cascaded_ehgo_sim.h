@@ -18,7 +18,7 @@
  * zero (regulation) reference.
  *
  * Every call is re-entrant: no globals, no heap; the work memory lives on the stack
- * (CASCADED_EHGO_WORK_BYTES bytes per call).
+ * (CASCADED_EHGO_SIM_WORK_BYTES bytes per call).
  */
 #ifndef CASCADED_EHGO_SIM_H
 #define CASCADED_EHGO_SIM_H
@@ -27,33 +27,39 @@
 extern "C" {
 #endif
 
-#define CASCADED_EHGO_NX 12 /* plant states */
-#define CASCADED_EHGO_NW 30 /* simulated states: plant and observer */
-#define CASCADED_EHGO_NU 3
-#define CASCADED_EHGO_NP 6
-#define CASCADED_EHGO_Z_B 1.7019044643598933e-09 /* m */
+#define CASCADED_EHGO_SIM_NX 12 /* plant states */
+#define CASCADED_EHGO_SIM_NW 30 /* simulated states: plant and observer */
+#define CASCADED_EHGO_SIM_NU 3
+#define CASCADED_EHGO_SIM_NP 6
+#define CASCADED_EHGO_SIM_Z_B 1.7019044643598933e-09 /* m */
 
-/* Integrators, selected by id at run time. */
-#define CASCADED_EHGO_EULER 0 /* explicit, order 1, 1 stage(s) */
-#define CASCADED_EHGO_HEUN 1 /* explicit, order 2, 2 stage(s) */
-#define CASCADED_EHGO_RK4 2 /* explicit, order 4, 4 stage(s) */
-#define CASCADED_EHGO_DOPRI5 3 /* explicit, order 5, 6 stage(s) */
-#define CASCADED_EHGO_IMEX 4 /* IMEX ARS(2,2,2), order 2: loop Jacobian with u held implicit */
+/* Integrators, selected by id at run time: 0 .. CASCADED_EHGO_SIM_NINTEGRATORS - 1. */
+#define CASCADED_EHGO_SIM_EULER 0 /* explicit, order 1, 1 stage(s) */
+#define CASCADED_EHGO_SIM_HEUN 1 /* explicit, order 2, 2 stage(s) */
+#define CASCADED_EHGO_SIM_RK4 2 /* explicit, order 4, 4 stage(s) */
+#define CASCADED_EHGO_SIM_DOPRI5 3 /* explicit, order 5, 6 stage(s) */
+#define CASCADED_EHGO_SIM_IMEX 4 /* IMEX ARS(2,2,2), order 2: loop Jacobian with u held implicit */
+#define CASCADED_EHGO_SIM_NINTEGRATORS 5
 
-/* Status codes returned by cascaded_ehgo_simulate. */
-#define CASCADED_EHGO_OK 0
-#define CASCADED_EHGO_NONFINITE 1   /* a state became NaN or infinite */
-#define CASCADED_EHGO_CONTACT 2     /* tip-sample gap z_b + x_tz fell to limits[0] or below */
-#define CASCADED_EHGO_DIVERGED 3    /* |x_t| or |x_p| exceeded limits[1] */
-#define CASCADED_EHGO_BAD_ARGUMENT 4
+/* Status codes returned by cascaded_ehgo_simulate: 0 .. CASCADED_EHGO_SIM_NSTATUS - 1. */
+#define CASCADED_EHGO_SIM_OK 0
+#define CASCADED_EHGO_SIM_NONFINITE 1 /* a state became NaN or infinite */
+#define CASCADED_EHGO_SIM_CONTACT 2 /* tip-sample gap z_b + x_tz fell to limits[0] or below */
+#define CASCADED_EHGO_SIM_DIVERGED 3 /* |x_t| or |x_p| exceeded limits[1] */
+#define CASCADED_EHGO_SIM_BAD_ARGUMENT 4 /* dt not a finite positive number, n_steps < 0,
+                                            record_every < 1, an unknown integrator, or (IMEX) dt so
+                                            large that I - h gamma L is singular in double */
+#define CASCADED_EHGO_SIM_KERNEL_ERROR 5 /* a CasADi kernel (<p>_kernels.c) returned nonzero;
+                                            x_final is the state the failed step started from */
+#define CASCADED_EHGO_SIM_NSTATUS 6
 
 /* Defaults of the model file. */
-#define CASCADED_EHGO_DT 2e-09          /* s */
-#define CASCADED_EHGO_T_END 0.005       /* s */
-#define CASCADED_EHGO_RECORD_EVERY 500
-#define CASCADED_EHGO_INTEGRATOR 2 /* the scenario's default integrator */
-#define CASCADED_EHGO_CONTACT_GAP 2e-10 /* m */
-#define CASCADED_EHGO_STATE_BOUND 0.001 /* m */
+#define CASCADED_EHGO_SIM_DT 2e-09          /* s */
+#define CASCADED_EHGO_SIM_T_END 0.005       /* s */
+#define CASCADED_EHGO_SIM_RECORD_EVERY 500
+#define CASCADED_EHGO_SIM_INTEGRATOR CASCADED_EHGO_SIM_RK4 /* the scenario's default integrator */
+#define CASCADED_EHGO_SIM_CONTACT_GAP 2e-10 /* m */
+#define CASCADED_EHGO_SIM_STATE_BOUND 0.001 /* m */
 extern const double cascaded_ehgo_x0[30];        /* Table 3.2 initial state, observer at 0 */
 extern const double cascaded_ehgo_p_raster[6]; /* raster reference of the model file, no saturation */
 
@@ -66,19 +72,21 @@ extern const double cascaded_ehgo_p_raster[6]; /* raster reference of the model 
  * max_rows is 0); on a fault the last good state is recorded too.
  * limits = {contact_gap m, state_bound m}. On return *n_rows holds the
  * rows written, *steps_done the steps taken, x_final[30] the last state (on a
- * fault: the offending state). Returns one of the status codes above.
+ * fault: the offending state; on CASCADED_EHGO_SIM_KERNEL_ERROR the state the failed step started
+ * from). Returns one of the status codes above; every kernel call's return is checked.
  */
 int cascaded_ehgo_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
                      long long record_every, const double* p, const double* limits,
                      double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
                      long long* n_rows, double* x_final, long long* steps_done);
 
-/* One evaluation of the closed-loop right-hand side and of the control law. */
+/* One evaluation of the closed-loop right-hand side and of the control law; returns
+ * CASCADED_EHGO_SIM_OK or CASCADED_EHGO_SIM_KERNEL_ERROR. */
 int cascaded_ehgo_eval_rhs(double t, const double* w, const double* p, double* wdot);
 int cascaded_ehgo_eval_control(double t, const double* w, const double* p, double* u);
 
 /* Stack use of one call, approximately: CasADi work vectors, RK stages, states. */
-#define CASCADED_EHGO_WORK_BYTES 24024
+#define CASCADED_EHGO_SIM_WORK_BYTES 24024
 
 #ifdef __cplusplus
 }

@@ -14,7 +14,8 @@ import numpy as np
 
 NX, NW, NU, NP = 12, 30, 3, 6  # plant states, all states, inputs, parameters
 INTEGRATORS = { "euler": 0, "heun": 1, "rk4": 2, "dopri5": 3, "imex": 4 }
-STATUS = {0: "ok", 1: "non-finite state", 2: "jump-to-contact", 3: "divergence", 4: "bad argument"}
+STATUS = { 0: "ok", 1: "non-finite state", 2: "jump-to-contact", 3: "divergence", 4: "bad argument", 5: "kernel error" }
+OK = 0  # STATUS of a successful call
 Z_B = 1.7019044643598933e-09  # m
 X0 = np.array([3e-09, 3e-09, 3e-09, 0.0, 0.0, 0.0, 3.1e-09, 3.1e-09, 3.1e-09, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 P_RASTER = np.array([5e-09, 0.001, 1e-09, np.inf, np.inf, np.inf])
@@ -27,6 +28,11 @@ _L = ctypes.POINTER(ctypes.c_longlong)
 
 def _ptr(a):
     return a.ctypes.data_as(_D) if a is not None else None
+
+
+def _checked(name, status):
+    if status != OK:
+        raise RuntimeError(f"{name}: {STATUS.get(status, 'unknown status')} (status {status})")
 
 
 class Simulator:
@@ -80,12 +86,12 @@ class Simulator:
         """Closed-loop dw/dt at (t, w)."""
         x = np.ascontiguousarray(x, dtype=float)
         out = np.empty(NW)
-        self.lib.cascaded_ehgo_eval_rhs(float(t), _ptr(x), _ptr(np.ascontiguousarray(p, dtype=float)), _ptr(out))
+        _checked("cascaded_ehgo_eval_rhs", self.lib.cascaded_ehgo_eval_rhs(float(t), _ptr(x), _ptr(np.ascontiguousarray(p, dtype=float)), _ptr(out)))
         return out
 
     def control(self, t, x, p=P_ZERO):
         """Control input u (V) at (t, x)."""
         x = np.ascontiguousarray(x, dtype=float)
         out = np.empty(NU)
-        self.lib.cascaded_ehgo_eval_control(float(t), _ptr(x), _ptr(np.ascontiguousarray(p, dtype=float)), _ptr(out))
+        _checked("cascaded_ehgo_eval_control", self.lib.cascaded_ehgo_eval_control(float(t), _ptr(x), _ptr(np.ascontiguousarray(p, dtype=float)), _ptr(out)))
         return out

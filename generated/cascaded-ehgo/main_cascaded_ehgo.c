@@ -5,10 +5,11 @@
  *   cc -O2 -std=c99 main_cascaded_ehgo.c cascaded_ehgo_sim.c cascaded_ehgo_kernels.c -lm -o main_cascaded_ehgo
  *   ./main_cascaded_ehgo [t_end_s [dt_s [zero|raster [u_max_V]]]]  > run.csv
  * u_max (default: no saturation) bounds |u| per axis for an output-feedback scenario.
- * Prints a CSV row at the start and every CASCADED_EHGO_RECORD_EVERY steps of the model
- * file's integrator (CASCADED_EHGO_INTEGRATOR): t (s),
+ * Prints a CSV row at the start and every CASCADED_EHGO_SIM_RECORD_EVERY steps of the model
+ * file's integrator (CASCADED_EHGO_SIM_INTEGRATOR): t (s),
  * w (SI, see cascaded_ehgo_sim.h), u (V), f_ts (N).
- * Exit code: 0 on success, 3 on a numerical fault, 2 on bad arguments.
+ * Exit code: 0 on success, 3 on a numerical fault, 2 on bad arguments; a fault is named on
+ * stderr with its status code (cascaded_ehgo_sim.h).
  */
 #include "cascaded_ehgo_sim.h"
 
@@ -25,19 +26,22 @@ static double positive_arg(const char* s) {
   return v;
 }
 
+/* the status codes of cascaded_ehgo_simulate in words, indexed by code */
+static const char* const status_text[CASCADED_EHGO_SIM_NSTATUS] = { "ok", "non-finite state", "jump-to-contact", "divergence", "bad argument", "kernel error" };
+
 static void print_row(double t, const double* x, const double* u, double f) {
   int i;
   printf("%.17g", t);
-  for (i = 0; i < CASCADED_EHGO_NW; ++i) printf(",%.17g", x[i]);
+  for (i = 0; i < CASCADED_EHGO_SIM_NW; ++i) printf(",%.17g", x[i]);
   printf(",%.17g,%.17g,%.17g,%.17g\n", u[0], u[1], u[2], f);
 }
 
 int main(int argc, char** argv) {
-  double t_end = CASCADED_EHGO_T_END, dt = CASCADED_EHGO_DT;
-  double x[CASCADED_EHGO_NW], rt[2], rx[2 * CASCADED_EHGO_NW], ru[2 * CASCADED_EHGO_NU], rf[2];
-  double p_run[CASCADED_EHGO_NP] = {0.0, 0.001, 0.0, HUGE_VAL, HUGE_VAL, HUGE_VAL};
+  double t_end = CASCADED_EHGO_SIM_T_END, dt = CASCADED_EHGO_SIM_DT;
+  double x[CASCADED_EHGO_SIM_NW], rt[2], rx[2 * CASCADED_EHGO_SIM_NW], ru[2 * CASCADED_EHGO_SIM_NU], rf[2];
+  double p_run[CASCADED_EHGO_SIM_NP] = {0.0, 0.001, 0.0, HUGE_VAL, HUGE_VAL, HUGE_VAL};
   const double* p_ref = p_run;
-  const double limits[2] = { CASCADED_EHGO_CONTACT_GAP, CASCADED_EHGO_STATE_BOUND };
+  const double limits[2] = { CASCADED_EHGO_SIM_CONTACT_GAP, CASCADED_EHGO_SIM_STATE_BOUND };
   long long n_total, done = 0, rows, steps;
   int i, status, at_start;
 
@@ -64,23 +68,24 @@ int main(int argc, char** argv) {
     return 2;
   }
   n_total = (long long)(t_end / dt + 0.5);
-  for (i = 0; i < CASCADED_EHGO_NW; ++i) x[i] = cascaded_ehgo_x0[i];
+  for (i = 0; i < CASCADED_EHGO_SIM_NW; ++i) x[i] = cascaded_ehgo_x0[i];
   printf("t");
-  for (i = 0; i < CASCADED_EHGO_NW; ++i) printf(",w%d", i);
+  for (i = 0; i < CASCADED_EHGO_SIM_NW; ++i) printf(",w%d", i);
   printf(",u_x,u_y,u_z,f_ts\n");
-  status = cascaded_ehgo_simulate(x, 0, dt, 0, CASCADED_EHGO_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
-  at_start = status != CASCADED_EHGO_OK;
-  if (status == CASCADED_EHGO_OK) print_row(rt[0], rx, ru, rf[0]);
-  while (status == CASCADED_EHGO_OK && done < n_total) {
-    long long chunk = n_total - done < CASCADED_EHGO_RECORD_EVERY ? n_total - done : CASCADED_EHGO_RECORD_EVERY;
-    status = cascaded_ehgo_simulate(x, done, dt, chunk, CASCADED_EHGO_INTEGRATOR, chunk, p_ref, limits,
+  status = cascaded_ehgo_simulate(x, 0, dt, 0, CASCADED_EHGO_SIM_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
+  at_start = status != CASCADED_EHGO_SIM_OK;
+  if (status == CASCADED_EHGO_SIM_OK) print_row(rt[0], rx, ru, rf[0]);
+  while (status == CASCADED_EHGO_SIM_OK && done < n_total) {
+    long long chunk = n_total - done < CASCADED_EHGO_SIM_RECORD_EVERY ? n_total - done : CASCADED_EHGO_SIM_RECORD_EVERY;
+    status = cascaded_ehgo_simulate(x, done, dt, chunk, CASCADED_EHGO_SIM_INTEGRATOR, chunk, p_ref, limits,
                               rt, rx, ru, rf, 2, &rows, x, &steps);
     done += steps;
-    if (status == CASCADED_EHGO_OK) print_row(rt[1], rx + CASCADED_EHGO_NW, ru + CASCADED_EHGO_NU, rf[1]);
+    if (status == CASCADED_EHGO_SIM_OK) print_row(rt[1], rx + CASCADED_EHGO_SIM_NW, ru + CASCADED_EHGO_SIM_NU, rf[1]);
   }
-  if (status != CASCADED_EHGO_OK) {
-    fprintf(stderr, "numerical fault (status %d) at t = %.9g s\n", status, (double)(at_start ? 0 : done + 1) * dt);
-    return 3;
+  if (status != CASCADED_EHGO_SIM_OK) {
+    const char* what = status >= CASCADED_EHGO_SIM_OK && status < CASCADED_EHGO_SIM_NSTATUS ? status_text[status] : "?";
+    fprintf(stderr, "fault: %s (status %d) at t = %.9g s\n", what, status, (double)(at_start ? 0 : done + 1) * dt);
+    return status == CASCADED_EHGO_SIM_BAD_ARGUMENT ? 2 : 3;
   }
   return 0;
 }

@@ -32,9 +32,9 @@ void combined_hgo_init(combined_hgo_ctx* ctx, const combined_hgo_real* x0_hat) {
   ctx->u_prev[0] = 0.0;
   ctx->u_prev[1] = 0.0;
   ctx->u_prev[2] = 0.0;
-  ctx->u_max[0] = COMBINED_HGO_U_MAX_X;
-  ctx->u_max[1] = COMBINED_HGO_U_MAX_Y;
-  ctx->u_max[2] = COMBINED_HGO_U_MAX_Z;
+  ctx->u_max[0] = COMBINED_HGO_CTRL_U_MAX_X;
+  ctx->u_max[1] = COMBINED_HGO_CTRL_U_MAX_Y;
+  ctx->u_max[2] = COMBINED_HGO_CTRL_U_MAX_Z;
 }
 
 /* 1 when v is finite (NaN and inf fail v - v == 0) */
@@ -43,14 +43,14 @@ static int combined_hgo_finite(combined_hgo_real v) { return v - v == 0.0; }
 int combined_hgo_step(combined_hgo_ctx* ctx, const combined_hgo_real* y, const combined_hgo_real* ref, combined_hgo_real* u) {
   combined_hgo_real yi[6], ri[6], v[3];
   combined_hgo_real dy[6], xn[15];
-  int i, status = COMBINED_HGO_OK;
+  int i, status = COMBINED_HGO_CTRL_OK;
   for (i = 0; i < 6; ++i) {
-    if (!combined_hgo_finite(y[i])) status = COMBINED_HGO_NONFINITE_INPUT;
+    if (!combined_hgo_finite(y[i])) status = COMBINED_HGO_CTRL_NONFINITE_INPUT;
   }
   for (i = 0; i < 6; ++i) {
-    if (!combined_hgo_finite(ref[i])) status = COMBINED_HGO_NONFINITE_INPUT;
+    if (!combined_hgo_finite(ref[i])) status = COMBINED_HGO_CTRL_NONFINITE_INPUT;
   }
-  if (status != COMBINED_HGO_OK) {
+  if (status != COMBINED_HGO_CTRL_OK) {
     u[0] = ctx->u_prev[0];
     u[1] = ctx->u_prev[1];
     u[2] = ctx->u_prev[2];
@@ -126,25 +126,25 @@ int combined_hgo_step(combined_hgo_ctx* ctx, const combined_hgo_real* y, const c
   v[1] = 2.0592661722793006 * xn[1] + 9.591301234576859 * xn[4] + -2.4999294124599998 * xn[10] + -31.637411788999998 * xn[13] + 0.440663240180699 * ri[1] + 22.04611055442314 * ri[4];
   v[2] = 2.0592661722793006 * xn[2] + 9.591301234576859 * xn[5] + 0.044118746115585236 * xn[8] + -2.4999294124599998 * xn[11] + -31.637411788999998 * xn[14] + 0.440663240180699 * ri[2] + 22.04611055442314 * ri[5];
   for (i = 0; i < 15; ++i) {
-    if (!combined_hgo_finite(xn[i])) status = COMBINED_HGO_OUT_OF_RANGE;
+    if (!combined_hgo_finite(xn[i])) status = COMBINED_HGO_CTRL_OUT_OF_RANGE;
   }
   /* range of the state the law used */
-  if (!(1.7019044643598933 + xn[2] > 0.19999999999999998)) status = COMBINED_HGO_OUT_OF_RANGE;
+  if (!(1.7019044643598933 + xn[2] > 0.19999999999999998)) status = COMBINED_HGO_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
-    if (!(xn[0 + i] <= 1000000.0 && xn[0 + i] >= -1000000.0)) status = COMBINED_HGO_OUT_OF_RANGE;
-    if (!(xn[9 + i] <= 1000000.0 && xn[9 + i] >= -1000000.0)) status = COMBINED_HGO_OUT_OF_RANGE;
+    if (!(xn[0 + i] <= 1000000.0 && xn[0 + i] >= -1000000.0)) status = COMBINED_HGO_CTRL_OUT_OF_RANGE;
+    if (!(xn[9 + i] <= 1000000.0 && xn[9 + i] >= -1000000.0)) status = COMBINED_HGO_CTRL_OUT_OF_RANGE;
   }
   for (i = 0; i < 3; ++i) {
     combined_hgo_real m = ctx->u_max[i];
     if (v[i] > m) {
       v[i] = m;
-      if (status == COMBINED_HGO_OK) status = COMBINED_HGO_SATURATED;
+      if (status == COMBINED_HGO_CTRL_OK) status = COMBINED_HGO_CTRL_SATURATED;
     } else if (v[i] < -m) {
       v[i] = -m;
-      if (status == COMBINED_HGO_OK) status = COMBINED_HGO_SATURATED;
+      if (status == COMBINED_HGO_CTRL_OK) status = COMBINED_HGO_CTRL_SATURATED;
     } else if (!combined_hgo_finite(v[i])) {
       v[i] = 0.0;
-      status = COMBINED_HGO_OUT_OF_RANGE;
+      status = COMBINED_HGO_CTRL_OUT_OF_RANGE;
     }
   }
   u[0] = v[0];

@@ -32,9 +32,9 @@ void combined_hgo_f32_init(combined_hgo_f32_ctx* ctx, const combined_hgo_f32_rea
   ctx->u_prev[0] = 0.0f;
   ctx->u_prev[1] = 0.0f;
   ctx->u_prev[2] = 0.0f;
-  ctx->u_max[0] = COMBINED_HGO_F32_U_MAX_X;
-  ctx->u_max[1] = COMBINED_HGO_F32_U_MAX_Y;
-  ctx->u_max[2] = COMBINED_HGO_F32_U_MAX_Z;
+  ctx->u_max[0] = COMBINED_HGO_F32_CTRL_U_MAX_X;
+  ctx->u_max[1] = COMBINED_HGO_F32_CTRL_U_MAX_Y;
+  ctx->u_max[2] = COMBINED_HGO_F32_CTRL_U_MAX_Z;
 }
 
 /* 1 when v is finite (NaN and inf fail v - v == 0) */
@@ -43,14 +43,14 @@ static int combined_hgo_f32_finite(combined_hgo_f32_real v) { return v - v == 0.
 int combined_hgo_f32_step(combined_hgo_f32_ctx* ctx, const combined_hgo_f32_real* y, const combined_hgo_f32_real* ref, combined_hgo_f32_real* u) {
   combined_hgo_f32_real yi[6], ri[6], v[3];
   combined_hgo_f32_real dy[6], xn[15];
-  int i, status = COMBINED_HGO_F32_OK;
+  int i, status = COMBINED_HGO_F32_CTRL_OK;
   for (i = 0; i < 6; ++i) {
-    if (!combined_hgo_f32_finite(y[i])) status = COMBINED_HGO_F32_NONFINITE_INPUT;
+    if (!combined_hgo_f32_finite(y[i])) status = COMBINED_HGO_F32_CTRL_NONFINITE_INPUT;
   }
   for (i = 0; i < 6; ++i) {
-    if (!combined_hgo_f32_finite(ref[i])) status = COMBINED_HGO_F32_NONFINITE_INPUT;
+    if (!combined_hgo_f32_finite(ref[i])) status = COMBINED_HGO_F32_CTRL_NONFINITE_INPUT;
   }
-  if (status != COMBINED_HGO_F32_OK) {
+  if (status != COMBINED_HGO_F32_CTRL_OK) {
     u[0] = ctx->u_prev[0];
     u[1] = ctx->u_prev[1];
     u[2] = ctx->u_prev[2];
@@ -126,25 +126,25 @@ int combined_hgo_f32_step(combined_hgo_f32_ctx* ctx, const combined_hgo_f32_real
   v[1] = 2.059266f * xn[1] + 9.591301f * xn[4] + -2.4999294f * xn[10] + -31.637411f * xn[13] + 0.44066325f * ri[1] + 22.04611f * ri[4];
   v[2] = 2.059266f * xn[2] + 9.591301f * xn[5] + 0.044118747f * xn[8] + -2.4999294f * xn[11] + -31.637411f * xn[14] + 0.44066325f * ri[2] + 22.04611f * ri[5];
   for (i = 0; i < 15; ++i) {
-    if (!combined_hgo_f32_finite(xn[i])) status = COMBINED_HGO_F32_OUT_OF_RANGE;
+    if (!combined_hgo_f32_finite(xn[i])) status = COMBINED_HGO_F32_CTRL_OUT_OF_RANGE;
   }
   /* range of the state the law used */
-  if (!(1.7019044f + xn[2] > 0.2f)) status = COMBINED_HGO_F32_OUT_OF_RANGE;
+  if (!(1.7019044f + xn[2] > 0.2f)) status = COMBINED_HGO_F32_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
-    if (!(xn[0 + i] <= 1000000.0f && xn[0 + i] >= -1000000.0f)) status = COMBINED_HGO_F32_OUT_OF_RANGE;
-    if (!(xn[9 + i] <= 1000000.0f && xn[9 + i] >= -1000000.0f)) status = COMBINED_HGO_F32_OUT_OF_RANGE;
+    if (!(xn[0 + i] <= 1000000.0f && xn[0 + i] >= -1000000.0f)) status = COMBINED_HGO_F32_CTRL_OUT_OF_RANGE;
+    if (!(xn[9 + i] <= 1000000.0f && xn[9 + i] >= -1000000.0f)) status = COMBINED_HGO_F32_CTRL_OUT_OF_RANGE;
   }
   for (i = 0; i < 3; ++i) {
     combined_hgo_f32_real m = ctx->u_max[i];
     if (v[i] > m) {
       v[i] = m;
-      if (status == COMBINED_HGO_F32_OK) status = COMBINED_HGO_F32_SATURATED;
+      if (status == COMBINED_HGO_F32_CTRL_OK) status = COMBINED_HGO_F32_CTRL_SATURATED;
     } else if (v[i] < -m) {
       v[i] = -m;
-      if (status == COMBINED_HGO_F32_OK) status = COMBINED_HGO_F32_SATURATED;
+      if (status == COMBINED_HGO_F32_CTRL_OK) status = COMBINED_HGO_F32_CTRL_SATURATED;
     } else if (!combined_hgo_f32_finite(v[i])) {
       v[i] = 0.0f;
-      status = COMBINED_HGO_F32_OUT_OF_RANGE;
+      status = COMBINED_HGO_F32_CTRL_OUT_OF_RANGE;
     }
   }
   u[0] = v[0];

@@ -19,76 +19,86 @@ typedef struct {
   double minv[729];     /* IMEX: (I - h gamma Ls)^-1, Ls = D^-1 L D */
 } combined_hgo_work;
 
-static void combined_hgo_call(int (*f)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int),
-                         combined_hgo_work* wk, double t, const double* x, const double* p, double* out) {
+/* One kernel evaluation f(t, x, p) -> out. CasADi kernels return 0 on success: any other
+ * value is COMBINED_HGO_SIM_KERNEL_ERROR. */
+static int combined_hgo_call(int (*f)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int),
+                        combined_hgo_work* wk, double t, const double* x, const double* p, double* out) {
   wk->arg[0] = &t;
   wk->arg[1] = x;
   wk->arg[2] = p;
   wk->res[0] = out;
-  f(wk->arg, wk->res, wk->iw, wk->w, 0);
+  return f(wk->arg, wk->res, wk->iw, wk->w, 0) == 0 ? COMBINED_HGO_SIM_OK : COMBINED_HGO_SIM_KERNEL_ERROR;
 }
 
-static void combined_hgo_output(combined_hgo_work* wk, double t, const double* x, const double* p, double* u, double* f) {
+/* u and f_ts at (t, x); COMBINED_HGO_SIM_OK or COMBINED_HGO_SIM_KERNEL_ERROR. */
+static int combined_hgo_output(combined_hgo_work* wk, double t, const double* x, const double* p, double* u, double* f) {
   double x1z = x[2];
-  combined_hgo_call(combined_hgo_control, wk, t, x, p, u);
+  int status = combined_hgo_call(combined_hgo_control, wk, t, x, p, u);
+  if (status != COMBINED_HGO_SIM_OK) return status;
   wk->arg[0] = &x1z;
   wk->res[0] = f;
-  combined_hgo_f_ts(wk->arg, wk->res, wk->iw, wk->w, 0);
+  return combined_hgo_f_ts(wk->arg, wk->res, wk->iw, wk->w, 0) == 0 ? COMBINED_HGO_SIM_OK : COMBINED_HGO_SIM_KERNEL_ERROR;
 }
 
-typedef void (*combined_hgo_step_fn)(combined_hgo_work*, double, double, const double*, double*);
+/* One step of size h from (t, x), x updated in place; on COMBINED_HGO_SIM_KERNEL_ERROR x is left
+ * unchanged (every stage is evaluated before x is written). */
+typedef int (*combined_hgo_step_fn)(combined_hgo_work*, double, double, const double*, double*);
 
 /* euler: explicit Runge-Kutta, order 1. */
-static void combined_hgo_step_euler(combined_hgo_work* wk, double t, double h, const double* p, double* x) {
+static int combined_hgo_step_euler(combined_hgo_work* wk, double t, double h, const double* p, double* x) {
   double k[1][27];
   int i;
-  combined_hgo_call(combined_hgo_rhs, wk, t, x, p, k[0]);
+  if (combined_hgo_call(combined_hgo_rhs, wk, t, x, p, k[0]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) x[i] += h * (1.0 * k[0][i]);
+  return COMBINED_HGO_SIM_OK;
 }
 
 /* heun: explicit Runge-Kutta, order 2. */
-static void combined_hgo_step_heun(combined_hgo_work* wk, double t, double h, const double* p, double* x) {
+static int combined_hgo_step_heun(combined_hgo_work* wk, double t, double h, const double* p, double* x) {
   double k[2][27];
   double xs[27];
   int i;
-  combined_hgo_call(combined_hgo_rhs, wk, t, x, p, k[0]);
+  if (combined_hgo_call(combined_hgo_rhs, wk, t, x, p, k[0]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) xs[i] = x[i] + h * (1.0 * k[0][i]);
-  combined_hgo_call(combined_hgo_rhs, wk, t + 1.0 * h, xs, p, k[1]);
+  if (combined_hgo_call(combined_hgo_rhs, wk, t + 1.0 * h, xs, p, k[1]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) x[i] += h * ((1.0/2.0) * k[0][i] + (1.0/2.0) * k[1][i]);
+  return COMBINED_HGO_SIM_OK;
 }
 
 /* rk4: explicit Runge-Kutta, order 4. */
-static void combined_hgo_step_rk4(combined_hgo_work* wk, double t, double h, const double* p, double* x) {
+static int combined_hgo_step_rk4(combined_hgo_work* wk, double t, double h, const double* p, double* x) {
   double k[4][27];
   double xs[27];
   int i;
-  combined_hgo_call(combined_hgo_rhs, wk, t, x, p, k[0]);
+  if (combined_hgo_call(combined_hgo_rhs, wk, t, x, p, k[0]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) xs[i] = x[i] + h * ((1.0/2.0) * k[0][i]);
-  combined_hgo_call(combined_hgo_rhs, wk, t + (1.0/2.0) * h, xs, p, k[1]);
+  if (combined_hgo_call(combined_hgo_rhs, wk, t + (1.0/2.0) * h, xs, p, k[1]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) xs[i] = x[i] + h * ((1.0/2.0) * k[1][i]);
-  combined_hgo_call(combined_hgo_rhs, wk, t + (1.0/2.0) * h, xs, p, k[2]);
+  if (combined_hgo_call(combined_hgo_rhs, wk, t + (1.0/2.0) * h, xs, p, k[2]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) xs[i] = x[i] + h * (1.0 * k[2][i]);
-  combined_hgo_call(combined_hgo_rhs, wk, t + 1.0 * h, xs, p, k[3]);
+  if (combined_hgo_call(combined_hgo_rhs, wk, t + 1.0 * h, xs, p, k[3]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) x[i] += h * ((1.0/6.0) * k[0][i] + (1.0/3.0) * k[1][i] + (1.0/3.0) * k[2][i] + (1.0/6.0) * k[3][i]);
+  return COMBINED_HGO_SIM_OK;
 }
 
 /* dopri5: explicit Runge-Kutta, order 5. */
-static void combined_hgo_step_dopri5(combined_hgo_work* wk, double t, double h, const double* p, double* x) {
+static int combined_hgo_step_dopri5(combined_hgo_work* wk, double t, double h, const double* p, double* x) {
   double k[6][27];
   double xs[27];
   int i;
-  combined_hgo_call(combined_hgo_rhs, wk, t, x, p, k[0]);
+  if (combined_hgo_call(combined_hgo_rhs, wk, t, x, p, k[0]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) xs[i] = x[i] + h * ((1.0/5.0) * k[0][i]);
-  combined_hgo_call(combined_hgo_rhs, wk, t + (1.0/5.0) * h, xs, p, k[1]);
+  if (combined_hgo_call(combined_hgo_rhs, wk, t + (1.0/5.0) * h, xs, p, k[1]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) xs[i] = x[i] + h * ((3.0/40.0) * k[0][i] + (9.0/40.0) * k[1][i]);
-  combined_hgo_call(combined_hgo_rhs, wk, t + (3.0/10.0) * h, xs, p, k[2]);
+  if (combined_hgo_call(combined_hgo_rhs, wk, t + (3.0/10.0) * h, xs, p, k[2]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) xs[i] = x[i] + h * ((44.0/45.0) * k[0][i] + (-56.0/15.0) * k[1][i] + (32.0/9.0) * k[2][i]);
-  combined_hgo_call(combined_hgo_rhs, wk, t + (4.0/5.0) * h, xs, p, k[3]);
+  if (combined_hgo_call(combined_hgo_rhs, wk, t + (4.0/5.0) * h, xs, p, k[3]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) xs[i] = x[i] + h * ((19372.0/6561.0) * k[0][i] + (-25360.0/2187.0) * k[1][i] + (64448.0/6561.0) * k[2][i] + (-212.0/729.0) * k[3][i]);
-  combined_hgo_call(combined_hgo_rhs, wk, t + (8.0/9.0) * h, xs, p, k[4]);
+  if (combined_hgo_call(combined_hgo_rhs, wk, t + (8.0/9.0) * h, xs, p, k[4]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) xs[i] = x[i] + h * ((9017.0/3168.0) * k[0][i] + (-355.0/33.0) * k[1][i] + (46732.0/5247.0) * k[2][i] + (49.0/176.0) * k[3][i] + (-5103.0/18656.0) * k[4][i]);
-  combined_hgo_call(combined_hgo_rhs, wk, t + 1.0 * h, xs, p, k[5]);
+  if (combined_hgo_call(combined_hgo_rhs, wk, t + 1.0 * h, xs, p, k[5]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) x[i] += h * ((35.0/384.0) * k[0][i] + (500.0/1113.0) * k[2][i] + (125.0/192.0) * k[3][i] + (-2187.0/6784.0) * k[4][i] + (11.0/84.0) * k[5][i]);
+  return COMBINED_HGO_SIM_OK;
 }
 
 /* IMEX Runge-Kutta ARS(2,2,2) (Ascher, Ruuth, Spiteri 1997), order 2. The implicit
@@ -97,8 +107,8 @@ static void combined_hgo_step_dopri5(combined_hgo_work* wk, double t, double h, 
  * tableau takes the rest: the input path u(w) and the plant's nonlinear remainder
  * (kernel combined_hgo_rhs_explicit). Stage equations (I - h gamma L) Y = r are solved with
  * (I - h gamma Ls)^-1 in the balanced coordinates Ls = D^-1 L D (D: powers of two). */
-#define COMBINED_HGO_GAMMA (1.0 - 0.70710678118654752440)
-#define COMBINED_HGO_DELTA (1.0 - 1.0 / (2.0 * COMBINED_HGO_GAMMA))
+#define COMBINED_HGO_SIM_GAMMA (1.0 - 0.70710678118654752440)
+#define COMBINED_HGO_SIM_DELTA (1.0 - 1.0 / (2.0 * COMBINED_HGO_SIM_GAMMA))
 
 static const double combined_hgo_D[27] = { 1.1368683772161603e-13, 1.1368683772161603e-13, 1.1368683772161603e-13, 9.5367431640625e-07, 9.5367431640625e-07, 9.5367431640625e-07, 1.7763568394002505e-15, 1.7763568394002505e-15, 1.7763568394002505e-15, 1.1641532182693481e-10, 1.1641532182693481e-10, 1.1641532182693481e-10, 4.656612873077393e-10, 4.656612873077393e-10, 4.656612873077393e-10, 16.0, 16.0, 16.0, 274877906944.0, 274877906944.0, 274877906944.0, 1.52587890625e-05, 1.52587890625e-05, 1.52587890625e-05, 262144.0, 262144.0, 262144.0 };
 static const double combined_hgo_Ls[729] = { 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5960464.477539062, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5960464.477539062, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -6298719.821634561, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 14648437.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -60000000000.0, 0.0, 0.0, 34359738368.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 14648437.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -60000000000.0, 0.0, 0.0, 34359738368.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 14648437.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -60000000000.0, 0.0, 0.0, 34359738368.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 7815970.093361101, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -32014214957.598595, 0.0, 0.0, -3500.0, 0.0, 0.0, 17179869184.0, 0.0, 0.0, 47683715.82031249, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 7815970.093361101, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -32014214957.598595, 0.0, 0.0, -3500.0, 0.0, 0.0, 17179869184.0, 0.0, 0.0, 47683715.82031249, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 7815970.093361101, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -32014214957.598595, 0.0, 0.0, -3500.0, 0.0, 0.0, 17179869184.0, 0.0, 0.0, 47683715.82031249, 0.0, 0.0, 0.0, 2481541.837659083, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -10164395367.051603, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2481541.837659083, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -10164395367.051603, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2481541.837659083, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -10164395367.051603, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.4924596548080444, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -30000000000.0, 0.0, 0.0, 17179869184.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.4924596548080444, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -30000000000.0, 0.0, 0.0, 17179869184.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.4924596548080444, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -30000000000.0, 0.0, 0.0, 17179869184.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.3552527156068803, 0.0, 0.0, 0.0, 0.0, 0.0, 4.736951571734001e-11, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -11641532182.786613, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.3552527156068803, 0.0, 0.0, 0.0, 0.0, 0.0, 4.736951571734001e-11, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -11641532182.786613, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.3552527156068803, 0.0, 0.0, 0.0, 0.0, 0.0, 4.736951571734001e-11, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -11641532182.786613, 0.0, 0.0, -40000.0 };
@@ -134,7 +144,8 @@ static void combined_hgo_L_apply(const double* w, double* out) {
   out[26] = 1.9999999999999997e+20 * w[8] + 26666.666666666664 * w[14] + -2.000000000016e+20 * w[23] + -40000.0 * w[26];
 }
 
-/* minv = (I - hg Ls)^-1 by Gauss-Jordan elimination with partial pivoting; 0 on success. */
+/* minv = (I - hg Ls)^-1 by Gauss-Jordan elimination with partial pivoting; COMBINED_HGO_SIM_OK, or
+ * COMBINED_HGO_SIM_BAD_ARGUMENT when the matrix is singular in double. */
 static int combined_hgo_imex_setup(combined_hgo_work* wk, double hg) {
   double a[27][54];
   int i, j, k, piv;
@@ -153,7 +164,7 @@ static int combined_hgo_imex_setup(combined_hgo_work* wk, double hg) {
         piv = i;
       }
     }
-    if (!(best > 0.0)) return 1;
+    if (!(best > 0.0)) return COMBINED_HGO_SIM_BAD_ARGUMENT;
     if (piv != k) {
       for (j = 0; j < 54; ++j) {
         double tmp = a[k][j];
@@ -173,7 +184,7 @@ static int combined_hgo_imex_setup(combined_hgo_work* wk, double hg) {
   for (i = 0; i < 27; ++i) {
     for (j = 0; j < 27; ++j) wk->minv[i * 27 + j] = a[i][27 + j];
   }
-  return 0;
+  return COMBINED_HGO_SIM_OK;
 }
 
 /* y = D minv D^-1 r, i.e. (I - h gamma L) y = r */
@@ -199,38 +210,40 @@ static void combined_hgo_imex_solve(const combined_hgo_work* wk, const double* r
   }
 }
 
-static void combined_hgo_step_imex(combined_hgo_work* wk, double t, double h, const double* p, double* x) {
+static int combined_hgo_step_imex(combined_hgo_work* wk, double t, double h, const double* p, double* x) {
   double ke1[27], ke2[27], ki2[27], r[27], y2[27];
   int i;
-  const double g = COMBINED_HGO_GAMMA, d = COMBINED_HGO_DELTA;
-  combined_hgo_call(combined_hgo_rhs_explicit, wk, t, x, p, ke1);
+  const double g = COMBINED_HGO_SIM_GAMMA, d = COMBINED_HGO_SIM_DELTA;
+  if (combined_hgo_call(combined_hgo_rhs_explicit, wk, t, x, p, ke1) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) r[i] = x[i] + h * g * ke1[i];
   combined_hgo_imex_solve(wk, r, y2);
-  combined_hgo_call(combined_hgo_rhs_explicit, wk, t + g * h, y2, p, ke2);
+  if (combined_hgo_call(combined_hgo_rhs_explicit, wk, t + g * h, y2, p, ke2) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   combined_hgo_L_apply(y2, ki2);
   for (i = 0; i < 27; ++i) r[i] = x[i] + h * (d * ke1[i] + (1.0 - d) * ke2[i] + (1.0 - g) * ki2[i]);
   combined_hgo_imex_solve(wk, r, x);
+  return COMBINED_HGO_SIM_OK;
 }
 
-/* 0 when w is finite and the plant inside the limits, else the status code. */
+/* COMBINED_HGO_SIM_OK when w is finite and the plant inside the limits, else the fault's code. */
 static int combined_hgo_check(const double* x, const double* limits) {
   int i;
   for (i = 0; i < 27; ++i) {
-    if (!(x[i] - x[i] == 0.0)) return COMBINED_HGO_NONFINITE;
+    if (!(x[i] - x[i] == 0.0)) return COMBINED_HGO_SIM_NONFINITE;
   }
-  if (COMBINED_HGO_Z_B + x[2] <= limits[0]) return COMBINED_HGO_CONTACT;
+  if (COMBINED_HGO_SIM_Z_B + x[2] <= limits[0]) return COMBINED_HGO_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i]) > limits[1] || fabs(x[6 + i]) > limits[1]) return COMBINED_HGO_DIVERGED;
+    if (fabs(x[i]) > limits[1] || fabs(x[6 + i]) > limits[1]) return COMBINED_HGO_SIM_DIVERGED;
   }
-  return COMBINED_HGO_OK;
+  return COMBINED_HGO_SIM_OK;
 }
 
-static void combined_hgo_record(combined_hgo_work* wk, double t, const double* x, const double* p, long long row,
-                           double* rec_t, double* rec_x, double* rec_u, double* rec_f) {
+/* Write row (t, x, u, f_ts); COMBINED_HGO_SIM_OK, or COMBINED_HGO_SIM_KERNEL_ERROR (the row is then not to be counted). */
+static int combined_hgo_record(combined_hgo_work* wk, double t, const double* x, const double* p, long long row,
+                          double* rec_t, double* rec_x, double* rec_u, double* rec_f) {
   int i;
   rec_t[row] = t;
   for (i = 0; i < 27; ++i) rec_x[row * 27 + i] = x[i];
-  combined_hgo_output(wk, t, x, p, rec_u + row * 3, rec_f + row);
+  return combined_hgo_output(wk, t, x, p, rec_u + row * 3, rec_f + row);
 }
 
 int combined_hgo_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
@@ -241,41 +254,47 @@ int combined_hgo_simulate(const double* x0, long long step0, double dt, long lon
   combined_hgo_step_fn step;
   double x[27];
   long long n, rows = 0;
-  int i, status = COMBINED_HGO_OK;
+  int i, status = COMBINED_HGO_SIM_OK;
 
   *n_rows = 0;
   *steps_done = 0;
   for (i = 0; i < 27; ++i) x_final[i] = x0[i]; /* defined on every return */
-  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return COMBINED_HGO_BAD_ARGUMENT;
+  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return COMBINED_HGO_SIM_BAD_ARGUMENT;
   switch (integrator) {
-    case 0: step = combined_hgo_step_euler; break;
-    case 1: step = combined_hgo_step_heun; break;
-    case 2: step = combined_hgo_step_rk4; break;
-    case 3: step = combined_hgo_step_dopri5; break;
-    case 4: step = combined_hgo_step_imex; break;
-    default: return COMBINED_HGO_BAD_ARGUMENT;
+    case COMBINED_HGO_SIM_EULER: step = combined_hgo_step_euler; break;
+    case COMBINED_HGO_SIM_HEUN: step = combined_hgo_step_heun; break;
+    case COMBINED_HGO_SIM_RK4: step = combined_hgo_step_rk4; break;
+    case COMBINED_HGO_SIM_DOPRI5: step = combined_hgo_step_dopri5; break;
+    case COMBINED_HGO_SIM_IMEX: step = combined_hgo_step_imex; break;
+    default: return COMBINED_HGO_SIM_BAD_ARGUMENT;
   }
   for (i = 0; i < 27; ++i) x[i] = x0[i];
   status = combined_hgo_check(x, limits);
-  if (status == COMBINED_HGO_OK && integrator == 4 && combined_hgo_imex_setup(&wk, dt * COMBINED_HGO_GAMMA) != 0) {
-    return COMBINED_HGO_BAD_ARGUMENT; /* dt so large that I - h gamma L is singular in double */
+  if (status == COMBINED_HGO_SIM_OK && integrator == COMBINED_HGO_SIM_IMEX) {
+    status = combined_hgo_imex_setup(&wk, dt * COMBINED_HGO_SIM_GAMMA);
+    if (status != COMBINED_HGO_SIM_OK) return status; /* dt so large that I - h gamma L is singular in double */
   }
-  if (status == COMBINED_HGO_OK && rows < max_rows) combined_hgo_record(&wk, (double)step0 * dt, x, p, rows++, rec_t, rec_x, rec_u, rec_f);
-  for (n = 1; n <= n_steps && status == COMBINED_HGO_OK; ++n) {
+  if (status == COMBINED_HGO_SIM_OK && rows < max_rows) {
+    status = combined_hgo_record(&wk, (double)step0 * dt, x, p, rows, rec_t, rec_x, rec_u, rec_f);
+    if (status == COMBINED_HGO_SIM_OK) ++rows;
+  }
+  for (n = 1; n <= n_steps && status == COMBINED_HGO_SIM_OK; ++n) {
     double x_prev[27];
     for (i = 0; i < 27; ++i) x_prev[i] = x[i];
-    step(&wk, (double)(step0 + n - 1) * dt, dt, p, x);
-    status = combined_hgo_check(x, limits);
-    if (status != COMBINED_HGO_OK) {
+    status = step(&wk, (double)(step0 + n - 1) * dt, dt, p, x);
+    if (status == COMBINED_HGO_SIM_OK) status = combined_hgo_check(x, limits);
+    if (status != COMBINED_HGO_SIM_OK) {
       /* keep the last good state as a row unless it is already the last row */
-      if (n > 1 && (n - 1) % record_every != 0 && rows < max_rows) {
-        combined_hgo_record(&wk, (double)(step0 + n - 1) * dt, x_prev, p, rows++, rec_t, rec_x, rec_u, rec_f);
+      if (n > 1 && (n - 1) % record_every != 0 && rows < max_rows &&
+          combined_hgo_record(&wk, (double)(step0 + n - 1) * dt, x_prev, p, rows, rec_t, rec_x, rec_u, rec_f) == COMBINED_HGO_SIM_OK) {
+        ++rows;
       }
       break;
     }
     *steps_done = n;
     if ((n % record_every == 0 || n == n_steps) && rows < max_rows) {
-      combined_hgo_record(&wk, (double)(step0 + n) * dt, x, p, rows++, rec_t, rec_x, rec_u, rec_f);
+      status = combined_hgo_record(&wk, (double)(step0 + n) * dt, x, p, rows, rec_t, rec_x, rec_u, rec_f);
+      if (status == COMBINED_HGO_SIM_OK) ++rows;
     }
   }
   for (i = 0; i < 27; ++i) x_final[i] = x[i];
@@ -285,13 +304,11 @@ int combined_hgo_simulate(const double* x0, long long step0, double dt, long lon
 
 int combined_hgo_eval_rhs(double t, const double* x, const double* p, double* xdot) {
   combined_hgo_work wk;
-  combined_hgo_call(combined_hgo_rhs, &wk, t, x, p, xdot);
-  return 0;
+  return combined_hgo_call(combined_hgo_rhs, &wk, t, x, p, xdot);
 }
 
 int combined_hgo_eval_control(double t, const double* x, const double* p, double* u) {
   combined_hgo_work wk;
   double f;
-  combined_hgo_output(&wk, t, x, p, u, &f);
-  return 0;
+  return combined_hgo_output(&wk, t, x, p, u, &f);
 }

@@ -11,9 +11,9 @@ void linear_init(linear_ctx* ctx, const linear_real* x0_hat) {
   ctx->u_prev[0] = 0.0;
   ctx->u_prev[1] = 0.0;
   ctx->u_prev[2] = 0.0;
-  ctx->u_max[0] = LINEAR_U_MAX_X;
-  ctx->u_max[1] = LINEAR_U_MAX_Y;
-  ctx->u_max[2] = LINEAR_U_MAX_Z;
+  ctx->u_max[0] = LINEAR_CTRL_U_MAX_X;
+  ctx->u_max[1] = LINEAR_CTRL_U_MAX_Y;
+  ctx->u_max[2] = LINEAR_CTRL_U_MAX_Z;
 }
 
 /* 1 when v is finite (NaN and inf fail v - v == 0) */
@@ -21,14 +21,14 @@ static int linear_finite(linear_real v) { return v - v == 0.0; }
 
 int linear_step(linear_ctx* ctx, const linear_real* y, const linear_real* ref, linear_real* u) {
   linear_real yi[12], ri[6], v[3];
-  int i, status = LINEAR_OK;
+  int i, status = LINEAR_CTRL_OK;
   for (i = 0; i < 12; ++i) {
-    if (!linear_finite(y[i])) status = LINEAR_NONFINITE_INPUT;
+    if (!linear_finite(y[i])) status = LINEAR_CTRL_NONFINITE_INPUT;
   }
   for (i = 0; i < 6; ++i) {
-    if (!linear_finite(ref[i])) status = LINEAR_NONFINITE_INPUT;
+    if (!linear_finite(ref[i])) status = LINEAR_CTRL_NONFINITE_INPUT;
   }
-  if (status != LINEAR_OK) {
+  if (status != LINEAR_CTRL_OK) {
     u[0] = ctx->u_prev[0];
     u[1] = ctx->u_prev[1];
     u[2] = ctx->u_prev[2];
@@ -58,22 +58,22 @@ int linear_step(linear_ctx* ctx, const linear_real* y, const linear_real* ref, l
   v[1] = -0.4994003333342756 * yi[1] + 72.49318787328232 * yi[4] + -2.6665813327499994e-08 * yi[7] + -99.98500112510001 * yi[10] + 0.4994003600000889 * ri[1] + 27.491813251817685 * ri[4];
   v[2] = -0.4994003333342756 * yi[2] + 72.49318787328232 * yi[5] + -2.6665813327499994e-08 * yi[8] + -99.98500112510001 * yi[11] + 0.4994003600000889 * ri[2] + 27.491813251817685 * ri[5];
   /* range of the state the law used */
-  if (!(1.7019044643598933 + yi[2] > 0.19999999999999998)) status = LINEAR_OUT_OF_RANGE;
+  if (!(1.7019044643598933 + yi[2] > 0.19999999999999998)) status = LINEAR_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
-    if (!(yi[0 + i] <= 1000000.0 && yi[0 + i] >= -1000000.0)) status = LINEAR_OUT_OF_RANGE;
-    if (!(yi[6 + i] <= 1000000.0 && yi[6 + i] >= -1000000.0)) status = LINEAR_OUT_OF_RANGE;
+    if (!(yi[0 + i] <= 1000000.0 && yi[0 + i] >= -1000000.0)) status = LINEAR_CTRL_OUT_OF_RANGE;
+    if (!(yi[6 + i] <= 1000000.0 && yi[6 + i] >= -1000000.0)) status = LINEAR_CTRL_OUT_OF_RANGE;
   }
   for (i = 0; i < 3; ++i) {
     linear_real m = ctx->u_max[i];
     if (v[i] > m) {
       v[i] = m;
-      if (status == LINEAR_OK) status = LINEAR_SATURATED;
+      if (status == LINEAR_CTRL_OK) status = LINEAR_CTRL_SATURATED;
     } else if (v[i] < -m) {
       v[i] = -m;
-      if (status == LINEAR_OK) status = LINEAR_SATURATED;
+      if (status == LINEAR_CTRL_OK) status = LINEAR_CTRL_SATURATED;
     } else if (!linear_finite(v[i])) {
       v[i] = 0.0;
-      status = LINEAR_OUT_OF_RANGE;
+      status = LINEAR_CTRL_OUT_OF_RANGE;
     }
   }
   u[0] = v[0];

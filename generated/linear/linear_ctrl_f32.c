@@ -11,9 +11,9 @@ void linear_f32_init(linear_f32_ctx* ctx, const linear_f32_real* x0_hat) {
   ctx->u_prev[0] = 0.0f;
   ctx->u_prev[1] = 0.0f;
   ctx->u_prev[2] = 0.0f;
-  ctx->u_max[0] = LINEAR_F32_U_MAX_X;
-  ctx->u_max[1] = LINEAR_F32_U_MAX_Y;
-  ctx->u_max[2] = LINEAR_F32_U_MAX_Z;
+  ctx->u_max[0] = LINEAR_F32_CTRL_U_MAX_X;
+  ctx->u_max[1] = LINEAR_F32_CTRL_U_MAX_Y;
+  ctx->u_max[2] = LINEAR_F32_CTRL_U_MAX_Z;
 }
 
 /* 1 when v is finite (NaN and inf fail v - v == 0) */
@@ -21,14 +21,14 @@ static int linear_f32_finite(linear_f32_real v) { return v - v == 0.0f; }
 
 int linear_f32_step(linear_f32_ctx* ctx, const linear_f32_real* y, const linear_f32_real* ref, linear_f32_real* u) {
   linear_f32_real yi[12], ri[6], v[3];
-  int i, status = LINEAR_F32_OK;
+  int i, status = LINEAR_F32_CTRL_OK;
   for (i = 0; i < 12; ++i) {
-    if (!linear_f32_finite(y[i])) status = LINEAR_F32_NONFINITE_INPUT;
+    if (!linear_f32_finite(y[i])) status = LINEAR_F32_CTRL_NONFINITE_INPUT;
   }
   for (i = 0; i < 6; ++i) {
-    if (!linear_f32_finite(ref[i])) status = LINEAR_F32_NONFINITE_INPUT;
+    if (!linear_f32_finite(ref[i])) status = LINEAR_F32_CTRL_NONFINITE_INPUT;
   }
-  if (status != LINEAR_F32_OK) {
+  if (status != LINEAR_F32_CTRL_OK) {
     u[0] = ctx->u_prev[0];
     u[1] = ctx->u_prev[1];
     u[2] = ctx->u_prev[2];
@@ -58,22 +58,22 @@ int linear_f32_step(linear_f32_ctx* ctx, const linear_f32_real* y, const linear_
   v[1] = -0.49940035f * yi[1] + 72.49319f * yi[4] + -2.6665813e-08f * yi[7] + -99.985f * yi[10] + 0.49940035f * ri[1] + 27.491814f * ri[4];
   v[2] = -0.49940035f * yi[2] + 72.49319f * yi[5] + -2.6665813e-08f * yi[8] + -99.985f * yi[11] + 0.49940035f * ri[2] + 27.491814f * ri[5];
   /* range of the state the law used */
-  if (!(1.7019044f + yi[2] > 0.2f)) status = LINEAR_F32_OUT_OF_RANGE;
+  if (!(1.7019044f + yi[2] > 0.2f)) status = LINEAR_F32_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
-    if (!(yi[0 + i] <= 1000000.0f && yi[0 + i] >= -1000000.0f)) status = LINEAR_F32_OUT_OF_RANGE;
-    if (!(yi[6 + i] <= 1000000.0f && yi[6 + i] >= -1000000.0f)) status = LINEAR_F32_OUT_OF_RANGE;
+    if (!(yi[0 + i] <= 1000000.0f && yi[0 + i] >= -1000000.0f)) status = LINEAR_F32_CTRL_OUT_OF_RANGE;
+    if (!(yi[6 + i] <= 1000000.0f && yi[6 + i] >= -1000000.0f)) status = LINEAR_F32_CTRL_OUT_OF_RANGE;
   }
   for (i = 0; i < 3; ++i) {
     linear_f32_real m = ctx->u_max[i];
     if (v[i] > m) {
       v[i] = m;
-      if (status == LINEAR_F32_OK) status = LINEAR_F32_SATURATED;
+      if (status == LINEAR_F32_CTRL_OK) status = LINEAR_F32_CTRL_SATURATED;
     } else if (v[i] < -m) {
       v[i] = -m;
-      if (status == LINEAR_F32_OK) status = LINEAR_F32_SATURATED;
+      if (status == LINEAR_F32_CTRL_OK) status = LINEAR_F32_CTRL_SATURATED;
     } else if (!linear_f32_finite(v[i])) {
       v[i] = 0.0f;
-      status = LINEAR_F32_OUT_OF_RANGE;
+      status = LINEAR_F32_CTRL_OUT_OF_RANGE;
     }
   }
   u[0] = v[0];

@@ -19,76 +19,86 @@ typedef struct {
   double minv[144];     /* IMEX: (I - h gamma Ls)^-1, Ls = D^-1 L D */
 } linear_work;
 
-static void linear_call(int (*f)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int),
-                         linear_work* wk, double t, const double* x, const double* p, double* out) {
+/* One kernel evaluation f(t, x, p) -> out. CasADi kernels return 0 on success: any other
+ * value is LINEAR_SIM_KERNEL_ERROR. */
+static int linear_call(int (*f)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int),
+                        linear_work* wk, double t, const double* x, const double* p, double* out) {
   wk->arg[0] = &t;
   wk->arg[1] = x;
   wk->arg[2] = p;
   wk->res[0] = out;
-  f(wk->arg, wk->res, wk->iw, wk->w, 0);
+  return f(wk->arg, wk->res, wk->iw, wk->w, 0) == 0 ? LINEAR_SIM_OK : LINEAR_SIM_KERNEL_ERROR;
 }
 
-static void linear_output(linear_work* wk, double t, const double* x, const double* p, double* u, double* f) {
+/* u and f_ts at (t, x); LINEAR_SIM_OK or LINEAR_SIM_KERNEL_ERROR. */
+static int linear_output(linear_work* wk, double t, const double* x, const double* p, double* u, double* f) {
   double x1z = x[2];
-  linear_call(linear_control, wk, t, x, p, u);
+  int status = linear_call(linear_control, wk, t, x, p, u);
+  if (status != LINEAR_SIM_OK) return status;
   wk->arg[0] = &x1z;
   wk->res[0] = f;
-  linear_f_ts(wk->arg, wk->res, wk->iw, wk->w, 0);
+  return linear_f_ts(wk->arg, wk->res, wk->iw, wk->w, 0) == 0 ? LINEAR_SIM_OK : LINEAR_SIM_KERNEL_ERROR;
 }
 
-typedef void (*linear_step_fn)(linear_work*, double, double, const double*, double*);
+/* One step of size h from (t, x), x updated in place; on LINEAR_SIM_KERNEL_ERROR x is left
+ * unchanged (every stage is evaluated before x is written). */
+typedef int (*linear_step_fn)(linear_work*, double, double, const double*, double*);
 
 /* euler: explicit Runge-Kutta, order 1. */
-static void linear_step_euler(linear_work* wk, double t, double h, const double* p, double* x) {
+static int linear_step_euler(linear_work* wk, double t, double h, const double* p, double* x) {
   double k[1][12];
   int i;
-  linear_call(linear_rhs, wk, t, x, p, k[0]);
+  if (linear_call(linear_rhs, wk, t, x, p, k[0]) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) x[i] += h * (1.0 * k[0][i]);
+  return LINEAR_SIM_OK;
 }
 
 /* heun: explicit Runge-Kutta, order 2. */
-static void linear_step_heun(linear_work* wk, double t, double h, const double* p, double* x) {
+static int linear_step_heun(linear_work* wk, double t, double h, const double* p, double* x) {
   double k[2][12];
   double xs[12];
   int i;
-  linear_call(linear_rhs, wk, t, x, p, k[0]);
+  if (linear_call(linear_rhs, wk, t, x, p, k[0]) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * (1.0 * k[0][i]);
-  linear_call(linear_rhs, wk, t + 1.0 * h, xs, p, k[1]);
+  if (linear_call(linear_rhs, wk, t + 1.0 * h, xs, p, k[1]) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) x[i] += h * ((1.0/2.0) * k[0][i] + (1.0/2.0) * k[1][i]);
+  return LINEAR_SIM_OK;
 }
 
 /* rk4: explicit Runge-Kutta, order 4. */
-static void linear_step_rk4(linear_work* wk, double t, double h, const double* p, double* x) {
+static int linear_step_rk4(linear_work* wk, double t, double h, const double* p, double* x) {
   double k[4][12];
   double xs[12];
   int i;
-  linear_call(linear_rhs, wk, t, x, p, k[0]);
+  if (linear_call(linear_rhs, wk, t, x, p, k[0]) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((1.0/2.0) * k[0][i]);
-  linear_call(linear_rhs, wk, t + (1.0/2.0) * h, xs, p, k[1]);
+  if (linear_call(linear_rhs, wk, t + (1.0/2.0) * h, xs, p, k[1]) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((1.0/2.0) * k[1][i]);
-  linear_call(linear_rhs, wk, t + (1.0/2.0) * h, xs, p, k[2]);
+  if (linear_call(linear_rhs, wk, t + (1.0/2.0) * h, xs, p, k[2]) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * (1.0 * k[2][i]);
-  linear_call(linear_rhs, wk, t + 1.0 * h, xs, p, k[3]);
+  if (linear_call(linear_rhs, wk, t + 1.0 * h, xs, p, k[3]) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) x[i] += h * ((1.0/6.0) * k[0][i] + (1.0/3.0) * k[1][i] + (1.0/3.0) * k[2][i] + (1.0/6.0) * k[3][i]);
+  return LINEAR_SIM_OK;
 }
 
 /* dopri5: explicit Runge-Kutta, order 5. */
-static void linear_step_dopri5(linear_work* wk, double t, double h, const double* p, double* x) {
+static int linear_step_dopri5(linear_work* wk, double t, double h, const double* p, double* x) {
   double k[6][12];
   double xs[12];
   int i;
-  linear_call(linear_rhs, wk, t, x, p, k[0]);
+  if (linear_call(linear_rhs, wk, t, x, p, k[0]) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((1.0/5.0) * k[0][i]);
-  linear_call(linear_rhs, wk, t + (1.0/5.0) * h, xs, p, k[1]);
+  if (linear_call(linear_rhs, wk, t + (1.0/5.0) * h, xs, p, k[1]) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((3.0/40.0) * k[0][i] + (9.0/40.0) * k[1][i]);
-  linear_call(linear_rhs, wk, t + (3.0/10.0) * h, xs, p, k[2]);
+  if (linear_call(linear_rhs, wk, t + (3.0/10.0) * h, xs, p, k[2]) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((44.0/45.0) * k[0][i] + (-56.0/15.0) * k[1][i] + (32.0/9.0) * k[2][i]);
-  linear_call(linear_rhs, wk, t + (4.0/5.0) * h, xs, p, k[3]);
+  if (linear_call(linear_rhs, wk, t + (4.0/5.0) * h, xs, p, k[3]) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((19372.0/6561.0) * k[0][i] + (-25360.0/2187.0) * k[1][i] + (64448.0/6561.0) * k[2][i] + (-212.0/729.0) * k[3][i]);
-  linear_call(linear_rhs, wk, t + (8.0/9.0) * h, xs, p, k[4]);
+  if (linear_call(linear_rhs, wk, t + (8.0/9.0) * h, xs, p, k[4]) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((9017.0/3168.0) * k[0][i] + (-355.0/33.0) * k[1][i] + (46732.0/5247.0) * k[2][i] + (49.0/176.0) * k[3][i] + (-5103.0/18656.0) * k[4][i]);
-  linear_call(linear_rhs, wk, t + 1.0 * h, xs, p, k[5]);
+  if (linear_call(linear_rhs, wk, t + 1.0 * h, xs, p, k[5]) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) x[i] += h * ((35.0/384.0) * k[0][i] + (500.0/1113.0) * k[2][i] + (125.0/192.0) * k[3][i] + (-2187.0/6784.0) * k[4][i] + (11.0/84.0) * k[5][i]);
+  return LINEAR_SIM_OK;
 }
 
 /* IMEX Runge-Kutta ARS(2,2,2) (Ascher, Ruuth, Spiteri 1997), order 2. The implicit
@@ -97,8 +107,8 @@ static void linear_step_dopri5(linear_work* wk, double t, double h, const double
  * tableau takes the rest: the input path u(w) and the plant's nonlinear remainder
  * (kernel linear_rhs_explicit). Stage equations (I - h gamma L) Y = r are solved with
  * (I - h gamma Ls)^-1 in the balanced coordinates Ls = D^-1 L D (D: powers of two). */
-#define LINEAR_GAMMA (1.0 - 0.70710678118654752440)
-#define LINEAR_DELTA (1.0 - 1.0 / (2.0 * LINEAR_GAMMA))
+#define LINEAR_SIM_GAMMA (1.0 - 0.70710678118654752440)
+#define LINEAR_SIM_DELTA (1.0 - 1.0 / (2.0 * LINEAR_SIM_GAMMA))
 
 static const double linear_D[12] = { 0.000244140625, 0.000244140625, 0.000244140625, 2048.0, 2048.0, 2048.0, 3.814697265625e-06, 3.814697265625e-06, 3.814697265625e-06, 0.25, 0.25, 0.25 };
 static const double linear_Ls[144] = { 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5960464.477539062, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5960464.477539062, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -6298719.821634561, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0 };
@@ -119,7 +129,8 @@ static void linear_L_apply(const double* w, double* out) {
   out[11] = 26666.666666666664 * w[2] + -1600026666.6666667 * w[8] + -40000.0 * w[11];
 }
 
-/* minv = (I - hg Ls)^-1 by Gauss-Jordan elimination with partial pivoting; 0 on success. */
+/* minv = (I - hg Ls)^-1 by Gauss-Jordan elimination with partial pivoting; LINEAR_SIM_OK, or
+ * LINEAR_SIM_BAD_ARGUMENT when the matrix is singular in double. */
 static int linear_imex_setup(linear_work* wk, double hg) {
   double a[12][24];
   int i, j, k, piv;
@@ -138,7 +149,7 @@ static int linear_imex_setup(linear_work* wk, double hg) {
         piv = i;
       }
     }
-    if (!(best > 0.0)) return 1;
+    if (!(best > 0.0)) return LINEAR_SIM_BAD_ARGUMENT;
     if (piv != k) {
       for (j = 0; j < 24; ++j) {
         double tmp = a[k][j];
@@ -158,7 +169,7 @@ static int linear_imex_setup(linear_work* wk, double hg) {
   for (i = 0; i < 12; ++i) {
     for (j = 0; j < 12; ++j) wk->minv[i * 12 + j] = a[i][12 + j];
   }
-  return 0;
+  return LINEAR_SIM_OK;
 }
 
 /* y = D minv D^-1 r, i.e. (I - h gamma L) y = r */
@@ -184,38 +195,40 @@ static void linear_imex_solve(const linear_work* wk, const double* r, double* y)
   }
 }
 
-static void linear_step_imex(linear_work* wk, double t, double h, const double* p, double* x) {
+static int linear_step_imex(linear_work* wk, double t, double h, const double* p, double* x) {
   double ke1[12], ke2[12], ki2[12], r[12], y2[12];
   int i;
-  const double g = LINEAR_GAMMA, d = LINEAR_DELTA;
-  linear_call(linear_rhs_explicit, wk, t, x, p, ke1);
+  const double g = LINEAR_SIM_GAMMA, d = LINEAR_SIM_DELTA;
+  if (linear_call(linear_rhs_explicit, wk, t, x, p, ke1) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) r[i] = x[i] + h * g * ke1[i];
   linear_imex_solve(wk, r, y2);
-  linear_call(linear_rhs_explicit, wk, t + g * h, y2, p, ke2);
+  if (linear_call(linear_rhs_explicit, wk, t + g * h, y2, p, ke2) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
   linear_L_apply(y2, ki2);
   for (i = 0; i < 12; ++i) r[i] = x[i] + h * (d * ke1[i] + (1.0 - d) * ke2[i] + (1.0 - g) * ki2[i]);
   linear_imex_solve(wk, r, x);
+  return LINEAR_SIM_OK;
 }
 
-/* 0 when w is finite and the plant inside the limits, else the status code. */
+/* LINEAR_SIM_OK when w is finite and the plant inside the limits, else the fault's code. */
 static int linear_check(const double* x, const double* limits) {
   int i;
   for (i = 0; i < 12; ++i) {
-    if (!(x[i] - x[i] == 0.0)) return LINEAR_NONFINITE;
+    if (!(x[i] - x[i] == 0.0)) return LINEAR_SIM_NONFINITE;
   }
-  if (LINEAR_Z_B + x[2] <= limits[0]) return LINEAR_CONTACT;
+  if (LINEAR_SIM_Z_B + x[2] <= limits[0]) return LINEAR_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i]) > limits[1] || fabs(x[6 + i]) > limits[1]) return LINEAR_DIVERGED;
+    if (fabs(x[i]) > limits[1] || fabs(x[6 + i]) > limits[1]) return LINEAR_SIM_DIVERGED;
   }
-  return LINEAR_OK;
+  return LINEAR_SIM_OK;
 }
 
-static void linear_record(linear_work* wk, double t, const double* x, const double* p, long long row,
-                           double* rec_t, double* rec_x, double* rec_u, double* rec_f) {
+/* Write row (t, x, u, f_ts); LINEAR_SIM_OK, or LINEAR_SIM_KERNEL_ERROR (the row is then not to be counted). */
+static int linear_record(linear_work* wk, double t, const double* x, const double* p, long long row,
+                          double* rec_t, double* rec_x, double* rec_u, double* rec_f) {
   int i;
   rec_t[row] = t;
   for (i = 0; i < 12; ++i) rec_x[row * 12 + i] = x[i];
-  linear_output(wk, t, x, p, rec_u + row * 3, rec_f + row);
+  return linear_output(wk, t, x, p, rec_u + row * 3, rec_f + row);
 }
 
 int linear_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
@@ -226,41 +239,47 @@ int linear_simulate(const double* x0, long long step0, double dt, long long n_st
   linear_step_fn step;
   double x[12];
   long long n, rows = 0;
-  int i, status = LINEAR_OK;
+  int i, status = LINEAR_SIM_OK;
 
   *n_rows = 0;
   *steps_done = 0;
   for (i = 0; i < 12; ++i) x_final[i] = x0[i]; /* defined on every return */
-  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return LINEAR_BAD_ARGUMENT;
+  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return LINEAR_SIM_BAD_ARGUMENT;
   switch (integrator) {
-    case 0: step = linear_step_euler; break;
-    case 1: step = linear_step_heun; break;
-    case 2: step = linear_step_rk4; break;
-    case 3: step = linear_step_dopri5; break;
-    case 4: step = linear_step_imex; break;
-    default: return LINEAR_BAD_ARGUMENT;
+    case LINEAR_SIM_EULER: step = linear_step_euler; break;
+    case LINEAR_SIM_HEUN: step = linear_step_heun; break;
+    case LINEAR_SIM_RK4: step = linear_step_rk4; break;
+    case LINEAR_SIM_DOPRI5: step = linear_step_dopri5; break;
+    case LINEAR_SIM_IMEX: step = linear_step_imex; break;
+    default: return LINEAR_SIM_BAD_ARGUMENT;
   }
   for (i = 0; i < 12; ++i) x[i] = x0[i];
   status = linear_check(x, limits);
-  if (status == LINEAR_OK && integrator == 4 && linear_imex_setup(&wk, dt * LINEAR_GAMMA) != 0) {
-    return LINEAR_BAD_ARGUMENT; /* dt so large that I - h gamma L is singular in double */
+  if (status == LINEAR_SIM_OK && integrator == LINEAR_SIM_IMEX) {
+    status = linear_imex_setup(&wk, dt * LINEAR_SIM_GAMMA);
+    if (status != LINEAR_SIM_OK) return status; /* dt so large that I - h gamma L is singular in double */
   }
-  if (status == LINEAR_OK && rows < max_rows) linear_record(&wk, (double)step0 * dt, x, p, rows++, rec_t, rec_x, rec_u, rec_f);
-  for (n = 1; n <= n_steps && status == LINEAR_OK; ++n) {
+  if (status == LINEAR_SIM_OK && rows < max_rows) {
+    status = linear_record(&wk, (double)step0 * dt, x, p, rows, rec_t, rec_x, rec_u, rec_f);
+    if (status == LINEAR_SIM_OK) ++rows;
+  }
+  for (n = 1; n <= n_steps && status == LINEAR_SIM_OK; ++n) {
     double x_prev[12];
     for (i = 0; i < 12; ++i) x_prev[i] = x[i];
-    step(&wk, (double)(step0 + n - 1) * dt, dt, p, x);
-    status = linear_check(x, limits);
-    if (status != LINEAR_OK) {
+    status = step(&wk, (double)(step0 + n - 1) * dt, dt, p, x);
+    if (status == LINEAR_SIM_OK) status = linear_check(x, limits);
+    if (status != LINEAR_SIM_OK) {
       /* keep the last good state as a row unless it is already the last row */
-      if (n > 1 && (n - 1) % record_every != 0 && rows < max_rows) {
-        linear_record(&wk, (double)(step0 + n - 1) * dt, x_prev, p, rows++, rec_t, rec_x, rec_u, rec_f);
+      if (n > 1 && (n - 1) % record_every != 0 && rows < max_rows &&
+          linear_record(&wk, (double)(step0 + n - 1) * dt, x_prev, p, rows, rec_t, rec_x, rec_u, rec_f) == LINEAR_SIM_OK) {
+        ++rows;
       }
       break;
     }
     *steps_done = n;
     if ((n % record_every == 0 || n == n_steps) && rows < max_rows) {
-      linear_record(&wk, (double)(step0 + n) * dt, x, p, rows++, rec_t, rec_x, rec_u, rec_f);
+      status = linear_record(&wk, (double)(step0 + n) * dt, x, p, rows, rec_t, rec_x, rec_u, rec_f);
+      if (status == LINEAR_SIM_OK) ++rows;
     }
   }
   for (i = 0; i < 12; ++i) x_final[i] = x[i];
@@ -270,13 +289,11 @@ int linear_simulate(const double* x0, long long step0, double dt, long long n_st
 
 int linear_eval_rhs(double t, const double* x, const double* p, double* xdot) {
   linear_work wk;
-  linear_call(linear_rhs, &wk, t, x, p, xdot);
-  return 0;
+  return linear_call(linear_rhs, &wk, t, x, p, xdot);
 }
 
 int linear_eval_control(double t, const double* x, const double* p, double* u) {
   linear_work wk;
   double f;
-  linear_output(&wk, t, x, p, u, &f);
-  return 0;
+  return linear_output(&wk, t, x, p, u, &f);
 }

@@ -5,10 +5,11 @@
  *   cc -O2 -std=c99 main_linear.c linear_sim.c linear_kernels.c -lm -o main_linear
  *   ./main_linear [t_end_s [dt_s [zero|raster [u_max_V]]]]  > run.csv
  * u_max (default: no saturation) bounds |u| per axis for an output-feedback scenario.
- * Prints a CSV row at the start and every LINEAR_RECORD_EVERY steps of the model
- * file's integrator (LINEAR_INTEGRATOR): t (s),
+ * Prints a CSV row at the start and every LINEAR_SIM_RECORD_EVERY steps of the model
+ * file's integrator (LINEAR_SIM_INTEGRATOR): t (s),
  * w (SI, see linear_sim.h), u (V), f_ts (N).
- * Exit code: 0 on success, 3 on a numerical fault, 2 on bad arguments.
+ * Exit code: 0 on success, 3 on a numerical fault, 2 on bad arguments; a fault is named on
+ * stderr with its status code (linear_sim.h).
  */
 #include "linear_sim.h"
 
@@ -25,19 +26,22 @@ static double positive_arg(const char* s) {
   return v;
 }
 
+/* the status codes of linear_simulate in words, indexed by code */
+static const char* const status_text[LINEAR_SIM_NSTATUS] = { "ok", "non-finite state", "jump-to-contact", "divergence", "bad argument", "kernel error" };
+
 static void print_row(double t, const double* x, const double* u, double f) {
   int i;
   printf("%.17g", t);
-  for (i = 0; i < LINEAR_NW; ++i) printf(",%.17g", x[i]);
+  for (i = 0; i < LINEAR_SIM_NW; ++i) printf(",%.17g", x[i]);
   printf(",%.17g,%.17g,%.17g,%.17g\n", u[0], u[1], u[2], f);
 }
 
 int main(int argc, char** argv) {
-  double t_end = LINEAR_T_END, dt = LINEAR_DT;
-  double x[LINEAR_NW], rt[2], rx[2 * LINEAR_NW], ru[2 * LINEAR_NU], rf[2];
-  double p_run[LINEAR_NP] = {0.0, 0.001, 0.0, HUGE_VAL, HUGE_VAL, HUGE_VAL};
+  double t_end = LINEAR_SIM_T_END, dt = LINEAR_SIM_DT;
+  double x[LINEAR_SIM_NW], rt[2], rx[2 * LINEAR_SIM_NW], ru[2 * LINEAR_SIM_NU], rf[2];
+  double p_run[LINEAR_SIM_NP] = {0.0, 0.001, 0.0, HUGE_VAL, HUGE_VAL, HUGE_VAL};
   const double* p_ref = p_run;
-  const double limits[2] = { LINEAR_CONTACT_GAP, LINEAR_STATE_BOUND };
+  const double limits[2] = { LINEAR_SIM_CONTACT_GAP, LINEAR_SIM_STATE_BOUND };
   long long n_total, done = 0, rows, steps;
   int i, status, at_start;
 
@@ -64,23 +68,24 @@ int main(int argc, char** argv) {
     return 2;
   }
   n_total = (long long)(t_end / dt + 0.5);
-  for (i = 0; i < LINEAR_NW; ++i) x[i] = linear_x0[i];
+  for (i = 0; i < LINEAR_SIM_NW; ++i) x[i] = linear_x0[i];
   printf("t");
-  for (i = 0; i < LINEAR_NW; ++i) printf(",w%d", i);
+  for (i = 0; i < LINEAR_SIM_NW; ++i) printf(",w%d", i);
   printf(",u_x,u_y,u_z,f_ts\n");
-  status = linear_simulate(x, 0, dt, 0, LINEAR_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
-  at_start = status != LINEAR_OK;
-  if (status == LINEAR_OK) print_row(rt[0], rx, ru, rf[0]);
-  while (status == LINEAR_OK && done < n_total) {
-    long long chunk = n_total - done < LINEAR_RECORD_EVERY ? n_total - done : LINEAR_RECORD_EVERY;
-    status = linear_simulate(x, done, dt, chunk, LINEAR_INTEGRATOR, chunk, p_ref, limits,
+  status = linear_simulate(x, 0, dt, 0, LINEAR_SIM_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
+  at_start = status != LINEAR_SIM_OK;
+  if (status == LINEAR_SIM_OK) print_row(rt[0], rx, ru, rf[0]);
+  while (status == LINEAR_SIM_OK && done < n_total) {
+    long long chunk = n_total - done < LINEAR_SIM_RECORD_EVERY ? n_total - done : LINEAR_SIM_RECORD_EVERY;
+    status = linear_simulate(x, done, dt, chunk, LINEAR_SIM_INTEGRATOR, chunk, p_ref, limits,
                               rt, rx, ru, rf, 2, &rows, x, &steps);
     done += steps;
-    if (status == LINEAR_OK) print_row(rt[1], rx + LINEAR_NW, ru + LINEAR_NU, rf[1]);
+    if (status == LINEAR_SIM_OK) print_row(rt[1], rx + LINEAR_SIM_NW, ru + LINEAR_SIM_NU, rf[1]);
   }
-  if (status != LINEAR_OK) {
-    fprintf(stderr, "numerical fault (status %d) at t = %.9g s\n", status, (double)(at_start ? 0 : done + 1) * dt);
-    return 3;
+  if (status != LINEAR_SIM_OK) {
+    const char* what = status >= LINEAR_SIM_OK && status < LINEAR_SIM_NSTATUS ? status_text[status] : "?";
+    fprintf(stderr, "fault: %s (status %d) at t = %.9g s\n", what, status, (double)(at_start ? 0 : done + 1) * dt);
+    return status == LINEAR_SIM_BAD_ARGUMENT ? 2 : 3;
   }
   return 0;
 }

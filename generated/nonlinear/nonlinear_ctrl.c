@@ -11,9 +11,9 @@ void nonlinear_init(nonlinear_ctx* ctx, const nonlinear_real* x0_hat) {
   ctx->u_prev[0] = 0.0;
   ctx->u_prev[1] = 0.0;
   ctx->u_prev[2] = 0.0;
-  ctx->u_max[0] = NONLINEAR_U_MAX_X;
-  ctx->u_max[1] = NONLINEAR_U_MAX_Y;
-  ctx->u_max[2] = NONLINEAR_U_MAX_Z;
+  ctx->u_max[0] = NONLINEAR_CTRL_U_MAX_X;
+  ctx->u_max[1] = NONLINEAR_CTRL_U_MAX_Y;
+  ctx->u_max[2] = NONLINEAR_CTRL_U_MAX_Z;
 }
 
 /* 1 when v is finite (NaN and inf fail v - v == 0) */
@@ -22,14 +22,14 @@ static int nonlinear_finite(nonlinear_real v) { return v - v == 0.0; }
 int nonlinear_step(nonlinear_ctx* ctx, const nonlinear_real* y, const nonlinear_real* ref, nonlinear_real* u) {
   nonlinear_real yi[12], ri[6], v[3];
   nonlinear_real g, ig2, ig8, f_ts;
-  int i, status = NONLINEAR_OK;
+  int i, status = NONLINEAR_CTRL_OK;
   for (i = 0; i < 12; ++i) {
-    if (!nonlinear_finite(y[i])) status = NONLINEAR_NONFINITE_INPUT;
+    if (!nonlinear_finite(y[i])) status = NONLINEAR_CTRL_NONFINITE_INPUT;
   }
   for (i = 0; i < 6; ++i) {
-    if (!nonlinear_finite(ref[i])) status = NONLINEAR_NONFINITE_INPUT;
+    if (!nonlinear_finite(ref[i])) status = NONLINEAR_CTRL_NONFINITE_INPUT;
   }
-  if (status != NONLINEAR_OK) {
+  if (status != NONLINEAR_CTRL_OK) {
     u[0] = ctx->u_prev[0];
     u[1] = ctx->u_prev[1];
     u[2] = ctx->u_prev[2];
@@ -64,22 +64,22 @@ int nonlinear_step(nonlinear_ctx* ctx, const nonlinear_real* y, const nonlinear_
   v[1] = 2.0592661722793006 * yi[1] + 9.591301234576859 * yi[4] + -2.4999294124599998 * yi[7] + -31.637411788999998 * yi[10] + 0.440663240180699 * ri[1] + 22.04611055442314 * ri[4];
   v[2] = 2.0592661722793006 * yi[2] + 9.591301234576859 * yi[5] + -2.4999294124599998 * yi[8] + -31.637411788999998 * yi[11] + 0.440663240180699 * ri[2] + 22.04611055442314 * ri[5] + 0.02205937305779262 * f_ts;
   /* range of the state the law used */
-  if (!(1.7019044643598933 + yi[2] > 0.19999999999999998)) status = NONLINEAR_OUT_OF_RANGE;
+  if (!(1.7019044643598933 + yi[2] > 0.19999999999999998)) status = NONLINEAR_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
-    if (!(yi[0 + i] <= 1000000.0 && yi[0 + i] >= -1000000.0)) status = NONLINEAR_OUT_OF_RANGE;
-    if (!(yi[6 + i] <= 1000000.0 && yi[6 + i] >= -1000000.0)) status = NONLINEAR_OUT_OF_RANGE;
+    if (!(yi[0 + i] <= 1000000.0 && yi[0 + i] >= -1000000.0)) status = NONLINEAR_CTRL_OUT_OF_RANGE;
+    if (!(yi[6 + i] <= 1000000.0 && yi[6 + i] >= -1000000.0)) status = NONLINEAR_CTRL_OUT_OF_RANGE;
   }
   for (i = 0; i < 3; ++i) {
     nonlinear_real m = ctx->u_max[i];
     if (v[i] > m) {
       v[i] = m;
-      if (status == NONLINEAR_OK) status = NONLINEAR_SATURATED;
+      if (status == NONLINEAR_CTRL_OK) status = NONLINEAR_CTRL_SATURATED;
     } else if (v[i] < -m) {
       v[i] = -m;
-      if (status == NONLINEAR_OK) status = NONLINEAR_SATURATED;
+      if (status == NONLINEAR_CTRL_OK) status = NONLINEAR_CTRL_SATURATED;
     } else if (!nonlinear_finite(v[i])) {
       v[i] = 0.0;
-      status = NONLINEAR_OUT_OF_RANGE;
+      status = NONLINEAR_CTRL_OUT_OF_RANGE;
     }
   }
   u[0] = v[0];

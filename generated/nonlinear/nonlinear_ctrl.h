@@ -4,10 +4,10 @@
 /* Firmware controller of scenario 'nonlinear' (controller: nonlinear), double precision.
  *
  * Static and re-entrant: no globals, no heap, no libc; all state is in nonlinear_ctx,
- * which the caller owns (NONLINEAR_CTX_REALS reals); one step uses
- * NONLINEAR_STACK_REALS reals of stack.
+ * which the caller owns (NONLINEAR_CTRL_CTX_REALS reals); one step uses
+ * NONLINEAR_CTRL_STACK_REALS reals of stack.
  *
- * Call nonlinear_step once per sample period NONLINEAR_TS = 1e-09 s, at a fixed rate; the
+ * Call nonlinear_step once per sample period NONLINEAR_CTRL_TS = 1e-09 s, at a fixed rate; the
  * u it returns is to be held (zero-order hold) until the next call.
  * One step evaluates the state-feedback law on the measured state, clipped at u_max.
  *
@@ -28,20 +28,23 @@ extern "C" {
 
 typedef double nonlinear_real;
 
-#define NONLINEAR_TS 1.0e-09 /* s, sample period of one step */
-#define NONLINEAR_NY 12     /* measurements y */
-#define NONLINEAR_NREF 6
-#define NONLINEAR_NU 3
-/* y[i] is entry NONLINEAR_Y_INDEX[i] of the plant state x = [x_t(3), v_t(3), x_p(3), v_p(3)] */
-#define NONLINEAR_Y_INDEX { 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11 }
-#define NONLINEAR_NXHAT 0  /* observer states: none, state feedback */
+#define NONLINEAR_CTRL_TS 1.0e-09 /* s, sample period of one step */
+#define NONLINEAR_CTRL_NY 12     /* measurements y */
+#define NONLINEAR_CTRL_NREF 6
+#define NONLINEAR_CTRL_NU 3
+/* y[i] is entry NONLINEAR_CTRL_Y_INDEX[i] of the plant state x = [x_t(3), v_t(3), x_p(3), v_p(3)] */
+#define NONLINEAR_CTRL_Y_INDEX { 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11 }
+#define NONLINEAR_CTRL_NXHAT 0  /* observer states: none, state feedback */
 
-/* Status codes of nonlinear_step, most severe first. */
-#define NONLINEAR_OK 0
-#define NONLINEAR_SATURATED 1       /* |u_i| was clipped to u_max[i] */
-#define NONLINEAR_NONFINITE_INPUT 2 /* y or ref held NaN or inf: nothing updated, u = the previous u */
-#define NONLINEAR_OUT_OF_RANGE 3    /* the measured state left the model's range: tip gap
-                                     z_b + x_tz <= 2e-10 m or |x_t|, |x_p| > 0.001 m; u is still computed (and clipped) */
+/* Status codes of nonlinear_step: OK, then by severity (0 .. NONLINEAR_CTRL_NSTATUS - 1). */
+#define NONLINEAR_CTRL_OK 0
+#define NONLINEAR_CTRL_SATURATED 1 /* |u_i| was clipped to u_max[i] */
+#define NONLINEAR_CTRL_NONFINITE_INPUT 2 /* y or ref held NaN or inf: nothing updated, u = the
+                                            previous u */
+#define NONLINEAR_CTRL_OUT_OF_RANGE 3 /* the measured state left the model's range: tip gap z_b +
+                                         x_tz <= 2e-10 m or |x_t|, |x_p| > 0.001 m; u is still
+                                         computed (and clipped) */
+#define NONLINEAR_CTRL_NSTATUS 4
 
 /* Controller memory (internal units). Fill with nonlinear_init; u_max may be changed between steps. */
 typedef struct {
@@ -49,13 +52,13 @@ typedef struct {
   nonlinear_real u_max[3];   /* saturation bound per axis, V (> 0) */
 } nonlinear_ctx;
 
-#define NONLINEAR_CTX_REALS 6
-#define NONLINEAR_STACK_REALS 25
+#define NONLINEAR_CTRL_CTX_REALS 6
+#define NONLINEAR_CTRL_STACK_REALS 25
 
 /* Default saturation bound, V per axis (model file [firmware] u_max). */
-#define NONLINEAR_U_MAX_X 10.0
-#define NONLINEAR_U_MAX_Y 10.0
-#define NONLINEAR_U_MAX_Z 10.0
+#define NONLINEAR_CTRL_U_MAX_X 10.0
+#define NONLINEAR_CTRL_U_MAX_Y 10.0
+#define NONLINEAR_CTRL_U_MAX_Z 10.0
 
 /* Reset the controller: u_prev = 0, u_max = the defaults above; x0_hat is unused (pass NULL). */
 void nonlinear_init(nonlinear_ctx* ctx, const nonlinear_real* x0_hat);

@@ -11,9 +11,9 @@ void nonlinear_f32_init(nonlinear_f32_ctx* ctx, const nonlinear_f32_real* x0_hat
   ctx->u_prev[0] = 0.0f;
   ctx->u_prev[1] = 0.0f;
   ctx->u_prev[2] = 0.0f;
-  ctx->u_max[0] = NONLINEAR_F32_U_MAX_X;
-  ctx->u_max[1] = NONLINEAR_F32_U_MAX_Y;
-  ctx->u_max[2] = NONLINEAR_F32_U_MAX_Z;
+  ctx->u_max[0] = NONLINEAR_F32_CTRL_U_MAX_X;
+  ctx->u_max[1] = NONLINEAR_F32_CTRL_U_MAX_Y;
+  ctx->u_max[2] = NONLINEAR_F32_CTRL_U_MAX_Z;
 }
 
 /* 1 when v is finite (NaN and inf fail v - v == 0) */
@@ -22,14 +22,14 @@ static int nonlinear_f32_finite(nonlinear_f32_real v) { return v - v == 0.0f; }
 int nonlinear_f32_step(nonlinear_f32_ctx* ctx, const nonlinear_f32_real* y, const nonlinear_f32_real* ref, nonlinear_f32_real* u) {
   nonlinear_f32_real yi[12], ri[6], v[3];
   nonlinear_f32_real g, ig2, ig8, f_ts;
-  int i, status = NONLINEAR_F32_OK;
+  int i, status = NONLINEAR_F32_CTRL_OK;
   for (i = 0; i < 12; ++i) {
-    if (!nonlinear_f32_finite(y[i])) status = NONLINEAR_F32_NONFINITE_INPUT;
+    if (!nonlinear_f32_finite(y[i])) status = NONLINEAR_F32_CTRL_NONFINITE_INPUT;
   }
   for (i = 0; i < 6; ++i) {
-    if (!nonlinear_f32_finite(ref[i])) status = NONLINEAR_F32_NONFINITE_INPUT;
+    if (!nonlinear_f32_finite(ref[i])) status = NONLINEAR_F32_CTRL_NONFINITE_INPUT;
   }
-  if (status != NONLINEAR_F32_OK) {
+  if (status != NONLINEAR_F32_CTRL_OK) {
     u[0] = ctx->u_prev[0];
     u[1] = ctx->u_prev[1];
     u[2] = ctx->u_prev[2];
@@ -64,22 +64,22 @@ int nonlinear_f32_step(nonlinear_f32_ctx* ctx, const nonlinear_f32_real* y, cons
   v[1] = 2.059266f * yi[1] + 9.591301f * yi[4] + -2.4999294f * yi[7] + -31.637411f * yi[10] + 0.44066325f * ri[1] + 22.04611f * ri[4];
   v[2] = 2.059266f * yi[2] + 9.591301f * yi[5] + -2.4999294f * yi[8] + -31.637411f * yi[11] + 0.44066325f * ri[2] + 22.04611f * ri[5] + 0.022059374f * f_ts;
   /* range of the state the law used */
-  if (!(1.7019044f + yi[2] > 0.2f)) status = NONLINEAR_F32_OUT_OF_RANGE;
+  if (!(1.7019044f + yi[2] > 0.2f)) status = NONLINEAR_F32_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
-    if (!(yi[0 + i] <= 1000000.0f && yi[0 + i] >= -1000000.0f)) status = NONLINEAR_F32_OUT_OF_RANGE;
-    if (!(yi[6 + i] <= 1000000.0f && yi[6 + i] >= -1000000.0f)) status = NONLINEAR_F32_OUT_OF_RANGE;
+    if (!(yi[0 + i] <= 1000000.0f && yi[0 + i] >= -1000000.0f)) status = NONLINEAR_F32_CTRL_OUT_OF_RANGE;
+    if (!(yi[6 + i] <= 1000000.0f && yi[6 + i] >= -1000000.0f)) status = NONLINEAR_F32_CTRL_OUT_OF_RANGE;
   }
   for (i = 0; i < 3; ++i) {
     nonlinear_f32_real m = ctx->u_max[i];
     if (v[i] > m) {
       v[i] = m;
-      if (status == NONLINEAR_F32_OK) status = NONLINEAR_F32_SATURATED;
+      if (status == NONLINEAR_F32_CTRL_OK) status = NONLINEAR_F32_CTRL_SATURATED;
     } else if (v[i] < -m) {
       v[i] = -m;
-      if (status == NONLINEAR_F32_OK) status = NONLINEAR_F32_SATURATED;
+      if (status == NONLINEAR_F32_CTRL_OK) status = NONLINEAR_F32_CTRL_SATURATED;
     } else if (!nonlinear_f32_finite(v[i])) {
       v[i] = 0.0f;
-      status = NONLINEAR_F32_OUT_OF_RANGE;
+      status = NONLINEAR_F32_CTRL_OUT_OF_RANGE;
     }
   }
   u[0] = v[0];

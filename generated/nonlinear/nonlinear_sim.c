@@ -19,76 +19,86 @@ typedef struct {
   double minv[144];     /* IMEX: (I - h gamma Ls)^-1, Ls = D^-1 L D */
 } nonlinear_work;
 
-static void nonlinear_call(int (*f)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int),
-                         nonlinear_work* wk, double t, const double* x, const double* p, double* out) {
+/* One kernel evaluation f(t, x, p) -> out. CasADi kernels return 0 on success: any other
+ * value is NONLINEAR_SIM_KERNEL_ERROR. */
+static int nonlinear_call(int (*f)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int),
+                        nonlinear_work* wk, double t, const double* x, const double* p, double* out) {
   wk->arg[0] = &t;
   wk->arg[1] = x;
   wk->arg[2] = p;
   wk->res[0] = out;
-  f(wk->arg, wk->res, wk->iw, wk->w, 0);
+  return f(wk->arg, wk->res, wk->iw, wk->w, 0) == 0 ? NONLINEAR_SIM_OK : NONLINEAR_SIM_KERNEL_ERROR;
 }
 
-static void nonlinear_output(nonlinear_work* wk, double t, const double* x, const double* p, double* u, double* f) {
+/* u and f_ts at (t, x); NONLINEAR_SIM_OK or NONLINEAR_SIM_KERNEL_ERROR. */
+static int nonlinear_output(nonlinear_work* wk, double t, const double* x, const double* p, double* u, double* f) {
   double x1z = x[2];
-  nonlinear_call(nonlinear_control, wk, t, x, p, u);
+  int status = nonlinear_call(nonlinear_control, wk, t, x, p, u);
+  if (status != NONLINEAR_SIM_OK) return status;
   wk->arg[0] = &x1z;
   wk->res[0] = f;
-  nonlinear_f_ts(wk->arg, wk->res, wk->iw, wk->w, 0);
+  return nonlinear_f_ts(wk->arg, wk->res, wk->iw, wk->w, 0) == 0 ? NONLINEAR_SIM_OK : NONLINEAR_SIM_KERNEL_ERROR;
 }
 
-typedef void (*nonlinear_step_fn)(nonlinear_work*, double, double, const double*, double*);
+/* One step of size h from (t, x), x updated in place; on NONLINEAR_SIM_KERNEL_ERROR x is left
+ * unchanged (every stage is evaluated before x is written). */
+typedef int (*nonlinear_step_fn)(nonlinear_work*, double, double, const double*, double*);
 
 /* euler: explicit Runge-Kutta, order 1. */
-static void nonlinear_step_euler(nonlinear_work* wk, double t, double h, const double* p, double* x) {
+static int nonlinear_step_euler(nonlinear_work* wk, double t, double h, const double* p, double* x) {
   double k[1][12];
   int i;
-  nonlinear_call(nonlinear_rhs, wk, t, x, p, k[0]);
+  if (nonlinear_call(nonlinear_rhs, wk, t, x, p, k[0]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) x[i] += h * (1.0 * k[0][i]);
+  return NONLINEAR_SIM_OK;
 }
 
 /* heun: explicit Runge-Kutta, order 2. */
-static void nonlinear_step_heun(nonlinear_work* wk, double t, double h, const double* p, double* x) {
+static int nonlinear_step_heun(nonlinear_work* wk, double t, double h, const double* p, double* x) {
   double k[2][12];
   double xs[12];
   int i;
-  nonlinear_call(nonlinear_rhs, wk, t, x, p, k[0]);
+  if (nonlinear_call(nonlinear_rhs, wk, t, x, p, k[0]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * (1.0 * k[0][i]);
-  nonlinear_call(nonlinear_rhs, wk, t + 1.0 * h, xs, p, k[1]);
+  if (nonlinear_call(nonlinear_rhs, wk, t + 1.0 * h, xs, p, k[1]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) x[i] += h * ((1.0/2.0) * k[0][i] + (1.0/2.0) * k[1][i]);
+  return NONLINEAR_SIM_OK;
 }
 
 /* rk4: explicit Runge-Kutta, order 4. */
-static void nonlinear_step_rk4(nonlinear_work* wk, double t, double h, const double* p, double* x) {
+static int nonlinear_step_rk4(nonlinear_work* wk, double t, double h, const double* p, double* x) {
   double k[4][12];
   double xs[12];
   int i;
-  nonlinear_call(nonlinear_rhs, wk, t, x, p, k[0]);
+  if (nonlinear_call(nonlinear_rhs, wk, t, x, p, k[0]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((1.0/2.0) * k[0][i]);
-  nonlinear_call(nonlinear_rhs, wk, t + (1.0/2.0) * h, xs, p, k[1]);
+  if (nonlinear_call(nonlinear_rhs, wk, t + (1.0/2.0) * h, xs, p, k[1]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((1.0/2.0) * k[1][i]);
-  nonlinear_call(nonlinear_rhs, wk, t + (1.0/2.0) * h, xs, p, k[2]);
+  if (nonlinear_call(nonlinear_rhs, wk, t + (1.0/2.0) * h, xs, p, k[2]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * (1.0 * k[2][i]);
-  nonlinear_call(nonlinear_rhs, wk, t + 1.0 * h, xs, p, k[3]);
+  if (nonlinear_call(nonlinear_rhs, wk, t + 1.0 * h, xs, p, k[3]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) x[i] += h * ((1.0/6.0) * k[0][i] + (1.0/3.0) * k[1][i] + (1.0/3.0) * k[2][i] + (1.0/6.0) * k[3][i]);
+  return NONLINEAR_SIM_OK;
 }
 
 /* dopri5: explicit Runge-Kutta, order 5. */
-static void nonlinear_step_dopri5(nonlinear_work* wk, double t, double h, const double* p, double* x) {
+static int nonlinear_step_dopri5(nonlinear_work* wk, double t, double h, const double* p, double* x) {
   double k[6][12];
   double xs[12];
   int i;
-  nonlinear_call(nonlinear_rhs, wk, t, x, p, k[0]);
+  if (nonlinear_call(nonlinear_rhs, wk, t, x, p, k[0]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((1.0/5.0) * k[0][i]);
-  nonlinear_call(nonlinear_rhs, wk, t + (1.0/5.0) * h, xs, p, k[1]);
+  if (nonlinear_call(nonlinear_rhs, wk, t + (1.0/5.0) * h, xs, p, k[1]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((3.0/40.0) * k[0][i] + (9.0/40.0) * k[1][i]);
-  nonlinear_call(nonlinear_rhs, wk, t + (3.0/10.0) * h, xs, p, k[2]);
+  if (nonlinear_call(nonlinear_rhs, wk, t + (3.0/10.0) * h, xs, p, k[2]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((44.0/45.0) * k[0][i] + (-56.0/15.0) * k[1][i] + (32.0/9.0) * k[2][i]);
-  nonlinear_call(nonlinear_rhs, wk, t + (4.0/5.0) * h, xs, p, k[3]);
+  if (nonlinear_call(nonlinear_rhs, wk, t + (4.0/5.0) * h, xs, p, k[3]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((19372.0/6561.0) * k[0][i] + (-25360.0/2187.0) * k[1][i] + (64448.0/6561.0) * k[2][i] + (-212.0/729.0) * k[3][i]);
-  nonlinear_call(nonlinear_rhs, wk, t + (8.0/9.0) * h, xs, p, k[4]);
+  if (nonlinear_call(nonlinear_rhs, wk, t + (8.0/9.0) * h, xs, p, k[4]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((9017.0/3168.0) * k[0][i] + (-355.0/33.0) * k[1][i] + (46732.0/5247.0) * k[2][i] + (49.0/176.0) * k[3][i] + (-5103.0/18656.0) * k[4][i]);
-  nonlinear_call(nonlinear_rhs, wk, t + 1.0 * h, xs, p, k[5]);
+  if (nonlinear_call(nonlinear_rhs, wk, t + 1.0 * h, xs, p, k[5]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) x[i] += h * ((35.0/384.0) * k[0][i] + (500.0/1113.0) * k[2][i] + (125.0/192.0) * k[3][i] + (-2187.0/6784.0) * k[4][i] + (11.0/84.0) * k[5][i]);
+  return NONLINEAR_SIM_OK;
 }
 
 /* IMEX Runge-Kutta ARS(2,2,2) (Ascher, Ruuth, Spiteri 1997), order 2. The implicit
@@ -97,8 +107,8 @@ static void nonlinear_step_dopri5(nonlinear_work* wk, double t, double h, const 
  * tableau takes the rest: the input path u(w) and the plant's nonlinear remainder
  * (kernel nonlinear_rhs_explicit). Stage equations (I - h gamma L) Y = r are solved with
  * (I - h gamma Ls)^-1 in the balanced coordinates Ls = D^-1 L D (D: powers of two). */
-#define NONLINEAR_GAMMA (1.0 - 0.70710678118654752440)
-#define NONLINEAR_DELTA (1.0 - 1.0 / (2.0 * NONLINEAR_GAMMA))
+#define NONLINEAR_SIM_GAMMA (1.0 - 0.70710678118654752440)
+#define NONLINEAR_SIM_DELTA (1.0 - 1.0 / (2.0 * NONLINEAR_SIM_GAMMA))
 
 static const double nonlinear_D[12] = { 0.000244140625, 0.000244140625, 0.000244140625, 2048.0, 2048.0, 2048.0, 3.814697265625e-06, 3.814697265625e-06, 3.814697265625e-06, 0.25, 0.25, 0.25 };
 static const double nonlinear_Ls[144] = { 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5960464.477539062, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5960464.477539062, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -6298719.821634561, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0 };
@@ -119,7 +129,8 @@ static void nonlinear_L_apply(const double* w, double* out) {
   out[11] = 26666.666666666664 * w[2] + -1600026666.6666667 * w[8] + -40000.0 * w[11];
 }
 
-/* minv = (I - hg Ls)^-1 by Gauss-Jordan elimination with partial pivoting; 0 on success. */
+/* minv = (I - hg Ls)^-1 by Gauss-Jordan elimination with partial pivoting; NONLINEAR_SIM_OK, or
+ * NONLINEAR_SIM_BAD_ARGUMENT when the matrix is singular in double. */
 static int nonlinear_imex_setup(nonlinear_work* wk, double hg) {
   double a[12][24];
   int i, j, k, piv;
@@ -138,7 +149,7 @@ static int nonlinear_imex_setup(nonlinear_work* wk, double hg) {
         piv = i;
       }
     }
-    if (!(best > 0.0)) return 1;
+    if (!(best > 0.0)) return NONLINEAR_SIM_BAD_ARGUMENT;
     if (piv != k) {
       for (j = 0; j < 24; ++j) {
         double tmp = a[k][j];
@@ -158,7 +169,7 @@ static int nonlinear_imex_setup(nonlinear_work* wk, double hg) {
   for (i = 0; i < 12; ++i) {
     for (j = 0; j < 12; ++j) wk->minv[i * 12 + j] = a[i][12 + j];
   }
-  return 0;
+  return NONLINEAR_SIM_OK;
 }
 
 /* y = D minv D^-1 r, i.e. (I - h gamma L) y = r */
@@ -184,38 +195,40 @@ static void nonlinear_imex_solve(const nonlinear_work* wk, const double* r, doub
   }
 }
 
-static void nonlinear_step_imex(nonlinear_work* wk, double t, double h, const double* p, double* x) {
+static int nonlinear_step_imex(nonlinear_work* wk, double t, double h, const double* p, double* x) {
   double ke1[12], ke2[12], ki2[12], r[12], y2[12];
   int i;
-  const double g = NONLINEAR_GAMMA, d = NONLINEAR_DELTA;
-  nonlinear_call(nonlinear_rhs_explicit, wk, t, x, p, ke1);
+  const double g = NONLINEAR_SIM_GAMMA, d = NONLINEAR_SIM_DELTA;
+  if (nonlinear_call(nonlinear_rhs_explicit, wk, t, x, p, ke1) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) r[i] = x[i] + h * g * ke1[i];
   nonlinear_imex_solve(wk, r, y2);
-  nonlinear_call(nonlinear_rhs_explicit, wk, t + g * h, y2, p, ke2);
+  if (nonlinear_call(nonlinear_rhs_explicit, wk, t + g * h, y2, p, ke2) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   nonlinear_L_apply(y2, ki2);
   for (i = 0; i < 12; ++i) r[i] = x[i] + h * (d * ke1[i] + (1.0 - d) * ke2[i] + (1.0 - g) * ki2[i]);
   nonlinear_imex_solve(wk, r, x);
+  return NONLINEAR_SIM_OK;
 }
 
-/* 0 when w is finite and the plant inside the limits, else the status code. */
+/* NONLINEAR_SIM_OK when w is finite and the plant inside the limits, else the fault's code. */
 static int nonlinear_check(const double* x, const double* limits) {
   int i;
   for (i = 0; i < 12; ++i) {
-    if (!(x[i] - x[i] == 0.0)) return NONLINEAR_NONFINITE;
+    if (!(x[i] - x[i] == 0.0)) return NONLINEAR_SIM_NONFINITE;
   }
-  if (NONLINEAR_Z_B + x[2] <= limits[0]) return NONLINEAR_CONTACT;
+  if (NONLINEAR_SIM_Z_B + x[2] <= limits[0]) return NONLINEAR_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i]) > limits[1] || fabs(x[6 + i]) > limits[1]) return NONLINEAR_DIVERGED;
+    if (fabs(x[i]) > limits[1] || fabs(x[6 + i]) > limits[1]) return NONLINEAR_SIM_DIVERGED;
   }
-  return NONLINEAR_OK;
+  return NONLINEAR_SIM_OK;
 }
 
-static void nonlinear_record(nonlinear_work* wk, double t, const double* x, const double* p, long long row,
-                           double* rec_t, double* rec_x, double* rec_u, double* rec_f) {
+/* Write row (t, x, u, f_ts); NONLINEAR_SIM_OK, or NONLINEAR_SIM_KERNEL_ERROR (the row is then not to be counted). */
+static int nonlinear_record(nonlinear_work* wk, double t, const double* x, const double* p, long long row,
+                          double* rec_t, double* rec_x, double* rec_u, double* rec_f) {
   int i;
   rec_t[row] = t;
   for (i = 0; i < 12; ++i) rec_x[row * 12 + i] = x[i];
-  nonlinear_output(wk, t, x, p, rec_u + row * 3, rec_f + row);
+  return nonlinear_output(wk, t, x, p, rec_u + row * 3, rec_f + row);
 }
 
 int nonlinear_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
@@ -226,41 +239,47 @@ int nonlinear_simulate(const double* x0, long long step0, double dt, long long n
   nonlinear_step_fn step;
   double x[12];
   long long n, rows = 0;
-  int i, status = NONLINEAR_OK;
+  int i, status = NONLINEAR_SIM_OK;
 
   *n_rows = 0;
   *steps_done = 0;
   for (i = 0; i < 12; ++i) x_final[i] = x0[i]; /* defined on every return */
-  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return NONLINEAR_BAD_ARGUMENT;
+  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return NONLINEAR_SIM_BAD_ARGUMENT;
   switch (integrator) {
-    case 0: step = nonlinear_step_euler; break;
-    case 1: step = nonlinear_step_heun; break;
-    case 2: step = nonlinear_step_rk4; break;
-    case 3: step = nonlinear_step_dopri5; break;
-    case 4: step = nonlinear_step_imex; break;
-    default: return NONLINEAR_BAD_ARGUMENT;
+    case NONLINEAR_SIM_EULER: step = nonlinear_step_euler; break;
+    case NONLINEAR_SIM_HEUN: step = nonlinear_step_heun; break;
+    case NONLINEAR_SIM_RK4: step = nonlinear_step_rk4; break;
+    case NONLINEAR_SIM_DOPRI5: step = nonlinear_step_dopri5; break;
+    case NONLINEAR_SIM_IMEX: step = nonlinear_step_imex; break;
+    default: return NONLINEAR_SIM_BAD_ARGUMENT;
   }
   for (i = 0; i < 12; ++i) x[i] = x0[i];
   status = nonlinear_check(x, limits);
-  if (status == NONLINEAR_OK && integrator == 4 && nonlinear_imex_setup(&wk, dt * NONLINEAR_GAMMA) != 0) {
-    return NONLINEAR_BAD_ARGUMENT; /* dt so large that I - h gamma L is singular in double */
+  if (status == NONLINEAR_SIM_OK && integrator == NONLINEAR_SIM_IMEX) {
+    status = nonlinear_imex_setup(&wk, dt * NONLINEAR_SIM_GAMMA);
+    if (status != NONLINEAR_SIM_OK) return status; /* dt so large that I - h gamma L is singular in double */
   }
-  if (status == NONLINEAR_OK && rows < max_rows) nonlinear_record(&wk, (double)step0 * dt, x, p, rows++, rec_t, rec_x, rec_u, rec_f);
-  for (n = 1; n <= n_steps && status == NONLINEAR_OK; ++n) {
+  if (status == NONLINEAR_SIM_OK && rows < max_rows) {
+    status = nonlinear_record(&wk, (double)step0 * dt, x, p, rows, rec_t, rec_x, rec_u, rec_f);
+    if (status == NONLINEAR_SIM_OK) ++rows;
+  }
+  for (n = 1; n <= n_steps && status == NONLINEAR_SIM_OK; ++n) {
     double x_prev[12];
     for (i = 0; i < 12; ++i) x_prev[i] = x[i];
-    step(&wk, (double)(step0 + n - 1) * dt, dt, p, x);
-    status = nonlinear_check(x, limits);
-    if (status != NONLINEAR_OK) {
+    status = step(&wk, (double)(step0 + n - 1) * dt, dt, p, x);
+    if (status == NONLINEAR_SIM_OK) status = nonlinear_check(x, limits);
+    if (status != NONLINEAR_SIM_OK) {
       /* keep the last good state as a row unless it is already the last row */
-      if (n > 1 && (n - 1) % record_every != 0 && rows < max_rows) {
-        nonlinear_record(&wk, (double)(step0 + n - 1) * dt, x_prev, p, rows++, rec_t, rec_x, rec_u, rec_f);
+      if (n > 1 && (n - 1) % record_every != 0 && rows < max_rows &&
+          nonlinear_record(&wk, (double)(step0 + n - 1) * dt, x_prev, p, rows, rec_t, rec_x, rec_u, rec_f) == NONLINEAR_SIM_OK) {
+        ++rows;
       }
       break;
     }
     *steps_done = n;
     if ((n % record_every == 0 || n == n_steps) && rows < max_rows) {
-      nonlinear_record(&wk, (double)(step0 + n) * dt, x, p, rows++, rec_t, rec_x, rec_u, rec_f);
+      status = nonlinear_record(&wk, (double)(step0 + n) * dt, x, p, rows, rec_t, rec_x, rec_u, rec_f);
+      if (status == NONLINEAR_SIM_OK) ++rows;
     }
   }
   for (i = 0; i < 12; ++i) x_final[i] = x[i];
@@ -270,13 +289,11 @@ int nonlinear_simulate(const double* x0, long long step0, double dt, long long n
 
 int nonlinear_eval_rhs(double t, const double* x, const double* p, double* xdot) {
   nonlinear_work wk;
-  nonlinear_call(nonlinear_rhs, &wk, t, x, p, xdot);
-  return 0;
+  return nonlinear_call(nonlinear_rhs, &wk, t, x, p, xdot);
 }
 
 int nonlinear_eval_control(double t, const double* x, const double* p, double* u) {
   nonlinear_work wk;
   double f;
-  nonlinear_output(&wk, t, x, p, u, &f);
-  return 0;
+  return nonlinear_output(&wk, t, x, p, u, &f);
 }

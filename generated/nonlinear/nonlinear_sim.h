@@ -11,7 +11,7 @@
  * zero (regulation) reference.
  *
  * Every call is re-entrant: no globals, no heap; the work memory lives on the stack
- * (NONLINEAR_WORK_BYTES bytes per call).
+ * (NONLINEAR_SIM_WORK_BYTES bytes per call).
  */
 #ifndef NONLINEAR_SIM_H
 #define NONLINEAR_SIM_H
@@ -20,33 +20,39 @@
 extern "C" {
 #endif
 
-#define NONLINEAR_NX 12 /* plant states */
-#define NONLINEAR_NW 12 /* simulated states: plant and observer */
-#define NONLINEAR_NU 3
-#define NONLINEAR_NP 6
-#define NONLINEAR_Z_B 1.7019044643598933e-09 /* m */
+#define NONLINEAR_SIM_NX 12 /* plant states */
+#define NONLINEAR_SIM_NW 12 /* simulated states: plant and observer */
+#define NONLINEAR_SIM_NU 3
+#define NONLINEAR_SIM_NP 6
+#define NONLINEAR_SIM_Z_B 1.7019044643598933e-09 /* m */
 
-/* Integrators, selected by id at run time. */
-#define NONLINEAR_EULER 0 /* explicit, order 1, 1 stage(s) */
-#define NONLINEAR_HEUN 1 /* explicit, order 2, 2 stage(s) */
-#define NONLINEAR_RK4 2 /* explicit, order 4, 4 stage(s) */
-#define NONLINEAR_DOPRI5 3 /* explicit, order 5, 6 stage(s) */
-#define NONLINEAR_IMEX 4 /* IMEX ARS(2,2,2), order 2: loop Jacobian with u held implicit */
+/* Integrators, selected by id at run time: 0 .. NONLINEAR_SIM_NINTEGRATORS - 1. */
+#define NONLINEAR_SIM_EULER 0 /* explicit, order 1, 1 stage(s) */
+#define NONLINEAR_SIM_HEUN 1 /* explicit, order 2, 2 stage(s) */
+#define NONLINEAR_SIM_RK4 2 /* explicit, order 4, 4 stage(s) */
+#define NONLINEAR_SIM_DOPRI5 3 /* explicit, order 5, 6 stage(s) */
+#define NONLINEAR_SIM_IMEX 4 /* IMEX ARS(2,2,2), order 2: loop Jacobian with u held implicit */
+#define NONLINEAR_SIM_NINTEGRATORS 5
 
-/* Status codes returned by nonlinear_simulate. */
-#define NONLINEAR_OK 0
-#define NONLINEAR_NONFINITE 1   /* a state became NaN or infinite */
-#define NONLINEAR_CONTACT 2     /* tip-sample gap z_b + x_tz fell to limits[0] or below */
-#define NONLINEAR_DIVERGED 3    /* |x_t| or |x_p| exceeded limits[1] */
-#define NONLINEAR_BAD_ARGUMENT 4
+/* Status codes returned by nonlinear_simulate: 0 .. NONLINEAR_SIM_NSTATUS - 1. */
+#define NONLINEAR_SIM_OK 0
+#define NONLINEAR_SIM_NONFINITE 1 /* a state became NaN or infinite */
+#define NONLINEAR_SIM_CONTACT 2 /* tip-sample gap z_b + x_tz fell to limits[0] or below */
+#define NONLINEAR_SIM_DIVERGED 3 /* |x_t| or |x_p| exceeded limits[1] */
+#define NONLINEAR_SIM_BAD_ARGUMENT 4 /* dt not a finite positive number, n_steps < 0, record_every <
+                                        1, an unknown integrator, or (IMEX) dt so large that I - h
+                                        gamma L is singular in double */
+#define NONLINEAR_SIM_KERNEL_ERROR 5 /* a CasADi kernel (<p>_kernels.c) returned nonzero; x_final is
+                                        the state the failed step started from */
+#define NONLINEAR_SIM_NSTATUS 6
 
 /* Defaults of the model file. */
-#define NONLINEAR_DT 1e-09          /* s */
-#define NONLINEAR_T_END 0.005       /* s */
-#define NONLINEAR_RECORD_EVERY 500
-#define NONLINEAR_INTEGRATOR 2 /* the scenario's default integrator */
-#define NONLINEAR_CONTACT_GAP 2e-10 /* m */
-#define NONLINEAR_STATE_BOUND 0.001 /* m */
+#define NONLINEAR_SIM_DT 1e-09          /* s */
+#define NONLINEAR_SIM_T_END 0.005       /* s */
+#define NONLINEAR_SIM_RECORD_EVERY 500
+#define NONLINEAR_SIM_INTEGRATOR NONLINEAR_SIM_RK4 /* the scenario's default integrator */
+#define NONLINEAR_SIM_CONTACT_GAP 2e-10 /* m */
+#define NONLINEAR_SIM_STATE_BOUND 0.001 /* m */
 extern const double nonlinear_x0[12];        /* Table 3.2 initial state, observer at 0 */
 extern const double nonlinear_p_raster[6]; /* raster reference of the model file, no saturation */
 
@@ -59,19 +65,21 @@ extern const double nonlinear_p_raster[6]; /* raster reference of the model file
  * max_rows is 0); on a fault the last good state is recorded too.
  * limits = {contact_gap m, state_bound m}. On return *n_rows holds the
  * rows written, *steps_done the steps taken, x_final[12] the last state (on a
- * fault: the offending state). Returns one of the status codes above.
+ * fault: the offending state; on NONLINEAR_SIM_KERNEL_ERROR the state the failed step started
+ * from). Returns one of the status codes above; every kernel call's return is checked.
  */
 int nonlinear_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
                      long long record_every, const double* p, const double* limits,
                      double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
                      long long* n_rows, double* x_final, long long* steps_done);
 
-/* One evaluation of the closed-loop right-hand side and of the control law. */
+/* One evaluation of the closed-loop right-hand side and of the control law; returns
+ * NONLINEAR_SIM_OK or NONLINEAR_SIM_KERNEL_ERROR. */
 int nonlinear_eval_rhs(double t, const double* w, const double* p, double* wdot);
 int nonlinear_eval_control(double t, const double* w, const double* p, double* u);
 
 /* Stack use of one call, approximately: CasADi work vectors, RK stages, states. */
-#define NONLINEAR_WORK_BYTES 4560
+#define NONLINEAR_SIM_WORK_BYTES 4560
 
 #ifdef __cplusplus
 }

@@ -11,9 +11,9 @@ void pd_init(pd_ctx* ctx, const pd_real* x0_hat) {
   ctx->u_prev[0] = 0.0;
   ctx->u_prev[1] = 0.0;
   ctx->u_prev[2] = 0.0;
-  ctx->u_max[0] = PD_U_MAX_X;
-  ctx->u_max[1] = PD_U_MAX_Y;
-  ctx->u_max[2] = PD_U_MAX_Z;
+  ctx->u_max[0] = PD_CTRL_U_MAX_X;
+  ctx->u_max[1] = PD_CTRL_U_MAX_Y;
+  ctx->u_max[2] = PD_CTRL_U_MAX_Z;
 }
 
 /* 1 when v is finite (NaN and inf fail v - v == 0) */
@@ -21,14 +21,14 @@ static int pd_finite(pd_real v) { return v - v == 0.0; }
 
 int pd_step(pd_ctx* ctx, const pd_real* y, const pd_real* ref, pd_real* u) {
   pd_real yi[12], ri[6], v[3];
-  int i, status = PD_OK;
+  int i, status = PD_CTRL_OK;
   for (i = 0; i < 12; ++i) {
-    if (!pd_finite(y[i])) status = PD_NONFINITE_INPUT;
+    if (!pd_finite(y[i])) status = PD_CTRL_NONFINITE_INPUT;
   }
   for (i = 0; i < 6; ++i) {
-    if (!pd_finite(ref[i])) status = PD_NONFINITE_INPUT;
+    if (!pd_finite(ref[i])) status = PD_CTRL_NONFINITE_INPUT;
   }
-  if (status != PD_OK) {
+  if (status != PD_CTRL_OK) {
     u[0] = ctx->u_prev[0];
     u[1] = ctx->u_prev[1];
     u[2] = ctx->u_prev[2];
@@ -58,22 +58,22 @@ int pd_step(pd_ctx* ctx, const pd_real* y, const pd_real* ref, pd_real* u) {
   v[1] = 39.1880696461268 * yi[1] + 31.176100635277 * yi[4] + -39.2220985358 * yi[7] + -32.0695258482 * yi[10] + 0.034028889673199995 * ri[1] + 0.893425212923 * ri[4];
   v[2] = 39.1880696461268 * yi[2] + 31.176100635277 * yi[5] + -39.2220985358 * yi[8] + -32.0695258482 * yi[11] + 0.034028889673199995 * ri[2] + 0.893425212923 * ri[5];
   /* range of the state the law used */
-  if (!(1.7019044643598933 + yi[2] > 0.19999999999999998)) status = PD_OUT_OF_RANGE;
+  if (!(1.7019044643598933 + yi[2] > 0.19999999999999998)) status = PD_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
-    if (!(yi[0 + i] <= 1000000.0 && yi[0 + i] >= -1000000.0)) status = PD_OUT_OF_RANGE;
-    if (!(yi[6 + i] <= 1000000.0 && yi[6 + i] >= -1000000.0)) status = PD_OUT_OF_RANGE;
+    if (!(yi[0 + i] <= 1000000.0 && yi[0 + i] >= -1000000.0)) status = PD_CTRL_OUT_OF_RANGE;
+    if (!(yi[6 + i] <= 1000000.0 && yi[6 + i] >= -1000000.0)) status = PD_CTRL_OUT_OF_RANGE;
   }
   for (i = 0; i < 3; ++i) {
     pd_real m = ctx->u_max[i];
     if (v[i] > m) {
       v[i] = m;
-      if (status == PD_OK) status = PD_SATURATED;
+      if (status == PD_CTRL_OK) status = PD_CTRL_SATURATED;
     } else if (v[i] < -m) {
       v[i] = -m;
-      if (status == PD_OK) status = PD_SATURATED;
+      if (status == PD_CTRL_OK) status = PD_CTRL_SATURATED;
     } else if (!pd_finite(v[i])) {
       v[i] = 0.0;
-      status = PD_OUT_OF_RANGE;
+      status = PD_CTRL_OUT_OF_RANGE;
     }
   }
   u[0] = v[0];

@@ -11,9 +11,9 @@ void pd_f32_init(pd_f32_ctx* ctx, const pd_f32_real* x0_hat) {
   ctx->u_prev[0] = 0.0f;
   ctx->u_prev[1] = 0.0f;
   ctx->u_prev[2] = 0.0f;
-  ctx->u_max[0] = PD_F32_U_MAX_X;
-  ctx->u_max[1] = PD_F32_U_MAX_Y;
-  ctx->u_max[2] = PD_F32_U_MAX_Z;
+  ctx->u_max[0] = PD_F32_CTRL_U_MAX_X;
+  ctx->u_max[1] = PD_F32_CTRL_U_MAX_Y;
+  ctx->u_max[2] = PD_F32_CTRL_U_MAX_Z;
 }
 
 /* 1 when v is finite (NaN and inf fail v - v == 0) */
@@ -21,14 +21,14 @@ static int pd_f32_finite(pd_f32_real v) { return v - v == 0.0f; }
 
 int pd_f32_step(pd_f32_ctx* ctx, const pd_f32_real* y, const pd_f32_real* ref, pd_f32_real* u) {
   pd_f32_real yi[12], ri[6], v[3];
-  int i, status = PD_F32_OK;
+  int i, status = PD_F32_CTRL_OK;
   for (i = 0; i < 12; ++i) {
-    if (!pd_f32_finite(y[i])) status = PD_F32_NONFINITE_INPUT;
+    if (!pd_f32_finite(y[i])) status = PD_F32_CTRL_NONFINITE_INPUT;
   }
   for (i = 0; i < 6; ++i) {
-    if (!pd_f32_finite(ref[i])) status = PD_F32_NONFINITE_INPUT;
+    if (!pd_f32_finite(ref[i])) status = PD_F32_CTRL_NONFINITE_INPUT;
   }
-  if (status != PD_F32_OK) {
+  if (status != PD_F32_CTRL_OK) {
     u[0] = ctx->u_prev[0];
     u[1] = ctx->u_prev[1];
     u[2] = ctx->u_prev[2];
@@ -58,22 +58,22 @@ int pd_f32_step(pd_f32_ctx* ctx, const pd_f32_real* y, const pd_f32_real* ref, p
   v[1] = 39.18807f * yi[1] + 31.1761f * yi[4] + -39.2221f * yi[7] + -32.069527f * yi[10] + 0.03402889f * ri[1] + 0.8934252f * ri[4];
   v[2] = 39.18807f * yi[2] + 31.1761f * yi[5] + -39.2221f * yi[8] + -32.069527f * yi[11] + 0.03402889f * ri[2] + 0.8934252f * ri[5];
   /* range of the state the law used */
-  if (!(1.7019044f + yi[2] > 0.2f)) status = PD_F32_OUT_OF_RANGE;
+  if (!(1.7019044f + yi[2] > 0.2f)) status = PD_F32_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
-    if (!(yi[0 + i] <= 1000000.0f && yi[0 + i] >= -1000000.0f)) status = PD_F32_OUT_OF_RANGE;
-    if (!(yi[6 + i] <= 1000000.0f && yi[6 + i] >= -1000000.0f)) status = PD_F32_OUT_OF_RANGE;
+    if (!(yi[0 + i] <= 1000000.0f && yi[0 + i] >= -1000000.0f)) status = PD_F32_CTRL_OUT_OF_RANGE;
+    if (!(yi[6 + i] <= 1000000.0f && yi[6 + i] >= -1000000.0f)) status = PD_F32_CTRL_OUT_OF_RANGE;
   }
   for (i = 0; i < 3; ++i) {
     pd_f32_real m = ctx->u_max[i];
     if (v[i] > m) {
       v[i] = m;
-      if (status == PD_F32_OK) status = PD_F32_SATURATED;
+      if (status == PD_F32_CTRL_OK) status = PD_F32_CTRL_SATURATED;
     } else if (v[i] < -m) {
       v[i] = -m;
-      if (status == PD_F32_OK) status = PD_F32_SATURATED;
+      if (status == PD_F32_CTRL_OK) status = PD_F32_CTRL_SATURATED;
     } else if (!pd_f32_finite(v[i])) {
       v[i] = 0.0f;
-      status = PD_F32_OUT_OF_RANGE;
+      status = PD_F32_CTRL_OUT_OF_RANGE;
     }
   }
   u[0] = v[0];

@@ -4,10 +4,10 @@
 /* Firmware controller of scenario 'pd' (controller: pd), float precision.
  *
  * Static and re-entrant: no globals, no heap, no libc; all state is in pd_f32_ctx,
- * which the caller owns (PD_F32_CTX_REALS reals); one step uses
- * PD_F32_STACK_REALS reals of stack.
+ * which the caller owns (PD_F32_CTRL_CTX_REALS reals); one step uses
+ * PD_F32_CTRL_STACK_REALS reals of stack.
  *
- * Call pd_f32_step once per sample period PD_F32_TS = 1e-09 s, at a fixed rate; the
+ * Call pd_f32_step once per sample period PD_F32_CTRL_TS = 1e-09 s, at a fixed rate; the
  * u it returns is to be held (zero-order hold) until the next call.
  * One step evaluates the state-feedback law on the measured state, clipped at u_max.
  *
@@ -28,20 +28,23 @@ extern "C" {
 
 typedef float pd_f32_real;
 
-#define PD_F32_TS 1.0e-09f /* s, sample period of one step */
-#define PD_F32_NY 12     /* measurements y */
-#define PD_F32_NREF 6
-#define PD_F32_NU 3
-/* y[i] is entry PD_F32_Y_INDEX[i] of the plant state x = [x_t(3), v_t(3), x_p(3), v_p(3)] */
-#define PD_F32_Y_INDEX { 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11 }
-#define PD_F32_NXHAT 0  /* observer states: none, state feedback */
+#define PD_F32_CTRL_TS 1.0e-09f /* s, sample period of one step */
+#define PD_F32_CTRL_NY 12     /* measurements y */
+#define PD_F32_CTRL_NREF 6
+#define PD_F32_CTRL_NU 3
+/* y[i] is entry PD_F32_CTRL_Y_INDEX[i] of the plant state x = [x_t(3), v_t(3), x_p(3), v_p(3)] */
+#define PD_F32_CTRL_Y_INDEX { 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11 }
+#define PD_F32_CTRL_NXHAT 0  /* observer states: none, state feedback */
 
-/* Status codes of pd_f32_step, most severe first. */
-#define PD_F32_OK 0
-#define PD_F32_SATURATED 1       /* |u_i| was clipped to u_max[i] */
-#define PD_F32_NONFINITE_INPUT 2 /* y or ref held NaN or inf: nothing updated, u = the previous u */
-#define PD_F32_OUT_OF_RANGE 3    /* the measured state left the model's range: tip gap
-                                     z_b + x_tz <= 2e-10 m or |x_t|, |x_p| > 0.001 m; u is still computed (and clipped) */
+/* Status codes of pd_f32_step: OK, then by severity (0 .. PD_F32_CTRL_NSTATUS - 1). */
+#define PD_F32_CTRL_OK 0
+#define PD_F32_CTRL_SATURATED 1 /* |u_i| was clipped to u_max[i] */
+#define PD_F32_CTRL_NONFINITE_INPUT 2 /* y or ref held NaN or inf: nothing updated, u = the previous
+                                         u */
+#define PD_F32_CTRL_OUT_OF_RANGE 3 /* the measured state left the model's range: tip gap z_b + x_tz
+                                      <= 2e-10 m or |x_t|, |x_p| > 0.001 m; u is still computed (and
+                                      clipped) */
+#define PD_F32_CTRL_NSTATUS 4
 
 /* Controller memory (internal units). Fill with pd_f32_init; u_max may be changed between steps. */
 typedef struct {
@@ -49,13 +52,13 @@ typedef struct {
   pd_f32_real u_max[3];   /* saturation bound per axis, V (> 0) */
 } pd_f32_ctx;
 
-#define PD_F32_CTX_REALS 6
-#define PD_F32_STACK_REALS 25
+#define PD_F32_CTRL_CTX_REALS 6
+#define PD_F32_CTRL_STACK_REALS 25
 
 /* Default saturation bound, V per axis (model file [firmware] u_max). */
-#define PD_F32_U_MAX_X 10.0f
-#define PD_F32_U_MAX_Y 10.0f
-#define PD_F32_U_MAX_Z 10.0f
+#define PD_F32_CTRL_U_MAX_X 10.0f
+#define PD_F32_CTRL_U_MAX_Y 10.0f
+#define PD_F32_CTRL_U_MAX_Z 10.0f
 
 /* Reset the controller: u_prev = 0, u_max = the defaults above; x0_hat is unused (pass NULL). */
 void pd_f32_init(pd_f32_ctx* ctx, const pd_f32_real* x0_hat);

@@ -11,7 +11,7 @@
  * zero (regulation) reference.
  *
  * Every call is re-entrant: no globals, no heap; the work memory lives on the stack
- * (PD_WORK_BYTES bytes per call).
+ * (PD_SIM_WORK_BYTES bytes per call).
  */
 #ifndef PD_SIM_H
 #define PD_SIM_H
@@ -20,33 +20,39 @@
 extern "C" {
 #endif
 
-#define PD_NX 12 /* plant states */
-#define PD_NW 12 /* simulated states: plant and observer */
-#define PD_NU 3
-#define PD_NP 6
-#define PD_Z_B 1.7019044643598933e-09 /* m */
+#define PD_SIM_NX 12 /* plant states */
+#define PD_SIM_NW 12 /* simulated states: plant and observer */
+#define PD_SIM_NU 3
+#define PD_SIM_NP 6
+#define PD_SIM_Z_B 1.7019044643598933e-09 /* m */
 
-/* Integrators, selected by id at run time. */
-#define PD_EULER 0 /* explicit, order 1, 1 stage(s) */
-#define PD_HEUN 1 /* explicit, order 2, 2 stage(s) */
-#define PD_RK4 2 /* explicit, order 4, 4 stage(s) */
-#define PD_DOPRI5 3 /* explicit, order 5, 6 stage(s) */
-#define PD_IMEX 4 /* IMEX ARS(2,2,2), order 2: loop Jacobian with u held implicit */
+/* Integrators, selected by id at run time: 0 .. PD_SIM_NINTEGRATORS - 1. */
+#define PD_SIM_EULER 0 /* explicit, order 1, 1 stage(s) */
+#define PD_SIM_HEUN 1 /* explicit, order 2, 2 stage(s) */
+#define PD_SIM_RK4 2 /* explicit, order 4, 4 stage(s) */
+#define PD_SIM_DOPRI5 3 /* explicit, order 5, 6 stage(s) */
+#define PD_SIM_IMEX 4 /* IMEX ARS(2,2,2), order 2: loop Jacobian with u held implicit */
+#define PD_SIM_NINTEGRATORS 5
 
-/* Status codes returned by pd_simulate. */
-#define PD_OK 0
-#define PD_NONFINITE 1   /* a state became NaN or infinite */
-#define PD_CONTACT 2     /* tip-sample gap z_b + x_tz fell to limits[0] or below */
-#define PD_DIVERGED 3    /* |x_t| or |x_p| exceeded limits[1] */
-#define PD_BAD_ARGUMENT 4
+/* Status codes returned by pd_simulate: 0 .. PD_SIM_NSTATUS - 1. */
+#define PD_SIM_OK 0
+#define PD_SIM_NONFINITE 1 /* a state became NaN or infinite */
+#define PD_SIM_CONTACT 2 /* tip-sample gap z_b + x_tz fell to limits[0] or below */
+#define PD_SIM_DIVERGED 3 /* |x_t| or |x_p| exceeded limits[1] */
+#define PD_SIM_BAD_ARGUMENT 4 /* dt not a finite positive number, n_steps < 0, record_every < 1, an
+                                 unknown integrator, or (IMEX) dt so large that I - h gamma L is
+                                 singular in double */
+#define PD_SIM_KERNEL_ERROR 5 /* a CasADi kernel (<p>_kernels.c) returned nonzero; x_final is the
+                                 state the failed step started from */
+#define PD_SIM_NSTATUS 6
 
 /* Defaults of the model file. */
-#define PD_DT 1e-09          /* s */
-#define PD_T_END 0.005       /* s */
-#define PD_RECORD_EVERY 500
-#define PD_INTEGRATOR 2 /* the scenario's default integrator */
-#define PD_CONTACT_GAP 2e-10 /* m */
-#define PD_STATE_BOUND 0.001 /* m */
+#define PD_SIM_DT 1e-09          /* s */
+#define PD_SIM_T_END 0.005       /* s */
+#define PD_SIM_RECORD_EVERY 500
+#define PD_SIM_INTEGRATOR PD_SIM_RK4 /* the scenario's default integrator */
+#define PD_SIM_CONTACT_GAP 2e-10 /* m */
+#define PD_SIM_STATE_BOUND 0.001 /* m */
 extern const double pd_x0[12];        /* Table 3.2 initial state, observer at 0 */
 extern const double pd_p_raster[6]; /* raster reference of the model file, no saturation */
 
@@ -59,19 +65,21 @@ extern const double pd_p_raster[6]; /* raster reference of the model file, no sa
  * max_rows is 0); on a fault the last good state is recorded too.
  * limits = {contact_gap m, state_bound m}. On return *n_rows holds the
  * rows written, *steps_done the steps taken, x_final[12] the last state (on a
- * fault: the offending state). Returns one of the status codes above.
+ * fault: the offending state; on PD_SIM_KERNEL_ERROR the state the failed step started
+ * from). Returns one of the status codes above; every kernel call's return is checked.
  */
 int pd_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
                      long long record_every, const double* p, const double* limits,
                      double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
                      long long* n_rows, double* x_final, long long* steps_done);
 
-/* One evaluation of the closed-loop right-hand side and of the control law. */
+/* One evaluation of the closed-loop right-hand side and of the control law; returns
+ * PD_SIM_OK or PD_SIM_KERNEL_ERROR. */
 int pd_eval_rhs(double t, const double* w, const double* p, double* wdot);
 int pd_eval_control(double t, const double* w, const double* p, double* u);
 
 /* Stack use of one call, approximately: CasADi work vectors, RK stages, states. */
-#define PD_WORK_BYTES 4552
+#define PD_SIM_WORK_BYTES 4552
 
 #ifdef __cplusplus
 }

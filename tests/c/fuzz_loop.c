@@ -1,15 +1,17 @@
 /* libFuzzer harness for one scenario's generated loop (afmgen tests).
  *
  * Build (tests/test_safety.py does this):
- *   clang -fsanitize=fuzzer,address,undefined -DSIM_HEADER='"<p>_sim.h"' -DP=<p> \
+ *   clang -fsanitize=fuzzer,address,undefined -DSIM_HEADER='"<p>_sim.h"' -DP=<p> -DPU=<P> \
  *         fuzz_loop.c <p>_sim.c <p>_kernels.c -lm
  *
  * The input bytes are read as doubles: a state w, a time, run-time parameters p, a step
  * dt, a step count (0..8), a recording period, a first step index and a row capacity,
  * so NaN, inf, subnormal and huge values all reach the
  * right-hand side, the control law and the loop. The harness checks the contract: no
- * crash, no sanitizer report, a documented status code, and a non-finite start state
- * answered with the NONFINITE status whenever dt is a valid step.
+ * crash, no sanitizer report, a documented status code (never KERNEL_ERROR: the CasADi
+ * kernels of afmgen cannot fail), an unknown integrator id answered
+ * with BAD_ARGUMENT, and a non-finite start state answered with the NONFINITE status
+ * whenever dt is a valid step.
  */
 #include SIM_HEADER
 
@@ -34,19 +36,19 @@ static double take(const uint8_t** data, size_t* size) {
 }
 
 int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
-  double w[UP(_NW)], out[UP(_NW)], u[UP(_NU)], p[UP(_NP)], xf[UP(_NW)];
-  double rt[8], rx[8 * UP(_NW)], ru[8 * UP(_NU)], rf[8];
-  const double limits[2] = {UP(_CONTACT_GAP), UP(_STATE_BOUND)};
+  double w[UP(_SIM_NW)], out[UP(_SIM_NW)], u[UP(_SIM_NU)], p[UP(_SIM_NP)], xf[UP(_SIM_NW)];
+  double rt[8], rx[8 * UP(_SIM_NW)], ru[8 * UP(_SIM_NU)], rf[8];
+  const double limits[2] = {UP(_SIM_CONTACT_GAP), UP(_SIM_STATE_BOUND)};
   long long rows, steps, n;
   double t, dt;
   int i, status, finite = 1;
 
-  for (i = 0; i < UP(_NW); ++i) {
+  for (i = 0; i < UP(_SIM_NW); ++i) {
     w[i] = take(&data, &size);
     if (!isfinite(w[i])) finite = 0;
   }
   t = take(&data, &size);
-  for (i = 0; i < UP(_NP); ++i) p[i] = take(&data, &size);
+  for (i = 0; i < UP(_SIM_NP); ++i) p[i] = take(&data, &size);
   dt = take(&data, &size);
   n = size > 0 ? (long long)(data[0] % 9) : 1;
   {
@@ -55,15 +57,18 @@ int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     long long record_every = size > 1 ? 1 + data[1] % 4 : 1;
     long long step0 = size > 2 ? (long long)(data[2] % 3) * 1000000LL : 0;
     long long max_rows = size > 3 ? data[3] % 9 : 8;
-    for (i = 0; i <= UP(_IMEX); ++i) {
+    /* every integrator id, and the ids just outside the range */
+    for (i = -1; i <= UP(_SIM_NINTEGRATORS); ++i) {
+      int known = i >= 0 && i < UP(_SIM_NINTEGRATORS);
       status = FN(_simulate)(w, step0, dt, n, i, record_every, p, limits, rt, rx, ru, rf, max_rows, &rows, xf, &steps);
-      if (status < UP(_OK) || status > UP(_BAD_ARGUMENT)) abort();
-      if (!finite && dt > 0.0 && isfinite(dt) && status != UP(_NONFINITE)) abort();
+      if (status < UP(_SIM_OK) || status >= UP(_SIM_NSTATUS) || status == UP(_SIM_KERNEL_ERROR)) abort();
+      if (!known && status != UP(_SIM_BAD_ARGUMENT)) abort();
+      if (known && !finite && dt > 0.0 && isfinite(dt) && status != UP(_SIM_NONFINITE)) abort();
       if (rows < 0 || rows > max_rows || steps < 0 || steps > n) abort();
     }
   }
 
-  FN(_eval_rhs)(t, w, p, out);
-  FN(_eval_control)(t, w, p, u);
+  if (FN(_eval_rhs)(t, w, p, out) != UP(_SIM_OK)) abort(); /* the kernels never fail */
+  if (FN(_eval_control)(t, w, p, u) != UP(_SIM_OK)) abort();
   return 0;
 }

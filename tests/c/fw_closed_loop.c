@@ -5,7 +5,8 @@
  * Build with -DP=<prefix> -DCTRL_D="<p>_ctrl.h" -DCTRL_F="<p>_ctrl_f32.h" -DSIM_H, KERNELS_H.
  * Usage: fw_closed_loop n_steps substeps record_every u_max_x u_max_y u_max_z n_dump dump.txt
  * Prints "row k t x_t(d) x_t(f) u(d) u(f)" every record_every steps, then
- * "summary" with the maxima over all steps (see tests/test_firmware.py). The first
+ * "summary" with the maxima over all steps and the count of each status code, double
+ * then float (see tests/test_firmware.py). The first
  * n_dump samples (y, ref) of the double run go to dump.txt, as test vectors. */
 #include CTRL_D
 #include CTRL_F
@@ -51,7 +52,7 @@ int main(int argc, char** argv) {
   float yf[QF(NY)], reff[6] = {0, 0, 0, 0, 0, 0}, uff[3];
   double dev[3] = {0, 0, 0}, du = 0, umax = 0, h;
   long n, k, rec, n_dump;
-  int i, sub, subs, count_d[4] = {0, 0, 0, 0}, count_f[4] = {0, 0, 0, 0};
+  int i, sub, subs, count_d[QD(NSTATUS)] = {0}, count_f[QF(NSTATUS)] = {0};
   FILE* dump;
   casadi_int sz_arg, sz_res, sz_iw, sz_w;
   if (argc != 9) return 2;
@@ -111,8 +112,8 @@ int main(int argc, char** argv) {
   fclose(dump);
   printf("summary %.17g %.17g %.17g %.17g %.17g", dev[0], dev[1], dev[2], du, umax);
   for (i = 0; i < 3; ++i) printf(" %.17g", xd[i]);
-  for (i = 0; i < 4; ++i) printf(" %d", count_d[i]);
-  for (i = 0; i < 4; ++i) printf(" %d", count_f[i]);
+  for (i = 0; i < QD(NSTATUS); ++i) printf(" %d", count_d[i]);
+  for (i = 0; i < QF(NSTATUS); ++i) printf(" %d", count_f[i]);
   printf("\n");
   return 0;
 }
