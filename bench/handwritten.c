@@ -3,7 +3,7 @@
  * Written by a person for speed, not generated: the plant (2.2) per axis with the
  * Van der Waals force (2.4) on z, and an affine control law u = K_e e + K_z z + K_F F_ts
  * (every afmgen state-feedback law has this form; afmgen's design.json lists K as
- * controller_notes.law_gains). Zero reference. Built by afmgen/bench.py:
+ * controller_notes.law_gains). Zero reference. Built by afmgen/tools/bench.py:
  *   cc -O2 -std=c99 -ffp-contract=off -fPIC -shared handwritten.c -lm
  *
  * par[8*3 + 3]: per axis i (stride 8) m_t, m_p, k_t, k_p, c_t, c_p, T, eps; then

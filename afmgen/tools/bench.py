@@ -311,6 +311,22 @@ def _build_times(model: ModelFile, scenario: str, tmp: Path) -> dict:
     return {"generate_s": gen_s, "compile_s": cc_s, "cached_rebuild_s": cached_s}
 
 
+def generate_command(tmp: Path, repeats: int) -> dict:
+    """Wall time of `afmgen generate` for every scenario of the thesis model in a fresh
+    process (imports, designs, loops, firmware maps, C printing, writing), median of
+    ``repeats``: what a user waits for after editing a model file."""
+    walls = []
+    for k in range(repeats):
+        out = tmp / f"generate-{k}"
+        t = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "afmgen.cli", "generate", "--out", str(out)], capture_output=True, text=True,
+                           timeout=600)
+        walls.append(time.perf_counter() - t)
+        if r.returncode != 0:
+            return {"wall_s": None, "note": f"afmgen generate failed: {r.stderr.strip()[:200]}"}
+    return {"wall_s": float(np.median(walls)), "repeats": repeats, "note": ""}
+
+
 def machine() -> dict:
     cpu = ""
     try:
@@ -339,9 +355,13 @@ def render(results: dict) -> str:
         f"Machine: {m['cpu']}, {m['cores']} cores, {m['platform']}; Python {m['python']}, numpy {m['numpy']}, "
         f"scipy {m['scipy']}, CasADi {m['casadi']}; {m['cc']} ({m['cflags']}).",
         f"Medians of {results['repeats']} runs. Zero reference, Table 3.2 start. Produced by `make bench`"
-        f"{' (--quick)' if results['quick'] else ''}; see afmgen/bench.py for what each row measures.",
+        f"{' (--quick)' if results['quick'] else ''}; see afmgen/tools/bench.py for what each row measures.",
         "",
     ]
+    gen = results.get("generate_command")
+    if gen is not None:
+        out += ["`afmgen generate`, all scenarios, fresh process: "
+                + (f"{gen['wall_s']:.2f} s (median of {gen['repeats']})." if gen["wall_s"] is not None else gen["note"]), ""]
     for sc in results["scenarios"]:
         b = sc["build"]
         out += [f"## {sc['scenario']} (dt = {sc['dt']:g} s, row 1 = generated {sc['default_integrator']})", "",
@@ -373,6 +393,7 @@ def main(quick: bool = False, out_dir: Path | None = None) -> dict:
             d = Path(tmp) / scenario
             d.mkdir()
             results["scenarios"].append(bench_scenario(model, scenario, quick, d))
+        results["generate_command"] = generate_command(Path(tmp), results["repeats"])
     (out_dir / "results.json").write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
     text = render(results)
     (out_dir / "results.md").write_text(text + "\n")

@@ -3,7 +3,7 @@
 
 /* Firmware controller of scenario 'cascaded-ehgo', double precision: see cascaded_ehgo_ctrl.h.
  * Constants are in the internal units nm, us, nN, V; zeros and terms below 1e-24 of their
- * row's largest coefficient are left out (afmgen/firmware.py). */
+ * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "cascaded_ehgo_ctrl.h"
 
 void cascaded_ehgo_init(cascaded_ehgo_ctx* ctx, const cascaded_ehgo_real* x0_hat) {

@@ -3,7 +3,7 @@
 
 /* Firmware controller of scenario 'cascaded-ehgo', float precision: see cascaded_ehgo_ctrl_f32.h.
  * Constants are in the internal units nm, us, nN, V; zeros and terms below 1e-24 of their
- * row's largest coefficient are left out (afmgen/firmware.py). */
+ * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "cascaded_ehgo_ctrl_f32.h"
 
 void cascaded_ehgo_f32_init(cascaded_ehgo_f32_ctx* ctx, const cascaded_ehgo_f32_real* x0_hat) {

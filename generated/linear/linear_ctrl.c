@@ -3,7 +3,7 @@
 
 /* Firmware controller of scenario 'linear', double precision: see linear_ctrl.h.
  * Constants are in the internal units nm, us, nN, V; zeros and terms below 1e-24 of their
- * row's largest coefficient are left out (afmgen/firmware.py). */
+ * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "linear_ctrl.h"
 
 void linear_init(linear_ctx* ctx, const linear_real* x0_hat) {

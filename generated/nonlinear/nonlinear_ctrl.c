@@ -3,7 +3,7 @@
 
 /* Firmware controller of scenario 'nonlinear', double precision: see nonlinear_ctrl.h.
  * Constants are in the internal units nm, us, nN, V; zeros and terms below 1e-24 of their
- * row's largest coefficient are left out (afmgen/firmware.py). */
+ * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "nonlinear_ctrl.h"
 
 void nonlinear_init(nonlinear_ctx* ctx, const nonlinear_real* x0_hat) {

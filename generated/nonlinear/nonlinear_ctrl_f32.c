@@ -3,7 +3,7 @@
 
 /* Firmware controller of scenario 'nonlinear', float precision: see nonlinear_ctrl_f32.h.
  * Constants are in the internal units nm, us, nN, V; zeros and terms below 1e-24 of their
- * row's largest coefficient are left out (afmgen/firmware.py). */
+ * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "nonlinear_ctrl_f32.h"
 
 void nonlinear_f32_init(nonlinear_f32_ctx* ctx, const nonlinear_f32_real* x0_hat) {

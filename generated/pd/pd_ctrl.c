@@ -3,7 +3,7 @@
 
 /* Firmware controller of scenario 'pd', double precision: see pd_ctrl.h.
  * Constants are in the internal units nm, us, nN, V; zeros and terms below 1e-24 of their
- * row's largest coefficient are left out (afmgen/firmware.py). */
+ * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "pd_ctrl.h"
 
 void pd_init(pd_ctx* ctx, const pd_real* x0_hat) {

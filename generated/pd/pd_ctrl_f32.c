@@ -3,7 +3,7 @@
 
 /* Firmware controller of scenario 'pd', float precision: see pd_ctrl_f32.h.
  * Constants are in the internal units nm, us, nN, V; zeros and terms below 1e-24 of their
- * row's largest coefficient are left out (afmgen/firmware.py). */
+ * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "pd_ctrl_f32.h"
 
 void pd_f32_init(pd_f32_ctx* ctx, const pd_f32_real* x0_hat) {
