@@ -30,8 +30,19 @@ WARN = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-Wdouble-promo
 ARM = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 QEMU = ["qemu-system-arm", "-M", "mps2-an386", "-nographic", "-monitor", "none", "-serial", "none",
         "-semihosting-config", "enable=on,target=native", "-icount", "shift=0"]
-EXAMPLE_DIR = REPO_ROOT / "examples" / "firmware"
-HARNESS_DIR = REPO_ROOT / "tests" / "c"
+
+
+@dataclass(frozen=True)
+class Paths:
+    """Where the checks find their inputs."""
+
+    generated: Path  # the generated tree whose firmware library is checked (one folder per scenario)
+    harness: Path  # the C harnesses: fw_closed_loop.c, fw_vectors.c, fw_prefix.h
+    example: Path  # the bare-metal example: linker script, startup, semihosting
+
+
+CHECKOUT = Paths(GENERATED_DIR, REPO_ROOT / "tests" / "c", REPO_ROOT / "examples" / "firmware")  # this repository's
+EXAMPLE_DIR, HARNESS_DIR = CHECKOUT.example, CHECKOUT.harness
 PRECISIONS = {"double": "", "float": "_f32"}
 # functions of C99 <math.h> (the only library the controller may call)
 MATH = set("""acos asin atan atan2 cos sin tan acosh asinh atanh cosh sinh tanh exp exp2 expm1 frexp ilogb
@@ -61,9 +72,12 @@ def _run(cmd: list[str], cwd: Path | None = None, timeout: float = 600) -> str:
 
 @dataclass(frozen=True)
 class Lib:
+    """One scenario's firmware library in ``folder``, checked with the harnesses of ``paths``."""
+
     scenario: str
     p: str
     folder: Path
+    paths: Paths = CHECKOUT
 
     @property
     def P(self) -> str:
@@ -77,8 +91,9 @@ class Lib:
                 f'-DKERNELS_H="{self.p}_kernels.h"', f'-DSIM_H="{self.p}_sim.h"']
 
 
-def lib(scenario: str, folder: Path | None = None) -> Lib:
-    return Lib(scenario, c_name(scenario), Path(folder) if folder else GENERATED_DIR / scenario)
+def lib(scenario: str, folder: Path | None = None, paths: Paths = CHECKOUT) -> Lib:
+    """The library of ``scenario`` in ``folder`` (default: its folder of ``paths.generated``)."""
+    return Lib(scenario, c_name(scenario), Path(folder) if folder else paths.generated / scenario, paths)
 
 
 def compile_object(cc: str, lb: Lib, precision: str, out: Path, extra: list[str] = ()) -> Path:
@@ -121,7 +136,7 @@ def closed_loop(lb: Lib, out: Path, n_steps: int, u_max, record_every: int, n_du
     srcs = [lb.folder / f"{lb.p}_ctrl.c", lb.folder / f"{lb.p}_ctrl_f32.c", lb.folder / f"{lb.p}_kernels.c",
             lb.folder / f"{lb.p}_sim.c"]
     _run([tool("gcc"), "-O2", "-std=c99", "-ffp-contract=off", f"-I{lb.folder}", *lb.defines(), "-o", str(exe),
-          str(HARNESS_DIR / "fw_closed_loop.c"), *map(str, srcs), "-lm"])
+          str(lb.paths.harness / "fw_closed_loop.c"), *map(str, srcs), "-lm"])
     dump = out / f"dump_{lb.p}.txt"
     text = _run([str(exe), str(n_steps), str(substeps), str(record_every), *(repr(float(u)) for u in u_max),
                  str(n_dump), str(dump)])
@@ -141,16 +156,16 @@ def closed_loop(lb: Lib, out: Path, n_steps: int, u_max, record_every: int, n_du
             "status_d": counts[0:n], "status_f": counts[n : 2 * n], "dump": dump}
 
 
-def variant_tree(model, scenario: str, folder: Path) -> Lib:
+def variant_tree(model, scenario: str, folder: Path, paths: Paths = CHECKOUT) -> Lib:
     """The firmware sources of a model variant (another Ts, law, eps_h_scale) in folder,
     with the committed plant kernels of the scenario beside them (they do not depend on
     the [firmware] keys), for closed_loop."""
-    lb = lib(scenario, folder)
+    lb = lib(scenario, folder, paths)
     folder.mkdir(parents=True, exist_ok=True)
     for name, text in ctrl_sources(describe(model, scenario)).items():
         (folder / name).write_text(text)
     for ext in ("kernels.c", "kernels.h", "sim.c", "sim.h"):
-        shutil.copy(GENERATED_DIR / scenario / f"{lb.p}_{ext}", folder / f"{lb.p}_{ext}")
+        shutil.copy(paths.generated / scenario / f"{lb.p}_{ext}", folder / f"{lb.p}_{ext}")
     return lb
 
 
@@ -160,7 +175,7 @@ MHZ_CHANGES = {("firmware", "Ts"): 1e-6, ("firmware", "law"): "dlqr", ("firmware
 MHZ_SCENARIOS = ["linear", "nonlinear", "pd", "combined-hgo"]
 
 
-def one_megahertz(model, out: Path, t_end: float = 2e-3) -> list[dict]:
+def one_megahertz(model, out: Path, t_end: float = 2e-3, paths: Paths = CHECKOUT) -> list[dict]:
     """Per scenario of MHZ_SCENARIOS: the 1 MHz option's sampled-loop radius, its closed
     loop on the nonlinear plant (double and float controllers) and the thesis' continuous
     closed loop at the same times: max_axes |e_1| / e_0 at 0.1, 0.5, 1 and 2 ms."""
@@ -170,7 +185,7 @@ def one_megahertz(model, out: Path, t_end: float = 2e-3) -> list[dict]:
     e0 = np.max(np.abs(model.initial.x_t))
     rows = []
     for sc in MHZ_SCENARIOS:
-        lb = variant_tree(var, sc, out / f"mhz-{sc}")
+        lb = variant_tree(var, sc, out / f"mhz-{sc}", paths)
         n = int(round(t_end / 1e-6))
         cl = closed_loop(lb, lb.folder, n, u_bound(model, sc), 100, substeps=200)
         dt = model.scenarios[sc].options.dt
@@ -199,7 +214,7 @@ def vectors_header(dump: Path, u_max, path: Path) -> int:
 
 def _vector_sources(lb: Lib, header: Path) -> list[str]:
     return [f"-I{lb.folder}", f"-I{header.parent}", *lb.defines()[:4], f'-DVECTORS="{header.name}"',
-            str(HARNESS_DIR / "fw_vectors.c"), str(lb.source("double")), str(lb.source("float"))]
+            str(lb.paths.harness / "fw_vectors.c"), str(lb.source("double")), str(lb.source("float"))]
 
 
 def vectors_host(lb: Lib, header: Path, out: Path) -> list[str]:
@@ -213,9 +228,10 @@ def vectors_qemu(lb: Lib, header: Path, out: Path) -> tuple[list[str], dict]:
     (instructions per step from qemu -icount: 1 instruction per ns of virtual time,
     read with SysTick and calibrated against a loop of known length)."""
     elf = out / f"vec_{lb.p}.elf"
-    _run([tool("arm-none-eabi-gcc"), *ARM, "-O2", "-std=c99", "-ffreestanding", f"-I{EXAMPLE_DIR}",
-          "-nostdlib", "-nostartfiles", "-T", str(EXAMPLE_DIR / "mps2_an386.ld"), "-o", str(elf),
-          *_vector_sources(lb, header), str(EXAMPLE_DIR / "startup.c"), str(EXAMPLE_DIR / "semihost.c"), "-lgcc"])
+    ex = lb.paths.example
+    _run([tool("arm-none-eabi-gcc"), *ARM, "-O2", "-std=c99", "-ffreestanding", f"-I{ex}",
+          "-nostdlib", "-nostartfiles", "-T", str(ex / "mps2_an386.ld"), "-o", str(elf),
+          *_vector_sources(lb, header), str(ex / "startup.c"), str(ex / "semihost.c"), "-lgcc"])
     tool(QEMU[0])
     lines = _run([*QEMU, "-kernel", str(elf)], timeout=300).splitlines()
     steps = [l for l in lines if l.startswith("v ")]
@@ -258,11 +274,11 @@ def u_bound(model, scenario: str) -> np.ndarray:
     return np.array(model.firmware.u_max)
 
 
-def table(model, out: Path) -> list[dict]:
+def table(model, out: Path, paths: Paths = CHECKOUT) -> list[dict]:
     """Every number of the closing note, per scenario."""
     rows = []
     for sc in model.scenarios:
-        lb = lib(sc)
+        lb = lib(sc, paths=paths)
         d = out / sc
         d.mkdir(parents=True, exist_ok=True)
         m4 = cortex_m4(lb, d)
@@ -313,14 +329,28 @@ def markdown_mhz(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m afmgen.tools.fwcheck [--generated DIR] [--harness DIR] [--example DIR] [--out DIR]`:
+    the firmware table of `make firmware` (defaults: this repository's folders, out/firmware)."""
+    import argparse  # noqa: PLC0415
+
     from afmgen.spec.schema import load_model  # noqa: PLC0415
 
-    out = REPO_ROOT / "out" / "firmware"
+    ap = argparse.ArgumentParser(prog="python -m afmgen.tools.fwcheck", description=main.__doc__.splitlines()[1].strip())
+    ap.add_argument("--generated", type=Path, default=CHECKOUT.generated, help="generated tree to check")
+    ap.add_argument("--harness", type=Path, default=CHECKOUT.harness, help="folder of the C harnesses")
+    ap.add_argument("--example", type=Path, default=CHECKOUT.example, help="folder of the bare-metal example")
+    ap.add_argument("--out", type=Path, default=Path("out") / "firmware", help="output folder")
+    args = ap.parse_args(argv)
+    paths = Paths(args.generated, args.harness, args.example)
+    for name, folder in (("--generated", paths.generated), ("--harness", paths.harness), ("--example", paths.example)):
+        if not folder.is_dir():
+            ap.exit(2, f"fwcheck: {name}: folder {str(folder)!r} does not exist\n")
+    out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    rows = table(load_model(), out)
+    rows = table(load_model(), out, paths)
     (out / "firmware.json").write_text(json.dumps(rows, indent=1) + "\n")
     text = markdown(rows)
-    mhz = one_megahertz(load_model(), out)
+    mhz = one_megahertz(load_model(), out, paths=paths)
     (out / "firmware_1mhz.json").write_text(json.dumps(mhz, indent=1) + "\n")
     text += "\n" + markdown_mhz(mhz)
     (out / "firmware.md").write_text(text)
