@@ -10,11 +10,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from afmgen.spec.schema import load_model
-from afmgen.errors import AfmgenError
+from afmgen import AfmgenError, load_model, simulate, summary, verify, write_npz
 from afmgen.report.document import build
-from afmgen.run.runtime import REFERENCES, simulate, summary, write_npz
-from afmgen.verify.check import table, verify, write
+from afmgen.run.runtime import REFERENCES
+from afmgen.verify import table, write
 
 OUT = Path(__file__).resolve().parent.parent / "out"
 
