@@ -8,6 +8,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from afmgen.files import umask
+
 
 def code_hash(files: dict[str, str]) -> str:
     """sha256 over every generated file except manifest.json, in name order."""
@@ -35,9 +37,7 @@ def write_tree(files: dict[str, str], out_dir: Path) -> None:
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     old = out_dir.with_name(f".{out_dir.name}.old.{tmp.name}")
     try:
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o777 & ~mask)
+        os.chmod(tmp, 0o777 & ~umask())
         for name, text in files.items():
             (tmp / name).write_text(text)
         if out_dir.exists():

@@ -89,11 +89,27 @@ class Loop:
     J: np.ndarray
 
 
-def _constant_jacobian(expr, wrt, what: str) -> np.ndarray:
+def constant_jacobian(expr, wrt, at, what: str, needed_by: str) -> np.ndarray:
+    """d expr / d wrt as a matrix; it must not depend on ``at`` (linearity is checked, not
+    assumed), else InputError naming ``what`` and the method that ``needed_by`` it."""
     K = cs.jacobian(expr, wrt)
-    if cs.depends_on(K, wrt):
-        raise InputError(f"{what}: is not linear in its state, the IMEX split does not apply")
+    if cs.depends_on(K, at):
+        raise InputError(f"{what}: is not linear in its arguments, {needed_by} does not apply")
     return np.array(cs.evalf(K))
+
+
+def plant_linear(axes: list[Axis], tip: Tip, force: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the plant (2.2) linearised at the equilibrium x = 0, u = 0 (SI, 12
+    states), with f_ts'(0) on z, or the mechanics alone (``force`` false)."""
+    x = cs.SX.sym("x", N_X)
+    u = cs.SX.sym("u", N_U)
+    F = [0, 0, f_ts(x[2], tip, tip.z_b) if force else 0]
+    xdot = cs.vertcat(*plant_vector(axes, x, u, F))
+    at = cs.vertcat(x, u)
+    z = cs.DM.zeros(N_X + N_U)
+    A = np.array(cs.evalf(cs.substitute(cs.jacobian(xdot, x), at, z)))
+    B = np.array(cs.evalf(cs.substitute(cs.jacobian(xdot, u), at, z)))
+    return A, B
 
 
 def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axes: list[Axis], tip: Tip,
@@ -134,14 +150,13 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
         u_raw = law(CASADI_OPS, cs.vertcat(e1, e2), cs.vertcat(z1, z2), F_hat)  # (5.10)/(5.13)
         u_law = cs.fmin(cs.fmax(u_raw, -pr[3:6]), pr[3:6])  # sat, bound per axis
         f_obs = cs.vertcat(*observer_rhs(vax, ob, xh, x[0:3], x[6:9], u))  # u: the applied input
-        L_o = _constant_jacobian(f_obs, w, f"observer.{obs_kind}")
-        B_u = _constant_jacobian(f_obs, u, f"observer.{obs_kind}")
+        L_o = constant_jacobian(f_obs, w, w, f"observer.{obs_kind}", "the IMEX split")
+        B_u = constant_jacobian(f_obs, u, w, f"observer.{obs_kind}", "the IMEX split")
         obs_dot = cs.substitute(f_obs, u, u_law)
     # Implicit part of the IMEX method: the loop's Jacobian with the input held, at the
     # equilibrium (plant with f_ts'(0); observer exactly, it is linear). The input path
     # (controller gains, saturation) and the plant's nonlinear remainder stay explicit.
-    plant_u = fun_plant(x, u)
-    L_p = np.array(cs.evalf(cs.substitute(cs.jacobian(plant_u, w), w, cs.DM.zeros(n_w))))
+    L_p = np.hstack([plant_linear(axes, tip)[0], np.zeros((N_X, n_o))])
     L = np.vstack([L_p, L_o])
     plant_cl = fun_plant(x, u_law)
     expl = cs.vertcat(plant_cl - cs.mtimes(cs.sparsify(cs.DM(L_p)), w), cs.mtimes(cs.sparsify(cs.DM(B_u)), u_law))

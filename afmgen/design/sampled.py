@@ -35,10 +35,11 @@ import numpy as np
 import scipy.linalg as sla
 
 from afmgen.design.laws import controller, cost_weights, fts_slope
-from afmgen.design.loop import CASADI_OPS
+from afmgen.design.loop import CASADI_OPS, constant_jacobian
+from afmgen.design.loop import plant_linear as loop_plant_linear
 from afmgen.design.stability import largest_stable
 from afmgen.errors import InputError
-from afmgen.physics.model import f_ts, plant_vector, stacked_axis
+from afmgen.physics.model import stacked_axis
 from afmgen.physics.observers import STATE_NAMES, estimates, observer_rhs
 from afmgen.spec import facts
 
@@ -89,10 +90,7 @@ class Maps:
 
 
 def _jac(expr, wrt, at, what: str) -> np.ndarray:
-    K = cs.jacobian(expr, wrt)
-    if cs.depends_on(K, at):
-        raise InputError(f"{what}: is not linear in its arguments, the firmware step does not apply")
-    return np.array(cs.evalf(K))
+    return constant_jacobian(expr, wrt, at, what, "the firmware step")
 
 
 def _measured(kind: str | None) -> list[int]:
@@ -254,18 +252,8 @@ def discretise(fm: Maps, Ts: float) -> Discrete:
 
 
 def plant_linear(desc: Description, force: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """(A, B) of the plant (2.2) at the equilibrium, with f_ts'(0) on z unless not
-    ``force`` (the mechanics alone) (SI, 12 states)."""
-    axes, tip = desc.axes, desc.tip
-    x = cs.SX.sym("x", 12)
-    u = cs.SX.sym("u", 3)
-    F = [0, 0, f_ts(x[2], tip, tip.z_b) if force else 0]
-    xdot = cs.vertcat(*plant_vector(axes, x, u, F))
-    at = cs.vertcat(x, u)
-    z = cs.DM.zeros(15)
-    A = np.array(cs.evalf(cs.substitute(cs.jacobian(xdot, x), at, z)))
-    B = np.array(cs.evalf(cs.substitute(cs.jacobian(xdot, u), at, z)))
-    return A, B
+    """(A, B) of the scenario's plant (2.2) at the equilibrium (``afmgen.design.loop``)."""
+    return loop_plant_linear(list(desc.axes), desc.tip, force)
 
 
 def _rounded(M: mp.matrix, dtype) -> mp.matrix:

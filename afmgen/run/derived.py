@@ -7,10 +7,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from typing import Any, Callable
 
+from afmgen.files import write_atomic
 from afmgen.run.build import cache_root
 
 
@@ -26,10 +25,7 @@ def cached(parts: list[str], compute: Callable[[], Any]) -> Any:
     value = compute()
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{key}.", suffix=".json")
-        with os.fdopen(fd, "w") as fh:
-            json.dump(value, fh, sort_keys=True)
-        os.replace(tmp, path)
+        write_atomic(path, lambda fh: fh.write(json.dumps(value, sort_keys=True).encode()))
     except OSError:
         pass  # a read-only cache only costs the recomputation
     return value

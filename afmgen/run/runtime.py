@@ -12,7 +12,6 @@ import importlib.util
 import json
 import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +21,7 @@ import numpy as np
 from afmgen.design.description import Description, describe
 from afmgen.design.stability import eigenvalues, largest_stable_step
 from afmgen.errors import InputError, SimulationFault
+from afmgen.files import write_atomic
 from afmgen.physics.model import raster_reference
 from afmgen.physics.observers import STATE_NAMES
 from afmgen.run.build import Built, ensure_built
@@ -299,25 +299,11 @@ def check_out_path(path: str | Path) -> Path:
 def write_npz(result: Result, path: str | Path) -> None:
     """Write the result as .npz (SI arrays + ``meta`` JSON string), atomically."""
     path = check_out_path(path)
+    arrays, meta = result.arrays(), np.array(json.dumps(result.meta, sort_keys=True))
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
+        write_atomic(path, lambda fh: np.savez(fh, **arrays, meta=meta))
     except OSError as exc:
         raise InputError(f"--out: cannot write in {str(path.parent)!r} ({exc.strerror})") from None
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **result.arrays(), meta=np.array(json.dumps(result.meta, sort_keys=True)))
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def summary(result: Result) -> str:
