@@ -45,21 +45,16 @@ def c_frac(f: Fraction) -> str:
     return f"({f.numerator}.0/{f.denominator}.0)"
 
 
-def c_double(x: float) -> str:
-    """A C double literal that round-trips (Python's shortest repr)."""
-    return repr(float(x))
-
-
-def c_literal(x: float, real: str) -> str:
-    """A C literal of x rounded to ``real`` ("double" or "float"): the shortest
-    round-trip digits, 'f'-suffixed for float. Refuses values outside the normal range
+def c_literal(x: float, real: str = "double") -> str:
+    """The one printer of C numbers: x rounded to ``real`` ("double" or "float") with
+    the shortest digits that round-trip, 'f'-suffixed for float. Refuses values outside the normal range
     of the type."""
     dt = PRECISIONS[real]
     r = dt(x)
     if x == 0:
         return "0.0" + ("f" if real == "float" else "")
     if not (np.finfo(dt).tiny <= abs(r) <= np.finfo(dt).max):
-        raise InputError(f"firmware: constant {x!r} is outside the normal range of {real}")
+        raise InputError(f"codegen: constant {x!r} is outside the normal range of {real}")
     text = np.format_float_positional(r, unique=True, trim="0") if 1e-4 <= abs(r) < 1e7 else \
         np.format_float_scientific(r, unique=True, trim="0")
     if text.endswith("."):

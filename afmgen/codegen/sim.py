@@ -15,7 +15,7 @@ from pathlib import Path
 import casadi as cs
 import numpy as np
 
-from afmgen.codegen.render import banner, c_double, c_frac, c_name, environment, observer_state_doc, state_rows, status_rows
+from afmgen.codegen.render import banner, c_frac, c_literal, c_name, environment, observer_state_doc, state_rows, status_rows
 from afmgen.design.description import Description
 from afmgen.design.stability import axis_blocks
 from afmgen.spec import facts
@@ -121,9 +121,9 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         observer=j["observer"],
         obs_states=observer_state_doc(j["observer_states"]),
         **state_rows(),
-        D=[c_double(x) for x in lin["imex_scaling"]],
-        Ls=[c_double(x) for row in lin["L_scaled"] for x in row],
-        L_rows=[[(k, c_double(c)) for k, c in enumerate(row) if c != 0] for row in lin["L"]],
+        D=[c_literal(x) for x in lin["imex_scaling"]],
+        Ls=[c_literal(x) for row in lin["L_scaled"] for x in row],
+        L_rows=[[(k, c_literal(c)) for k, c in enumerate(row) if c != 0] for row in lin["L"]],
         axis_decoupled=len(axis_blocks(L)) == 3,
         sizes=sizes,
         max_w=max(s["w"] for s in sizes.values()),
@@ -133,15 +133,15 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         integrators=integrator_rows(),
         sim_status=status_rows(facts.SimStatus),
         sim_code={s.name: int(s) for s in facts.SimStatus},
-        z_b=c_double(j["z_b"]),
-        x0=[c_double(a) for a in j["x0"]],
-        dt=c_double(opts["dt"]),
-        t_end=c_double(opts["t_end"]),
+        z_b=c_literal(j["z_b"]),
+        x0=[c_literal(a) for a in j["x0"]],
+        dt=c_literal(opts["dt"]),
+        t_end=c_literal(opts["t_end"]),
         record_every=opts["record_every"],
         default_integrator=opts["integrator"],  # a name of facts.INTEGRATORS (checked on load)
-        p_raster=[c_double(ras["amplitude_x"]), c_double(ras["line_period"]), c_double(ras["line_step_y"])],
-        contact_gap=c_double(opts["contact_gap"]),
-        state_bound=c_double(opts["state_bound"]),
+        p_raster=[c_literal(ras["amplitude_x"]), c_literal(ras["line_period"]), c_literal(ras["line_step_y"])],
+        contact_gap=c_literal(opts["contact_gap"]),
+        state_bound=c_literal(opts["state_bound"]),
     )
 
 

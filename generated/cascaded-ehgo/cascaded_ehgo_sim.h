@@ -54,11 +54,11 @@ extern "C" {
 #define CASCADED_EHGO_SIM_NSTATUS 6
 
 /* Defaults of the model file. */
-#define CASCADED_EHGO_SIM_DT 2e-09          /* s */
+#define CASCADED_EHGO_SIM_DT 2.0e-09          /* s */
 #define CASCADED_EHGO_SIM_T_END 0.005       /* s */
 #define CASCADED_EHGO_SIM_RECORD_EVERY 500
 #define CASCADED_EHGO_SIM_INTEGRATOR CASCADED_EHGO_SIM_RK4 /* the scenario's default integrator */
-#define CASCADED_EHGO_SIM_CONTACT_GAP 2e-10 /* m */
+#define CASCADED_EHGO_SIM_CONTACT_GAP 2.0e-10 /* m */
 #define CASCADED_EHGO_SIM_STATE_BOUND 0.001 /* m */
 extern const double cascaded_ehgo_x0[30];        /* Table 3.2 initial state, observer at 0 */
 extern const double cascaded_ehgo_p_raster[6]; /* raster reference of the model file, no saturation */

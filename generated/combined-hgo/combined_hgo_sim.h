@@ -53,11 +53,11 @@ extern "C" {
 #define COMBINED_HGO_SIM_NSTATUS 6
 
 /* Defaults of the model file. */
-#define COMBINED_HGO_SIM_DT 1e-09          /* s */
+#define COMBINED_HGO_SIM_DT 1.0e-09          /* s */
 #define COMBINED_HGO_SIM_T_END 0.005       /* s */
 #define COMBINED_HGO_SIM_RECORD_EVERY 500
 #define COMBINED_HGO_SIM_INTEGRATOR COMBINED_HGO_SIM_IMEX /* the scenario's default integrator */
-#define COMBINED_HGO_SIM_CONTACT_GAP 2e-10 /* m */
+#define COMBINED_HGO_SIM_CONTACT_GAP 2.0e-10 /* m */
 #define COMBINED_HGO_SIM_STATE_BOUND 0.001 /* m */
 extern const double combined_hgo_x0[27];        /* Table 3.2 initial state, observer at 0 */
 extern const double combined_hgo_p_raster[6]; /* raster reference of the model file, no saturation */

@@ -47,11 +47,11 @@ extern "C" {
 #define LINEAR_SIM_NSTATUS 6
 
 /* Defaults of the model file. */
-#define LINEAR_SIM_DT 1e-09          /* s */
+#define LINEAR_SIM_DT 1.0e-09          /* s */
 #define LINEAR_SIM_T_END 0.005       /* s */
 #define LINEAR_SIM_RECORD_EVERY 500
 #define LINEAR_SIM_INTEGRATOR LINEAR_SIM_RK4 /* the scenario's default integrator */
-#define LINEAR_SIM_CONTACT_GAP 2e-10 /* m */
+#define LINEAR_SIM_CONTACT_GAP 2.0e-10 /* m */
 #define LINEAR_SIM_STATE_BOUND 0.001 /* m */
 extern const double linear_x0[12];        /* Table 3.2 initial state, observer at 0 */
 extern const double linear_p_raster[6]; /* raster reference of the model file, no saturation */

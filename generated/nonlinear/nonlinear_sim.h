@@ -47,11 +47,11 @@ extern "C" {
 #define NONLINEAR_SIM_NSTATUS 6
 
 /* Defaults of the model file. */
-#define NONLINEAR_SIM_DT 1e-09          /* s */
+#define NONLINEAR_SIM_DT 1.0e-09          /* s */
 #define NONLINEAR_SIM_T_END 0.005       /* s */
 #define NONLINEAR_SIM_RECORD_EVERY 500
 #define NONLINEAR_SIM_INTEGRATOR NONLINEAR_SIM_RK4 /* the scenario's default integrator */
-#define NONLINEAR_SIM_CONTACT_GAP 2e-10 /* m */
+#define NONLINEAR_SIM_CONTACT_GAP 2.0e-10 /* m */
 #define NONLINEAR_SIM_STATE_BOUND 0.001 /* m */
 extern const double nonlinear_x0[12];        /* Table 3.2 initial state, observer at 0 */
 extern const double nonlinear_p_raster[6]; /* raster reference of the model file, no saturation */

@@ -47,11 +47,11 @@ extern "C" {
 #define PD_SIM_NSTATUS 6
 
 /* Defaults of the model file. */
-#define PD_SIM_DT 1e-09          /* s */
+#define PD_SIM_DT 1.0e-09          /* s */
 #define PD_SIM_T_END 0.005       /* s */
 #define PD_SIM_RECORD_EVERY 500
 #define PD_SIM_INTEGRATOR PD_SIM_RK4 /* the scenario's default integrator */
-#define PD_SIM_CONTACT_GAP 2e-10 /* m */
+#define PD_SIM_CONTACT_GAP 2.0e-10 /* m */
 #define PD_SIM_STATE_BOUND 0.001 /* m */
 extern const double pd_x0[12];        /* Table 3.2 initial state, observer at 0 */
 extern const double pd_p_raster[6]; /* raster reference of the model file, no saturation */

@@ -17,10 +17,10 @@ INTEGRATORS = { "euler": 0, "heun": 1, "rk4": 2, "dopri5": 3, "imex": 4 }
 STATUS = { 0: "ok", 1: "non-finite state", 2: "jump-to-contact", 3: "divergence", 4: "bad argument", 5: "kernel error" }
 OK = 0  # STATUS of a successful call
 Z_B = 1.7019044643598933e-09  # m
-X0 = np.array([3e-09, 3e-09, 3e-09, 0.0, 0.0, 0.0, 3.1e-09, 3.1e-09, 3.1e-09, 0.0, 0.0, 0.0])
-P_RASTER = np.array([5e-09, 0.001, 1e-09, np.inf, np.inf, np.inf])
+X0 = np.array([3.0e-09, 3.0e-09, 3.0e-09, 0.0, 0.0, 0.0, 3.1e-09, 3.1e-09, 3.1e-09, 0.0, 0.0, 0.0])
+P_RASTER = np.array([5.0e-09, 0.001, 1.0e-09, np.inf, np.inf, np.inf])
 P_ZERO = np.array([0.0, 0.001, 0.0, np.inf, np.inf, np.inf])
-LIMITS = np.array([2e-10, 0.001])  # contact gap m, state bound m
+LIMITS = np.array([2.0e-10, 0.001])  # contact gap m, state bound m
 
 _D = ctypes.POINTER(ctypes.c_double)
 _L = ctypes.POINTER(ctypes.c_longlong)
