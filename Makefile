@@ -40,6 +40,7 @@ firmware: install tools fw-tools
 	$(BIN)/python -m afmgen.tools.fwcheck
 
 test: install tools fw-tools
+	$(BIN)/ruff check afmgen tests examples
 	$(BIN)/python -m pytest -q
 
 demo: install generate

@@ -8,6 +8,34 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 
+def _scenario_table():
+    """The scenarios of the thesis model file, in its order: all of them, those with state
+    feedback (no observer) and those with output feedback (an observer). Every test file
+    takes its scenario lists from here (`from conftest import SCENARIOS`)."""
+    from afmgen.spec.schema import load_model
+
+    scenarios = load_model().scenarios
+    return (list(scenarios), [n for n, s in scenarios.items() if s.observer is None],
+            [n for n, s in scenarios.items() if s.observer is not None])
+
+
+SCENARIOS, STATE_FEEDBACK, OUTPUT_FEEDBACK = _scenario_table()
+
+
+def run_cli(args, capsys):
+    """`afmgen ARGS` in this process: (exit code, stdout, stderr). `main` returns the code;
+    argparse errors leave through SystemExit(2), which is caught here and its code returned."""
+    from afmgen.cli import main
+
+    capsys.readouterr()  # what earlier code printed is not this command's output
+    try:
+        code = main([str(a) for a in args])
+    except SystemExit as exc:
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
 @pytest.fixture(scope="session")
 def model():
     from afmgen.spec.schema import load_model
@@ -21,3 +49,25 @@ def _cache_dir(tmp_path_factory):
     if "AFMGEN_TEST_SHARED_CACHE" not in os.environ:
         os.environ["AFMGEN_CACHE_DIR"] = str(tmp_path_factory.mktemp("afmgen-cache"))
     yield
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _background(request, tmp_path_factory):
+    """The suite runs in one process, on one core; a test module may hand long independent
+    work to the other core from the start of the session by defining
+    `start_in_background(items, tmp_path_factory)` (items: its selected tests), which
+    returns what stops that work. test_safety.py builds and runs its fuzz harnesses so."""
+    if request.config.option.collectonly:
+        yield
+        return
+    stops = []
+    modules = {}
+    for item in request.session.items:
+        modules.setdefault(getattr(item, "module", None), []).append(item)
+    for module, items in modules.items():
+        start = getattr(module, "start_in_background", None)
+        if start is not None:
+            stops.append(start(items, tmp_path_factory))
+    yield
+    for stop in stops:
+        stop()

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from afmgen.tools import bench
+from conftest import OUTPUT_FEEDBACK, STATE_FEEDBACK
 
 
-@pytest.mark.parametrize("scenario", ["linear", "nonlinear", "pd"])
+@pytest.mark.parametrize("scenario", STATE_FEEDBACK)
 def test_handwritten_c_equals_generated_loop(model, scenario, tmp_path):
     """bench/handwritten.c (written by hand from (2.2), (2.4) and the affine law of
     design.json) and the generated RK4 loop agree over 3000 steps."""
@@ -46,7 +47,7 @@ def test_render_marks_rows_that_did_not_run():
     assert "| m | | | | | | | | unstable at dt |" in text
 
 
-@pytest.mark.parametrize("scenario", ["combined-hgo", "cascaded-ehgo"])
+@pytest.mark.parametrize("scenario", OUTPUT_FEEDBACK)
 def test_numpy_output_feedback_loop_equals_generated(model, scenario):
     """The numpy closed loop with observer and saturation (written from the same
     observer functions and the law as written, not collapsed) matches the generated RHS

@@ -11,9 +11,7 @@ from afmgen.codegen import generate
 from afmgen.design import describe
 from afmgen.paths import GENERATED_DIR
 from afmgen.run.runtime import simulator
-
-SCENARIOS = ["linear", "nonlinear", "pd", "combined-hgo", "cascaded-ehgo"]
-STATE_FEEDBACK = ["linear", "nonlinear", "pd"]
+from conftest import SCENARIOS, STATE_FEEDBACK
 
 
 def _random_states(rng, n, n_w=12):

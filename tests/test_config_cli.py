@@ -9,6 +9,7 @@ import pytest
 from afmgen.spec.schema import load_model, parse_model
 from afmgen.errors import InputError
 from afmgen.paths import DEFAULT_MODEL
+from conftest import run_cli
 
 TEXT = DEFAULT_MODEL.read_text()
 
@@ -99,88 +100,99 @@ def test_thesis_model_loads():
     assert m.scenarios["pd"].Ts == m.firmware.Ts == 1e-9
 
 
-def _cli(*args, cwd=None):
+def _subprocess_cli(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "afmgen.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=300)
 
 
-@pytest.mark.parametrize(
-    "args,needle",
-    [
-        (["simulate", "nonlinear", "--dt", "-1"], "argument --dt: must be a finite number > 0 (s), got '-1'"),
-        (["simulate", "nonlinear", "--t-end", "abc"], "argument --t-end: must be a number > 0 (s), got 'abc'"),
-        (["simulate", "nonlinear", "--integrator", "rk45"], "argument --integrator: invalid choice: 'rk45'"),
-        (["simulate", "nonlinear", "--record-every", "0"], "argument --record-every: must be an integer >= 1, got '0'"),
-        (["simulate", "hover"], "afmgen: scenario: must be one of linear, nonlinear, pd, combined-hgo, cascaded-ehgo, got 'hover'"),
-        (["simulate", "pd", "--model", "no/such.toml"], "afmgen: such.toml: cannot read model file"),
-        (["simulate", "pd", "--out", "run.csv"], "afmgen: --out: must end in .npz, got 'run.csv'"),
-        (["simulate", "pd", "--out", "no/such/r.npz"], "afmgen: --out: folder 'no/such' does not exist"),
-        (["simulate", "pd", "--t-end", "1e300"], "afmgen: --t-end/--dt: the number of steps must be below 2**62"),
-        (["generate", "--out", "no/such/gen"], "afmgen: --out: folder 'no/such' does not exist"),
-    ],
-)
-def test_cli_bad_input_exit_2(args, needle, tmp_path):
-    r = _cli(*args, cwd=tmp_path)
+BAD_INPUT = [
+    (["simulate", "nonlinear", "--dt", "-1"], "argument --dt: must be a finite number > 0 (s), got '-1'"),
+    (["simulate", "nonlinear", "--t-end", "abc"], "argument --t-end: must be a number > 0 (s), got 'abc'"),
+    (["simulate", "nonlinear", "--integrator", "rk45"], "argument --integrator: invalid choice: 'rk45'"),
+    (["simulate", "nonlinear", "--record-every", "0"], "argument --record-every: must be an integer >= 1, got '0'"),
+    (["simulate", "hover"], "afmgen: scenario: must be one of linear, nonlinear, pd, combined-hgo, cascaded-ehgo, got 'hover'"),
+    (["simulate", "pd", "--model", "no/such.toml"], "afmgen: such.toml: cannot read model file"),
+    (["simulate", "pd", "--out", "run.csv"], "afmgen: --out: must end in .npz, got 'run.csv'"),
+    (["simulate", "pd", "--out", "no/such/r.npz"], "afmgen: --out: folder 'no/such' does not exist"),
+    (["simulate", "pd", "--t-end", "1e300"], "afmgen: --t-end/--dt: the number of steps must be below 2**62"),
+    (["generate", "--out", "no/such/gen"], "afmgen: --out: folder 'no/such' does not exist"),
+]
+
+
+@pytest.mark.parametrize("args,needle", BAD_INPUT)
+def test_cli_bad_input_exit_2(args, needle, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(args, capsys)
+    assert code == 2, err
+    assert needle in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+@pytest.mark.parametrize("args,needle", [BAD_INPUT[0], BAD_INPUT[4]])  # an argparse error, an InputError
+def test_cli_bad_input_exit_2_in_a_fresh_process(args, needle, tmp_path):
+    """The same contract through the real interpreter's exit: `python -m afmgen.cli`."""
+    r = _subprocess_cli(*args, cwd=tmp_path)
     assert r.returncode == 2, r.stderr
     assert needle in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 
-def test_cli_bad_model_file_exit_2(tmp_path):
+def test_cli_bad_model_file_exit_2(tmp_path, capsys):
     bad = tmp_path / "m.toml"
     bad.write_text(_with("k_t_star = 1.0 ", "k_t_star = -1.0 "))
-    r = _cli("simulate", "nonlinear", "--model", str(bad), "--out", str(tmp_path / "o.npz"))
-    assert r.returncode == 2
-    assert r.stderr.strip() == "afmgen: m.toml: plant.k_t_star: must be a finite number > 0 [N/m], got -1.0"
+    code, _, err = run_cli(["simulate", "nonlinear", "--model", bad, "--out", tmp_path / "o.npz"], capsys)
+    assert code == 2
+    assert err.strip() == "afmgen: m.toml: plant.k_t_star: must be a finite number > 0 [N/m], got -1.0"
     assert not (tmp_path / "o.npz").exists()
 
 
-def test_cli_out_is_a_folder_exit_2(tmp_path):
+def test_cli_out_is_a_folder_exit_2(tmp_path, capsys):
     (tmp_path / "d.npz").mkdir()
-    r = _cli("simulate", "pd", "--out", str(tmp_path / "d.npz"))
-    assert r.returncode == 2 and "is a folder, not a file" in r.stderr and "Traceback" not in r.stderr
+    code, _, err = run_cli(["simulate", "pd", "--out", tmp_path / "d.npz"], capsys)
+    assert code == 2 and "is a folder, not a file" in err and "Traceback" not in err
 
 
-def test_undamped_model_is_refused_by_design(tmp_path):
+def test_undamped_model_is_refused_by_design(tmp_path, capsys):
     """c_t = c_p = 0 makes the Lyapunov equation (4.9) singular: one line, exit 2."""
     m = tmp_path / "undamped.toml"
     m.write_text(_with("c_t = 7e-9 ", "c_t = 0.0 ").replace("c_p = 150.0 ", "c_p = 0.0 ", 1))
-    r = _cli("simulate", "nonlinear", "--model", str(m), "--t-end", "1e-6")
-    assert r.returncode == 2, r.stderr
-    assert r.stderr.startswith("afmgen: design: Lyapunov equation is singular")
-    assert len(r.stderr.strip().splitlines()) == 1
+    code, _, err = run_cli(["simulate", "nonlinear", "--model", m, "--t-end", "1e-6"], capsys)
+    assert code == 2, err
+    assert err.startswith("afmgen: design: Lyapunov equation is singular")
+    assert len(err.strip().splitlines()) == 1
 
 
-def test_cli_simulate_summary_and_npz(tmp_path):
+def test_cli_simulate_summary_and_npz(tmp_path, capsys):
     out = tmp_path / "r.npz"
-    r = _cli("simulate", "nonlinear", "--t-end", "1e-4", "--record-every", "1000", "--out", str(out))
-    assert r.returncode == 0, r.stderr
-    assert "steps 100000" in r.stdout and "peak |u| [V]" in r.stdout
+    code, stdout, err = run_cli(["simulate", "nonlinear", "--t-end", "1e-4", "--record-every", "1000", "--out", out], capsys)
+    assert code == 0, err
+    assert "steps 100000" in stdout and "peak |u| [V]" in stdout
     data = np.load(out)
     assert data["t"][-1] == pytest.approx(1e-4)
 
 
-def test_cli_fault_exit_3(tmp_path):
+def test_cli_fault_exit_3(tmp_path, capsys):
     m = tmp_path / "contact.toml"
     m.write_text(_with("x_t = 3e-9 ", "x_t = [3e-9, 3e-9, -1.6e-9] "))
     out = tmp_path / "f.npz"
-    r = _cli("simulate", "nonlinear", "--model", str(m), "--t-end", "1e-6", "--out", str(out))
-    assert r.returncode == 3
-    assert "jump-to-contact" in r.stderr and "at t = 0 s (step 0)" in r.stderr
-    assert "Traceback" not in r.stderr
+    code, _, err = run_cli(["simulate", "nonlinear", "--model", m, "--t-end", "1e-6", "--out", out], capsys)
+    assert code == 3
+    assert "jump-to-contact" in err and "at t = 0 s (step 0)" in err
+    assert "Traceback" not in err
 
 
-def test_binary_model_file_exit_2(tmp_path):
+def test_binary_model_file_exit_2(tmp_path, capsys):
     bad = tmp_path / "bin.toml"
     bad.write_bytes(b"\xff\xfe\x00garbage")
-    r = _cli("simulate", "pd", "--model", str(bad))
-    assert r.returncode == 2 and r.stderr.strip() == "afmgen: bin.toml: not a UTF-8 text file"
+    code, _, err = run_cli(["simulate", "pd", "--model", bad], capsys)
+    assert code == 2 and err.strip() == "afmgen: bin.toml: not a UTF-8 text file"
 
 
-def test_generate_with_a_bad_model_writes_nothing(tmp_path):
+def test_generate_with_a_bad_model_writes_nothing(tmp_path, capsys):
     bad = tmp_path / "m.toml"
     bad.write_text(_with("rho = 1.2 ", "rho = 0.5 "))
     out = tmp_path / "gen"
-    r = _cli("generate", "--model", str(bad), "--out", str(out))
-    assert r.returncode == 2 and "observer.cascaded.rho: must be a finite number > 1" in r.stderr
+    code, _, err = run_cli(["generate", "--model", bad, "--out", out], capsys)
+    assert code == 2 and "observer.cascaded.rho: must be a finite number > 1" in err
     assert not out.exists()

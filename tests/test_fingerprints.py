@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import SCENARIOS
+
 FINGERPRINTS = Path(__file__).resolve().parent / "fingerprints"
-SCENARIOS = ["linear", "nonlinear", "pd", "combined-hgo", "cascaded-ehgo"]
 
 
 @pytest.mark.parametrize("reference", ["zero", "raster"])

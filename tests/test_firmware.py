@@ -24,9 +24,9 @@ from afmgen.run.numpy_loop import rk4
 from afmgen.run.runtime import simulate
 from afmgen.design.stability import eigenvalues
 from afmgen.spec.facts import CtrlStatus
+from conftest import SCENARIOS, STATE_FEEDBACK
 
-SCENARIOS = ["linear", "nonlinear", "pd", "combined-hgo", "cascaded-ehgo"]
-STABLE_IN_FLOAT = ["linear", "nonlinear", "pd", "combined-hgo"]
+STABLE_IN_FLOAT = [s for s in SCENARIOS if s != "cascaded-ehgo"]  # the cascade's float loop is not (test below)
 E0 = 3e-9  # m, Table 3.2 initial tip error on every axis
 
 
@@ -178,7 +178,7 @@ def _scipy_radius(model, scenario, Ts):
     return max(abs(np.linalg.eigvals(E[:12, :12] + E[:12, 12:] @ K)))
 
 
-@pytest.mark.parametrize("scenario", ["linear", "nonlinear", "pd"])
+@pytest.mark.parametrize("scenario", STATE_FEEDBACK)
 def test_sampled_loop_radius_second_method(model, scenario):
     """The 50-digit per-axis radius agrees with scipy/numpy on the full loop, and for a
     short Ts it is exp(Ts * spectral abscissa of the continuous loop) (closed form)."""

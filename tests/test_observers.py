@@ -11,6 +11,7 @@ from afmgen.physics.model import axes_from_model
 from afmgen.physics.observers import Observer, observer_rhs
 from afmgen.run.runtime import simulate
 from afmgen.design.stability import eigenvalues, largest_stable_step
+from conftest import OUTPUT_FEEDBACK, run_cli
 
 
 def _error_matrix(model, kind, literal):
@@ -150,20 +151,14 @@ def test_cascaded_loop_converges_and_estimates_the_force(model):
     assert np.all(np.abs(of.x_t[-1]) < 1e-10)
 
 
-def test_cli_refuses_an_unstable_step(tmp_path):
-    import subprocess
-    import sys
-
-    r = subprocess.run(
-        [sys.executable, "-m", "afmgen.cli", "simulate", "combined-hgo", "--integrator", "rk4", "--t-end", "1e-6"],
-        capture_output=True, text=True, timeout=300,
-    )
-    assert r.returncode == 2
-    assert "beyond the stability bound of rk4" in r.stderr and "largest stable step 9.2" in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1
+def test_cli_refuses_an_unstable_step(capsys):
+    code, _, err = run_cli(["simulate", "combined-hgo", "--integrator", "rk4", "--t-end", "1e-6"], capsys)
+    assert code == 2
+    assert "beyond the stability bound of rk4" in err and "largest stable step 9.2" in err
+    assert len(err.strip().splitlines()) == 1
 
 
-@pytest.mark.parametrize("scenario", ["combined-hgo", "cascaded-ehgo"])
+@pytest.mark.parametrize("scenario", OUTPUT_FEEDBACK)
 def test_literal_observers_are_refused_as_unstable(scenario):
     """As printed (literal = true), both output-feedback loops are unstable at the origin;
     the run is refused with the spectral abscissa unless forced."""

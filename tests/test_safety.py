@@ -2,6 +2,11 @@
 
 The C tools come from Debian's packages (`make tools`, run by `make test`); a missing tool
 fails its test with that reason rather than skipping it.
+
+The suite runs in one process on a machine with (at least) two cores, so independent
+compiles and runs of a test are started together, and the fuzz harnesses are built and run
+one after the other in a background thread from the start of the session (conftest calls
+`start_in_background`); each test_fuzz_the_loop waits for and checks its scenario's run.
 """
 
 import glob
@@ -10,6 +15,7 @@ import re
 import shutil
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -20,10 +26,10 @@ from afmgen.design import describe
 from afmgen.errors import BuildError
 from afmgen.paths import GENERATED_DIR
 from afmgen.run.runtime import simulate
+from conftest import SCENARIOS
 
-SCENARIOS = ["linear", "nonlinear", "pd", "combined-hgo", "cascaded-ehgo"]
 HARNESS = os.path.join(os.path.dirname(__file__), "c", "fuzz_loop.c")
-FUZZ_SECONDS = int(os.environ.get("AFMGEN_FUZZ_SECONDS", "10"))  # per scenario
+FUZZ_SECONDS = int(os.environ.get("AFMGEN_FUZZ_SECONDS", "3"))  # per scenario; 60 for a deep run
 
 
 def _tool(name):
@@ -39,15 +45,34 @@ def _sources(scenario):
     return p, d, [str(d / f"{p}_sim.c"), str(d / f"{p}_kernels.c")]
 
 
+def _together(cmds, capture=True, check=False, timeout=600):
+    """Run the commands at the same time; their CompletedProcess, in order. capture=False
+    leaves the output to pytest's capture; check=True raises CalledProcessError for the
+    first command that failed, as subprocess.run(check=True) does."""
+    out = subprocess.PIPE if capture else None
+    procs = [subprocess.Popen(c, stdout=out, stderr=out, text=True) for c in cmds]
+    try:
+        outs = [p.communicate(timeout=timeout) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    done = [subprocess.CompletedProcess(c, p.returncode, o, e) for c, p, (o, e) in zip(cmds, procs, outs)]
+    if check:
+        for d in done:
+            d.check_returncode()
+    return done
+
+
 def test_cppcheck_on_generated():
     cppcheck = _tool("cppcheck")
+    cmds = []
     for scenario in SCENARIOS:
         d = GENERATED_DIR / scenario
-        r = subprocess.run(
-            [cppcheck, "--error-exitcode=1", "--enable=warning,portability,performance", "--std=c99", "--quiet",
-             f"-I{d}", *sorted(glob.glob(str(d / "*.c")))],
-            capture_output=True, text=True, timeout=300,
-        )
+        cmds.append([cppcheck, "--error-exitcode=1", "--enable=warning,portability,performance", "--std=c99", "--quiet",
+                     f"-I{d}", *sorted(glob.glob(str(d / "*.c")))])
+    for scenario, r in zip(SCENARIOS, _together(cmds, timeout=300)):
         assert r.returncode == 0 and r.stderr.strip() == "", (scenario, r.stderr)
 
 
@@ -61,37 +86,67 @@ def test_standalone_runs_clean_under_asan_ubsan(scenario, tmp_path):
     main = str(d / f"main_{p}.c")
     san, opt = tmp_path / "san", tmp_path / "opt"
     flags = ["-std=c99", "-ffp-contract=off", f"-I{d}"]
-    subprocess.run([gcc, "-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all", *flags,
-                    "-o", str(san), main, *src, "-lm"], check=True, timeout=600)
-    subprocess.run([gcc, "-O2", *flags, "-o", str(opt), main, *src, "-lm"], check=True, timeout=600)
+    _together([[gcc, "-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all", *flags,
+                "-o", str(san), main, *src, "-lm"],
+               [gcc, "-O2", *flags, "-o", str(opt), main, *src, "-lm"]], capture=False, check=True)
     dt = "2e-9" if scenario == "cascaded-ehgo" else "1e-9"
-    for args in (["2e-6", dt, "zero", "1.9"], ["2e-6", dt, "raster", "1.9"]):
-        a = subprocess.run([str(san), *args], capture_output=True, text=True, timeout=600)
-        b = subprocess.run([str(opt), *args], capture_output=True, text=True, timeout=600)
+    cases = (["2e-6", dt, "zero", "1.9"], ["2e-6", dt, "raster", "1.9"])
+    runs = _together([[str(exe), *args] for args in cases for exe in (san, opt)])
+    for a, b in zip(runs[0::2], runs[1::2]):
         assert a.returncode == 0 and a.stderr == "", a.stderr[-2000:]
         assert a.stdout == b.stdout and len(a.stdout.splitlines()) >= 2
+
+
+def _fuzz(scenario, folder):
+    """Build the libFuzzer harness of a scenario in folder and run it for FUZZ_SECONDS:
+    (build, run) CompletedProcess, run None if the build failed."""
+    clang = _tool("clang")
+    p, d, src = _sources(scenario)
+    exe = folder / "fuzz"
+    build = subprocess.run(
+        [clang, "-O1", "-g", "-fsanitize=fuzzer,address,undefined", "-fno-sanitize-recover=all",
+         f"-DSIM_HEADER=\"{p}_sim.h\"", f"-DP={p}", f"-DPU={p.upper()}", f"-I{d}", "-o", str(exe), HARNESS, *src, "-lm"],
+        capture_output=True, text=True, timeout=600,
+    )
+    if build.returncode != 0:
+        return build, None
+    corpus = folder / "corpus"
+    corpus.mkdir()
+    run = subprocess.run(
+        [str(exe), f"-max_total_time={FUZZ_SECONDS}", "-seed=1", "-print_final_stats=1",
+         f"-artifact_prefix={folder}/", str(corpus)],
+        capture_output=True, text=True, timeout=FUZZ_SECONDS + 300,
+    )
+    return build, run
+
+
+_FUZZ = {}  # scenario -> Future of _fuzz(scenario, folder), started by start_in_background
+
+
+def start_in_background(items, tmp_path_factory):
+    """Called by conftest at the start of the session with this module's selected tests:
+    build and run the fuzz harness of every selected test_fuzz_the_loop scenario, one after
+    the other, in a background thread. Returns what stops it at the end of the session."""
+    scenarios = [i.callspec.params["scenario"] for i in items if i.originalname == "test_fuzz_the_loop"]
+    if not scenarios:
+        return lambda: None
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fuzz")
+    for sc in scenarios:
+        _FUZZ[sc] = pool.submit(_fuzz, sc, tmp_path_factory.mktemp(f"fuzz-{sc}"))
+    return lambda: pool.shutdown(cancel_futures=True)
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_fuzz_the_loop(scenario, tmp_path):
     """libFuzzer feeds arbitrary doubles (NaN, inf, subnormal, huge) as state, time,
-    parameters and step to the RHS, the control law and every integrator."""
-    clang = _tool("clang")
-    p, d, src = _sources(scenario)
-    exe = tmp_path / "fuzz"
-    r = subprocess.run(
-        [clang, "-O1", "-g", "-fsanitize=fuzzer,address,undefined", "-fno-sanitize-recover=all",
-         f"-DSIM_HEADER=\"{p}_sim.h\"", f"-DP={p}", f"-DPU={p.upper()}", f"-I{d}", "-o", str(exe), HARNESS, *src, "-lm"],
-        capture_output=True, text=True, timeout=600,
-    )
-    assert r.returncode == 0, r.stderr[-2000:]
-    corpus = tmp_path / "corpus"
-    corpus.mkdir()
-    r = subprocess.run(
-        [str(exe), f"-max_total_time={FUZZ_SECONDS}", "-seed=1", "-print_final_stats=1",
-         f"-artifact_prefix={tmp_path}/", str(corpus)],
-        capture_output=True, text=True, timeout=FUZZ_SECONDS + 300,
-    )
+    parameters and step to the RHS, the control law and every integrator, for
+    $AFMGEN_FUZZ_SECONDS per scenario (default 3: a smoke run of every harness, some 1e5
+    inputs each); `AFMGEN_FUZZ_SECONDS=60 pytest tests/test_safety.py -k fuzz` is a deep run.
+    The harness is built and run in the background from the start of the session (module
+    docstring); without that, here."""
+    job = _FUZZ.pop(scenario, None)
+    build, r = job.result() if job is not None else _fuzz(scenario, tmp_path)
+    assert build.returncode == 0, build.stderr[-2000:]
     assert r.returncode == 0, r.stderr[-3000:]
     runs = int(re.search(r"stat::number_of_executed_units:\s*(\d+)", r.stderr).group(1))
     assert runs > 1000
@@ -109,12 +164,13 @@ def test_failing_kernel_is_reported(scenario, tmp_path):
     flags = ["-std=c99", "-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all", f"-I{d}"]
     renames = [f"-D{p}_{k}=failing_{k}" for k in ("rhs", "rhs_explicit", "control")]
     harness = os.path.join(os.path.dirname(__file__), "c", "kernel_fault.c")
-    objs = []
+    objs, compiles = [], []
     for src, extra in ((str(d / f"{p}_sim.c"), renames), (str(d / f"{p}_kernels.c"), []),
                        (harness, [f'-DSIM_HEADER="{p}_sim.h"', f'-DKERNELS_HEADER="{p}_kernels.h"', f"-DP={p}",
                                   f"-DPU={p.upper()}"])):
         objs.append(str(tmp_path / (os.path.basename(src) + ".o")))
-        subprocess.run([gcc, *flags, *extra, "-c", "-o", objs[-1], src], check=True, timeout=600)
+        compiles.append([gcc, *flags, *extra, "-c", "-o", objs[-1], src])
+    _together(compiles, capture=False, check=True)
     exe = tmp_path / "kernel_fault"
     subprocess.run([gcc, *flags, "-o", str(exe), *objs, "-lm"], check=True, timeout=600)
     r = subprocess.run([str(exe)], capture_output=True, text=True, timeout=600)
@@ -150,11 +206,9 @@ def test_simulation_is_deterministic(model, tmp_path):
     a = simulate(model, "combined-hgo", t_end=2e-5, record_every=10)
     b = simulate(model, "combined-hgo", t_end=2e-5, record_every=10)
     assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)
-    outs = []
-    for k in range(2):
-        out = tmp_path / f"r{k}.npz"
-        subprocess.run([sys.executable, "-m", "afmgen.cli", "simulate", "cascaded-ehgo", "--t-end", "2e-5",
-                        "--out", str(out), "--quiet"], check=True, timeout=300)
-        outs.append(np.load(out))
+    files = [tmp_path / f"r{k}.npz" for k in range(2)]  # two processes, run at the same time
+    _together([[sys.executable, "-m", "afmgen.cli", "simulate", "cascaded-ehgo", "--t-end", "2e-5",
+                "--out", str(out), "--quiet"] for out in files], capture=False, check=True, timeout=300)
+    outs = [np.load(out) for out in files]
     for key in ("t", "x_t", "u", "f_hat", "sigma_1"):
         assert np.array_equal(outs[0][key], outs[1][key]), key

@@ -7,8 +7,6 @@ broken model files that must fail on the right condition."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from fractions import Fraction
 from pathlib import Path
 
@@ -20,18 +18,33 @@ from afmgen.verify import spectrum as S
 from afmgen.spec import load_model
 from afmgen.design.laws import fts_slope, nonlinear_design
 from afmgen.physics.model import axes_from_model, stacked_blocks
+from conftest import OUTPUT_FEEDBACK, run_cli
 
 MODELS = Path(__file__).parent / "models"
 
 
 @pytest.fixture(scope="module")
-def thesis():
-    return load_model()
+def thesis(model):
+    return model  # conftest's session-wide thesis model
 
 
 @pytest.fixture(scope="module")
 def checked(thesis):
     return C.check(thesis)
+
+
+@pytest.fixture(scope="module")
+def check_file():
+    """C.check of a model file of tests/models/ at a grid, computed once per (file, grid)
+    in this module (several tests look at the same broken model)."""
+    memo = {}
+
+    def check(name, grid):
+        if (name, grid) not in memo:
+            memo[name, grid] = C.check(load_model(MODELS / f"{name}.toml"), grid=grid)
+        return memo[name, grid]
+
+    return check
 
 
 def _by_id(res):
@@ -175,17 +188,17 @@ def test_per_axis_constants_bound_the_full_box(thesis, checked):
     ("verify_undamped", "4.2.1(a)"),
     ("verify_eps_high", "4.2.2 (eps*)"),
 ])
-def test_broken_models_fail_on_their_condition(checked, name, failing):
+def test_broken_models_fail_on_their_condition(checked, check_file, name, failing):
     assert _by_id(checked)[failing].passed or failing == "4.2.2 (eps*)"
-    res = _by_id(C.check(load_model(MODELS / f"{name}.toml"), grid=61))
+    res = _by_id(check_file(name, 61))
     assert not res[failing].passed
 
 
-def test_epsilon_bound_separates_weak_force_models():
+def test_epsilon_bound_separates_weak_force_models(check_file):
     """The weak-force model satisfies eps < eps* at eps = 1e-9 and fails at eps = 0.1; eps*
     itself hardly depends on eps (the constants are slow-time quantities)."""
-    lo = _by_id(C.check(load_model(MODELS / "verify_weak_force.toml"), grid=61))["4.2.2 (eps*)"]
-    hi = _by_id(C.check(load_model(MODELS / "verify_eps_high.toml"), grid=61))["4.2.2 (eps*)"]
+    lo = _by_id(check_file("verify_weak_force", 61))["4.2.2 (eps*)"]
+    hi = _by_id(check_file("verify_eps_high", 61))["4.2.2 (eps*)"]
     assert lo.passed and not hi.passed
     assert lo.constants["epsilon*"] == pytest.approx(hi.constants["epsilon*"], rel=1e-2)
     assert 1e-9 < lo.constants["epsilon*"] < 0.1
@@ -222,28 +235,29 @@ def test_spectrum_inconclusive_when_methods_disagree():
     assert sp_.verdict == "inconclusive" and not sp_.stable
 
 
-@pytest.mark.parametrize("scenario", ["combined-hgo", "cascaded-ehgo"])
+@pytest.mark.parametrize("scenario", OUTPUT_FEEDBACK)
 def test_separation_principle_exact_on_lateral_axes(thesis, scenario):
     assert S.separation_exact(thesis, scenario, 0) < 1e-30
     assert S.separation_exact(thesis, scenario, 1) < 1e-30
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "afmgen.cli", "verify", *args], capture_output=True, text=True)
+def _cli(capsys, *args):
+    """`afmgen verify ARGS` in this process: (exit code, stdout, stderr)."""
+    return run_cli(["verify", *args], capsys)
 
 
 @pytest.mark.parametrize("name, failing", [("verify_undamped", "4.2.1(a)"), ("verify_eps_high", "4.2.2 (eps*)")])
-def test_cli_exit_1_on_broken_models(tmp_path, name, failing):
+def test_cli_exit_1_on_broken_models(tmp_path, capsys, name, failing):
     out = tmp_path / name
-    p = _cli("--model", str(MODELS / f"{name}.toml"), "--out", str(out), "--grid", "41", "--quiet")
-    assert p.returncode == 1, p.stderr
+    code, _, err = _cli(capsys, "--model", MODELS / f"{name}.toml", "--out", out, "--grid", "41", "--quiet")
+    assert code == 1, err
     assert not {c["id"]: c for c in json.loads((out / "verify.json").read_text())["conditions"]}[failing]["passed"]
 
 
-def test_cli_writes_report_and_exit_codes(tmp_path):
+def test_cli_writes_report_and_exit_codes(tmp_path, capsys):
     out = tmp_path / "v"
-    p = _cli("--model", str(MODELS / "verify_contact.toml"), "--out", str(out), "--grid", "41", "--quiet")
-    assert p.returncode == 1, p.stderr
+    code, _, err = _cli(capsys, "--model", MODELS / "verify_contact.toml", "--out", out, "--grid", "41", "--quiet")
+    assert code == 1, err
     text = (out / "report.md").read_text()
     assert "2.3.1(a)" in text and "**FAIL**" in text
     raw = (out / "verify.json").read_text()
@@ -254,26 +268,26 @@ def test_cli_writes_report_and_exit_codes(tmp_path):
         f"fig_{x}.png" for x in ["A_1", "A_2", "A_3", "A_4", "A_5", "A_6", "A_7", "A_8", "A_9", "A_10", "A_11", "B_1"])
 
 
-def test_failed_design_still_reports_every_condition():
-    res = C.check(load_model(MODELS / "verify_undamped.toml"), grid=41)
+def test_failed_design_still_reports_every_condition(check_file):
+    res = check_file("verify_undamped", 41)
     assert [r.id for r in res.results] == C.ORDER
     eps = _by_id(res)["4.2.2 (eps*)"]
     assert not eps.passed and "no design" in eps.detail
 
 
-def test_cli_bad_input(tmp_path):
+def test_cli_bad_input(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text((MODELS / "verify_contact.toml").read_text().replace("e_2 = 1.2e-4", "e_2 = -1.2e-4"))
-    p = _cli("--model", str(bad), "--out", str(tmp_path / "o"))
-    assert p.returncode == 2
-    assert p.stderr.strip() == "afmgen: bad.toml: verify.e_2: must be a finite number > 0 [m/s], got -0.00012"
+    code, _, err = _cli(capsys, "--model", bad, "--out", tmp_path / "o")
+    assert code == 2
+    assert err.strip() == "afmgen: bad.toml: verify.e_2: must be a finite number > 0 [m/s], got -0.00012"
     assert not (tmp_path / "o").exists()
-    p = _cli("--grid", "3", "--out", str(tmp_path / "o"))
-    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "--grid" in p.stderr
+    code, _, err = _cli(capsys, "--grid", "3", "--out", tmp_path / "o")
+    assert code == 2 and err.count("\n") == 1 and "--grid" in err
     gap = tmp_path / "gap.toml"
     gap.write_text((MODELS / "verify_undamped.toml").read_text().replace("contact_gap = 2e-10", "contact_gap = 2e-9 "))
-    p = _cli("--model", str(gap), "--out", str(tmp_path / "o"))
-    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "simulation.contact_gap" in p.stderr
+    code, _, err = _cli(capsys, "--model", gap, "--out", tmp_path / "o")
+    assert code == 2 and err.count("\n") == 1 and "simulation.contact_gap" in err
     assert not (tmp_path / "o").exists()
 
 
