@@ -365,7 +365,7 @@ def render(results: dict) -> str:
     for sc in results["scenarios"]:
         b = sc["build"]
         out += [f"## {sc['scenario']} (dt = {sc['dt']:g} s, row 1 = generated {sc['default_integrator']})", "",
-                f"Code generation {b['generate_s']:.2f} s, compilation {b['compile_s']:.2f} s, "
+                f"Printing the described scenario's files {b['generate_s']:.2f} s, compilation {b['compile_s']:.2f} s, "
                 f"cached rebuild {b['cached_rebuild_s'] * 1e3:.1f} ms.", "",
                 "| method | steps | ns/step | wall [s] | ratio to row 1 | peak Python heap [kB] | tip diff to row 1 [m] "
                 "| tip diff to reference [m] | note |",
