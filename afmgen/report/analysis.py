@@ -113,9 +113,12 @@ def run_all(runs: list[Run], workers: int | None = None, desc: str = "runs") -> 
     return out
 
 
-def stable_dt(model: ModelFile, scenario: str, dt_max: float = 1e-9) -> float:
-    """dt_max, or half the RK4 stability bound when that is smaller, to 2 digits."""
-    h, _ = stable_step(describe(model, scenario), "rk4")
+def stable_dt(model: ModelFile, scenario: str, dt_max: float = 1e-9) -> float | None:
+    """dt_max, or half the RK4 stability bound when that is smaller, to 2 digits; None
+    when the linearised loop is unstable (no step is stable)."""
+    h, abscissa = stable_step(describe(model, scenario), "rk4")
+    if abscissa >= 0 or h <= 0:
+        return None
     dt = min(dt_max, 0.5 * h)
     mag = 10 ** np.floor(np.log10(dt))
     return float(np.floor(dt / mag * 10) / 10 * mag)
@@ -127,12 +130,18 @@ def stable_dt(model: ModelFile, scenario: str, dt_max: float = 1e-9) -> float:
 def epsilon_sweep(model: ModelFile, t_end: float = 2e-3, epsilons=EPSILONS) -> dict:
     """Figs. 3.11 / 4.11: linear and nonlinear control for eps from 0.1 down to 0.01,
     with z_1,0 = 0 as in the thesis; also the near-optimality numbers J_c vs V_s(e_0)."""
-    runs = []
+    runs, unstable = [], {}
     for eps in epsilons:
         variant = with_changes(model, {("plant", "epsilon"): eps, ("initial", "z_1"): 0.0}, f"eps={eps:g}, z_1,0=0")
         for c in ("linear", "nonlinear"):
-            runs.append(Run(f"{c}|{eps}", variant, c, t_end, dt=stable_dt(variant, c), record_every=20))
-    done = run_all(runs, desc="epsilon sweep")
+            dt = stable_dt(variant, c)
+            if dt is None:  # not run: say why instead of simulating an unstable loop
+                _, abscissa = stable_step(describe(variant, c), "rk4")
+                unstable[f"{c}|{eps}"] = (f"not run: the linearised loop is unstable at ε = {eps:g} "
+                                          f"(largest real part of its eigenvalues {abscissa:.3g} 1/s)")
+            runs.append(Run(f"{c}|{eps}", variant, c, t_end, dt=dt, record_every=20))
+    done = run_all([r for r in runs if r.label not in unstable], desc="epsilon sweep")
+    done.update({label: (None, why) for label, why in unstable.items()})
     table = []
     for r in runs:
         res, err = done[r.label]

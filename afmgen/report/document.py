@@ -124,7 +124,12 @@ def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig
              f"z_b = {axes_from_model(model.plant)[1].z_b * 1e9:.4g} nm; failures confirmed down to dt = {roa['dt_finest']:.2g} s): "
              f"outcomes linear {counts['linear']}, nonlinear {counts['nonlinear']} | {verdict} |")
     rows = [r for r in sweep["table"] if r["controller"] == "nonlinear" and "J_c" in r]
-    if rows:
+    if len(rows) == 1:
+        r = rows[0]
+        L.append("| near-optimality, J_c → V_s(e_0) as ε → 0 (Theorem 4.2.1) | "
+                 f"ε = {r['epsilon']:g}: J_c/V_s = {r['J_c'] / r['V_s']:.4f} | one ε only: "
+                 "the nonlinear runs at the other ε did not complete (ε table below), so no trend can be read |")
+    elif rows:
         gap = [abs(r["J_c"] / r["V_s"] - 1) for r in rows]
         shrinks = all(b_ < a_ for a_, b_ in zip(gap, gap[1:]))
         verdict = "|J_c/V_s − 1| shrinks at every step of ε toward 0" if shrinks else "|J_c/V_s − 1| does not shrink monotonically with ε"
@@ -153,8 +158,14 @@ def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig
           "| controller | ε | dt [s] | settling x/y/z [µs] | J_c | V_s(e_0) | note |", "|---|---|---|---|---|---|---|"]
     for r in sweep["table"]:
         st = "/".join(f"{s * 1e6:.0f}" for s in r.get("settling_s", [])) or "–"
-        L.append(f"| {r['controller']} | {r['epsilon']:g} | {r['dt']:.2g} | {st} | "
-                 f"{r.get('J_c', float('nan')):.4g} | {r.get('V_s', float('nan')):.4g} | {r['error'] or ''} |")
+        dt = "–" if r["dt"] is None else f"{r['dt']:.2g}"
+        if "J_c" in r:
+            jc, vs = f"{r['J_c']:.4g}", f"{r['V_s']:.4g}"
+        elif r["error"]:
+            jc = vs = "–"
+        else:  # J_c and V_s are defined for the nonlinear design (4.19) only
+            jc = vs = "n/a (cost (4.19) of the nonlinear design)"
+        L.append(f"| {r['controller']} | {r['epsilon']:g} | {dt} | {st} | {jc} | {vs} | {r['error'] or ''} |")
     L += ["", *[f"![{p.stem}]({_rel(p, out)})" for p in eps_figs], "", "### Controller comparison (Fig. 4.12)", "",
           f"![controller comparison]({_rel(comp_fig, out)})", "", "### Region of attraction", "",
           f"![region of attraction]({_rel(roa_fig, out)})", ""]
