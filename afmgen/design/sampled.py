@@ -27,7 +27,7 @@ signals stay far inside float range (in SI, R_H = 1.36e-70 J m^6 is below it).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
+from typing import Any, Callable, Protocol
 
 import casadi as cs
 import mpmath as mp
@@ -43,8 +43,21 @@ from afmgen.physics.model import stacked_axis
 from afmgen.physics.observers import STATE_NAMES, estimates, observer_rhs
 from afmgen.spec import facts
 
-if TYPE_CHECKING:
-    from afmgen.design.description import Description
+
+
+class Described(Protocol):
+    """What the sampled-data design reads of a scenario's description
+    (:class:`afmgen.design.description.Description` has it; the description module
+    imports this one, not the other way round)."""
+
+    model: Any
+    scenario: Any
+    axes: tuple
+    tip: Any
+    design: Any
+    law: Callable[..., Any]
+    observer: Any
+    firmware: Any
 
 _DPS = 50
 
@@ -100,7 +113,7 @@ def _measured(kind: str | None) -> list[int]:
     return [0, 1, 2, 6, 7, 8] if kind == "combined" else [6, 7, 8]
 
 
-def maps(desc: Description) -> Maps:
+def maps(desc: Described) -> Maps:
     """The firmware controller's linear maps of a scenario (SI): exact CasADi Jacobians
     of its law (the thesis' collapsed law, or the "dlqr" law) and of its observer."""
     model, d, axes = desc.model, desc.design, desc.axes
@@ -140,7 +153,7 @@ def maps(desc: Description) -> Maps:
                 xhat_units=tuple(facts.observer_unit(n) for n in STATE_NAMES[kind] for _ in range(3)))
 
 
-def sampled_law(desc: Description):
+def sampled_law(desc: Described):
     """``[firmware] law = "dlqr"``: the law u = K_e e + K_z z of the discrete-time LQR of
     the plant's mechanics (2.2) (F_ts = 0), sampled with a zero-order hold at Ts, for the
     cost weights (4.19) on e and z (2.11) of the controller section named by
@@ -251,7 +264,7 @@ def discretise(fm: Maps, Ts: float) -> Discrete:
 # the sampled closed loop, linearised at the equilibrium
 
 
-def plant_linear(desc: Description, force: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def plant_linear(desc: Described, force: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) of the scenario's plant (2.2) at the equilibrium (``afmgen.design.loop``)."""
     return loop_plant_linear(list(desc.axes), desc.tip, force)
 
@@ -263,7 +276,7 @@ def _rounded(M: mp.matrix, dtype) -> mp.matrix:
     return mp.matrix([[mp.mpf(float(dtype(float(M[i, j])))) for j in range(M.cols)] for i in range(M.rows)])
 
 
-def sampled_loop(desc: Description, Ts: float, dtype=None) -> list[mp.matrix]:
+def sampled_loop(desc: Described, Ts: float, dtype=None) -> list[mp.matrix]:
     """One-sample maps of the linearised sampled loop, one per axis (mpmath matrices).
 
     State feedback: x_{k+1} = (A_d + B_d K) x_k. Output feedback, with
@@ -326,14 +339,14 @@ def sampled_loop(desc: Description, Ts: float, dtype=None) -> list[mp.matrix]:
     return out
 
 
-def spectral_radius(desc: Description, Ts: float, dtype=None) -> float:
+def spectral_radius(desc: Described, Ts: float, dtype=None) -> float:
     """Largest |eigenvalue| of the linearised sampled loop at sample period Ts [s]."""
     loops = sampled_loop(desc, Ts, dtype)
     with mp.workdps(_DPS):
         return max(float(max(abs(e) for e in mp.eig(M, left=False, right=False))) for M in loops)
 
 
-def largest_stable_Ts(desc: Description, Ts_min: float = 1e-11, Ts_max: float = 1e-5) -> float:
+def largest_stable_Ts(desc: Described, Ts_min: float = 1e-11, Ts_max: float = 1e-5) -> float:
     """Largest Ts such that the sampled loop is stable on a log grid from Ts_min up to
     it, refined by bisection to 1e-2 relative; 0 if Ts_min is already unstable."""
     return largest_stable(lambda h: spectral_radius(desc, h) < 1.0, Ts_min, Ts_max, rel=1.01, n_grid=13)
@@ -362,7 +375,7 @@ class Internal:
     c2: float
 
 
-def internal(fm: Maps, desc: Description, Ts: float) -> Internal:
+def internal(fm: Maps, desc: Described, Ts: float) -> Internal:
     """The firmware's constants at sample period Ts [s] in internal units."""
     tip = desc.tip
     sy, sr = _scale(fm.y_units), _scale(REF_UNITS)
@@ -391,6 +404,6 @@ class FirmwareDesign:
     internal: Internal
 
 
-def firmware_design(desc: Description) -> FirmwareDesign:
+def firmware_design(desc: Described) -> FirmwareDesign:
     fm = maps(desc)
     return FirmwareDesign(fm, desc.scenario.Ts, internal(fm, desc, desc.scenario.Ts))
