@@ -10,6 +10,7 @@ Python templates are rendered from; its sha256 keys the build cache.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
@@ -88,9 +89,7 @@ class Description:
             "controller": self.design.controller,
             "controller_notes": {**self.design.notes, **gains},
             "parameters": _jsonable(params),
-            "options": {"t_end": sc.options.t_end, "dt": sc.options.dt, "integrator": sc.options.integrator,
-                        "record_every": sc.options.record_every, "contact_gap": sc.options.contact_gap,
-                        "state_bound": sc.options.state_bound, "Ts": sc.Ts},
+            "options": {**dataclasses.asdict(sc.options), "Ts": sc.Ts},
             "design_matrices": _jsonable(self.design.matrices),
             "design_residuals": self.design.residuals,
             "integrators": list(facts.INTEGRATOR_NAMES),
