@@ -2,7 +2,9 @@
 ``<p>_ctrl_f32.c/.h`` (float, prefix <p>_f32), rendered from one template pair.
 
 Every constant comes from the description JSON's ``firmware`` section (internal units
-nm, us, nN, V; see ``afmgen.design.sampled``)."""
+nm, us, nN, V; see ``afmgen.design.sampled``). Each header names its build: ``<Q>_CTRL_BUILD``
+is the first 16 hex digits of the description's sha256 (:func:`build_id`), and the source
+stops with ``#error`` when compiled against a header whose build differs."""
 
 from __future__ import annotations
 
@@ -27,6 +29,13 @@ def _rows(M: np.ndarray, names: list[str], real: str) -> list[list[tuple[str, st
         big = np.max(np.abs(row)) if row.size else 0.0
         out.append([(c_literal(c, real), names[j]) for j, c in enumerate(row) if c != 0 and abs(c) >= NEGLIGIBLE * big])
     return out
+
+
+def build_id(desc: Description) -> str:
+    """The build identity of a scenario's library: the first 16 hex digits of the
+    description's sha256 (``desc.sha256``, the hash of design.json's content), which
+    changes with every parameter, option or design that the code is rendered from."""
+    return desc.sha256[:16]
 
 
 def _y_doc(kind: str | None) -> list[str]:
@@ -69,7 +78,8 @@ def sources(desc: Description) -> dict[str, str]:
         ctx = dict(
             banner=banner(j), scenario=scenario, controller=controller, observer=kind, real=real,
             q=q, Q=q.upper(), file_suffix=suffix, q_header=f"{p}_ctrl{suffix}.h",
-            Ts_text=f"{Ts:g}", Ts_lit=lit(Ts), z_b_text=f"{it['z_b'] * s_m:.5g}",
+            Ts_text=f"{Ts:g}", Ts_lit=lit(Ts), z_b_text=f"{it['z_b'] * s_m:.5g}", z_b_si=lit(j["z_b"]),
+            build=build_id(desc), q_source=f"{p}_ctrl{suffix}.c",
             n_y=n_y, n_o=n_o, y_index=fw["y_index"], y_doc=_y_doc(kind), obs_states=observer_state_doc(j["observer_states"]),
             ctx_reals=(n_o + n_y + 6) if kind else 6,
             stack_reals=(2 * n_y + n_o + 9) if kind else (n_y + 13),

@@ -79,6 +79,31 @@ def kernel_sources(fns: dict[str, cs.Function], p: str) -> dict[str, str]:
     return out
 
 
+# What each plant component is, for the standalone main's --help.
+_PLANT_DOC = {"x_t": "tip position", "v_t": "tip velocity", "x_p": "piezotube position", "v_p": "piezotube velocity"}
+_UNIT_TOKEN = {"m/s": "m_per_s", "m/s^2": "m_per_s2"}  # units in CSV column names (identifier characters only)
+
+
+def csv_columns(j: dict) -> list[dict]:
+    """The standalone main's CSV columns, in order: ``name`` (the header's, ending in its
+    unit, e.g. ``x_t_x_m``, ``v_t_z_m_per_s``), ``group`` (the columns of one quantity,
+    joined by commas) with its ``unit`` and ``doc`` (for --help), from the facts
+    (PLANT_STATES, observer_unit) and the description's observer states."""
+    def token(unit):
+        return _UNIT_TOKEN.get(unit, unit)
+
+    groups = [("t", "s", "time", False)]
+    groups += [(n, u, _PLANT_DOC[n] + (" (z: height above the force equilibrium z_b)" if n == "x_t" else ""), True)
+               for n, u in facts.PLANT_STATES]
+    groups += [(n, facts.observer_unit(n), f"{j['observer']} observer's estimate {n}", True) for n in j["observer_states"]]
+    groups += [("u", "V", "piezotube voltages", True), ("f_ts", "N", "tip-sample force (2.4), positive = repulsive", False)]
+    out = []
+    for name, unit, doc, per_axis in groups:
+        names = [f"{name}_{a}_{token(unit)}" for a in "xyz"] if per_axis else [f"{name}_{token(unit)}"]
+        out.append(dict(names=names, group=",".join(names), unit=unit, doc=doc))
+    return out
+
+
 def integrator_rows() -> list[dict]:
     """facts.INTEGRATORS for the templates: every id, and the explicit tableaux with
     their coefficients as C literals (zeros left out)."""
@@ -142,6 +167,8 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         p_raster=[c_literal(ras["amplitude_x"]), c_literal(ras["line_period"]), c_literal(ras["line_step_y"])],
         contact_gap=c_literal(opts["contact_gap"]),
         state_bound=c_literal(opts["state_bound"]),
+        csv_columns=csv_columns(j),
+        csv_header=",".join(n for c in csv_columns(j) for n in c["names"]),
     )
 
 

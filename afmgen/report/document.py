@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from afmgen.errors import InputError
 from afmgen.report import analysis as A
 from afmgen.report import figures as F
 from afmgen.spec.types import ModelFile
@@ -48,6 +49,10 @@ def _rel(path: Path, out: Path) -> str:
 
 
 def build(model: ModelFile, out: Path, quick: bool = False) -> Path:
+    missing = [s for s in ("linear", "nonlinear") if s not in model.scenarios]
+    if missing:
+        raise InputError(f"{model.name}: report: needs the scenarios 'linear' and 'nonlinear' (the ε sweeps and the "
+                         f"region of attraction compare them); missing: {', '.join(missing)}")
     out.mkdir(parents=True, exist_ok=True)
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)

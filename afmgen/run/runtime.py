@@ -32,6 +32,13 @@ from afmgen.spec.types import ModelFile
 
 REFERENCES = ("zero", "raster")
 CHUNK_STEPS = 10_000_000
+TURNAROUND = 0.05  # fraction of the line period left out on each side of a raster event (summary)
+# Units of the dimensional entries of Result.meta (also written into it as meta["units"]).
+META_UNITS = {
+    "dt": "s", "t_end": "s", "largest_stable_step": "s", "u_max": "V", "z_b": "m", "K_t": "N/m", "m_t": "kg",
+    "A_H": "J", "R_H": "J m^6", "r_t": "m", "epsilon": "1", "reference_parameters.amplitude_x": "m",
+    "reference_parameters.line_period": "s", "reference_parameters.line_step_y": "m",
+}
 STATUS_TEXT = {int(s): s.text for s in SimStatus if s is not SimStatus.OK}  # the C loop's faults, in words
 
 
@@ -91,7 +98,10 @@ class Result:
         return self.x[:, 12 + 3 * j : 12 + 3 * j + 3]
 
     def arrays(self) -> dict[str, np.ndarray]:
-        out = {"t": self.t, "x_t": self.x_t, "v_t": self.v_t, "x_p": self.x_p, "v_p": self.v_p, "u": self.u, "f_ts": self.f_ts}
+        """The arrays of the .npz (README, "Output format"), SI: t, the plant state, u,
+        f_ts, the reference x_ref, v_ref, the tip error e_1, and the observer's estimates."""
+        out = {"t": self.t, "x_t": self.x_t, "v_t": self.v_t, "x_p": self.x_p, "v_p": self.v_p, "u": self.u, "f_ts": self.f_ts,
+               "x_ref": self.x_ref, "v_ref": self.v_ref, "e_1": self.e_1}
         kind = self.meta.get("observer")
         if kind:
             for key, name in (("xhat_t", "xhat_1t"), ("vhat_t", "xhat_2t"), ("xhat_p", "xhat_1p"), ("vhat_p", "xhat_2p")):
@@ -255,8 +265,17 @@ def simulate(
         "observer": observer,
         "reference": reference,
         "u_max": u_max.tolist() if observer else None,
+        "reference_parameters": {"amplitude_x": float(p_ref[0]), "line_period": float(p_ref[1]),
+                                 "line_step_y": float(p_ref[2])},
         "largest_stable_step": h_stable,
+        "z_b": desc.z_b,
+        "K_t": [float(ax.k_t) for ax in desc.axes],
         "m_t": model.plant.m_t,
+        "A_H": model.plant.A_H,
+        "R_H": model.plant.R_H,
+        "r_t": model.plant.r_t,
+        "epsilon": model.plant.epsilon,
+        "units": dict(META_UNITS),
         "dt": dt,
         "t_end": n_steps * dt,
         "integrator": integrator,
@@ -306,18 +325,118 @@ def write_npz(result: Result, path: str | Path) -> None:
         raise InputError(f"--out: cannot write in {str(path.parent)!r} ({exc.strerror})") from None
 
 
+def line_tracking(result: Result, turnaround: float = TURNAROUND) -> list[dict]:
+    """Tracking error of a raster run per line: for line n (t in [n T, (n+1) T), T the
+    line period, where y* is constant) the RMS and the max of |e_1| on x and y [m] over
+    its samples away from the turnarounds.
+
+    A turnaround is the part of the line within ``turnaround`` * T (5 % by default, on
+    either side) of an event of the reference: a y step (at n T, and the start of the
+    run), or a reversal of the x triangle (at (n + 1/4) T, x* = A, and (n + 3/4) T,
+    x* = -A). With the default 30 % of each line is left out: 5 % after its y step, 10 %
+    around each reversal, 5 % before the next step. The thesis gives no scan, so this is
+    afmgen's choice: it drops the transients the reference's corners and steps excite and
+    keeps the part of the line an image would use. Every complete line is listed (the
+    last one too when the run ends on a line boundary), or the recorded part of the first
+    line when none is complete. Each entry: ``line`` (0-based), ``t0``, ``t1`` [s] (for
+    an incomplete line ``t1`` is the last row's time), ``complete``, ``samples`` (kept),
+    ``rms`` and ``max`` ([x, y], m; NaN when no sample is kept)."""
+    T = result.meta["reference_parameters"]["line_period"]
+    s = result.t / T
+    line = np.floor(s)
+    phase = s - line
+    away = np.min(np.abs(phase[:, None] - np.array([0.0, 0.25, 0.75, 1.0])[None, :]), axis=1) >= turnaround
+    n_complete = int(np.floor(s[-1] * (1 + 1e-12))) if len(s) else 0
+    out = []
+    for n in range(n_complete) if n_complete else range(1 if len(s) else 0):
+        k = (line == n) & away
+        e = np.abs(result.e_1[k, 0:2])
+        rms = np.sqrt(np.mean(e**2, axis=0)) if k.any() else np.full(2, np.nan)
+        mx = np.max(e, axis=0) if k.any() else np.full(2, np.nan)
+        t1 = (n + 1) * T if n < n_complete else float(result.t[-1])
+        out.append(dict(line=n, t0=n * T, t1=t1, complete=n < n_complete, samples=int(k.sum()),
+                        rms=rms.tolist(), max=mx.tolist()))
+    return out
+
+
+def _after(delay: float, result: Result) -> str:
+    return "at" if delay < 0.5 * result.meta["dt"] else f"{delay:.3g} s after"
+
+
+def _final_at_event(result: Result, turnaround: float = TURNAROUND) -> dict[int, str]:
+    """{axis: note} for the axes whose final |e_1| falls in a turnaround of the raster
+    reference (the last row within ``turnaround`` line periods after a y step or an x
+    reversal): that value is the reference's step, not a steady-state error."""
+    meta = result.meta["reference_parameters"]
+    T, step = meta["line_period"], meta["line_step_y"]
+    t_last = result.t[-1]
+    s = t_last / T
+    line = np.floor(s)
+    phase = s - line
+    notes = {}
+    if step != 0 and line >= 1 and phase < turnaround:
+        t_ev = line * T
+        before = result.t < t_ev
+        prev = f"; |e1| y at the last row before it {abs(result.e_1[before, 1][-1]):.4e} m" if before.any() else ""
+        notes[1] = (f"the final row (t = {t_last:g} s) is {_after(t_last - t_ev, result)} a y step of the raster "
+                    f"reference (y* stepped by {step:g} m at t = {t_ev:g} s): final |e1| y is that step landing, not a "
+                    f"steady-state error{prev}")
+    if meta["amplitude_x"] != 0:
+        for ev, where in ((0.25, "+A"), (0.75, "-A")):
+            if 0 <= phase - ev < turnaround:
+                t_ev = (line + ev) * T
+                notes[0] = (f"the final row (t = {t_last:g} s) is {_after(t_last - t_ev, result)} a reversal of the x "
+                            f"triangle (at x* = {where}, t = {t_ev:g} s): final |e1| x is in the turnaround")
+    return notes
+
+
 def summary(result: Result) -> str:
-    """Short text summary: final and peak tip errors per axis, peak |u|, speed."""
+    """Short text summary: final and peak tip errors per axis, peak |u|, speed; for a
+    raster run also the tracking error over the scan (:func:`line_tracking`: RMS and max
+    of |e_1| on x and y per line, turnarounds excluded) for the last line and as a range
+    over the lines, and a note when the final row sits at a step of the reference (a y
+    step landing at t_end is the step's own error, not a steady-state one)."""
     e1 = result.e1
-    lines = [f"scenario {result.meta['scenario']} ({result.meta['controller']}), reference {result.meta['reference']}, "
-             f"{result.meta['integrator']} dt = {result.meta['dt']:g} s, t_end = {result.meta['t_end']:g} s"]
+    meta = result.meta
+    lines = [f"scenario {meta['scenario']} ({meta['controller']}), reference {meta['reference']}, "
+             f"{meta['integrator']} dt = {meta['dt']:g} s, t_end = {meta['t_end']:g} s"]
+    raster = meta.get("reference") == "raster" and "reference_parameters" in meta and len(result.t) > 0
+    notes = _final_at_event(result) if raster else {}
     lines.append("axis   final |e1| [m]   peak |e1| [m]   peak |u| [V]")
     for i, a in enumerate("xyz"):
-        lines.append(f"  {a}    {abs(e1[-1, i]):12.4e}    {np.max(np.abs(e1[:, i])):12.4e}   {np.max(np.abs(result.u[:, i])):12.4e}")
+        mark = "*" if i in notes else " "
+        lines.append(f"  {a}    {abs(e1[-1, i]):12.4e}{mark}   {np.max(np.abs(e1[:, i])):12.4e}   {np.max(np.abs(result.u[:, i])):12.4e}")
+    for i in sorted(notes):
+        lines.append(f"* {'xyz'[i]}: {notes[i]}")
+    if raster:
+        lines += _tracking_lines(line_tracking(result), meta["reference_parameters"]["line_period"])
     rate = result.steps / result.wall_s if result.wall_s > 0 else float("inf")
-    if result.meta.get("observer"):
-        u_max = ", ".join(f"{v:.4g}" for v in result.meta["u_max"])
-        lines.append(f"observer {result.meta['observer']}, saturation |u| <= [{u_max}] V")
-    lines.append(f"largest stable step of {result.meta['integrator']}: {result.meta['largest_stable_step']:.4g} s")
+    if meta.get("observer"):
+        u_max = ", ".join(f"{v:.4g}" for v in meta["u_max"])
+        lines.append(f"observer {meta['observer']}, saturation |u| <= [{u_max}] V")
+    lines.append(f"largest stable step of {meta['integrator']}: {meta['largest_stable_step']:.4g} s")
     lines.append(f"steps {result.steps}, rows {len(result.t)}, wall {result.wall_s:.3f} s, {rate:.3e} steps/s")
     return "\n".join(lines)
+
+
+def _span(values: list[float]) -> str:
+    v = [x for x in values if np.isfinite(x)]
+    return f"{min(v):.4e} .. {max(v):.4e}" if v else "n/a"
+
+
+def _tracking_lines(per_line: list[dict], T: float) -> list[str]:
+    out = [f"raster tracking |e1| per line of {T:g} s, turnarounds excluded (samples within {TURNAROUND:.0%} of the "
+           f"line period of a y step or an x reversal):"]
+    if not per_line:
+        return out
+    last, n = per_line[-1], len(per_line)
+    head = "axis   RMS last line [m]   max last line [m]"
+    out.append(head + (f"   RMS lines 1-{n} [m]          max lines 1-{n} [m]" if n > 1 else ""))
+    for i, a in enumerate("xy"):
+        row = f"  {a}       {last['rms'][i]:11.4e}         {last['max'][i]:11.4e}"
+        if n > 1:
+            row += f"     {_span([r['rms'][i] for r in per_line])}   {_span([r['max'][i] for r in per_line])}"
+        out.append(row)
+    what = f"line {last['line'] + 1} of {n}" if last["complete"] else "line 1, incomplete"
+    out.append(f"(last line: {what}, t = {last['t0']:g} .. {last['t1']:g} s)")
+    return out

@@ -5,6 +5,12 @@ runtime -> analysis). Nothing downstream starts from an inconsistent description
 key is checked here for presence, type, finiteness and physical range, and a violation
 raises :class:`~afmgen.errors.InputError` with one line naming the file, the key and the
 constraint.
+
+The subsections of ``[observer]`` and ``[controller]`` are optional: a model needs only
+those its scenarios use (a scenario's controller and observer, the section named by
+``controller.pd.weights`` when a scenario uses the PD baseline, and the one named by
+``firmware.dlqr_weights`` when ``firmware.law = "dlqr"``). A scenario that needs a missing
+section is refused with one line naming both (:func:`check_sections`).
 """
 
 from __future__ import annotations
@@ -27,7 +33,8 @@ CONTROLLERS = ("linear", "nonlinear", "pd")
 OBSERVERS = ("combined", "cascaded")
 COMPOSITE_FORMS = ("derived", "printed")
 SCENARIO_KEYS = ("controller", "observer", "integrator", "dt", "Ts")  # Ts: firmware sample period [s]
-
+# Sections whose subsections may each be omitted when no scenario needs them (check_sections).
+SECTIONS_OF_CHOICE = ("observer", "controller")
 
 
 @dataclass(frozen=True)
@@ -233,7 +240,9 @@ def _check_value(where: str, key: Key, value: Any) -> Any:
     return _check_number(where, key, value)
 
 
-def _check_table(where: str, schema: dict[str, Any], table: Any) -> dict[str, Any]:
+def _check_table(where: str, schema: dict[str, Any], table: Any, optional_tables: bool = False) -> dict[str, Any]:
+    """Check ``table`` against ``schema``; with ``optional_tables`` a subsection (a nested
+    table of the schema) may be absent, and is then absent from the result."""
     if not isinstance(table, dict):
         raise InputError(f"{where}: must be a table, got {type(table).__name__}")
     for k in table:
@@ -242,6 +251,8 @@ def _check_table(where: str, schema: dict[str, Any], table: Any) -> dict[str, An
     out = {}
     for k, spec in schema.items():
         path = f"{where}.{k}"
+        if k not in table and optional_tables and not isinstance(spec, Key):
+            continue
         if k not in table:
             raise InputError(f"{path}: missing key")
         if isinstance(spec, Key):
@@ -295,10 +306,11 @@ def parse_model(text: str, name: str = "<string>") -> ModelFile:
             raise InputError(f"{name}: {k}: unknown key (allowed: {', '.join([*_SCHEMA, *_OPTIONAL, 'scenarios'])})")
     values = {}
     for section, schema in _SCHEMA.items():
-        if section not in raw:
+        choice = section in SECTIONS_OF_CHOICE
+        if section not in raw and not choice:
             raise InputError(f"{name}: {section}: missing key")
         try:
-            values[section] = _check_table(section, schema, raw[section])
+            values[section] = _check_table(section, schema, raw.get(section, {}), optional_tables=choice)
         except InputError as exc:
             raise InputError(f"{name}: {exc}") from None
     for section, schema in _OPTIONAL.items():
@@ -328,6 +340,41 @@ def _check_consistency(values: dict[str, Any]) -> None:
     sim = values["simulation"]
     if sim["dt"] > sim["t_end"]:
         raise InputError(f"simulation.dt: must be <= simulation.t_end ({sim['t_end']} s), got {sim['dt']}")
+    check_sections(values)
+
+
+def needed_sections(values: dict[str, Any]) -> list[tuple[str, str, str]]:
+    """The optional sections a model's scenarios use, as (who needs it, section, why):
+    ``who`` is ``scenarios.<name>`` or ``firmware.dlqr_weights``, ``section`` e.g.
+    ``observer.cascaded``, ``why`` empty or the setting that names the section. A scenario
+    needs its controller's section; the PD baseline also the section its
+    ``controller.pd.weights`` names; an output-feedback scenario its observer's section.
+    ``firmware.law = "dlqr"`` needs the section ``firmware.dlqr_weights`` names. (The
+    state-feedback scenario named by ``output_feedback.saturation_source`` is a scenario
+    of the file, so its own needs are in the list.)"""
+    out = []
+    pd = values["controller"].get("pd")
+    for n, entry in values["scenarios"].items():
+        who = f"scenarios.{n}"
+        out.append((who, f"controller.{entry['controller']}", ""))
+        if entry["controller"] == "pd" and pd is not None:
+            out.append((who, f"controller.{pd['weights']}", f'controller.pd.weights = "{pd["weights"]}"'))
+        if entry["observer"] is not None:
+            out.append((who, f"observer.{entry['observer']}", ""))
+    fw = values["firmware"]
+    if fw["law"] == "dlqr":
+        out.append(("firmware.dlqr_weights", f"controller.{fw['dlqr_weights']}", 'firmware.law = "dlqr"'))
+    return out
+
+
+def check_sections(values: dict[str, Any]) -> None:
+    """InputError, one line naming both, for the first needed section that is missing,
+    e.g. ``scenarios.cascaded-ehgo: needs [observer.cascaded], which is missing``."""
+    for who, section, why in needed_sections(values):
+        group, sub = section.split(".")
+        if sub not in values.get(group, {}):
+            because = f" ({why})" if why else ""
+            raise InputError(f"{who}: needs [{section}]{because}, which is missing")
 
 
 def load_model(path: str | Path | None = None) -> ModelFile:
@@ -350,11 +397,18 @@ def with_changes(model: ModelFile, changes: dict[tuple[str, ...], Any], label: s
     The variant's hash (which keys the build cache) covers the base file and the changes."""
     values = model.parameters()
     for path, value in changes.items():
-        node, schema = values, _SCHEMA
-        for part in path[:-1]:
+        where = ".".join(path)
+        node, schema = values, {**_SCHEMA, **_OPTIONAL}
+        for i, part in enumerate(path[:-1]):
+            if not isinstance(schema, dict) or not isinstance(schema.get(part), dict):
+                raise InputError(f"{where}: unknown key")
+            if part not in node:
+                raise InputError(f"{where}: [{'.'.join(path[:i + 1])}] is missing from {model.name}")
             node, schema = node[part], schema[part]
-        key = schema[path[-1]]
-        node[path[-1]] = _check_value(".".join(path), key, list(value) if isinstance(value, tuple) else value)
+        key = schema.get(path[-1]) if isinstance(schema, dict) else None
+        if not isinstance(key, Key):
+            raise InputError(f"{where}: unknown key")
+        node[path[-1]] = _check_value(where, key, list(value) if isinstance(value, tuple) else value)
     _check_consistency(values)
     digest = hashlib.sha256((model.sha256 + repr(sorted(changes.items()))).encode()).hexdigest()
     return typed(f"{model.name} [{label}]", digest, values)

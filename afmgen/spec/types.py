@@ -146,15 +146,18 @@ class ModelFile:
     ``name`` is the file name used in banners (never a full path) and ``sha256`` the hash
     of its bytes (for a variant made by :func:`afmgen.spec.with_changes`, of the base file
     and the changes). :meth:`parameters` returns the validated tables as plain data.
+    ``weights`` and ``observers`` hold only the sections the file has: a controller or
+    observer section that no scenario uses may be left out of the file, and its key is
+    then simply absent (the schema refuses a file whose scenarios need a missing one).
     """
 
     name: str
     sha256: str
     plant: Plant
     initial: Initial
-    weights: Mapping[str, Weights]  # "linear", "nonlinear"
-    pd_weights: str  # which of ``weights`` tunes the PD baseline
-    observers: Mapping[str, ObserverGains]  # "combined", "cascaded"
+    weights: Mapping[str, Weights]  # "linear", "nonlinear": those of the file's [controller.*] sections
+    pd_weights: str | None  # which of ``weights`` tunes the PD baseline (None without [controller.pd])
+    observers: Mapping[str, ObserverGains]  # "combined", "cascaded": those of the file's [observer.*] sections
     output_feedback: OutputFeedback
     raster: Raster
     simulation: Simulation
@@ -186,15 +189,15 @@ def typed(name: str, sha256: str, values: dict[str, Any]) -> ModelFile:
         opts = {k: v for k, v in entry.items() if k in ("integrator", "dt")}
         merged = Simulation(**{**values["simulation"], **opts})
         sc[n] = Scenario(n, entry["controller"], entry["observer"], merged, entry.get("Ts", fw.Ts))
-    ctrl = values["controller"]
+    ctrl = values.get("controller", {})
     return ModelFile(
         name=name,
         sha256=sha256,
         plant=Plant(**values["plant"]),
         initial=Initial(**values["initial"]),
-        weights=FrozenDict({k: Weights(**ctrl[k]) for k in ("linear", "nonlinear")}),
-        pd_weights=ctrl["pd"]["weights"],
-        observers=FrozenDict({k: ObserverGains(**v) for k, v in values["observer"].items()}),
+        weights=FrozenDict({k: Weights(**ctrl[k]) for k in ("linear", "nonlinear") if k in ctrl}),
+        pd_weights=ctrl["pd"]["weights"] if "pd" in ctrl else None,
+        observers=FrozenDict({k: ObserverGains(**v) for k, v in values.get("observer", {}).items()}),
         output_feedback=OutputFeedback(**values["output_feedback"]),
         raster=Raster(**values["reference"]["raster"]),
         simulation=sim,

@@ -640,6 +640,9 @@ def check(model: ModelFile, grid: int | None = None, progress: Callable[[str], N
           certify: bool = False) -> Conditions:
     """Every condition of Appendices A and B on the model's domain, and epsilon*.
     ``certify``: prove the z-axis e-space bounds by interval branch and bound."""
+    if "nonlinear" not in model.weights:
+        raise InputError(f"{model.name}: verify: needs [controller.nonlinear] (Appendices A and B are conditions "
+                         "of the nonlinear design), which is missing")
     say = progress or (lambda s: None)
     dom = domain(model)
     axes, tip = axes_from_model(model.plant)

@@ -6,6 +6,10 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "cascaded_ehgo_ctrl.h"
 
+#if !defined(CASCADED_EHGO_CTRL_BUILD) || CASCADED_EHGO_CTRL_BUILD != 0xf6ae005e8e067975ULL
+#error "cascaded_ehgo_ctrl.h is not the header of this cascaded_ehgo_ctrl.c: the header and source come from different builds (the source is build 0xf6ae005e8e067975); use the two files of one afmgen generate"
+#endif
+
 void cascaded_ehgo_init(cascaded_ehgo_ctx* ctx, const cascaded_ehgo_real* x0_hat) {
   ctx->xhat[0] = x0_hat ? x0_hat[0] * 9.999999999999999e+08 : 0.0;
   ctx->xhat[1] = x0_hat ? x0_hat[1] * 9.999999999999999e+08 : 0.0;

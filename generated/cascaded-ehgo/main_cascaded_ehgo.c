@@ -4,12 +4,14 @@
 /* Standalone run of scenario 'cascaded-ehgo', no Python needed:
  *   cc -O2 -std=c99 main_cascaded_ehgo.c cascaded_ehgo_sim.c cascaded_ehgo_kernels.c -lm -o main_cascaded_ehgo
  *   ./main_cascaded_ehgo [t_end_s [dt_s [zero|raster [u_max_V]]]]  > run.csv
+ *   ./main_cascaded_ehgo --help    (or -h: arguments, units, defaults, output columns)
  * u_max (default: no saturation) bounds |u| per axis for an output-feedback scenario.
  * Prints a CSV row at the start and every CASCADED_EHGO_SIM_RECORD_EVERY steps of the model
  * file's integrator (CASCADED_EHGO_SIM_INTEGRATOR): t (s),
- * w (SI, see cascaded_ehgo_sim.h), u (V), f_ts (N).
- * Exit code: 0 on success, 3 on a numerical fault, 2 on bad arguments; a fault is named on
- * stderr with its status code (cascaded_ehgo_sim.h).
+ * w (SI, see cascaded_ehgo_sim.h), u (V), f_ts (N). The header names each column with its
+ * unit: t_s,x_t_x_m,... (see --help).
+ * Exit code: 0 on success (and for --help), 3 on a numerical fault, 2 on bad arguments; a
+ * fault is named on stderr with its status code (cascaded_ehgo_sim.h).
  */
 #include "cascaded_ehgo_sim.h"
 
@@ -29,6 +31,43 @@ static double positive_arg(const char* s) {
 /* the status codes of cascaded_ehgo_simulate in words, indexed by code */
 static const char* const status_text[CASCADED_EHGO_SIM_NSTATUS] = { "ok", "non-finite state", "jump-to-contact", "divergence", "bad argument", "kernel error" };
 
+/* the CSV header: every column named with its unit */
+static const char csv_header[] = "t_s,x_t_x_m,x_t_y_m,x_t_z_m,v_t_x_m_per_s,v_t_y_m_per_s,v_t_z_m_per_s,x_p_x_m,x_p_y_m,x_p_z_m,v_p_x_m_per_s,v_p_y_m_per_s,v_p_z_m_per_s,xhat_1p_x_m,xhat_1p_y_m,xhat_1p_z_m,xhat_2p_x_m_per_s,xhat_2p_y_m_per_s,xhat_2p_z_m_per_s,sigma_1_x_m_per_s2,sigma_1_y_m_per_s2,sigma_1_z_m_per_s2,xhat_1t_x_m,xhat_1t_y_m,xhat_1t_z_m,xhat_2t_x_m_per_s,xhat_2t_y_m_per_s,xhat_2t_z_m_per_s,sigma_2_x_m_per_s2,sigma_2_y_m_per_s2,sigma_2_z_m_per_s2,u_x_V,u_y_V,u_z_V,f_ts_N";
+
+static void usage(FILE* f) {
+  fputs("usage: main_cascaded_ehgo [t_end_s [dt_s [zero|raster [u_max_V]]]] > run.csv\n"
+        "       main_cascaded_ehgo -h | --help\n"
+        "Closed-loop run of scenario 'cascaded-ehgo' (controller nonlinear, observer cascaded),\n"
+        "integrator rk4 (the scenario's default); prints CSV in SI units on stdout.\n"
+        "arguments (positional, each optional):\n", f);
+  fprintf(f, "  t_end_s    simulated time [s] (default %g)\n", CASCADED_EHGO_SIM_T_END);
+  fprintf(f, "  dt_s       fixed step [s] (default %g)\n", CASCADED_EHGO_SIM_DT);
+  fprintf(f, "  zero|raster  reference (default zero): zero regulates to the origin; raster is a\n"
+             "             triangle x* in [-%g, %g] m, one trace + retrace per %g s line, and a staircase y*\n"
+             "             stepping by %g m per line, z* = 0\n", cascaded_ehgo_p_raster[0], cascaded_ehgo_p_raster[0],
+          cascaded_ehgo_p_raster[1], cascaded_ehgo_p_raster[2]);
+  fputs("  u_max_V    saturation bound of |u| per axis [V] (default: none); afmgen simulate uses\n"
+        "             output_feedback.saturation_margin times the peak |u| of the state-feedback run\n", f);
+  fprintf(f, "output: a header line, then one row at t = 0, every %lld steps and after the last one.\n",
+          (long long)CASCADED_EHGO_SIM_RECORD_EVERY);
+  fputs("columns:\n"
+        "  t_s: time [s]\n"
+        "  x_t_x_m,x_t_y_m,x_t_z_m: tip position (z: height above the force equilibrium z_b) [m]\n"
+        "  v_t_x_m_per_s,v_t_y_m_per_s,v_t_z_m_per_s: tip velocity [m/s]\n"
+        "  x_p_x_m,x_p_y_m,x_p_z_m: piezotube position [m]\n"
+        "  v_p_x_m_per_s,v_p_y_m_per_s,v_p_z_m_per_s: piezotube velocity [m/s]\n"
+        "  xhat_1p_x_m,xhat_1p_y_m,xhat_1p_z_m: cascaded observer's estimate xhat_1p [m]\n"
+        "  xhat_2p_x_m_per_s,xhat_2p_y_m_per_s,xhat_2p_z_m_per_s: cascaded observer's estimate xhat_2p [m/s]\n"
+        "  sigma_1_x_m_per_s2,sigma_1_y_m_per_s2,sigma_1_z_m_per_s2: cascaded observer's estimate sigma_1 [m/s^2]\n"
+        "  xhat_1t_x_m,xhat_1t_y_m,xhat_1t_z_m: cascaded observer's estimate xhat_1t [m]\n"
+        "  xhat_2t_x_m_per_s,xhat_2t_y_m_per_s,xhat_2t_z_m_per_s: cascaded observer's estimate xhat_2t [m/s]\n"
+        "  sigma_2_x_m_per_s2,sigma_2_y_m_per_s2,sigma_2_z_m_per_s2: cascaded observer's estimate sigma_2 [m/s^2]\n"
+        "  u_x_V,u_y_V,u_z_V: piezotube voltages [V]\n"
+        "  f_ts_N: tip-sample force (2.4), positive = repulsive [N]\n", f);
+  fprintf(f, "axes are ordered x, y, z; z_b = %g m.\n", CASCADED_EHGO_SIM_Z_B);
+  fputs("exit code: 0 success, 2 bad arguments, 3 numerical fault (named on stderr with its status).\n", f);
+}
+
 static void print_row(double t, const double* x, const double* u, double f) {
   int i;
   printf("%.17g", t);
@@ -45,6 +84,14 @@ int main(int argc, char** argv) {
   long long n_total, done = 0, rows, steps;
   int i, status, at_start;
 
+  if (argc > 1 && (strcmp(argv[1], "-h") == 0 || strcmp(argv[1], "--help") == 0)) {
+    usage(stdout);
+    return 0;
+  }
+  if (argc > 5) {
+    fprintf(stderr, "main_cascaded_ehgo: at most 4 arguments, got %d (see main_cascaded_ehgo --help)\n", argc - 1);
+    return 2;
+  }
   if (argc > 1) t_end = positive_arg(argv[1]);
   if (argc > 2) dt = positive_arg(argv[2]);
   if (argc > 3) {
@@ -69,9 +116,7 @@ int main(int argc, char** argv) {
   }
   n_total = (long long)(t_end / dt + 0.5);
   for (i = 0; i < CASCADED_EHGO_SIM_NW; ++i) x[i] = cascaded_ehgo_x0[i];
-  printf("t");
-  for (i = 0; i < CASCADED_EHGO_SIM_NW; ++i) printf(",w%d", i);
-  printf(",u_x,u_y,u_z,f_ts\n");
+  printf("%s\n", csv_header);
   status = cascaded_ehgo_simulate(x, 0, dt, 0, CASCADED_EHGO_SIM_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
   at_start = status != CASCADED_EHGO_SIM_OK;
   if (status == CASCADED_EHGO_SIM_OK) print_row(rt[0], rx, ru, rf[0]);

@@ -6,6 +6,10 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "combined_hgo_ctrl.h"
 
+#if !defined(COMBINED_HGO_CTRL_BUILD) || COMBINED_HGO_CTRL_BUILD != 0x2ae830ce9fcfd57fULL
+#error "combined_hgo_ctrl.h is not the header of this combined_hgo_ctrl.c: the header and source come from different builds (the source is build 0x2ae830ce9fcfd57f); use the two files of one afmgen generate"
+#endif
+
 void combined_hgo_init(combined_hgo_ctx* ctx, const combined_hgo_real* x0_hat) {
   ctx->xhat[0] = x0_hat ? x0_hat[0] * 9.999999999999999e+08 : 0.0;
   ctx->xhat[1] = x0_hat ? x0_hat[1] * 9.999999999999999e+08 : 0.0;

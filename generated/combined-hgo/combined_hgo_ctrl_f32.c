@@ -6,6 +6,10 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "combined_hgo_ctrl_f32.h"
 
+#if !defined(COMBINED_HGO_F32_CTRL_BUILD) || COMBINED_HGO_F32_CTRL_BUILD != 0x2ae830ce9fcfd57fULL
+#error "combined_hgo_ctrl_f32.h is not the header of this combined_hgo_ctrl_f32.c: the header and source come from different builds (the source is build 0x2ae830ce9fcfd57f); use the two files of one afmgen generate"
+#endif
+
 void combined_hgo_f32_init(combined_hgo_f32_ctx* ctx, const combined_hgo_f32_real* x0_hat) {
   ctx->xhat[0] = x0_hat ? x0_hat[0] * 1.0e+09f : 0.0f;
   ctx->xhat[1] = x0_hat ? x0_hat[1] * 1.0e+09f : 0.0f;

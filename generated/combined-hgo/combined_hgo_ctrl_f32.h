@@ -17,7 +17,7 @@
  *   y[6]:   x_1t(3) m, x_1p(3) m   measured tip and piezotube positions (5.8)
  *   ref[6]: x_1*(3) m, x_2*(3) m/s   reference tip position and velocity
  *   u[3]:   V                        piezotube voltages
- * Tip heights are measured from the force equilibrium z_b = 1.7019e-09 m.
+ * Tip heights are measured from the force equilibrium z_b = 1.7019e-09 m (COMBINED_HGO_F32_CTRL_Z_B).
  * Internally every value is held in nm, us, nN, V (velocity nm/us = 1e-3 m/s,
  * acceleration nm/us^2 = 1e3 m/s^2); the conversion happens at this interface only.
  */
@@ -31,6 +31,10 @@ extern "C" {
 typedef float combined_hgo_f32_real;
 
 #define COMBINED_HGO_F32_CTRL_TS 1.0e-09f /* s, sample period of one step */
+#define COMBINED_HGO_F32_CTRL_Z_B 1.7019045e-09f /* m, force equilibrium z_b (2.4): tip heights are measured from it */
+/* Build identity: the first 16 hex digits of the sha256 of the description this library was
+ * generated from (design.json). combined_hgo_ctrl_f32.c does not compile against a header of another build. */
+#define COMBINED_HGO_F32_CTRL_BUILD 0x2ae830ce9fcfd57fULL
 #define COMBINED_HGO_F32_CTRL_NY 6     /* measurements y */
 #define COMBINED_HGO_F32_CTRL_NREF 6
 #define COMBINED_HGO_F32_CTRL_NU 3

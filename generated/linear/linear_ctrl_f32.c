@@ -6,6 +6,10 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "linear_ctrl_f32.h"
 
+#if !defined(LINEAR_F32_CTRL_BUILD) || LINEAR_F32_CTRL_BUILD != 0xe086e779461dcc95ULL
+#error "linear_ctrl_f32.h is not the header of this linear_ctrl_f32.c: the header and source come from different builds (the source is build 0xe086e779461dcc95); use the two files of one afmgen generate"
+#endif
+
 void linear_f32_init(linear_f32_ctx* ctx, const linear_f32_real* x0_hat) {
   (void)x0_hat;
   ctx->u_prev[0] = 0.0f;

@@ -15,7 +15,7 @@
  *   y[12]:  x_t(3) m, v_t(3) m/s, x_p(3) m, v_p(3) m/s   the measured plant state (2.2)
  *   ref[6]: x_1*(3) m, x_2*(3) m/s   reference tip position and velocity
  *   u[3]:   V                        piezotube voltages
- * Tip heights are measured from the force equilibrium z_b = 1.7019e-09 m.
+ * Tip heights are measured from the force equilibrium z_b = 1.7019e-09 m (LINEAR_F32_CTRL_Z_B).
  * Internally every value is held in nm, us, nN, V (velocity nm/us = 1e-3 m/s,
  * acceleration nm/us^2 = 1e3 m/s^2); the conversion happens at this interface only.
  */
@@ -29,6 +29,10 @@ extern "C" {
 typedef float linear_f32_real;
 
 #define LINEAR_F32_CTRL_TS 1.0e-09f /* s, sample period of one step */
+#define LINEAR_F32_CTRL_Z_B 1.7019045e-09f /* m, force equilibrium z_b (2.4): tip heights are measured from it */
+/* Build identity: the first 16 hex digits of the sha256 of the description this library was
+ * generated from (design.json). linear_ctrl_f32.c does not compile against a header of another build. */
+#define LINEAR_F32_CTRL_BUILD 0xe086e779461dcc95ULL
 #define LINEAR_F32_CTRL_NY 12     /* measurements y */
 #define LINEAR_F32_CTRL_NREF 6
 #define LINEAR_F32_CTRL_NU 3

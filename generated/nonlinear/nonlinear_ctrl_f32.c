@@ -6,6 +6,10 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "nonlinear_ctrl_f32.h"
 
+#if !defined(NONLINEAR_F32_CTRL_BUILD) || NONLINEAR_F32_CTRL_BUILD != 0x32b4f14398abdd2fULL
+#error "nonlinear_ctrl_f32.h is not the header of this nonlinear_ctrl_f32.c: the header and source come from different builds (the source is build 0x32b4f14398abdd2f); use the two files of one afmgen generate"
+#endif
+
 void nonlinear_f32_init(nonlinear_f32_ctx* ctx, const nonlinear_f32_real* x0_hat) {
   (void)x0_hat;
   ctx->u_prev[0] = 0.0f;

@@ -6,6 +6,10 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "pd_ctrl.h"
 
+#if !defined(PD_CTRL_BUILD) || PD_CTRL_BUILD != 0xda2712ba67180cc4ULL
+#error "pd_ctrl.h is not the header of this pd_ctrl.c: the header and source come from different builds (the source is build 0xda2712ba67180cc4); use the two files of one afmgen generate"
+#endif
+
 void pd_init(pd_ctx* ctx, const pd_real* x0_hat) {
   (void)x0_hat;
   ctx->u_prev[0] = 0.0;
