@@ -1,4 +1,5 @@
-"""Command line: ``afmgen simulate`` and ``afmgen generate``.
+"""Command line: ``afmgen simulate``, ``generate``, ``plot``, ``figures``, ``report``,
+``verify`` and ``bench``.
 
 Exit codes: 0 success, 2 bad input (one line, no traceback, nothing written),
 3 numerical fault during simulation, 4 build failure.
@@ -70,6 +71,15 @@ def _parser() -> argparse.ArgumentParser:
     f = sub.add_parser("figures", help="the per-scenario figure groups (raster reference), PNG")
     f.add_argument("--model", help="model file (default: models/thesis.toml)")
     f.add_argument("--out", default="out/figures", help="output folder (default: out/figures)")
+    f.add_argument("--scenario", action="append", dest="scenarios", metavar="S",
+                   help="draw only scenario S (repeatable; default: every scenario of the model file)")
+
+    pl = sub.add_parser("plot", help="the standard panels of a saved run (.npz), PNG")
+    pl.add_argument("run", metavar="RUN.npz", help="a run written by `afmgen simulate --out`")
+    pl.add_argument("--window", metavar="T0,T1", help="show only t in [T0, T1] seconds")
+    pl.add_argument("--channels", metavar="LIST",
+                    help="comma-separated panels: tip,piezo,error,u,force,estimates (default: all the run has)")
+    pl.add_argument("--out", metavar="FILE.png", help="image to write (default: RUN with the suffix .png)")
 
     v = sub.add_parser("verify", help="check the design's assumptions (Appendices A, B) and the loops' spectra")
     v.add_argument("--model", help="model file (default: models/thesis.toml)")
@@ -189,11 +199,23 @@ def _figures(args) -> int:
     from afmgen.run.runtime import simulate  # noqa: PLC0415
 
     model = load_model(args.model)
+    names = list(dict.fromkeys(args.scenarios or model.scenarios))
+    for n in names:
+        if n not in model.scenarios:
+            raise InputError(f"--scenario: must be one of {', '.join(model.scenarios)}, got {n!r}")
     out = _out_folder(args.out)
     out.mkdir(exist_ok=True)
-    for sc in model.scenarios:
+    for sc in names:
         files = scenario_groups(model, simulate(model, sc, reference="raster"), out)
         print(f"{sc}: {len(files)} figures in {out}/")
+    return 0
+
+
+def _plot(args) -> int:
+    from afmgen.report.plot import plot  # noqa: PLC0415
+
+    path = plot(args.run, window=args.window, channels=args.channels, out=args.out)
+    print(f"wrote {path}")
     return 0
 
 
@@ -201,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         commands = {"simulate": _simulate, "generate": _generate, "bench": _bench, "report": _report, "figures": _figures,
-                    "verify": _verify}
+                    "verify": _verify, "plot": _plot}
         return commands[args.command](args)
     except AfmgenError as exc:
         print(f"afmgen: {exc}", file=sys.stderr)

@@ -71,9 +71,9 @@ def build(model: ModelFile, out: Path, quick: bool = False) -> Path:
 
     say("report: epsilon sweep ...")
     sweep = A.epsilon_sweep(model, t_end=5e-4 if quick else 2e-3, epsilons=(0.1, 0.02) if quick else A.EPSILONS)
-    eps_figs = [F.epsilon_figure(sweep, c, fig_dir) for c in ("linear", "nonlinear")]
+    eps_figs = [F.epsilon_figure(sweep, c, fig_dir, model=model) for c in ("linear", "nonlinear")]
     comp = {c: results[(c, "raster")] for c in ("linear", "nonlinear", "pd") if c in model.scenarios}
-    comp_fig = F.comparison_figure(comp, fig_dir)
+    comp_fig = F.comparison_figure(comp, fig_dir, model=model)
 
     say("report: region of attraction ...")
     if quick:
@@ -82,7 +82,7 @@ def build(model: ModelFile, out: Path, quick: bool = False) -> Path:
         roa = A.region_of_attraction(
             model, heights_nm=(-1.5, -1.48, -1.45, -1.42, -1.38, -1.35, -1.3, -1.2, -1.0, -0.5, 0.5, 1, 3, 10, 100, 1000),
             laterals_nm=(0.0, 30.0, 3000.0))
-    roa_fig = F.roa_figure(roa, fig_dir, axes_from_model(model.plant)[1].z_b * 1e9)
+    roa_fig = F.roa_figure(roa, fig_dir, axes_from_model(model.plant)[1].z_b * 1e9, model=model)
 
     text = _render(model, out, results, figure_groups, sweep, eps_figs, comp_fig, roa, roa_fig, t_end)
     path = out / "report.md"

@@ -241,7 +241,29 @@ def as_json(v: Verification) -> dict:
 # figures
 
 
-def _figure(r: C.Result, ats: list[C.AxisTerms], path: Path) -> None:
+def _symlog_threshold(values) -> float:
+    """The linear range of the figures' symlog axis: a power of ten near 1e-6 of the
+    largest |value|, so that the ticks next to 0 are +-the threshold, a decade or more
+    from 0 on screen, and never crowd it."""
+    top = float(np.nanmax(np.abs(values))) if np.any(np.isfinite(values)) else 1.0
+    return float(10.0 ** np.ceil(np.log10(max(top * 1e-6, 1e-30))))
+
+
+def _symlog_axis(ax, values) -> float:
+    """Give ``ax`` the figures' symlog y scale for ``values``: linear within the threshold
+    of :func:`_symlog_threshold`, major ticks at 0 and at whole decades beyond it (at most
+    about 10); returns the threshold."""
+    from matplotlib.ticker import SymmetricalLogLocator  # noqa: PLC0415
+
+    lin = _symlog_threshold(values)
+    ax.set_yscale("symlog", linthresh=lin, linscale=1.0)
+    loc = SymmetricalLogLocator(linthresh=lin, base=10.0)
+    loc.set_params(numticks=10)
+    ax.yaxis.set_major_locator(loc)
+    return lin
+
+
+def _figure(r: C.Result, ats: list[C.AxisTerms], path: Path, model: ModelFile | None = None) -> None:
     """The condition's middle term and its bounds along the segment through the worst
     point of its first constant (the thesis plots one line of e)."""
     b0 = r.bounds[0]
@@ -254,7 +276,7 @@ def _figure(r: C.Result, ats: list[C.AxisTerms], path: Path) -> None:
     s = np.linspace(-1, 1, 401)
     scale = 1 / max(abs(e1w) / at.widths[0], abs(e2w) / at.widths[1], 1e-300)  # reach the edge of D
     e1, e2, tt = s * e1w * scale, s * e2w * scale, np.full_like(s, th)
-    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(8.5, 4.2), constrained_layout=True)
     num = C.numeric(C.bound_term(b0.num, at), at)(e1, e2, tt)
     ax.plot(s, num, "k", lw=2, label=f"{b0.num} (the condition's term)")
     for b in r.bounds:
@@ -263,11 +285,13 @@ def _figure(r: C.Result, ats: list[C.AxisTerms], path: Path) -> None:
         if b.num != b0.num:
             ax.plot(s, C.numeric(C.bound_term(b.num, at), at)(e1, e2, tt), lw=1.5, label=b.num)
         ax.plot(s, br.value * den, "--", label=f"{'-' if b.flip else ''}{b.name} x {b.den}")
-    ax.set_yscale("symlog", linthresh=max(1e-30, float(np.nanmax(np.abs(num))) * 1e-6))
+    lin = _symlog_axis(ax, num)
     ax.set_xlabel(f"s: e = s e_edge, e_edge = ({e1w * scale:.3g} m, {e2w * scale:.3g} m/s), axis {w['axis']}")
-    ax.set_title(f"Fig. {r.figure}: {r.id} {'holds' if r.passed else 'FAILS'} on this line")
+    ax.set_ylabel(f"{b0.num} and its bounds [SI]\n(symlog, linear for |y| < {lin:g})")
+    tag = "" if model is None else f"\nmodel {model.name} (sha256 {model.sha256[:12]})"
+    ax.set_title(f"Fig. {r.figure}: {r.id} {'holds' if r.passed else 'FAILS'} on this line{tag}", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
@@ -298,7 +322,7 @@ def write(v: Verification, out: Path) -> Path:
             for r in v.conditions.results:
                 if r.figure and r.bounds:
                     name = f"fig_{r.figure.replace('.', '_')}.png"
-                    _figure(r, ats, scratch / name)
+                    _figure(r, ats, scratch / name, model=v.model)
                     figs[r.figure] = name
         (scratch / "verify.json").write_text(json.dumps(_clean(as_json(v)), indent=1, allow_nan=False) + "\n")
         (scratch / "report.md").write_text(report_text(v, figs))
