@@ -41,7 +41,7 @@ firmware: install tools fw-tools
 
 test: install tools fw-tools
 	$(BIN)/ruff check afmgen tests examples
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 demo: install generate
 	$(BIN)/python examples/demo.py

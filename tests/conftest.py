@@ -45,20 +45,25 @@ def model():
 
 @pytest.fixture(scope="session", autouse=True)
 def _cache_dir(tmp_path_factory):
-    """Build into a per-session cache so tests never depend on a developer's cache."""
+    """Build into a per-session cache so tests never depend on a developer's cache. The
+    workers of a parallel run (pytest-xdist, `make test`) share one: the build cache
+    locks each entry, so a scenario is compiled once for all of them."""
     if "AFMGEN_TEST_SHARED_CACHE" not in os.environ:
-        os.environ["AFMGEN_CACHE_DIR"] = str(tmp_path_factory.mktemp("afmgen-cache"))
+        base = tmp_path_factory.getbasetemp()
+        folder = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "afmgen-cache"
+        folder.mkdir(exist_ok=True)
+        os.environ["AFMGEN_CACHE_DIR"] = str(folder)
     yield
 
 
 @pytest.fixture(scope="session", autouse=True)
 def _background(request, tmp_path_factory):
-    """The suite runs in one process, on one core; a test module may hand long independent
+    """When the suite runs in one process (`pytest` alone, on one core), a test module may hand long independent
     work to the other core from the start of the session by defining
     `start_in_background(items, tmp_path_factory)` (items: its selected tests), which
     returns what stops that work. test_safety.py builds and runs its fuzz harnesses so."""
-    if request.config.option.collectonly:
-        yield
+    if request.config.option.collectonly or os.environ.get("PYTEST_XDIST_WORKER"):
+        yield  # a parallel run has its own workers for that: each test then does its own work
         return
     stops = []
     modules = {}

@@ -3,10 +3,11 @@
 The C tools come from Debian's packages (`make tools`, run by `make test`); a missing tool
 fails its test with that reason rather than skipping it.
 
-The suite runs in one process on a machine with (at least) two cores, so independent
-compiles and runs of a test are started together, and the fuzz harnesses are built and run
-one after the other in a background thread from the start of the session (conftest calls
-`start_in_background`); each test_fuzz_the_loop waits for and checks its scenario's run.
+Independent compiles and runs of a test are started together. In a run in one process
+(`pytest` alone), the fuzz harnesses are built and run one after the other in a
+background thread from the start of the session (conftest calls `start_in_background`),
+and each test_fuzz_the_loop waits for and checks its scenario's run; in a parallel run
+(`make test` uses pytest-xdist, one worker per core) each test fuzzes itself.
 """
 
 import glob
