@@ -35,3 +35,12 @@ def test_public_names_resolve():
     for name in afmgen.__all__:
         assert getattr(afmgen, name) is not None
     assert afmgen.describe is afmgen.design.describe
+
+
+def test_verify_is_callable_after_its_package_was_imported():
+    """`afmgen.verify(model)` is the API function even once `afmgen.verify.*` modules are
+    imported (which makes `afmgen.verify` name the package)."""
+    import afmgen.verify.check as check
+
+    assert callable(afmgen.verify)
+    assert afmgen.verify.verify is check.verify
