@@ -8,7 +8,9 @@ Exit codes: 0 success, 2 bad input (one line, no traceback, nothing written),
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 from afmgen import __version__
@@ -61,16 +63,17 @@ def _parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="benchmark the generated loop against the alternatives")
     b.add_argument("--quick", action="store_true", help="shorter runs, one repeat")
-    b.add_argument("--out", default=None, help="folder for results.md and results.json (default: bench/)")
+    b.add_argument("--out", default=None,
+                   help="folder for results.md and results.json (default: the repository's bench/)")
 
     r = sub.add_parser("report", help="figures, sweeps and the thesis' claims checked, as DIR/report.md")
     r.add_argument("--model", help="model file (default: models/thesis.toml)")
-    r.add_argument("--out", default="out", help="output folder (default: out/)")
+    r.add_argument("--out", help="output folder (default: ./out, in the current folder)")
     r.add_argument("--quick", action="store_true", help="shorter horizons and coarser sweeps")
 
     f = sub.add_parser("figures", help="the per-scenario figure groups (raster reference), PNG")
     f.add_argument("--model", help="model file (default: models/thesis.toml)")
-    f.add_argument("--out", default="out/figures", help="output folder (default: out/figures)")
+    f.add_argument("--out", help="output folder (default: ./out/figures, in the current folder)")
     f.add_argument("--scenario", action="append", dest="scenarios", metavar="S",
                    help="draw only scenario S (repeatable; default: every scenario of the model file)")
 
@@ -83,15 +86,20 @@ def _parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("verify", help="check the design's assumptions (Appendices A, B) and the loops' spectra")
     v.add_argument("--model", help="model file (default: models/thesis.toml)")
-    v.add_argument("--out", default=None, help="folder for report.md, verify.json, figures (default: out/verify)")
+    v.add_argument("--out", default=None,
+                   help="folder for report.md, verify.json, figures (default: ./out/verify, in the current folder)")
     v.add_argument("--grid", type=_positive_int, help="sample points per dimension of the domain search (default: 241 for e, 97 for (e, z_f))")
     v.add_argument("--certify", action="store_true",
                    help="also prove the z-axis bounds by interval branch and bound (or find certified counterexamples)")
+    v.add_argument("--strict", action="store_true",
+                   help="exit 1 also when a sufficient-only condition fails (default: only necessary ones count)")
+    v.add_argument("--expect", metavar="FILE",
+                   help="TOML file, allowed_to_fail = [condition ids]: conditions that may fail without exit 1")
     v.add_argument("--quiet", action="store_true", help="no progress, no table")
 
-    g = sub.add_parser("generate", help="write generated/<scenario>/ for every scenario")
+    g = sub.add_parser("generate", help="write ./generated/<scenario>/ for every scenario")
     g.add_argument("--model", help="model file (default: models/thesis.toml)")
-    g.add_argument("--out", default=None, help="output folder (default: generated/)")
+    g.add_argument("--out", default=None, help="output folder (default: ./generated, in the current folder)")
     g.add_argument("scenarios", nargs="*", help="scenarios (default: all in the model file)")
     return p
 
@@ -100,9 +108,11 @@ def _simulate(args) -> int:
     from afmgen.spec import load_model  # noqa: PLC0415
     from afmgen.run.runtime import check_out_path, simulate, summary, write_npz  # noqa: PLC0415
 
-    model = load_model(args.model)
     if args.out is not None:
+        _check_file_out(args.out)
         check_out_path(args.out)
+        _check_writable(Path(args.out).parent, "--out")
+    model = load_model(args.model)
     try:
         res = simulate(
             model,
@@ -129,13 +139,12 @@ def _simulate(args) -> int:
 def _generate(args) -> int:
     from afmgen.codegen import generate, write_tree  # noqa: PLC0415
     from afmgen.spec import load_model  # noqa: PLC0415
-    from afmgen.paths import GENERATED_DIR  # noqa: PLC0415
 
+    out = _out_folder(args.out, DEFAULT_OUT["generate"])
     model = load_model(args.model)
     names = args.scenarios or list(model.scenarios)
     for n in names:
         model.scenario(n)  # InputError naming the known scenarios
-    out = _out_folder(args.out or GENERATED_DIR)
     trees = {n: generate(model, n) for n in names}  # everything generated before anything is written
     for n, files in trees.items():
         write_tree(files, out / n)
@@ -143,22 +152,75 @@ def _generate(args) -> int:
     return 0
 
 
-def _out_folder(path) -> Path:
-    """An output folder that may be created: not a file, and its parent exists."""
-    out = Path(path)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out: {str(out)!r} is a file, not a folder")
-    if not out.parent.is_dir():
-        raise InputError(f"--out: folder {str(out.parent)!r} does not exist")
+# Default output folders, relative to the current folder (`make generate` runs from the
+# repository's top, so it rewrites the committed generated/).
+DEFAULT_OUT = {"generate": Path("generated"), "verify": Path("out") / "verify", "report": Path("out"),
+               "figures": Path("out") / "figures"}
+
+
+def _check_writable(folder: Path, flag: str) -> None:
+    """InputError unless a file can be created in the existing ``folder``. os.access
+    says yes to root everywhere but on a read-only mount, so a folder without any write
+    permission bit (chmod a-w) counts as read-only for root too, and a temporary file is
+    created and removed to catch what neither shows (/proc, some network mounts)."""
+    shown = str(folder)
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{flag}: folder {shown!r} is not writable")
+    mode = folder.stat().st_mode
+    if not mode & 0o222:
+        raise InputError(f"{flag}: folder {shown!r} is not writable (read-only, mode {mode & 0o777:o})")
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".afmgen-write-test-")
+    except OSError as exc:
+        raise InputError(f"{flag}: folder {shown!r} is not writable ({exc.strerror})") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def _check_file_out(path, flag: str = "--out") -> None:
+    """InputError when the folder of the output file ``path`` is a file."""
+    parent = Path(path).parent
+    if parent.exists() and not parent.is_dir():
+        raise InputError(f"{flag}: cannot write {str(path)!r}: {str(parent)!r} is a file, not a folder")
+
+
+def _out_folder(path, default: Path | None = None, flag: str = "--out") -> Path:
+    """The output folder ``path`` (or ``default`` when it is None), checked before any
+    work: a folder, or one that can be created, and writable. A given folder that does
+    not exist yet needs its parent to exist; a default folder may need its parents made
+    too (``out/`` of ``out/verify``). InputError, one line, otherwise."""
+    out = Path(path) if path is not None else default
+    shown = f"the default folder {str(out)!r}" if path is None else repr(str(out))
+    if out.exists() or out.is_symlink():
+        if not out.is_dir():
+            raise InputError(f"{flag}: {shown} is a file, not a folder")
+        _check_writable(out, flag)
+        return out
+    parent = out.parent
+    if path is None:  # the nearest existing folder above a default folder
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise InputError(f"{flag}: cannot create {shown}: {str(parent)!r} is a file, not a folder")
+    if not parent.is_dir():
+        raise InputError(f"{flag}: folder {str(parent)!r} does not exist")
+    _check_writable(parent, flag)
+    return out
+
+
+def _make_folder(out: Path, flag: str = "--out") -> Path:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{flag}: cannot create folder {str(out)!r} ({exc.strerror})") from None
     return out
 
 
 def _bench(args) -> int:
-    from afmgen.tools.bench import main as bench_main  # noqa: PLC0415
+    from afmgen.tools.bench import BENCH_DIR, main as bench_main  # noqa: PLC0415
 
-    if args.out is not None and not Path(args.out).is_dir():
-        raise InputError(f"--out: folder {args.out!r} does not exist")
-    bench_main(quick=args.quick, out_dir=args.out)
+    out = _out_folder(args.out, BENCH_DIR)
+    bench_main(quick=args.quick, out_dir=_make_folder(out))
     return 0
 
 
@@ -166,31 +228,27 @@ def _report(args) -> int:
     from afmgen.spec import load_model  # noqa: PLC0415
     from afmgen.report.document import build  # noqa: PLC0415
 
+    out = _out_folder(args.out, DEFAULT_OUT["report"])
     model = load_model(args.model)
-    build(model, _out_folder(args.out), quick=args.quick)
+    build(model, out, quick=args.quick)
     return 0
 
 
 def _verify(args) -> int:
     from afmgen.spec import load_model  # noqa: PLC0415
-    from afmgen.paths import REPO_ROOT  # noqa: PLC0415
-    from afmgen.verify.check import table, verify, write  # noqa: PLC0415
+    from afmgen.verify.check import exit_code, read_expect, table, verify, write  # noqa: PLC0415
 
+    out = _out_folder(args.out, DEFAULT_OUT["verify"])  # before the computation (tens of seconds)
     model = load_model(args.model)
     if args.grid is not None and args.grid < 9:
         raise InputError(f"--grid: must be an integer >= 9, got {args.grid}")
-    if args.out is None:  # out/verify in the repository; out/ may not exist yet
-        try:
-            (REPO_ROOT / "out").mkdir(exist_ok=True)
-        except FileExistsError:
-            raise InputError("--out: the default folder 'out' is a file; give --out DIR") from None
-    out = _out_folder(args.out if args.out is not None else REPO_ROOT / "out" / "verify")
+    expect = read_expect(args.expect, model.scenarios) if args.expect is not None else None  # before the computation
     result = verify(model, grid=args.grid, progress=not args.quiet, certify=args.certify)
     path = write(result, out)
     if not args.quiet:
         print(table(result))
         print(f"report: {path}")
-    return 0 if result.passed else 1
+    return exit_code(result, strict=args.strict, expect=expect)
 
 
 def _figures(args) -> int:
@@ -198,13 +256,13 @@ def _figures(args) -> int:
     from afmgen.report.figures import scenario_groups  # noqa: PLC0415
     from afmgen.run.runtime import simulate  # noqa: PLC0415
 
+    out = _out_folder(args.out, DEFAULT_OUT["figures"])
     model = load_model(args.model)
     names = list(dict.fromkeys(args.scenarios or model.scenarios))
     for n in names:
         if n not in model.scenarios:
             raise InputError(f"--scenario: must be one of {', '.join(model.scenarios)}, got {n!r}")
-    out = _out_folder(args.out)
-    out.mkdir(exist_ok=True)
+    _make_folder(out)
     for sc in names:
         files = scenario_groups(model, simulate(model, sc, reference="raster"), out)
         print(f"{sc}: {len(files)} figures in {out}/")
@@ -212,8 +270,12 @@ def _figures(args) -> int:
 
 
 def _plot(args) -> int:
-    from afmgen.report.plot import plot  # noqa: PLC0415
+    from afmgen.report.plot import check_plot_out, default_out, plot  # noqa: PLC0415
 
+    out = default_out(args.run) if args.out is None else args.out
+    _check_file_out(out)
+    out = check_plot_out(out)
+    _check_writable(Path(out).parent, "--out")
     path = plot(args.run, window=args.window, channels=args.channels, out=args.out)
     print(f"wrote {path}")
     return 0

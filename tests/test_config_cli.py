@@ -173,12 +173,14 @@ def test_cli_simulate_summary_and_npz(tmp_path, capsys):
 
 
 def test_cli_fault_exit_3(tmp_path, capsys):
+    """A start 0.25 nm from the sample (outside contact_gap, so the file loads; a start in
+    contact is refused at load, tests/test_plausibility.py) jumps to contact during the run."""
     m = tmp_path / "contact.toml"
-    m.write_text(_with("x_t = 3e-9 ", "x_t = [3e-9, 3e-9, -1.6e-9] "))
+    m.write_text(_with("x_t = 3e-9 ", "x_t = [3e-9, 3e-9, -1.45e-9] "))
     out = tmp_path / "f.npz"
     code, _, err = run_cli(["simulate", "nonlinear", "--model", m, "--t-end", "1e-6", "--out", out], capsys)
     assert code == 3
-    assert "jump-to-contact" in err and "at t = 0 s (step 0)" in err
+    assert "jump-to-contact" in err and "at t = 5.4e-07 s (step 540)" in err
     assert "Traceback" not in err
 
 

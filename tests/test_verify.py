@@ -13,14 +13,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from afmgen.errors import InputError
 from afmgen.verify import conditions as C
 from afmgen.verify import spectrum as S
+from afmgen.verify.check import Verification, exit_code, read_expect, spectra, table
 from afmgen.spec import load_model
 from afmgen.design.laws import fts_slope, nonlinear_design
 from afmgen.physics.model import axes_from_model, stacked_blocks
 from conftest import OUTPUT_FEEDBACK, run_cli
 
 MODELS = Path(__file__).parent / "models"
+ROOT = Path(__file__).resolve().parent.parent
+EXPECT = ROOT / "models" / "thesis.verify-expect.toml"
+DOCS = ROOT / "docs" / "verify.md"
 
 
 @pytest.fixture(scope="module")
@@ -246,12 +251,35 @@ def _cli(capsys, *args):
     return run_cli(["verify", *args], capsys)
 
 
-@pytest.mark.parametrize("name, failing", [("verify_undamped", "4.2.1(a)"), ("verify_eps_high", "4.2.2 (eps*)")])
-def test_cli_exit_1_on_broken_models(tmp_path, capsys, name, failing):
-    out = tmp_path / name
-    code, _, err = _cli(capsys, "--model", MODELS / f"{name}.toml", "--out", out, "--grid", "41", "--quiet")
+def test_cli_exit_1_on_necessary_failure(tmp_path, capsys):
+    out = tmp_path / "undamped"
+    code, _, err = _cli(capsys, "--model", MODELS / "verify_undamped.toml", "--out", out, "--grid", "41", "--quiet")
     assert code == 1, err
-    assert not {c["id"]: c for c in json.loads((out / "verify.json").read_text())["conditions"]}[failing]["passed"]
+    data = json.loads((out / "verify.json").read_text())
+    assert not {c["id"]: c for c in data["conditions"]}["4.2.1(a)"]["passed"]
+    assert "4.2.1(a)" in data["failing"]["necessary"] and data["kinds"]["4.2.1(a)"]["kind"] == "necessary"
+
+
+@pytest.mark.parametrize("flags, want", [((), 0), (("--strict",), 1)])
+def test_cli_eps_high_default_and_strict(tmp_path, capsys, flags, want):
+    """verify_eps_high fails sufficient-only conditions only (eps*, and 2.3.1(c), A.2.1 as
+    every model): exit 0 by default, 1 with --strict."""
+    out = tmp_path / "eps"
+    code, _, err = _cli(capsys, "--model", MODELS / "verify_eps_high.toml", "--out", out, "--grid", "41", "--quiet",
+                        *flags)
+    assert code == want, err
+    data = json.loads((out / "verify.json").read_text())
+    assert data["necessary_passed"] and not data["passed"]
+    assert not {c["id"]: c for c in data["conditions"]}["4.2.2 (eps*)"]["passed"]
+
+
+def test_cli_bad_expect_file_exits_2_before_computing(tmp_path, capsys):
+    bad = tmp_path / "expect.toml"
+    bad.write_text('allowed_to_fail = ["A.9"]\n')
+    code, _, err = _cli(capsys, "--model", MODELS / "verify_contact.toml", "--out", tmp_path / "o", "--expect", bad)
+    assert code == 2
+    assert err.count("\n") == 1 and "expect.toml" in err and "'A.9'" in err
+    assert not (tmp_path / "o").exists()
 
 
 def test_cli_writes_report_and_exit_codes(tmp_path, capsys):
@@ -387,3 +415,122 @@ def test_certify_proves_and_refutes_on_z(thesis, certified):
     ratio = n(v1 * at.widths[0], v2 * at.widths[1], 0 * v1) / d(v1 * at.widths[0], v2 * at.widths[1], 0 * v1)
     assert ratio.min() >= c1.constant
     assert not r["2.3.1(c)"].passed and r["A.2.3"].passed
+
+
+# ---------------------------------------------------------------------------------------
+# kinds of the conditions and the exit status
+
+
+@pytest.fixture(scope="module")
+def verification(thesis, checked, check_file):
+    """Verification of the thesis model (default grid) and of tests/models/ files (grid 61),
+    from the conditions the fixtures above already computed, and the spectra (once each)."""
+    memo = {}
+
+    def get(name):
+        if name not in memo:
+            if name == "thesis":
+                memo[name] = Verification(thesis, checked, spectra(thesis))
+            else:
+                model = load_model(MODELS / f"{name}.toml")
+                memo[name] = Verification(model, check_file(name, 61), spectra(model))
+        return memo[name]
+
+    return get
+
+
+def test_every_condition_has_a_kind(checked):
+    assert list(C.KIND) == C.ORDER  # no condition without a kind, none extra
+    for cid, (kind, why) in C.KIND.items():
+        assert kind in (C.NECESSARY, C.SUFFICIENT), cid
+        assert why and "\n" not in why, cid
+    for r in checked.results:
+        assert r.kind == C.KIND[r.id][0]
+    assert C.kind(C.spectrum_id("nonlinear")) == C.SPECTRUM_KIND and C.SPECTRUM_KIND[0] == C.NECESSARY
+    with pytest.raises(KeyError):
+        C.kind("A.9")
+    # the kind table of docs/verify.md says the same
+    rows = {}
+    for line in DOCS.read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3 and cells[1] in (C.NECESSARY, C.SUFFICIENT):
+            rows[cells[0].strip("`")] = cells[1]
+    assert rows == {**{cid: k for cid, (k, _) in C.KIND.items()}, "spectrum (SCENARIO)": C.SPECTRUM_KIND[0]}
+
+
+def test_kinds_in_table_report_and_json(verification):
+    from afmgen.verify.check import as_json, report_text  # noqa: PLC0415
+
+    v = verification("thesis")
+    text = table(v)
+    assert "2.3.1(c)       sufficient-only PASS" not in text  # it fails
+    assert "2.3.1(c)       sufficient-only FAIL" in text and "2.3.1(a)       necessary       PASS" in text
+    assert "every necessary condition holds" in text.splitlines()[-1]
+    data = as_json(v)
+    assert data["necessary_passed"] and not data["passed"]
+    assert {c["id"]: c["kind"] for c in data["conditions"]} == {cid: k for cid, (k, _) in C.KIND.items()}
+    assert data["kinds"]["spectrum (cascaded-ehgo)"]["kind"] == C.NECESSARY
+    assert "| 4.2.2 (eps*) epsilon below the bound epsilon* of Theorem 4.2.2 | sufficient-only | **FAIL**" in \
+        report_text(v, {})
+
+
+def test_exit_codes_thesis(verification):
+    v = verification("thesis")
+    expect = read_expect(EXPECT, v.model.scenarios)
+    assert set(v.failing()) == expect  # the expect file lists exactly what fails today
+    assert v.failing(C.NECESSARY) == [] and v.necessary_passed and not v.passed
+    assert exit_code(v) == 0
+    assert exit_code(v, strict=True) == 1
+    assert exit_code(v, strict=True, expect=expect) == 0
+    assert exit_code(v, strict=True, expect=expect - {"4.2.2 (eps*)"}) == 1
+
+
+@pytest.mark.parametrize("name, failing", [("verify_contact", "2.3.1(a)"), ("verify_undamped", "4.2.1(a)")])
+def test_exit_codes_necessary_failures(verification, name, failing):
+    v = verification(name)
+    assert failing in v.failing(C.NECESSARY)
+    expect = read_expect(EXPECT)
+    for strict in (False, True):
+        assert exit_code(v, strict=strict) == 1
+        assert exit_code(v, strict=strict, expect=expect) == 1  # the thesis' expectations do not excuse it
+
+
+def test_exit_codes_eps_high(verification):
+    v = verification("verify_eps_high")
+    assert v.failing() == ["2.3.1(c)", "A.2.1", "4.2.2 (eps*)"]  # sufficient-only, and every spectrum stable
+    assert exit_code(v) == 0
+    assert exit_code(v, strict=True) == 1
+    assert exit_code(v, strict=True, expect=read_expect(EXPECT)) == 0
+    with pytest.raises(InputError, match="unknown condition id 'spectrum \\(nope\\)'"):
+        exit_code(v, expect={"spectrum (nope)"})
+
+
+@pytest.mark.parametrize("text, needle", [
+    ('allowed_to_fail = ["2.3.1(c)", "A.9"]\n', "unknown condition id 'A.9'"),
+    ('allowed_to_fail = ["spectrum (nope)"]\n', "unknown condition id 'spectrum (nope)'"),
+    ('allowed_to_fail = [3]\n', "unknown condition id 3"),
+    ('allowed_to_fail = "A.2.1"\n', "must be a list"),
+    ('allowed_to_fail = ["A.2.1", "A.2.1"]\n', "listed twice"),
+    ('allowed = ["A.2.1"]\n', "unknown key 'allowed'"),
+    ('# nothing\n', "missing key allowed_to_fail"),
+    ('allowed_to_fail = ["A.2.1"\n', "not valid TOML"),
+    ('allowed_to_fail = [\n  "A.2.1",\n  A.6\n]\n', "not valid TOML"),
+])
+def test_bad_expect_file(tmp_path, thesis, text, needle):
+    f = tmp_path / "bad-expect.toml"
+    f.write_text(text)
+    with pytest.raises(InputError) as exc:
+        read_expect(f, thesis.scenarios)
+    msg = str(exc.value)
+    assert "\n" not in msg and msg.startswith("bad-expect.toml: ") and needle in msg, msg
+    with pytest.raises(InputError, match="cannot read"):
+        read_expect(tmp_path / "missing.toml")
+
+
+def test_expect_file_spectrum_ids(tmp_path, thesis):
+    f = tmp_path / "e.toml"
+    f.write_text('allowed_to_fail = ["spectrum (cascaded-ehgo)", "4.2.2 (eps*)"]\n')
+    assert read_expect(f, thesis.scenarios) == {"spectrum (cascaded-ehgo)", "4.2.2 (eps*)"}
+    assert read_expect(f) == {"spectrum (cascaded-ehgo)", "4.2.2 (eps*)"}  # any scenario without the model
+    f.write_text("allowed_to_fail = []\n")
+    assert read_expect(f) == set()

@@ -341,6 +341,118 @@ def _check_consistency(values: dict[str, Any]) -> None:
     if sim["dt"] > sim["t_end"]:
         raise InputError(f"simulation.dt: must be <= simulation.t_end ({sim['t_end']} s), got {sim['dt']}")
     check_sections(values)
+    check_plausible(values)
+
+
+@dataclass(frozen=True)
+class Plausible:
+    """Physically plausible range of a key, wide enough for every real AFM (and the test
+    models), narrow enough to catch a value written in the wrong unit; ``scales`` are
+    the units the value is likely to have been written in, as (name, factor to SI)."""
+
+    lo: float  # 0: no lower bound
+    hi: float
+    what: str
+    scales: tuple[tuple[str, float], ...] = ()
+    magnitude: bool = False  # the range bounds |value| (a signed quantity)
+
+    def describe(self, unit: str) -> str:
+        if self.magnitude:
+            return f"|{self.what}| <= {self.hi:g} {unit}"
+        if self.lo == 0:
+            return f"{self.what} in (0, {self.hi:g}] {unit}"
+        return f"{self.what} in [{self.lo:g}, {self.hi:g}] {unit}"
+
+    def contains(self, v: float) -> bool:
+        a = abs(v) if self.magnitude else v
+        return self.lo <= a <= self.hi and (self.magnitude or a > 0)
+
+
+_LENGTH_SMALL = (("nm", 1e-9), ("pm", 1e-12), ("um", 1e-6), ("mm", 1e-3))
+_MASS = (("g", 1e-3), ("mg", 1e-6), ("ug", 1e-9), ("ng", 1e-12))
+# (section, key) -> range; checked by check_plausible after the per-key checks.
+PLAUSIBLE: dict[tuple[str, str], Plausible] = {
+    ("simulation", "contact_gap"): Plausible(1e-12, 1e-8, "contact gap", _LENGTH_SMALL),
+    ("simulation", "state_bound"): Plausible(1e-8, 1e-1, "state bound", (("mm", 1e-3), ("um", 1e-6), ("nm", 1e-9))),
+    ("plant", "A_H"): Plausible(1e-21, 1e-17, "Hamaker constant", (("1e-19 J", 1e-19), ("zJ", 1e-21))),
+    ("plant", "R_H"): Plausible(1e-80, 1e-60, "repulsive Hamaker constant", (("1e-70 J m^6", 1e-70), ("J nm^6", 1e-54))),
+    # no lower bound: the test models shrink r_t to 1 fm to switch the force off
+    ("plant", "r_t"): Plausible(0.0, 1e-5, "tip radius", _LENGTH_SMALL),
+    ("plant", "m_t"): Plausible(1e-15, 1e-9, "tip mass", _MASS),
+    ("plant", "m_p"): Plausible(1e-6, 1.0, "piezotube mass", _MASS),
+    ("plant", "k_t_star"): Plausible(1e-4, 1e4, "scaled cantilever stiffness", (("N/mm", 1e3), ("pN/nm", 1e-3))),
+    ("plant", "k_p"): Plausible(1e2, 1e10, "piezotube stiffness", (("N/um", 1e6), ("N/mm", 1e3), ("N/nm", 1e9))),
+    ("plant", "T"): Plausible(1e-4, 1e4, "piezotube transformation ratio", (("mN/V", 1e-3), ("kN/V", 1e3))),
+    ("initial", "x_t"): Plausible(0.0, 1e-6, "initial tip position", _LENGTH_SMALL, magnitude=True),
+}
+
+
+def _axis_where(where: str, values: tuple[float, ...], i: int) -> str:
+    """``where`` for a per-axis value written as one number, ``where[i]`` otherwise."""
+    return where if len(set(values)) == 1 else f"{where}[{i}]"
+
+
+def _scale_hint(p: Plausible, v: float, unit: str) -> str:
+    for name, factor in p.scales:
+        if p.contains(v * factor):
+            return f"given in {name}? {v:g} {name} = {v * factor:g} {unit}"
+    return f"{unit} expected"
+
+
+def _range_error(where: str, key: Key, p: Plausible, v: float) -> InputError:
+    return InputError(f"{where}: {v:g} {key.unit} is outside the plausible {p.describe(key.unit)}: "
+                      f"{_scale_hint(p, v, key.unit)}")
+
+
+def _check_ranges(values: dict[str, Any], keys: list[tuple[str, str]]) -> None:
+    for section, name in keys:
+        p, key, value = PLAUSIBLE[(section, name)], _SCHEMA[section][name], values[section][name]
+        axes = value if isinstance(value, tuple) else (value,)
+        for i, v in enumerate(axes):
+            if not p.contains(v):
+                raise _range_error(_axis_where(f"{section}.{name}", axes, i), key, p, v)
+
+
+def z_b_of(A_H: float, R_H: float) -> float:
+    """Force equilibrium (2.4) [m]: z_b = (R_H / (30 A_H))^(1/6)."""
+    return (R_H / (30.0 * A_H)) ** (1.0 / 6.0)
+
+
+def check_plausible(values: dict[str, Any]) -> None:
+    """InputError, one line naming the key, the plausible range and the likely unit
+    mistake, for a validated value that no AFM has: the reference lengths of
+    ``[simulation]`` first, then the force equilibrium z_b against the contact gap, the
+    plant's constants, and the initial state (inside ``simulation.state_bound``, tip and
+    derived piezotube, and outside contact)."""
+    sim, plant, init = values["simulation"], values["plant"], values["initial"]
+    _check_ranges(values, [("simulation", "contact_gap"), ("simulation", "state_bound")])
+    gap, bound = sim["contact_gap"], sim["state_bound"]
+    z_b = z_b_of(plant["A_H"], plant["R_H"])
+    if not z_b > gap:
+        raise InputError(
+            f"plant.A_H, plant.R_H: z_b = (R_H / (30 A_H))^(1/6) = {z_b:.2g} m is not above "
+            f"simulation.contact_gap = {gap:g} m: A_H in J (1e-19 scale) and R_H in J m^6 (1e-70 scale)?")
+    _check_ranges(values, [("plant", k) for k in ("A_H", "R_H", "r_t", "m_t", "m_p", "k_t_star", "k_p", "T")])
+    x_t, z_1 = init["x_t"], init["z_1"]
+    for i, v in enumerate(x_t):
+        if not abs(v) <= bound:
+            hint = _scale_hint(Plausible(0.0, bound, "", _LENGTH_SMALL, magnitude=True), v, "m")
+            raise InputError(f"{_axis_where('initial.x_t', x_t, i)}: |x_t| = {abs(v):g} m is outside "
+                             f"simulation.state_bound = {bound:g} m: {hint}")
+    for i, (xt, z1) in enumerate(zip(x_t, z_1)):
+        k_t = plant["k_t_star"][i] / plant["epsilon"] ** 2
+        x_p = xt + z1 / k_t
+        if not abs(x_p) <= bound:
+            raise InputError(
+                f"{_axis_where('initial.z_1', z_1, i)}: the piezotube's initial position |x_p| = |x_t + z_1/K_t| "
+                f"= {abs(x_p):.3g} m (K_t = k_t_star/epsilon^2 = {k_t:.3g} N/m) is outside simulation.state_bound "
+                f"= {bound:g} m: z_1 is a force in N (1e-8 N = 10 nN)?")
+    if not z_b + x_t[2] > gap:
+        raise InputError(
+            f"initial.x_t[2]: the initial tip-sample gap z_b + x_t,z = {z_b + x_t[2]:.3g} m is not above "
+            f"simulation.contact_gap = {gap:g} m: the tip starts in contact (x_t,z is the height above "
+            f"z_b = {z_b:.3g} m)")
+    _check_ranges(values, [("initial", "x_t")])
 
 
 def needed_sections(values: dict[str, Any]) -> list[tuple[str, str, str]]:

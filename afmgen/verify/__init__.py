@@ -10,9 +10,9 @@ package itself is made callable and calls :func:`afmgen.verify.check.verify`.
 import sys
 import types
 
-from afmgen.verify.check import Verification, table, verify, write
+from afmgen.verify.check import Verification, exit_code, read_expect, table, verify, write
 
-__all__ = ["Verification", "table", "verify", "write"]
+__all__ = ["Verification", "exit_code", "read_expect", "table", "verify", "write"]
 
 
 class _CallablePackage(types.ModuleType):

@@ -3,8 +3,10 @@ closed-loop spectra; writes report.md, verify.json and Figures A.1-A.11, B.1.
 
 Stages: ``afmgen.verify.conditions`` (Appendices A and B over the domain D, epsilon*),
 ``afmgen.verify.spectrum`` (eigenvalues by two methods, separation, stable RK4 step). This
-module only assembles, draws and writes. Exit status of the command: 0 when every
-condition holds and every scenario's loop is stable, 1 otherwise, 2 for bad input.
+module only assembles, draws and writes. Every condition has a kind (``conditions.KIND``):
+*necessary* or *sufficient-only*. Exit status of the command (:func:`exit_code`): 0 when
+every necessary condition holds (with ``strict``, every condition), 1 otherwise, 2 for bad
+input; an expect file (:func:`read_expect`) lists conditions allowed to fail.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import json
 import os
 import sys
 import tempfile
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +27,7 @@ import numpy as np  # noqa: E402
 
 from afmgen.verify import conditions as C  # noqa: E402
 from afmgen.spec.types import ModelFile  # noqa: E402
-from afmgen.errors import AfmgenError  # noqa: E402
+from afmgen.errors import AfmgenError, InputError  # noqa: E402
 from afmgen.verify.spectrum import Spectrum, spectrum  # noqa: E402
 
 
@@ -36,24 +39,108 @@ class Verification:
 
     @property
     def passed(self) -> bool:
-        return all(r.passed for r in self.conditions.results) and all(
-            isinstance(s, Spectrum) and s.stable for s in self.spectra.values())
+        """Every condition holds and every scenario's loop is shown stable (both kinds)."""
+        return not self.failing()
+
+    @property
+    def necessary_passed(self) -> bool:
+        """Every necessary condition holds (the default exit status, :func:`exit_code`)."""
+        return not self.failing(C.NECESSARY)
+
+    def ids(self) -> list[str]:
+        """Every condition id: the results of ``conditions``, then one per scenario's spectrum."""
+        return [r.id for r in self.conditions.results] + [C.spectrum_id(sc) for sc in self.spectra]
+
+    def failing(self, kind: str | None = None) -> list[str]:
+        """Ids of the conditions that fail (a spectrum fails unless it is shown stable),
+        of ``kind`` only if given."""
+        out = [r.id for r in self.conditions.results if not r.passed]
+        out += [C.spectrum_id(sc) for sc, s in self.spectra.items() if not (isinstance(s, Spectrum) and s.stable)]
+        return [cid for cid in out if kind is None or C.kind(cid)[0] == kind]
+
+
+def known_ids(scenarios=None) -> list[str]:
+    """The condition ids an expect file may name: every condition of ``conditions`` and the
+    spectrum of each scenario in ``scenarios`` (if None, "spectrum (NAME)" for any NAME)."""
+    return list(C.ORDER) + ([C.spectrum_id(sc) for sc in scenarios] if scenarios is not None else [])
+
+
+def _known(cid: str, scenarios) -> bool:
+    if cid in C.KIND:
+        return True
+    if scenarios is not None:
+        return cid in {C.spectrum_id(sc) for sc in scenarios}
+    return cid.startswith("spectrum (") and cid.endswith(")") and len(cid) > len("spectrum ()")
+
+
+def read_expect(path, scenarios=None) -> set[str]:
+    """The condition ids an expect file allows to fail. The file is TOML with one key,
+    ``allowed_to_fail = ["2.3.1(c)", ...]`` (ids as in docs/verify.md; a spectrum is
+    "spectrum (SCENARIO)", checked against ``scenarios`` when given). Raises InputError,
+    one line naming the file and the bad entry, for an unreadable file, bad TOML, another
+    key, or an entry that is not a known id (or is listed twice)."""
+    name = Path(path).name
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else type(exc).__name__
+        raise InputError(f"--expect: cannot read {str(path)!r}: {why}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{name}: not valid TOML: {' '.join(str(exc).split())}") from None
+    other = [k for k in data if k != "allowed_to_fail"]
+    if other:
+        raise InputError(f"{name}: unknown key {other[0]!r}: the only key is allowed_to_fail")
+    if "allowed_to_fail" not in data:
+        raise InputError(f"{name}: missing key allowed_to_fail (a list of condition ids)")
+    entries = data["allowed_to_fail"]
+    if not isinstance(entries, list):
+        raise InputError(f"{name}: allowed_to_fail: must be a list of condition ids, got {entries!r}")
+    out: set[str] = set()
+    for x in entries:
+        if not isinstance(x, str) or not _known(x, scenarios):
+            raise InputError(f"{name}: allowed_to_fail: unknown condition id {x!r} (known: "
+                             f"{', '.join(known_ids(scenarios))}"
+                             f"{'' if scenarios is not None else ', spectrum (SCENARIO)'})")
+        if x in out:
+            raise InputError(f"{name}: allowed_to_fail: {x!r} is listed twice")
+        out.add(x)
+    return out
+
+
+def exit_code(v: Verification, strict: bool = False, expect=None) -> int:
+    """Exit status of `afmgen verify`: 0 when every necessary condition holds (with
+    ``strict``, every condition of both kinds), else 1. ``expect``: ids allowed to fail
+    (:func:`read_expect`); they count as holding, whatever their kind. An id of ``expect``
+    that is not a condition of ``v`` raises InputError."""
+    allowed = set(expect or ())
+    unknown = sorted(allowed - set(v.ids()))
+    if unknown:
+        raise InputError(f"expect: unknown condition id {unknown[0]!r} for model {v.model.name}")
+    bad = [cid for cid in v.failing() if cid not in allowed and (strict or C.kind(cid)[0] == C.NECESSARY)]
+    return 1 if bad else 0
 
 
 def verify(model: ModelFile, grid: int | None = None, progress: bool = False, certify: bool = False) -> Verification:
     say = (lambda s: print(s, file=sys.stderr, flush=True)) if progress else None  # noqa: E731
     conds = C.check(model, grid=grid, progress=say, certify=certify)
-    spectra: dict[str, Spectrum | str] = {}
+    return Verification(model, conds, spectra(model, say))
+
+
+def spectra(model: ModelFile, say=None) -> dict[str, Spectrum | str]:
+    """Every scenario's closed-loop spectrum, or why it could not be computed."""
+    out: dict[str, Spectrum | str] = {}
     for sc in model.scenarios:
         if say:
             say(f"verify: spectrum of {sc} ...")
         try:
-            spectra[sc] = spectrum(model, sc)
+            out[sc] = spectrum(model, sc)
         except AfmgenError as exc:
-            spectra[sc] = str(exc)
+            out[sc] = str(exc)
         except (ArithmeticError, np.linalg.LinAlgError) as exc:  # e.g. no eigenvalue convergence
-            spectra[sc] = f"spectrum could not be computed ({type(exc).__name__}: {exc})"
-    return Verification(model, conds, spectra)
+            out[sc] = f"spectrum could not be computed ({type(exc).__name__}: {exc})"
+    return out
 
 
 # ---------------------------------------------------------------------------------------
@@ -76,24 +163,37 @@ def _short(r: C.Result, n: int = 3) -> str:
 def table(v: Verification) -> str:
     """The one-screen summary."""
     lines = [f"afmgen verify: model {v.model.name}, domain D from {v.conditions.domain.source}", ""]
-    lines.append(f"{'condition':<14} {'verdict':<7} constants")
+    lines.append(f"{'condition':<14} {'kind':<15} {'verdict':<7} constants")
     for r in v.conditions.results:
-        lines.append(f"{r.id:<14} {'PASS' if r.passed else 'FAIL':<7} {_short(r)}")
+        lines.append(f"{r.id:<14} {r.kind:<15} {'PASS' if r.passed else 'FAIL':<7} {_short(r)}")
     lines.append("")
-    lines.append(f"{'scenario':<15} {'loop':<13} {'max Re (mp)':>12} {'max Re (Routh)':>15} {'RK4 dt max':>11}")
+    sk = C.SPECTRUM_KIND[0]
+    lines.append(f"{'scenario':<15} {'kind':<15} {'loop':<13} {'max Re (mp)':>12} {'max Re (Routh)':>15} {'RK4 dt max':>11}")
     for sc, s in v.spectra.items():
         if isinstance(s, str):
-            lines.append(f"{sc:<15} {'n/a':<13} {s}")
+            lines.append(f"{sc:<15} {sk:<15} {'n/a':<13} {s}")
             continue
         mp_, rh = s.max_re
-        lines.append(f"{sc:<15} {s.verdict:<13} {mp_:>12.5g} {rh:>15.5g} {s.rk4_step:>11.3g}")
-    n_fail = sum(not r.passed for r in v.conditions.results)
+        lines.append(f"{sc:<15} {sk:<15} {s.verdict:<13} {mp_:>12.5g} {rh:>15.5g} {s.rk4_step:>11.3g}")
     lines.append("")
-    lines.append("all conditions hold" if v.passed else
-                 f"{n_fail} of {len(v.conditions.results)} conditions fail"
-                 + ("" if all(isinstance(s, Spectrum) and s.stable for s in v.spectra.values())
-                    else "; a loop is not shown stable"))
+    lines.append(_summary(v))
     return "\n".join(lines)
+
+
+def _summary(v: Verification) -> str:
+    """One line: how many conditions fail, of which kind."""
+    n_all = len(v.conditions.results) + len(v.spectra)
+    nec, suf = v.failing(C.NECESSARY), v.failing(C.SUFFICIENT)
+    if not nec and not suf:
+        return f"all {n_all} conditions hold (spectra included)"
+    parts = []
+    if nec:
+        parts.append(f"necessary: {', '.join(nec)}")
+    if suf:
+        parts.append(f"sufficient-only: {', '.join(suf)}")
+    head = f"{len(nec) + len(suf)} of {n_all} conditions fail (spectra included); "
+    tail = "" if nec else "; every necessary condition holds"
+    return head + "; ".join(parts) + tail
 
 
 def _point(p: dict) -> str:
@@ -115,17 +215,22 @@ def report_text(v: Verification, figures: dict[str, str]) -> str:
     out.append("")
     out.append("## Conditions")
     out.append("")
-    out.append("| condition | verdict | constants | method |")
-    out.append("|---|---|---|---|")
+    out.append("Kind: *necessary* (failing it, the loop is unstable or the design breaks) or *sufficient-only* "
+               "(a bound of the proof; failing it, the loop may still work). `afmgen verify` exits 1 when a necessary "
+               "condition fails; with `--strict` also when a sufficient-only one does (docs/verify.md).")
+    out.append("")
+    out.append("| condition | kind | verdict | constants | method |")
+    out.append("|---|---|---|---|---|")
     for r in c.results:
         consts = "; ".join(f"{k} = {_fmt(val)}" for k, val in r.constants.items())
-        out.append(f"| {r.id} {r.title} | {'PASS' if r.passed else '**FAIL**'} | {consts} | {r.method} |")
+        out.append(f"| {r.id} {r.title} | {r.kind} | {'PASS' if r.passed else '**FAIL**'} | {consts} | {r.method} |")
     out.append("")
     for r in c.results:
         out.append(f"### {r.id}: {r.title} — {'PASS' if r.passed else 'FAIL'}")
         out.append("")
         out.append(f"$$ {r.statement} $$")
         out.append("")
+        out.append(f"- kind: {r.kind} ({C.KIND[r.id][1]})")
         if r.expression:
             out.append("Middle term on the z axis (numbers to 4 digits):")
             out.append("")
@@ -204,12 +309,18 @@ def report_text(v: Verification, figures: dict[str, str]) -> str:
             out.append(f"| {sc} | {a.axis} | {a.verdict} | {a.max_re_mp:.6g} | {a.max_re_routh:.6g} | {rh_n} | "
                        f"{a.sensitivity:.2g} | {a.max_re_lapack:.4g} | {sep} | {uni} |")
     out.append("")
-    out.append("| scenario | loop | largest stable RK4 step [s] | time-scale gaps (ratios of consecutive |lambda| > 10) |")
-    out.append("|---|---|---|---|")
+    sk, sr = C.SPECTRUM_KIND
+    out.append(f"Each scenario's spectrum is a condition of kind {sk} ({sr}); its id is "
+               f"`{C.spectrum_id('SCENARIO')}`.")
+    out.append("")
+    out.append("| scenario | kind | loop | largest stable RK4 step [s] | time-scale gaps (ratios of consecutive |lambda| > 10) |")
+    out.append("|---|---|---|---|---|")
     for sc, s in v.spectra.items():
         if isinstance(s, Spectrum):
-            out.append(f"| {sc} | {s.verdict} | {s.rk4_step:.4g} | "
+            out.append(f"| {sc} | {sk} | {s.verdict} | {s.rk4_step:.4g} | "
                        f"{', '.join(f'{x:.3g}' for x in s.time_scales)} |")
+        else:
+            out.append(f"| {sc} | {sk} | n/a | | |")
     out.append("")
     out.append("```")
     out.append(table(v))
@@ -222,8 +333,12 @@ def as_json(v: Verification) -> dict:
     return {
         "model": v.model.name,
         "passed": v.passed,
+        "necessary_passed": v.necessary_passed,
+        "failing": {C.NECESSARY: v.failing(C.NECESSARY), C.SUFFICIENT: v.failing(C.SUFFICIENT)},
+        "kinds": {cid: {"kind": C.kind(cid)[0], "reason": C.kind(cid)[1]} for cid in v.ids()},
         "domain": {k: list(map(float, getattr(c.domain, k))) for k in ("e1", "e2", "z1", "z2")},
-        "conditions": [{"id": r.id, "title": r.title, "passed": r.passed, "constants": r.constants,
+        "conditions": [{"id": r.id, "title": r.title, "kind": r.kind, "kind_reason": C.KIND[r.id][1],
+                        "passed": r.passed, "constants": r.constants,
                         "worst": r.worst, "method": r.method, "detail": r.detail} for r in c.results],
         "epsilon": c.eps, "epsilon_star": c.eps_star, "epsilon_constants": c.eps_constants,
         "spectra": {sc: s if isinstance(s, str) else {

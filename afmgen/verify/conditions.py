@@ -303,6 +303,11 @@ class Result:
     found: dict[str, "BoundResult"] = field(default_factory=dict)
     matrix: np.ndarray | None = None  # a matrix the condition is about (the (4.17) blocks)
 
+    @property
+    def kind(self) -> str:
+        """NECESSARY or SUFFICIENT (the table KIND at the end of this module)."""
+        return KIND[self.id][0]
+
 
 # (id, title, statement, figure, middle term, bounds); denominators: "psi", "psi2",
 # "one" (psi_f = 1 by construction), or a term name.
@@ -728,3 +733,59 @@ ORDER = ["2.3.1(a)", "2.3.1(b)", "2.3.1(c)", "2.3.1(d)", "A.2.1", "A.2.2", "A.2.
 
 def _ordered(results: list[Result]) -> list[Result]:
     return sorted(results, key=lambda r: ORDER.index(r.id))
+
+
+# ---------------------------------------------------------------------------------------
+# the kind of each condition (docs/verify.md, "Exit status")
+
+NECESSARY = "necessary"  # failing it, the loop is unstable or the design breaks
+SUFFICIENT = "sufficient-only"  # a bound of the proof: failing it, the loop may still work
+
+# id -> (kind, why), in the order of ORDER. The closed-loop spectra are conditions too:
+# SPECTRUM_KIND, with the ids of spectrum_id.
+KIND: dict[str, tuple[str, str]] = {
+    "2.3.1(a)": (NECESSARY, "a pole of f_ts in D means the tip reaches the sample (contact); det A_2 = 0 leaves (4.3) "
+                 "undefined"),
+    "2.3.1(b)": (NECESSARY, "without a_1(0) = a_2(0) = 0 the origin is not an equilibrium: the loop cannot regulate to it"),
+    "2.3.1(c)": (SUFFICIENT, "zeros of a_1, a_2, p away from e = 0 weaken the cost's definiteness, not the loop; the "
+                 "thesis' rank-1 p always has them"),
+    "2.3.1(d)": (NECESSARY, "Q_z, R > 0 are needed for R^-1 and the stabilising Riccati solution P_f of the fast law"),
+    "A.2.1": (SUFFICIENT, "positive definiteness of the running cost is needed by the optimality proof, not by "
+              "stability; the thesis' rank-1 p violates it"),
+    "A.2.2": (NECESSARY, "a_0(0) != 0 means the slow system has no equilibrium at the origin"),
+    "A.2.3": (SUFFICIENT, "positivity of the slow running cost (A.5) is a step of the proof"),
+    "A.3.1(i)": (SUFFICIENT, "the bounds c_1, c_2 of (A.6) are constants of the proof"),
+    "A.3.1(ii)": (SUFFICIENT, "the growth bound c_3 of (A.8) is a constant of the proof"),
+    "A.3.1(iii)": (SUFFICIENT, "the growth bound c_4 of (A.10) is a constant of the proof"),
+    "A.3.2": (SUFFICIENT, "V_s(0) = 0 normalises the proof's Lyapunov function; it does not act on the loop"),
+    "A.4.1": (SUFFICIENT, "the gradient bound c of (A.13) is a constant of the proof"),
+    "A.4.2": (SUFFICIENT, "V_s = e'P_s e may fail to decrease while the slow loop is stable (it is, on z of the thesis "
+              "model)"),
+    "A.5.1": (SUFFICIENT, "the decrease rate alpha_2 of W is a constant of the proof; the fast loop's stability is "
+              "checked by the spectra"),
+    "A.5.2": (SUFFICIENT, "the interconnection bound b_1 of (A.21) is a constant of the proof"),
+    "A.5.3": (SUFFICIENT, "the interconnection bound beta_1 of (A.24) is a constant of the proof"),
+    "A.5.4": (SUFFICIENT, "the cost-difference bounds delta_1, delta_2 are constants of the proof"),
+    "A.6": (SUFFICIENT, "dV_s/dt < 0 for the proof's V_s; another Lyapunov function may exist (the spectra decide)"),
+    "4.2.1(a)": (NECESSARY, "A_0 not Hurwitz or (4.9) without a solution P_s > 0 leaves the slow law (4.10) undefined"),
+    "4.2.1 (B.1)": (SUFFICIENT, "the constants k_1..k_4 of (4.11) are constants of the proof"),
+    "4.2.2 (4.17)": (NECESSARY, "without rank 6 the fast subsystem is not controllable and P_f does not stabilise it"),
+    "4.2.2 (eps*)": (SUFFICIENT, "eps* of the composite Lyapunov function is a conservative bound; the loop may be stable "
+                     "above it (the spectra decide)"),
+}
+SPECTRUM_KIND = (NECESSARY, "a closed-loop spectrum not shown stable means the generated loop is unstable (or its "
+                 "stability is not shown)")
+
+
+def spectrum_id(scenario: str) -> str:
+    """The condition id of a scenario's closed-loop spectrum, e.g. "spectrum (nonlinear)"."""
+    return f"spectrum ({scenario})"
+
+
+def kind(cid: str) -> tuple[str, str]:
+    """(kind, reason) of a condition id: one of ORDER or a spectrum_id."""
+    if cid in KIND:
+        return KIND[cid]
+    if cid.startswith("spectrum (") and cid.endswith(")"):
+        return SPECTRUM_KIND
+    raise KeyError(cid)
