@@ -100,6 +100,8 @@ def _parser() -> argparse.ArgumentParser:
     g = sub.add_parser("generate", help="write ./generated/<scenario>/ for every scenario")
     g.add_argument("--model", help="model file (default: models/thesis.toml)")
     g.add_argument("--out", default=None, help="output folder (default: ./generated, in the current folder)")
+    g.add_argument("--force", action="store_true",
+                   help="write a design whose continuous or sampled (firmware Ts) loop is unstable, with a warning in its banners")
     g.add_argument("scenarios", nargs="*", help="scenarios (default: all in the model file)")
     return p
 
@@ -138,6 +140,9 @@ def _simulate(args) -> int:
 
 def _generate(args) -> int:
     from afmgen.codegen import generate, write_tree  # noqa: PLC0415
+    from afmgen.design.description import describe  # noqa: PLC0415
+    from afmgen.design.safety import refuse  # noqa: PLC0415
+    from afmgen.run.build import checked  # noqa: PLC0415
     from afmgen.spec import load_model  # noqa: PLC0415
 
     out = _out_folder(args.out, DEFAULT_OUT["generate"])
@@ -145,10 +150,15 @@ def _generate(args) -> int:
     names = args.scenarios or list(model.scenarios)
     for n in names:
         model.scenario(n)  # InputError naming the known scenarios
-    trees = {n: generate(model, n) for n in names}  # everything generated before anything is written
+    # Stability of every scenario first (numbers from the derived-results cache), then
+    # everything generated, before anything is written.
+    warnings = {n: refuse(checked(describe(model, n)), "generate", args.force) for n in names}
+    trees = {n: generate(model, n, force=args.force) for n in names}
     for n, files in trees.items():
         write_tree(files, out / n)
         print(f"generated {out.name}/{n}/ ({len(files)} files)")
+        if warnings[n]:
+            print(f"afmgen: {n}: {warnings[n]}", file=sys.stderr)
     return 0
 
 

@@ -248,7 +248,8 @@ def test_firmware_source_refuses_a_header_of_another_build(model, scenario, tmp_
     #error against the header of the same scenario generated with another [firmware] Ts."""
     gcc = _gcc()
     p = c_name(scenario)
-    other = generate(with_changes(model, {("firmware", "Ts"): 1e-6}, "1 us"), scenario)
+    # 1 us is beyond the thesis law's stable rate: written with force, as a user would for a test bench
+    other = generate(with_changes(model, {("firmware", "Ts"): 1e-6}, "1 us"), scenario, force=True)
     for suffix in ("", "_f32"):
         header, source = f"{p}_ctrl{suffix}.h", f"{p}_ctrl{suffix}.c"
         own = GENERATED_DIR / scenario

@@ -104,6 +104,12 @@ def csv_columns(j: dict) -> list[dict]:
     return out
 
 
+# Layout of the loop's peaks[] output (running maxima over every step): offset of each
+# quantity, 3 entries per axis quantity, 1 for the scalar f_ts.
+PEAK_INDEX = {"E1": 0, "U": 3, "F_TS": 6}
+N_PEAKS = 7
+
+
 def integrator_rows() -> list[dict]:
     """facts.INTEGRATORS for the templates: every id, and the explicit tableaux with
     their coefficients as C literals (zeros left out)."""
@@ -158,6 +164,8 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         integrators=integrator_rows(),
         sim_status=status_rows(facts.SimStatus),
         sim_code={s.name: int(s) for s in facts.SimStatus},
+        peak_index=PEAK_INDEX,
+        n_peaks=N_PEAKS,
         z_b=c_literal(j["z_b"]),
         x0=[c_literal(a) for a in j["x0"]],
         dt=c_literal(opts["dt"]),

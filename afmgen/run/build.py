@@ -12,6 +12,10 @@ into place under a per-key file lock, so two processes building the same scenari
 for each other and never load a half-written library; an entry whose ``lib.so`` does not
 match its recorded hash is rebuilt.
 
+A design whose continuous or sampled loop is unstable (``afmgen.design.safety``) is not
+built (InputError) unless ``force``; the numbers of that check live in the derived-results
+cache, so it costs a file read after the first time.
+
 Compilation is strict IEEE (no -ffast-math, -ffp-contract=off) so results do not depend
 on the optimiser.
 """
@@ -29,19 +33,13 @@ from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
+from afmgen.design import safety
 from afmgen.design.description import Description
 from afmgen.errors import BuildError
 from afmgen.paths import PACKAGE_DIR, TEMPLATE_DIR
+from afmgen.run.derived import cache_root, cached
 
 CFLAGS = ["-O2", "-std=c99", "-fPIC", "-ffp-contract=off"]
-
-
-def cache_root() -> Path:
-    """``$AFMGEN_CACHE_DIR``, else ``$XDG_CACHE_HOME/afmgen``, else ``~/.cache/afmgen``."""
-    if os.environ.get("AFMGEN_CACHE_DIR"):
-        return Path(os.environ["AFMGEN_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "afmgen"
 
 
 def compiler() -> str:
@@ -123,7 +121,10 @@ def compile_tree(src: Path, files: dict[str, str], out: Path, log: Path) -> list
     On failure the compiler's output is kept in ``log`` and the first error line is
     raised as BuildError."""
     cc = compiler()
-    sources = sorted(n for n in files if n.endswith((".c",)) and not n.startswith("main_"))
+    # the simulation library: the loop and its kernels (the firmware library <p>_ctrl*.c is
+    # delivered by `generate` and checked at its sample period there, see afmgen.design.safety)
+    sources = sorted(n for n in files if n.endswith(".c") and not n.startswith("main_")
+                     and not n.endswith(("_ctrl.c", "_ctrl_f32.c")))
     cmd = [cc, *CFLAGS, "-shared", "-o", str(out), *sources, "-lm"]
     try:
         proc = subprocess.run(cmd, cwd=src, capture_output=True, text=True, timeout=600)
@@ -138,8 +139,20 @@ def compile_tree(src: Path, files: dict[str, str], out: Path, log: Path) -> list
     return [cc, *CFLAGS, "-shared", "-o", out.name, *sources, "-lm"]
 
 
-def ensure_built(desc: Description) -> Built:
-    """Return the compiled scenario, generating and compiling it only on a cache miss."""
+def checked(desc: Description, firmware: bool = True) -> safety.Verdict:
+    """``afmgen.design.safety.check`` with its numbers kept in the derived-results cache
+    (the abscissa under the key ``afmgen.run.runtime.stable_step`` uses)."""
+    return safety.check(desc, cached, firmware=firmware)
+
+
+def ensure_built(desc: Description, force: bool = False) -> Built:
+    """Return the compiled scenario, generating and compiling it only on a cache miss.
+
+    A design whose continuous loop is unstable (``checked``) raises InputError unless
+    ``force``; forced, its files carry the warning in their banners. The library holds the
+    simulation only, so the firmware's sampled loop is checked by ``generate``, which
+    delivers the firmware library."""
+    warning = safety.refuse(checked(desc, firmware=False), "build", force)
     root = cache_root()
     root.mkdir(parents=True, exist_ok=True)
     key = cache_key(desc)
@@ -154,7 +167,7 @@ def ensure_built(desc: Description) -> Built:
             return hit
         from afmgen.codegen import code_hash, render  # noqa: PLC0415  (the printer, only on a miss)
 
-        files = render(desc)
+        files = render(desc, warning)
         tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=root))
         try:
             for name, text in files.items():

@@ -7,10 +7,20 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+from pathlib import Path
 from typing import Any, Callable
 
 from afmgen.files import write_atomic
-from afmgen.run.build import cache_root
+
+
+def cache_root() -> Path:
+    """The cache of builds and derived results: ``$AFMGEN_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/afmgen``, else ``~/.cache/afmgen``."""
+    if os.environ.get("AFMGEN_CACHE_DIR"):
+        return Path(os.environ["AFMGEN_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "afmgen"
 
 
 def cached(parts: list[str], compute: Callable[[], Any]) -> Any:

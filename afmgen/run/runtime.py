@@ -142,14 +142,16 @@ def saturation_bound(model: ModelFile, reference: str) -> np.ndarray:
     """u_max [V] per axis for output feedback (5.10)/(5.13): saturation_margin times the
     peak |u| of the state-feedback run of ``output_feedback.saturation_source`` (the thesis
     reads it off Fig. 4.9), same reference, the model file's default horizon and step.
-    The peak is kept in the derived-results cache, keyed by the source's description."""
+    The peak is over every step of that run (the C loop's running maxima, meta
+    ``peak_abs_u``), not only its recorded rows, so it does not depend on record_every.
+    It is kept in the derived-results cache, keyed by the source's description."""
     sec = model.output_feedback
     src = describe(model, sec.saturation_source)
 
     def peak():
-        return np.max(np.abs(simulate(model, src.name, reference=reference).u), axis=0).tolist()
+        return simulate(model, src.name, reference=reference).meta["peak_abs_u"]
 
-    return sec.saturation_margin * np.array(cached([src.sha256, "peak_u", reference], peak), dtype=float)
+    return sec.saturation_margin * np.array(cached([src.sha256, "peak_u_every_step", reference], peak), dtype=float)
 
 
 def stable_step(desc: Description, integrator: str) -> tuple[float, float]:
@@ -217,7 +219,7 @@ def simulate(
     limits = np.array([sim.contact_gap, sim.state_bound])
 
     wall0 = time.perf_counter()
-    built = ensure_built(desc)
+    built = ensure_built(desc, force=force)
     simr = _load_wrapper(built)
     h_stable, abscissa = stable_step(desc, integrator)
     if abscissa >= 0 and not force:
@@ -234,6 +236,7 @@ def simulate(
     p_ref = reference_parameters(model, reference, u_max)
     chunk = max(1, CHUNK_STEPS // record_every) * record_every
     parts, done, x, status, bar = [], 0, x0, SimStatus.OK, None
+    peak_e1, peak_u, peak_f, saturated = np.zeros(3), np.zeros(3), 0.0, np.zeros(3, dtype=np.int64)
     if progress and n_steps > chunk:
         from tqdm import tqdm  # noqa: PLC0415
 
@@ -242,6 +245,15 @@ def simulate(
         n = min(chunk, n_steps - done)
         out = simr.run(x, done, dt, n, record_every, integrator, p_ref, limits)
         keep = slice(0 if not parts else 1, None)  # the first row repeats the previous chunk's last
+        # peaks over every step of the chunk (its start point included): max of the maxima,
+        # sum of the counts, less the start point of a continued chunk (the previous chunk's
+        # last point, counted there already; the same u, so the same test |u| >= u_max)
+        peak_e1 = np.maximum(peak_e1, out["peak_abs_e1"])
+        peak_u = np.maximum(peak_u, out["peak_abs_u"])
+        peak_f = max(peak_f, out["peak_abs_f_ts"])
+        saturated += out["saturated_steps"]
+        if parts and len(out["u"]) and observer:
+            saturated -= (np.abs(out["u"][0]) >= u_max).astype(np.int64)
         parts.append({k: out[k][keep] for k in ("t", "x", "u", "f_ts")})
         done += out["steps"]
         status = out["status"]
@@ -283,6 +295,15 @@ def simulate(
         "steps": done,
         "truncated": status != SimStatus.OK,
         "status": STATUS_TEXT.get(status, "ok"),
+        # running maxima over every step (the start and each accepted step), whatever
+        # record_every: peak_abs_e1 (3,) m, peak_abs_u (3,) V, peak_abs_f_ts N;
+        # saturated_steps (3,): points with |u| at u_max (output feedback only);
+        # saturated_fraction (3,): of the points t_0 .. t_steps (steps + 1 of them)
+        "peak_abs_e1": peak_e1.tolist(),
+        "peak_abs_u": peak_u.tolist(),
+        "peak_abs_f_ts": float(peak_f),
+        "saturated_steps": saturated.tolist(),
+        "saturated_fraction": (saturated / (done + 1)).tolist(),
     }
     result = Result(t=t, x=rec["x"], u=rec["u"], f_ts=rec["f_ts"], ref=ref, meta=meta, wall_s=wall, steps=done)
     if status != SimStatus.OK:
@@ -391,7 +412,8 @@ def _final_at_event(result: Result, turnaround: float = TURNAROUND) -> dict[int,
 
 
 def summary(result: Result) -> str:
-    """Short text summary: final and peak tip errors per axis, peak |u|, speed; for a
+    """Short text summary: final and peak tip errors per axis, peak |u| (peaks over every
+    step, meta ``peak_abs_e1``/``peak_abs_u``, not only the recorded rows), speed; for a
     raster run also the tracking error over the scan (:func:`line_tracking`: RMS and max
     of |e_1| on x and y per line, turnarounds excluded) for the last line and as a range
     over the lines, and a note when the final row sits at a step of the reference (a y
@@ -403,9 +425,12 @@ def summary(result: Result) -> str:
     raster = meta.get("reference") == "raster" and "reference_parameters" in meta and len(result.t) > 0
     notes = _final_at_event(result) if raster else {}
     lines.append("axis   final |e1| [m]   peak |e1| [m]   peak |u| [V]")
+    # peaks over every step (meta, from the C loop), else over the rows (a Result built elsewhere)
+    pe1 = meta.get("peak_abs_e1") or np.max(np.abs(e1), axis=0)
+    pu = meta.get("peak_abs_u") or np.max(np.abs(result.u), axis=0)
     for i, a in enumerate("xyz"):
         mark = "*" if i in notes else " "
-        lines.append(f"  {a}    {abs(e1[-1, i]):12.4e}{mark}   {np.max(np.abs(e1[:, i])):12.4e}   {np.max(np.abs(result.u[:, i])):12.4e}")
+        lines.append(f"  {a}    {abs(e1[-1, i]):12.4e}{mark}   {pe1[i]:12.4e}   {pu[i]:12.4e}")
     for i in sorted(notes):
         lines.append(f"* {'xyz'[i]}: {notes[i]}")
     if raster:
@@ -413,7 +438,11 @@ def summary(result: Result) -> str:
     rate = result.steps / result.wall_s if result.wall_s > 0 else float("inf")
     if meta.get("observer"):
         u_max = ", ".join(f"{v:.4g}" for v in meta["u_max"])
-        lines.append(f"observer {meta['observer']}, saturation |u| <= [{u_max}] V")
+        line = f"observer {meta['observer']}, saturation |u| <= [{u_max}] V"
+        if "saturated_steps" in meta:
+            frac = ", ".join(f"{v:.3g}" for v in meta["saturated_fraction"])
+            line += f", saturated steps [{', '.join(str(n) for n in meta['saturated_steps'])}] (fraction [{frac}])"
+        lines.append(line)
     lines.append(f"largest stable step of {meta['integrator']}: {meta['largest_stable_step']:.4g} s")
     lines.append(f"steps {result.steps}, rows {len(result.t)}, wall {result.wall_s:.3f} s, {rate:.3e} steps/s")
     return "\n".join(lines)

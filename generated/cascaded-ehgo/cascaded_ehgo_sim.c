@@ -240,29 +240,72 @@ static int cascaded_ehgo_check(const double* x, const double* limits) {
   return CASCADED_EHGO_SIM_OK;
 }
 
-/* Write row (t, x, u, f_ts); CASCADED_EHGO_SIM_OK, or CASCADED_EHGO_SIM_KERNEL_ERROR (the row is then not to be counted). */
-static int cascaded_ehgo_record(cascaded_ehgo_work* wk, double t, const double* x, const double* p, long long row,
-                          double* rec_t, double* rec_x, double* rec_u, double* rec_f) {
+/* Fold the point (t, x) with input u and force f into peaks[CASCADED_EHGO_SIM_NPEAKS] (running maxima
+ * of |e_1| = |x_t - x_1*(t)|, |u|, |f_ts|) and saturated[3] (|u_i| at the bound p[3 + i]: the raw
+ * law at or beyond it, clipped); CASCADED_EHGO_SIM_OK, or
+ * CASCADED_EHGO_SIM_KERNEL_ERROR from the reference kernel. */
+static int cascaded_ehgo_peak(cascaded_ehgo_work* wk, double t, const double* x, const double* p, const double* u, double f,
+                        double* peaks, long long* saturated) {
+  double ref[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0}; /* written by the reference kernel */
   int i;
-  rec_t[row] = t;
-  for (i = 0; i < 30; ++i) rec_x[row * 30 + i] = x[i];
-  return cascaded_ehgo_output(wk, t, x, p, rec_u + row * 3, rec_f + row);
+  wk->arg[0] = &t;
+  wk->arg[1] = p;
+  wk->res[0] = ref;
+  if (cascaded_ehgo_reference(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) return CASCADED_EHGO_SIM_KERNEL_ERROR;
+  for (i = 0; i < 3; ++i) {
+    double e = fabs(x[i] - ref[i]), a = fabs(u[i]);
+    if (e > peaks[CASCADED_EHGO_SIM_PEAK_E1 + i]) peaks[CASCADED_EHGO_SIM_PEAK_E1 + i] = e;
+    if (a > peaks[CASCADED_EHGO_SIM_PEAK_U + i]) peaks[CASCADED_EHGO_SIM_PEAK_U + i] = a;
+    if (a >= p[3 + i]) ++saturated[i];
+  }
+  f = fabs(f);
+  if (f > peaks[CASCADED_EHGO_SIM_PEAK_F_TS]) peaks[CASCADED_EHGO_SIM_PEAK_F_TS] = f;
+  return CASCADED_EHGO_SIM_OK;
+}
+
+/* The point (t, x): u and f_ts evaluated, written as row `row` (t, x, u, f_ts) when row >= 0,
+ * folded into the peaks when peaks is not NULL; CASCADED_EHGO_SIM_OK, or CASCADED_EHGO_SIM_KERNEL_ERROR (the
+ * row is then not to be counted). */
+static int cascaded_ehgo_point(cascaded_ehgo_work* wk, double t, const double* x, const double* p, long long row,
+                         double* rec_t, double* rec_x, double* rec_u, double* rec_f,
+                         double* peaks, long long* saturated) {
+  double u[3] = {0.0}, f = 0.0; /* the point's u and f_ts when it is not a row */
+  double* pu = row >= 0 ? rec_u + row * 3 : u;
+  double* pf = row >= 0 ? rec_f + row : &f;
+  int i, status;
+  if (row >= 0) {
+    rec_t[row] = t;
+    for (i = 0; i < 30; ++i) rec_x[row * 30 + i] = x[i];
+  }
+  status = cascaded_ehgo_output(wk, t, x, p, pu, pf);
+  if (status == CASCADED_EHGO_SIM_OK && peaks != NULL) status = cascaded_ehgo_peak(wk, t, x, p, pu, *pf, peaks, saturated);
+  return status;
 }
 
 int cascaded_ehgo_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
                      long long record_every, const double* p, const double* limits,
                      double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
-                     long long* n_rows, double* x_final, long long* steps_done) {
+                     long long* n_rows, double* x_final, long long* steps_done,
+                     double* peaks, long long* saturated) {
   cascaded_ehgo_work wk;
   cascaded_ehgo_step_fn step;
   double x[30];
   long long n, rows = 0;
   int i, status = CASCADED_EHGO_SIM_OK;
+  const int track = peaks != NULL; /* running maxima over every point, not only the rows */
 
   *n_rows = 0;
   *steps_done = 0;
   for (i = 0; i < 30; ++i) x_final[i] = x0[i]; /* defined on every return */
-  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return CASCADED_EHGO_SIM_BAD_ARGUMENT;
+  if (peaks != NULL) {
+    for (i = 0; i < CASCADED_EHGO_SIM_NPEAKS; ++i) peaks[i] = 0.0;
+  }
+  if (saturated != NULL) {
+    for (i = 0; i < 3; ++i) saturated[i] = 0;
+  }
+  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1 || (peaks == NULL) != (saturated == NULL)) {
+    return CASCADED_EHGO_SIM_BAD_ARGUMENT;
+  }
   switch (integrator) {
     case CASCADED_EHGO_SIM_EULER: step = cascaded_ehgo_step_euler; break;
     case CASCADED_EHGO_SIM_HEUN: step = cascaded_ehgo_step_heun; break;
@@ -277,9 +320,10 @@ int cascaded_ehgo_simulate(const double* x0, long long step0, double dt, long lo
     status = cascaded_ehgo_imex_setup(&wk, dt * CASCADED_EHGO_SIM_GAMMA);
     if (status != CASCADED_EHGO_SIM_OK) return status; /* dt so large that I - h gamma L is singular in double */
   }
-  if (status == CASCADED_EHGO_SIM_OK && rows < max_rows) {
-    status = cascaded_ehgo_record(&wk, (double)step0 * dt, x, p, rows, rec_t, rec_x, rec_u, rec_f);
-    if (status == CASCADED_EHGO_SIM_OK) ++rows;
+  if (status == CASCADED_EHGO_SIM_OK && (rows < max_rows || track)) {
+    const int rec = rows < max_rows;
+    status = cascaded_ehgo_point(&wk, (double)step0 * dt, x, p, rec ? rows : -1, rec_t, rec_x, rec_u, rec_f, peaks, saturated);
+    if (status == CASCADED_EHGO_SIM_OK && rec) ++rows;
   }
   for (n = 1; n <= n_steps && status == CASCADED_EHGO_SIM_OK; ++n) {
     double x_prev[30];
@@ -289,15 +333,20 @@ int cascaded_ehgo_simulate(const double* x0, long long step0, double dt, long lo
     if (status != CASCADED_EHGO_SIM_OK) {
       /* keep the last good state as a row unless it is already the last row */
       if (n > 1 && (n - 1) % record_every != 0 && rows < max_rows &&
-          cascaded_ehgo_record(&wk, (double)(step0 + n - 1) * dt, x_prev, p, rows, rec_t, rec_x, rec_u, rec_f) == CASCADED_EHGO_SIM_OK) {
+          cascaded_ehgo_point(&wk, (double)(step0 + n - 1) * dt, x_prev, p, rows, rec_t, rec_x, rec_u, rec_f, NULL, NULL) ==
+              CASCADED_EHGO_SIM_OK) {
         ++rows;
       }
       break;
     }
     *steps_done = n;
-    if ((n % record_every == 0 || n == n_steps) && rows < max_rows) {
-      status = cascaded_ehgo_record(&wk, (double)(step0 + n) * dt, x, p, rows, rec_t, rec_x, rec_u, rec_f);
-      if (status == CASCADED_EHGO_SIM_OK) ++rows;
+    {
+      const int rec = (n % record_every == 0 || n == n_steps) && rows < max_rows;
+      if (rec || track) {
+        status = cascaded_ehgo_point(&wk, (double)(step0 + n) * dt, x, p, rec ? rows : -1, rec_t, rec_x, rec_u, rec_f,
+                               peaks, saturated);
+        if (status == CASCADED_EHGO_SIM_OK && rec) ++rows;
+      }
     }
   }
   for (i = 0; i < 30; ++i) x_final[i] = x[i];

@@ -117,13 +117,13 @@ int main(int argc, char** argv) {
   n_total = (long long)(t_end / dt + 0.5);
   for (i = 0; i < CASCADED_EHGO_SIM_NW; ++i) x[i] = cascaded_ehgo_x0[i];
   printf("%s\n", csv_header);
-  status = cascaded_ehgo_simulate(x, 0, dt, 0, CASCADED_EHGO_SIM_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
+  status = cascaded_ehgo_simulate(x, 0, dt, 0, CASCADED_EHGO_SIM_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps, NULL, NULL);
   at_start = status != CASCADED_EHGO_SIM_OK;
   if (status == CASCADED_EHGO_SIM_OK) print_row(rt[0], rx, ru, rf[0]);
   while (status == CASCADED_EHGO_SIM_OK && done < n_total) {
     long long chunk = n_total - done < CASCADED_EHGO_SIM_RECORD_EVERY ? n_total - done : CASCADED_EHGO_SIM_RECORD_EVERY;
     status = cascaded_ehgo_simulate(x, done, dt, chunk, CASCADED_EHGO_SIM_INTEGRATOR, chunk, p_ref, limits,
-                              rt, rx, ru, rf, 2, &rows, x, &steps);
+                              rt, rx, ru, rf, 2, &rows, x, &steps, NULL, NULL);
     done += steps;
     if (status == CASCADED_EHGO_SIM_OK) print_row(rt[1], rx + CASCADED_EHGO_SIM_NW, ru + CASCADED_EHGO_SIM_NU, rf[1]);
   }

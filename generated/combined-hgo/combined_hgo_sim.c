@@ -237,29 +237,72 @@ static int combined_hgo_check(const double* x, const double* limits) {
   return COMBINED_HGO_SIM_OK;
 }
 
-/* Write row (t, x, u, f_ts); COMBINED_HGO_SIM_OK, or COMBINED_HGO_SIM_KERNEL_ERROR (the row is then not to be counted). */
-static int combined_hgo_record(combined_hgo_work* wk, double t, const double* x, const double* p, long long row,
-                          double* rec_t, double* rec_x, double* rec_u, double* rec_f) {
+/* Fold the point (t, x) with input u and force f into peaks[COMBINED_HGO_SIM_NPEAKS] (running maxima
+ * of |e_1| = |x_t - x_1*(t)|, |u|, |f_ts|) and saturated[3] (|u_i| at the bound p[3 + i]: the raw
+ * law at or beyond it, clipped); COMBINED_HGO_SIM_OK, or
+ * COMBINED_HGO_SIM_KERNEL_ERROR from the reference kernel. */
+static int combined_hgo_peak(combined_hgo_work* wk, double t, const double* x, const double* p, const double* u, double f,
+                        double* peaks, long long* saturated) {
+  double ref[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0}; /* written by the reference kernel */
   int i;
-  rec_t[row] = t;
-  for (i = 0; i < 27; ++i) rec_x[row * 27 + i] = x[i];
-  return combined_hgo_output(wk, t, x, p, rec_u + row * 3, rec_f + row);
+  wk->arg[0] = &t;
+  wk->arg[1] = p;
+  wk->res[0] = ref;
+  if (combined_hgo_reference(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) return COMBINED_HGO_SIM_KERNEL_ERROR;
+  for (i = 0; i < 3; ++i) {
+    double e = fabs(x[i] - ref[i]), a = fabs(u[i]);
+    if (e > peaks[COMBINED_HGO_SIM_PEAK_E1 + i]) peaks[COMBINED_HGO_SIM_PEAK_E1 + i] = e;
+    if (a > peaks[COMBINED_HGO_SIM_PEAK_U + i]) peaks[COMBINED_HGO_SIM_PEAK_U + i] = a;
+    if (a >= p[3 + i]) ++saturated[i];
+  }
+  f = fabs(f);
+  if (f > peaks[COMBINED_HGO_SIM_PEAK_F_TS]) peaks[COMBINED_HGO_SIM_PEAK_F_TS] = f;
+  return COMBINED_HGO_SIM_OK;
+}
+
+/* The point (t, x): u and f_ts evaluated, written as row `row` (t, x, u, f_ts) when row >= 0,
+ * folded into the peaks when peaks is not NULL; COMBINED_HGO_SIM_OK, or COMBINED_HGO_SIM_KERNEL_ERROR (the
+ * row is then not to be counted). */
+static int combined_hgo_point(combined_hgo_work* wk, double t, const double* x, const double* p, long long row,
+                         double* rec_t, double* rec_x, double* rec_u, double* rec_f,
+                         double* peaks, long long* saturated) {
+  double u[3] = {0.0}, f = 0.0; /* the point's u and f_ts when it is not a row */
+  double* pu = row >= 0 ? rec_u + row * 3 : u;
+  double* pf = row >= 0 ? rec_f + row : &f;
+  int i, status;
+  if (row >= 0) {
+    rec_t[row] = t;
+    for (i = 0; i < 27; ++i) rec_x[row * 27 + i] = x[i];
+  }
+  status = combined_hgo_output(wk, t, x, p, pu, pf);
+  if (status == COMBINED_HGO_SIM_OK && peaks != NULL) status = combined_hgo_peak(wk, t, x, p, pu, *pf, peaks, saturated);
+  return status;
 }
 
 int combined_hgo_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
                      long long record_every, const double* p, const double* limits,
                      double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
-                     long long* n_rows, double* x_final, long long* steps_done) {
+                     long long* n_rows, double* x_final, long long* steps_done,
+                     double* peaks, long long* saturated) {
   combined_hgo_work wk;
   combined_hgo_step_fn step;
   double x[27];
   long long n, rows = 0;
   int i, status = COMBINED_HGO_SIM_OK;
+  const int track = peaks != NULL; /* running maxima over every point, not only the rows */
 
   *n_rows = 0;
   *steps_done = 0;
   for (i = 0; i < 27; ++i) x_final[i] = x0[i]; /* defined on every return */
-  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) return COMBINED_HGO_SIM_BAD_ARGUMENT;
+  if (peaks != NULL) {
+    for (i = 0; i < COMBINED_HGO_SIM_NPEAKS; ++i) peaks[i] = 0.0;
+  }
+  if (saturated != NULL) {
+    for (i = 0; i < 3; ++i) saturated[i] = 0;
+  }
+  if (!(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1 || (peaks == NULL) != (saturated == NULL)) {
+    return COMBINED_HGO_SIM_BAD_ARGUMENT;
+  }
   switch (integrator) {
     case COMBINED_HGO_SIM_EULER: step = combined_hgo_step_euler; break;
     case COMBINED_HGO_SIM_HEUN: step = combined_hgo_step_heun; break;
@@ -274,9 +317,10 @@ int combined_hgo_simulate(const double* x0, long long step0, double dt, long lon
     status = combined_hgo_imex_setup(&wk, dt * COMBINED_HGO_SIM_GAMMA);
     if (status != COMBINED_HGO_SIM_OK) return status; /* dt so large that I - h gamma L is singular in double */
   }
-  if (status == COMBINED_HGO_SIM_OK && rows < max_rows) {
-    status = combined_hgo_record(&wk, (double)step0 * dt, x, p, rows, rec_t, rec_x, rec_u, rec_f);
-    if (status == COMBINED_HGO_SIM_OK) ++rows;
+  if (status == COMBINED_HGO_SIM_OK && (rows < max_rows || track)) {
+    const int rec = rows < max_rows;
+    status = combined_hgo_point(&wk, (double)step0 * dt, x, p, rec ? rows : -1, rec_t, rec_x, rec_u, rec_f, peaks, saturated);
+    if (status == COMBINED_HGO_SIM_OK && rec) ++rows;
   }
   for (n = 1; n <= n_steps && status == COMBINED_HGO_SIM_OK; ++n) {
     double x_prev[27];
@@ -286,15 +330,20 @@ int combined_hgo_simulate(const double* x0, long long step0, double dt, long lon
     if (status != COMBINED_HGO_SIM_OK) {
       /* keep the last good state as a row unless it is already the last row */
       if (n > 1 && (n - 1) % record_every != 0 && rows < max_rows &&
-          combined_hgo_record(&wk, (double)(step0 + n - 1) * dt, x_prev, p, rows, rec_t, rec_x, rec_u, rec_f) == COMBINED_HGO_SIM_OK) {
+          combined_hgo_point(&wk, (double)(step0 + n - 1) * dt, x_prev, p, rows, rec_t, rec_x, rec_u, rec_f, NULL, NULL) ==
+              COMBINED_HGO_SIM_OK) {
         ++rows;
       }
       break;
     }
     *steps_done = n;
-    if ((n % record_every == 0 || n == n_steps) && rows < max_rows) {
-      status = combined_hgo_record(&wk, (double)(step0 + n) * dt, x, p, rows, rec_t, rec_x, rec_u, rec_f);
-      if (status == COMBINED_HGO_SIM_OK) ++rows;
+    {
+      const int rec = (n % record_every == 0 || n == n_steps) && rows < max_rows;
+      if (rec || track) {
+        status = combined_hgo_point(&wk, (double)(step0 + n) * dt, x, p, rec ? rows : -1, rec_t, rec_x, rec_u, rec_f,
+                               peaks, saturated);
+        if (status == COMBINED_HGO_SIM_OK && rec) ++rows;
+      }
     }
   }
   for (i = 0; i < 27; ++i) x_final[i] = x[i];

@@ -116,13 +116,13 @@ int main(int argc, char** argv) {
   n_total = (long long)(t_end / dt + 0.5);
   for (i = 0; i < COMBINED_HGO_SIM_NW; ++i) x[i] = combined_hgo_x0[i];
   printf("%s\n", csv_header);
-  status = combined_hgo_simulate(x, 0, dt, 0, COMBINED_HGO_SIM_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
+  status = combined_hgo_simulate(x, 0, dt, 0, COMBINED_HGO_SIM_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps, NULL, NULL);
   at_start = status != COMBINED_HGO_SIM_OK;
   if (status == COMBINED_HGO_SIM_OK) print_row(rt[0], rx, ru, rf[0]);
   while (status == COMBINED_HGO_SIM_OK && done < n_total) {
     long long chunk = n_total - done < COMBINED_HGO_SIM_RECORD_EVERY ? n_total - done : COMBINED_HGO_SIM_RECORD_EVERY;
     status = combined_hgo_simulate(x, done, dt, chunk, COMBINED_HGO_SIM_INTEGRATOR, chunk, p_ref, limits,
-                              rt, rx, ru, rf, 2, &rows, x, &steps);
+                              rt, rx, ru, rf, 2, &rows, x, &steps, NULL, NULL);
     done += steps;
     if (status == COMBINED_HGO_SIM_OK) print_row(rt[1], rx + COMBINED_HGO_SIM_NW, ru + COMBINED_HGO_SIM_NU, rf[1]);
   }

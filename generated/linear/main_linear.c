@@ -111,13 +111,13 @@ int main(int argc, char** argv) {
   n_total = (long long)(t_end / dt + 0.5);
   for (i = 0; i < LINEAR_SIM_NW; ++i) x[i] = linear_x0[i];
   printf("%s\n", csv_header);
-  status = linear_simulate(x, 0, dt, 0, LINEAR_SIM_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps);
+  status = linear_simulate(x, 0, dt, 0, LINEAR_SIM_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps, NULL, NULL);
   at_start = status != LINEAR_SIM_OK;
   if (status == LINEAR_SIM_OK) print_row(rt[0], rx, ru, rf[0]);
   while (status == LINEAR_SIM_OK && done < n_total) {
     long long chunk = n_total - done < LINEAR_SIM_RECORD_EVERY ? n_total - done : LINEAR_SIM_RECORD_EVERY;
     status = linear_simulate(x, done, dt, chunk, LINEAR_SIM_INTEGRATOR, chunk, p_ref, limits,
-                              rt, rx, ru, rf, 2, &rows, x, &steps);
+                              rt, rx, ru, rf, 2, &rows, x, &steps, NULL, NULL);
     done += steps;
     if (status == LINEAR_SIM_OK) print_row(rt[1], rx + LINEAR_SIM_NW, ru + LINEAR_SIM_NU, rf[1]);
   }

@@ -46,6 +46,12 @@ extern "C" {
                                         the state the failed step started from */
 #define NONLINEAR_SIM_NSTATUS 6
 
+/* Layout of the peaks[] output of nonlinear_simulate. */
+#define NONLINEAR_SIM_PEAK_E1 0   /* [3] max |e_1| per axis, m */
+#define NONLINEAR_SIM_PEAK_U 3    /* [3] max |u| per axis, V */
+#define NONLINEAR_SIM_PEAK_F_TS 6 /* max |f_ts|, N */
+#define NONLINEAR_SIM_NPEAKS 7
+
 /* Defaults of the model file. */
 #define NONLINEAR_SIM_DT 1.0e-09          /* s */
 #define NONLINEAR_SIM_T_END 0.005       /* s */
@@ -67,11 +73,25 @@ extern const double nonlinear_p_raster[6]; /* raster reference of the model file
  * rows written, *steps_done the steps taken, x_final[12] the last state (on a
  * fault: the offending state; on NONLINEAR_SIM_KERNEL_ERROR the state the failed step started
  * from). Returns one of the status codes above; every kernel call's return is checked.
+ *
+ * Peaks over every point, whatever record_every: the start state (once it passes the
+ * checks) and the state after every accepted step, i.e. the points t = (step0 + n) dt,
+ * n = 0 .. *steps_done (fewer when a kernel fails). On return
+ *   peaks[NONLINEAR_SIM_PEAK_E1 + i]  max |e_1| = |x_t - x_1*(t)| of axis i (m), x_1* the reference of p,
+ *   peaks[NONLINEAR_SIM_PEAK_U + i]   max |u| of axis i (V),
+ *   peaks[NONLINEAR_SIM_PEAK_F_TS]    max |f_ts| (N),
+ * and saturated[i] counts the points whose input is at the bound of axis i,
+ * |u_i| >= p[3 + i] (the output-feedback law clips the raw law at +-p[3 + i]; state
+ * feedback never saturates: always 0). The start state counts too, so a run continued
+ * from its x_final counts that point twice. peaks[NONLINEAR_SIM_NPEAKS] and saturated[3] are set
+ * (0 when no point passes) on every return; both may be NULL (no peaks: u and f_ts are
+ * then evaluated only at the recorded rows), not just one.
  */
 int nonlinear_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
                      long long record_every, const double* p, const double* limits,
                      double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
-                     long long* n_rows, double* x_final, long long* steps_done);
+                     long long* n_rows, double* x_final, long long* steps_done,
+                     double* peaks, long long* saturated);
 
 /* One evaluation of the closed-loop right-hand side and of the control law; returns
  * NONLINEAR_SIM_OK or NONLINEAR_SIM_KERNEL_ERROR. */

@@ -16,6 +16,7 @@ NX, NW, NU, NP = 12, 12, 3, 6  # plant states, all states, inputs, parameters
 INTEGRATORS = { "euler": 0, "heun": 1, "rk4": 2, "dopri5": 3, "imex": 4 }
 STATUS = { 0: "ok", 1: "non-finite state", 2: "jump-to-contact", 3: "divergence", 4: "bad argument", 5: "kernel error" }
 OK = 0  # STATUS of a successful call
+PEAK_E1, PEAK_U, PEAK_F_TS, NPEAKS = 0, 3, 6, 7  # layout of pd_simulate's peaks[] (pd_sim.h)
 Z_B = 1.7019044643598933e-09  # m
 X0 = np.array([3.0e-09, 3.0e-09, 3.0e-09, 0.0, 0.0, 0.0, 3.1e-09, 3.1e-09, 3.1e-09, 0.0, 0.0, 0.0])
 P_RASTER = np.array([5.0e-09, 0.001, 1.0e-09, np.inf, np.inf, np.inf])
@@ -48,14 +49,17 @@ class Simulator:
         f = self.lib.pd_simulate
         f.restype = ctypes.c_int
         f.argtypes = [_D, ctypes.c_longlong, ctypes.c_double, ctypes.c_longlong, ctypes.c_int,
-                      ctypes.c_longlong, _D, _D, _D, _D, _D, _D, ctypes.c_longlong, _L, _D, _L]
+                      ctypes.c_longlong, _D, _D, _D, _D, _D, _D, ctypes.c_longlong, _L, _D, _L, _D, _L]
         for name in ("pd_eval_rhs", "pd_eval_control"):
             g = getattr(self.lib, name)
             g.restype = ctypes.c_int
             g.argtypes = [ctypes.c_double, _D, _D, _D]
 
     def run(self, x0, step0, dt, n_steps, record_every, integrator="rk4", p=P_ZERO, limits=LIMITS):
-        """Integrate from x0 at t = step0 * dt; returns dict t, x, u, f_ts (recorded rows), x_final, steps, status."""
+        """Integrate from x0 at t = step0 * dt; returns dict t, x, u, f_ts (recorded rows), x_final, steps, status,
+        and the peaks over every point (the start and every accepted step, whatever record_every):
+        peak_abs_e1 (3,) m, peak_abs_u (3,) V, peak_abs_f_ts N, saturated_steps (3,) (points with |u| at
+        the bound p[3:6]; the start point counts too)."""
         if not (isinstance(n_steps, (int, np.integer)) and 0 <= n_steps < 2**62):
             raise ValueError(f"n_steps: must be an integer in [0, 2**62), got {n_steps!r}")
         if not (isinstance(record_every, (int, np.integer)) and 1 <= record_every < 2**62):
@@ -73,14 +77,18 @@ class Simulator:
         u = np.empty((rows, NU))
         f = np.empty(rows)
         xf = np.empty(NW)
+        peaks = np.zeros(NPEAKS)
+        saturated = np.zeros(3, dtype=np.int64)
         n_rows, steps = ctypes.c_longlong(0), ctypes.c_longlong(0)
         status = self.lib.pd_simulate(
             _ptr(x0), int(step0), float(dt), int(n_steps), INTEGRATORS[integrator], int(record_every),
             _ptr(p), _ptr(limits), _ptr(t), _ptr(x), _ptr(u), _ptr(f), rows,
-            ctypes.byref(n_rows), _ptr(xf), ctypes.byref(steps))
+            ctypes.byref(n_rows), _ptr(xf), ctypes.byref(steps), _ptr(peaks), saturated.ctypes.data_as(_L))
         k = n_rows.value
         return {"t": t[:k], "x": x[:k], "u": u[:k], "f_ts": f[:k], "x_final": xf,
-                "steps": steps.value, "status": status}
+                "steps": steps.value, "status": status,
+                "peak_abs_e1": peaks[PEAK_E1:PEAK_E1 + 3], "peak_abs_u": peaks[PEAK_U:PEAK_U + 3],
+                "peak_abs_f_ts": float(peaks[PEAK_F_TS]), "saturated_steps": saturated}
 
     def rhs(self, t, x, p=P_ZERO):
         """Closed-loop dw/dt at (t, w)."""

@@ -60,7 +60,7 @@ int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     /* every integrator id, and the ids just outside the range */
     for (i = -1; i <= UP(_SIM_NINTEGRATORS); ++i) {
       int known = i >= 0 && i < UP(_SIM_NINTEGRATORS);
-      status = FN(_simulate)(w, step0, dt, n, i, record_every, p, limits, rt, rx, ru, rf, max_rows, &rows, xf, &steps);
+      status = FN(_simulate)(w, step0, dt, n, i, record_every, p, limits, rt, rx, ru, rf, max_rows, &rows, xf, &steps, NULL, NULL);
       if (status < UP(_SIM_OK) || status >= UP(_SIM_NSTATUS) || status == UP(_SIM_KERNEL_ERROR)) abort();
       if (!known && status != UP(_SIM_BAD_ARGUMENT)) abort();
       if (known && !finite && dt > 0.0 && isfinite(dt) && status != UP(_SIM_NONFINITE)) abort();

@@ -1,0 +1,121 @@
+"""Is a scenario's design safe to generate and build? Two facts the design already has:
+
+  * the continuous closed loop is stable: the spectral abscissa of its linearisation
+    ``desc.loop.J`` (largest real part of the eigenvalues, 40 digits per axis,
+    :func:`afmgen.design.stability.eigenvalues`) is < 0 [1/s];
+  * the firmware library's sampled loop is stable at its sample period Ts: the spectral
+    radius of the linearised sampled loop (:func:`afmgen.design.sampled.spectral_radius`,
+    double coefficients) is < 1.
+
+If either fails, the verdict's message names the scenario, the failing number and the
+largest stable Ts (:func:`afmgen.design.sampled.largest_stable_Ts`, searched only then).
+
+Each number is asked of ``store(parts, compute)``, a cache of values derived from the
+description (``afmgen.run.build.checked`` passes the derived-results cache, under the same
+keys as ``afmgen.run.runtime.stable_step``); without it they are computed here. Either way
+a verdict is kept per process by the description's hash, so a check costs nothing the
+second time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from afmgen.design.sampled import largest_stable_Ts, spectral_radius
+from afmgen.design.stability import eigenvalues
+from afmgen.errors import InputError
+
+# largest_stable_Ts searches from here (the cascade's bound, 2.7e-13 s, is below the
+# function's default of 1e-11 s); docs/firmware.md uses the same range.
+TS_MIN = 1e-14
+TS_MAX = 1e-5
+
+Store = Callable[[list[str], Callable[[], Any]], Any]
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Stability of one scenario's design: ``abscissa`` [1/s] of the continuous loop,
+    ``radius`` of the sampled loop at ``Ts`` [s], ``largest_stable_Ts`` [s] (None unless
+    unsafe; 0 if no Ts from TS_MIN up is stable) and, if unsafe, a one-line ``reason``."""
+
+    scenario: str
+    Ts: float
+    abscissa: float
+    radius: float | None
+    largest_stable_Ts: float | None = None
+    reason: str = ""
+
+    @property
+    def safe(self) -> bool:
+        return not self.reason
+
+    @property
+    def message(self) -> str:
+        """``<scenario>: <reason>`` (empty if safe)."""
+        return f"{self.scenario}: {self.reason}" if self.reason else ""
+
+    @property
+    def warning(self) -> str:
+        """The banner line of a tree generated anyway (``--force``); empty if safe."""
+        return f"WARNING: generated with --force: {self.reason}" if self.reason else ""
+
+
+def _direct(parts: list[str], compute: Callable[[], Any]) -> Any:
+    return compute()
+
+
+_VERDICTS: dict[tuple[str, float, bool], Verdict] = {}
+
+
+def abscissa(desc) -> float:
+    """Largest real part of the eigenvalues of the continuous loop's Jacobian [1/s]."""
+    return max(float(ev.real.max()) for ev in eigenvalues(desc.loop.J))
+
+
+def _bound_text(h: float) -> str:
+    if h <= 0:
+        return f"no Ts from {TS_MIN:g} s up is stable"
+    if h >= TS_MAX:
+        return f"every Ts from {TS_MIN:g} s up to {TS_MAX:g} s is stable"
+    return f"the largest stable Ts is {h:.3g} s"
+
+
+def check(desc, store: Store | None = None, firmware: bool = True) -> Verdict:
+    """The verdict on ``desc`` (an :class:`afmgen.design.description.Description`): the
+    continuous loop and, with ``firmware``, the sampled loop of the firmware library at
+    its Ts (without it, ``radius`` is None)."""
+    Ts = float(desc.scenario.Ts)
+    memo = (desc.sha256, Ts, firmware)
+    if memo in _VERDICTS:
+        return _VERDICTS[memo]
+    store = store or _direct
+    name = desc.scenario.name
+    a = float(store([desc.sha256, "abscissa"], lambda: abscissa(desc)))
+    r = float(store([desc.sha256, "sampled_radius", repr(Ts)], lambda: spectral_radius(desc, Ts))) if firmware else None
+    reason, h = "", None
+    if not firmware:
+        if not a < 0:
+            reason = f"the linearised closed loop is unstable (spectral abscissa {a:.4g} 1/s)"
+    elif not (a < 0 and r < 1):
+        h = float(store([desc.sha256, "largest_stable_Ts", repr(TS_MIN), repr(TS_MAX)],
+                        lambda: largest_stable_Ts(desc, Ts_min=TS_MIN, Ts_max=TS_MAX)))
+        if not a < 0:
+            reason = (f"the linearised closed loop is unstable (spectral abscissa {a:.4g} 1/s); "
+                      f"{_bound_text(h)}")
+        else:
+            reason = f"the sampled loop at Ts = {Ts:g} s is unstable (spectral radius {r:.4g}); {_bound_text(h)}"
+    verdict = Verdict(name, Ts, a, r, h, reason)
+    _VERDICTS[memo] = verdict
+    return verdict
+
+
+def refuse(verdict: Verdict, what: str, force: bool) -> str:
+    """The banner warning of ``verdict`` ("" if safe); InputError (one line) if it is
+    unsafe and not ``force``. ``what``: the refused action ("generate", "build")."""
+    if verdict.safe:
+        return ""
+    if not force:
+        raise InputError(f"{what}: {verdict.message}; use --force to {what} it anyway")
+    return verdict.warning
