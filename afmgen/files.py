@@ -8,6 +8,8 @@ import tempfile
 from pathlib import Path
 from typing import BinaryIO, Callable
 
+from afmgen.errors import InputError
+
 
 def umask() -> int:
     """The process' file-creation mask."""
@@ -31,3 +33,19 @@ def write_atomic(path: Path, write: Callable[[BinaryIO], None]) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def check_out_file(path: str | Path, suffixes: tuple[str, ...]) -> Path:
+    """An output file path that can be written, checked before any work: one of the
+    ``suffixes`` (lower case, with the dot), not a folder, in an existing writable
+    folder. InputError naming --out otherwise."""
+    path = Path(path)
+    if path.suffix.lower() not in suffixes:
+        raise InputError(f"--out: must end in {', '.join(suffixes)}, got {path.name!r}")
+    if path.is_dir():
+        raise InputError(f"--out: {str(path)!r} is a folder, not a file")
+    if not path.parent.is_dir():
+        raise InputError(f"--out: folder {str(path.parent)!r} does not exist")
+    if not os.access(path.parent, os.W_OK):
+        raise InputError(f"--out: folder {str(path.parent)!r} is not writable")
+    return path

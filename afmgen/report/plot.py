@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import textwrap
 import zipfile
 from dataclasses import dataclass
@@ -30,7 +29,7 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from afmgen.errors import InputError  # noqa: E402
-from afmgen.files import write_atomic  # noqa: E402
+from afmgen.files import check_out_file, write_atomic  # noqa: E402
 from afmgen.paths import DEFAULT_MODEL  # noqa: E402
 from afmgen.physics.model import raster_reference  # noqa: E402
 
@@ -322,16 +321,7 @@ def default_out(run_path: str | Path) -> Path:
 
 def check_plot_out(path: str | Path) -> Path:
     """An image path that can be written (InputError naming --out otherwise)."""
-    path = Path(path)
-    if path.suffix.lower() not in FORMATS:
-        raise InputError(f"--out: must end in {', '.join(FORMATS)}, got {path.name!r}")
-    if path.is_dir():
-        raise InputError(f"--out: {str(path)!r} is a folder, not a file")
-    if not path.parent.is_dir():
-        raise InputError(f"--out: folder {str(path.parent)!r} does not exist")
-    if not os.access(path.parent, os.W_OK):
-        raise InputError(f"--out: folder {str(path.parent)!r} is not writable")
-    return path
+    return check_out_file(path, FORMATS)
 
 
 def _check_window(run: Run, window) -> tuple[float, float]:

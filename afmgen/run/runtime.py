@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -21,7 +20,7 @@ import numpy as np
 from afmgen.design.description import Description, describe
 from afmgen.design.stability import eigenvalues, largest_stable_step
 from afmgen.errors import InputError, SimulationFault
-from afmgen.files import write_atomic
+from afmgen.files import check_out_file, write_atomic
 from afmgen.physics.model import raster_reference
 from afmgen.physics.observers import STATE_NAMES
 from afmgen.run.build import Built, ensure_built
@@ -324,16 +323,7 @@ def simulate(
 
 def check_out_path(path: str | Path) -> Path:
     """Validate an output .npz path before any work is done (InputError otherwise)."""
-    path = Path(path)
-    if path.suffix != ".npz":
-        raise InputError(f"--out: must end in .npz, got {path.name!r}")
-    if path.is_dir():
-        raise InputError(f"--out: {str(path)!r} is a folder, not a file")
-    if not path.parent.is_dir():
-        raise InputError(f"--out: folder {str(path.parent)!r} does not exist")
-    if not os.access(path.parent, os.W_OK):
-        raise InputError(f"--out: folder {str(path.parent)!r} is not writable")
-    return path
+    return check_out_file(path, (".npz",))
 
 
 def write_npz(result: Result, path: str | Path) -> None:
