@@ -3,6 +3,7 @@ sibling, which then replaces the target in one rename (shared by every stage).""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from pathlib import Path
@@ -49,3 +50,14 @@ def check_out_file(path: str | Path, suffixes: tuple[str, ...]) -> Path:
     if not os.access(path.parent, os.W_OK):
         raise InputError(f"--out: folder {str(path.parent)!r} is not writable")
     return path
+
+
+def source_fingerprint(*files: str | Path) -> str:
+    """sha256 over the names and bytes of the given source files (in the given order):
+    part of a cache key, so that editing the code that computes a cached value, or
+    prints cached code, invalidates it."""
+    h = hashlib.sha256()
+    for f in files:
+        f = Path(f)
+        h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()

@@ -44,3 +44,15 @@ def test_verify_is_callable_after_its_package_was_imported():
 
     assert callable(afmgen.verify)
     assert afmgen.verify.verify is check.verify
+
+
+def test_same_bytes_under_another_name_is_another_description(tmp_path):
+    """The model file's name is part of a description (banners, design.json, meta), so two
+    files with the same bytes are described apart."""
+    text = (ROOT / "models" / "thesis.toml").read_text()
+    (tmp_path / "a.toml").write_text(text)
+    (tmp_path / "b.toml").write_text(text)
+    a = afmgen.describe(afmgen.load_model(tmp_path / "a.toml"), "pd")
+    b = afmgen.describe(afmgen.load_model(tmp_path / "b.toml"), "pd")
+    assert (a.json()["model_file"], b.json()["model_file"]) == ("a.toml", "b.toml")
+    assert a.sha256 != b.sha256 and a.design is b.design  # the design itself is shared: same numbers

@@ -134,14 +134,14 @@ def _jsonable(a):
     return a
 
 
-_MEMO: dict[tuple[str, str], Description] = {}
+_MEMO: dict[tuple[str, str, str], Description] = {}
 
 
 def describe(model: ModelFile, scenario: str) -> Description:
     """The :class:`Description` of ``scenario`` in ``model`` (InputError for an unknown
     scenario), built once per (model content hash, scenario) in a process."""
     sc = model.scenario(scenario)
-    key = (model.sha256, scenario)
+    key = (model.sha256, model.name, scenario)  # the name is part of the description (banners, design.json)
     if key not in _MEMO:
         axes, tip = axes_from_model(model.plant)
         d = design(model, sc.controller)

@@ -19,12 +19,15 @@ second time.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from afmgen.design import sampled, stability
 from afmgen.design.sampled import largest_stable_Ts, spectral_radius
 from afmgen.design.stability import eigenvalues
 from afmgen.errors import InputError
+from afmgen.files import source_fingerprint
 
 # largest_stable_Ts searches from here (the cascade's bound, 2.7e-13 s, is below the
 # function's default of 1e-11 s); docs/firmware.md uses the same range.
@@ -62,6 +65,13 @@ class Verdict:
         return f"WARNING: generated with --force: {self.reason}" if self.reason else ""
 
 
+@functools.cache
+def stability_fingerprint() -> str:
+    """Fingerprint of the code that computes the stability numbers (part of their cache
+    keys, so that editing it invalidates them)."""
+    return source_fingerprint(stability.__file__, sampled.__file__)
+
+
 def _direct(parts: list[str], compute: Callable[[], Any]) -> Any:
     return compute()
 
@@ -92,14 +102,15 @@ def check(desc, store: Store | None = None, firmware: bool = True) -> Verdict:
         return _VERDICTS[memo]
     store = store or _direct
     name = desc.scenario.name
-    a = float(store([desc.sha256, "abscissa"], lambda: abscissa(desc)))
-    r = float(store([desc.sha256, "sampled_radius", repr(Ts)], lambda: spectral_radius(desc, Ts))) if firmware else None
+    code = stability_fingerprint()
+    a = float(store([desc.sha256, code, "abscissa"], lambda: abscissa(desc)))
+    r = float(store([desc.sha256, code, "sampled_radius", repr(Ts)], lambda: spectral_radius(desc, Ts))) if firmware else None
     reason, h = "", None
     if not firmware:
         if not a < 0:
             reason = f"the linearised closed loop is unstable (spectral abscissa {a:.4g} 1/s)"
     elif not (a < 0 and r < 1):
-        h = float(store([desc.sha256, "largest_stable_Ts", repr(TS_MIN), repr(TS_MAX)],
+        h = float(store([desc.sha256, code, "largest_stable_Ts", repr(TS_MIN), repr(TS_MAX)],
                         lambda: largest_stable_Ts(desc, Ts_min=TS_MIN, Ts_max=TS_MAX)))
         if not a < 0:
             reason = (f"the linearised closed loop is unstable (spectral abscissa {a:.4g} 1/s); "

@@ -36,6 +36,7 @@ from pathlib import Path
 from afmgen.design import safety
 from afmgen.design.description import Description
 from afmgen.errors import BuildError
+from afmgen.files import source_fingerprint
 from afmgen.paths import PACKAGE_DIR, TEMPLATE_DIR
 from afmgen.run.derived import cache_root, cached
 
@@ -52,16 +53,19 @@ def compiler() -> str:
 _PRINTER: str | None = None
 
 
+# What decides the printed code besides the description: the templates, the code
+# generator, and the tables and helpers it prints from (status codes, integrator ids and
+# tableaux, internal units, the axis split of the IMEX solve).
+PRINTER_SOURCES = ("codegen/*.py", "spec/facts.py", "spec/tableaux.py", "design/sampled.py", "design/stability.py")
+
+
 def _printer_fingerprint() -> str:
-    """sha256 of the templates, the code generator's modules and CasADi's version."""
+    """sha256 of the templates, the printer's modules (PRINTER_SOURCES) and CasADi's version."""
     global _PRINTER
     if _PRINTER is None:
-        h = hashlib.sha256()
-        for d, pattern in ((PACKAGE_DIR / "codegen", "*.py"), (TEMPLATE_DIR, "*.j2")):
-            for f in sorted(d.glob(pattern)):
-                h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
-        h.update(metadata.version("casadi").encode())
-        _PRINTER = h.hexdigest()
+        files = [f for pattern in PRINTER_SOURCES for f in sorted(PACKAGE_DIR.glob(pattern))]
+        files += sorted(TEMPLATE_DIR.glob("*.j2"))
+        _PRINTER = hashlib.sha256((source_fingerprint(*files) + metadata.version("casadi")).encode()).hexdigest()
     return _PRINTER
 
 

@@ -23,7 +23,8 @@ from afmgen.errors import InputError, SimulationFault
 from afmgen.files import check_out_file, write_atomic
 from afmgen.physics.model import raster_reference
 from afmgen.physics.observers import STATE_NAMES
-from afmgen.run.build import Built, ensure_built
+from afmgen.design.safety import stability_fingerprint
+from afmgen.run.build import Built, cache_key, ensure_built
 from afmgen.run.derived import cached
 from afmgen.spec.facts import SimStatus
 from afmgen.spec.schema import INTEGRATORS
@@ -150,7 +151,7 @@ def saturation_bound(model: ModelFile, reference: str) -> np.ndarray:
     def peak():
         return simulate(model, src.name, reference=reference).meta["peak_abs_u"]
 
-    return sec.saturation_margin * np.array(cached([src.sha256, "peak_u_every_step", reference], peak), dtype=float)
+    return sec.saturation_margin * np.array(cached([cache_key(src), "peak_u_every_step", reference], peak), dtype=float)
 
 
 def stable_step(desc: Description, integrator: str) -> tuple[float, float]:
@@ -158,8 +159,9 @@ def stable_step(desc: Description, integrator: str) -> tuple[float, float]:
     [1/s]) of the scenario's linearised loop (afmgen.design.stability), computed once per
     description and kept in the derived-results cache."""
     J, L = desc.loop.J, desc.loop.L
-    h = cached([desc.sha256, "largest_stable_step", integrator], lambda: largest_stable_step(J, L, integrator))
-    a = cached([desc.sha256, "abscissa"], lambda: max(float(ev.real.max()) for ev in eigenvalues(J)))
+    code = stability_fingerprint()
+    h = cached([desc.sha256, code, "largest_stable_step", integrator], lambda: largest_stable_step(J, L, integrator))
+    a = cached([desc.sha256, code, "abscissa"], lambda: max(float(ev.real.max()) for ev in eigenvalues(J)))
     return float(h), float(a)
 
 
