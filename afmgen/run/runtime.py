@@ -220,14 +220,9 @@ def simulate(
     limits = np.array([sim.contact_gap, sim.state_bound])
 
     wall0 = time.perf_counter()
-    built = ensure_built(desc, force=force)
+    built = ensure_built(desc, force=force)  # refuses an unstable loop unless force (afmgen.design.safety)
     simr = _load_wrapper(built)
-    h_stable, abscissa = stable_step(desc, integrator)
-    if abscissa >= 0 and not force:
-        raise InputError(
-            f"{scenario}: the linearised closed loop is unstable (largest real part of its eigenvalues "
-            f"{abscissa:.4g} 1/s), so no step is stable; use --force to run it anyway"
-        )
+    h_stable, _ = stable_step(desc, integrator)
     if dt > h_stable and not force:
         raise InputError(
             f"--dt: {dt:g} s is beyond the stability bound of {integrator} on this closed loop "
