@@ -2,7 +2,8 @@
 ``verify`` and ``bench``.
 
 Exit codes: 0 success, 2 bad input (one line, no traceback, nothing written),
-3 numerical fault during simulation, 4 build failure.
+3 numerical fault during simulation, 4 build failure, 5 a simulation that ran but is
+flagged (the amplifier saturated beyond ``[amplifier] max_saturated_fraction``).
 """
 
 from __future__ import annotations
@@ -135,7 +136,9 @@ def _simulate(args) -> int:
         write_npz(res, args.out)
     if not args.quiet:
         print(summary(res))
-    return 0
+    for flag in res.meta["flags"]:
+        print(f"afmgen: flagged: {flag}", file=sys.stderr)
+    return 5 if res.meta["flags"] else 0
 
 
 def _generate(args) -> int:

@@ -28,7 +28,7 @@ def test_generated_c_matches_casadi(model, scenario):
     fns = st.functions
     sim, _ = simulator(model, scenario)
     rng = np.random.default_rng(7)
-    p_ref = np.array([5e-9, 1e-3, 1e-9, 1.5, 1.5, 1.5])
+    p_ref = np.array([5e-9, 1e-3, 1e-9, 1.5, 1.5, 1.5, 1.0, 1.0, 1.0])  # the amplifier clips some of the commands
     for x, t in zip(_random_states(rng, 50, st.n_w), rng.uniform(0, 5e-3, 50)):
         want = np.array(fns["rhs"](t, x, p_ref)).ravel()
         got = sim.rhs(t, x, p_ref)

@@ -35,7 +35,7 @@ BAD = [
     (_with('composite = "derived"', 'composite = "guess"'), "bad.toml: controller.linear.composite: must be one of 'derived', 'printed', got 'guess'"),
     (_with("r = 1e-4 ", "r = 0 "), "bad.toml: controller.linear.r: must be a finite number > 0 (the weight matrices must be positive definite) [V^-2], got 0"),
     (_with('pd = { controller = "pd" }', 'pd = { controller = "pid" }'), "bad.toml: scenarios.pd.controller: must be one of 'linear', 'nonlinear', 'pd', got 'pid'"),
-    (TEXT + "\n[extra]\nx = 1\n", "bad.toml: extra: unknown key (allowed: plant, initial, observer, output_feedback, controller, reference, simulation, firmware, verify, scenarios)"),
+    (TEXT + "\n[extra]\nx = 1\n", "bad.toml: extra: unknown key (allowed: plant, initial, observer, output_feedback, controller, reference, simulation, firmware, amplifier, verify, scenarios)"),
     ("m_t = = 2", None),
     (_with('eps_h = 1e-10 ', 'eps_h = 0.0 '),
      'bad.toml: observer.combined.eps_h: must be a number in (0, 1) [1], got 0.0'),
@@ -174,9 +174,11 @@ def test_cli_simulate_summary_and_npz(tmp_path, capsys):
 
 def test_cli_fault_exit_3(tmp_path, capsys):
     """A start 0.25 nm from the sample (outside contact_gap, so the file loads; a start in
-    contact is refused at load, tests/test_plausibility.py) jumps to contact during the run."""
+    contact is refused at load, tests/test_plausibility.py) jumps to contact during the run
+    (with the thesis' unbounded amplifier: a 10 V range changes the run)."""
     m = tmp_path / "contact.toml"
-    m.write_text(_with("x_t = 3e-9 ", "x_t = [3e-9, 3e-9, -1.45e-9] "))
+    text = _with("x_t = 3e-9 ", "x_t = [3e-9, 3e-9, -1.45e-9] ")
+    m.write_text(text.replace("\nu_max = 10.0                 # V       output range", "\nu_max = inf                  # V       output range"))
     out = tmp_path / "f.npz"
     code, _, err = run_cli(["simulate", "nonlinear", "--model", m, "--t-end", "1e-6", "--out", out], capsys)
     assert code == 3

@@ -127,9 +127,13 @@ def test_jump_to_contact_mid_run_keeps_rows(model):
 
 def test_divergence_mid_run_is_a_fault(model):
     """Euler far above its stability bound blows up; the loop stops at the first bad step
-    (the z axis crosses the surface first) and keeps the finite rows before it."""
+    (the z axis crosses the surface first) and keeps the finite rows before it. The
+    amplifier is unbounded here, as in the thesis: a 10 V range slows the growth."""
+    from afmgen.spec import with_changes
+
+    unbounded = with_changes(model, {("amplifier", "u_max"): float("inf")}, "unbounded amplifier")
     with pytest.raises(SimulationFault) as info:
-        simulate(model, "nonlinear", t_end=1e-4, dt=1e-7, integrator="euler", record_every=5, force=True)
+        simulate(unbounded, "nonlinear", t_end=1e-4, dt=1e-7, integrator="euler", record_every=5, force=True)
     res = info.value.result
     assert "jump-to-contact" in str(info.value)
     assert res.meta["fault"]["step"] > 3

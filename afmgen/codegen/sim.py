@@ -17,6 +17,7 @@ import numpy as np
 
 from afmgen.codegen.render import banner, c_frac, c_literal, c_name, environment, observer_state_doc, state_rows, status_rows
 from afmgen.design.description import Description
+from afmgen.design.loop import P_AMP
 from afmgen.design.stability import axis_blocks
 from afmgen.spec import facts
 
@@ -96,6 +97,8 @@ def csv_columns(j: dict) -> list[dict]:
     groups += [(n, u, _PLANT_DOC[n] + (" (z: height above the force equilibrium z_b)" if n == "x_t" else ""), True)
                for n, u in facts.PLANT_STATES]
     groups += [(n, facts.observer_unit(n), f"{j['observer']} observer's estimate {n}", True) for n in j["observer_states"]]
+    if j["n_a"]:
+        groups.append(("u_a", "V", "amplifier output voltage (the piezotube's input)", True))
     groups += [("u", "V", "piezotube voltages", True), ("f_ts", "N", "tip-sample force (2.4), positive = repulsive", False)]
     out = []
     for name, unit, doc, per_axis in groups:
@@ -137,6 +140,19 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
     ras = j["parameters"]["reference"]["raster"]
     sizes = {k: dict(arg=f.sz_arg(), res=f.sz_res(), iw=f.sz_iw(), w=f.sz_w()) for k, f in fns.items()}
     n_w = j["n_w"]
+    amp = j["parameters"]["amplifier"]
+    u_amp = [float(v) for v in amp["u_max"]]  # "inf" in the JSON for an unbounded amplifier
+
+    def c_or_inf(x: float) -> str:
+        return "HUGE_VAL" if x == np.inf else c_literal(x)
+
+    def py_or_inf(x: float) -> str:
+        return "np.inf" if x == np.inf else c_literal(x)
+
+    ref_raster = [ras["amplitude_x"], ras["line_period"], ras["line_step_y"]]
+    ref_zero = [0.0, ras["line_period"], 0.0]
+    p_values = {k: [*r, np.inf, np.inf, np.inf, *u_amp] for k, r in (("raster", ref_raster), ("zero", ref_zero))}
+    slew = amp["slew_rate"] is not None
     return dict(
         p=p,
         P=p.upper(),
@@ -172,7 +188,19 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         t_end=c_literal(opts["t_end"]),
         record_every=opts["record_every"],
         default_integrator=opts["integrator"],  # a name of facts.INTEGRATORS (checked on load)
-        p_raster=[c_literal(ras["amplitude_x"]), c_literal(ras["line_period"]), c_literal(ras["line_step_y"])],
+        p_raster=[c_literal(v) for v in ref_raster],
+        p_raster_c=[c_or_inf(v) for v in p_values["raster"]],
+        p_zero_c=[c_or_inf(v) for v in p_values["zero"]],
+        p_raster_py=[py_or_inf(v) for v in p_values["raster"]],
+        p_zero_py=[py_or_inf(v) for v in p_values["zero"]],
+        p_amp=P_AMP,
+        n_a=j["n_a"],
+        amp_index=n_w - j["n_a"],
+        slew=slew,
+        amp_omega=[c_literal(2 * np.pi * f) for f in amp["bandwidth"]] if amp["bandwidth"] else [],
+        amp_slew=[c_literal(v) for v in amp["slew_rate"]] if slew else [],
+        amp_bandwidth_text=", ".join(f"{f:g}" for f in amp["bandwidth"]) if amp["bandwidth"] else "",
+        amp_slew_text=", ".join(f"{v:g}" for v in amp["slew_rate"]) if slew else "",
         contact_gap=c_literal(opts["contact_gap"]),
         state_bound=c_literal(opts["state_bound"]),
         csv_columns=csv_columns(j),

@@ -99,6 +99,7 @@ class Description:
             "n_u": N_U,
             "n_p": N_P,
             "n_w": lp.n_w,
+            "n_a": lp.n_a,
             "z_b": self.z_b,
             "x0": self.x0.tolist(),
             "linearisation": {"J": lp.J.tolist(), "L": lp.L.tolist(), "imex_scaling": scale.tolist(),
@@ -125,6 +126,8 @@ class Description:
 
 
 def _jsonable(a):
+    if isinstance(a, float) and not np.isfinite(a):
+        return str(a)  # "inf" (an unbounded amplifier): strict JSON has no infinity
     if isinstance(a, np.ndarray):
         return a.tolist()
     if isinstance(a, dict):
@@ -149,6 +152,6 @@ def describe(model: ModelFile, scenario: str) -> Description:
         law = collapsed_law(d, K)
         ob = Observer.from_model(model, sc.observer) if sc.observer else None
         loop = assemble(model, sc, d, ob, axes, tip, law)
-        x0 = np.concatenate([initial_state(model), np.zeros(loop.n_o)])
+        x0 = np.concatenate([initial_state(model), np.zeros(loop.n_o + loop.n_a)])  # the amplifier starts at 0 V
         _MEMO[key] = Description(model, sc, tuple(axes), tip, d, K, law, ob, loop, x0)
     return _MEMO[key]

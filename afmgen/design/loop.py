@@ -9,7 +9,7 @@ Kernels (CasADi work-vector ABI, prefix = C name of the scenario):
   <p>_f_ts(x1z) -> f_ts [N]                                    (2.4)
   <p>_reference(t, p_ref) -> [x_1* (3) m, x_2* (3) m/s]        raster / zero reference
   <p>_plant(x, u) -> dx/dt                                      (2.2)
-  <p>_control(t, w, p_ref) -> u [V]                             controller of the scenario
+  <p>_control(t, w, p_ref) -> u [V]                             controller of the scenario (its command)
   <p>_rhs(t, w, p_ref) -> dw/dt of the closed loop              (2.2) with u = control
   <p>_rhs_explicit(t, w, p_ref) -> the part IMEX treats explicitly
 """
@@ -30,7 +30,10 @@ from afmgen.spec.types import ModelFile, Scenario
 
 N_X = facts.N_X  # plant states: facts.PLANT_STATES, three axes each
 N_U = 3
-N_P = 6  # run-time parameters: raster amplitude_x [m], line_period [s], line_step_y [m], u_max (3) [V]
+# run-time parameters: raster amplitude_x [m], line_period [s], line_step_y [m], the
+# output-feedback law's bound u_max (3) [V], the amplifier's output range (3) [V]
+N_P = 9
+P_AMP = 6  # offset of the amplifier's range in p
 
 CASADI_OPS = Ops(
     mat=lambda m: cs.sparsify(cs.DM(np.asarray(m, dtype=float))),
@@ -73,7 +76,9 @@ def collapsed_law(d: Design, K: np.ndarray | None):
 class Loop:
     """The kernels, shapes and linear implicit part of a scenario's closed loop.
 
-    w = [x (12); xhat (n_o)], observer components component-major like x. ``L`` is the
+    w = [x (12); xhat (n_o); u_a (n_a)], observer components component-major like x, and
+    u_a the amplifier's output voltage [V] per axis when it has a bandwidth (n_a = 3, else
+    0: a static amplifier is the clip of the command to its range). ``L`` is the
     (n_w x n_w) Jacobian of the loop with the input u held, at the equilibrium (the
     observers are linear in w; checked): the part the IMEX integrator treats implicitly.
     ``J`` is the closed loop's Jacobian at the equilibrium w = 0, zero reference.
@@ -84,6 +89,7 @@ class Loop:
     functions: dict
     n_w: int
     n_o: int
+    n_a: int
     observer: str | None
     L: np.ndarray
     J: np.ndarray
@@ -112,6 +118,23 @@ def plant_linear(axes: list[Axis], tip: Tip, force: bool = True) -> tuple[np.nda
     return A, B
 
 
+def amplifier(model: ModelFile, u_cmd, u_a, u_max):
+    """The amplifier between the controller's command ``u_cmd`` and the piezotube
+    (docs/amplifier.md): (voltage applied to the plant [V], du_a/dt [V/s] or an empty
+    vector). Static (no bandwidth): the command clipped to +-u_max. With a bandwidth f_c
+    [Hz]: a first-order lag du_a/dt = 2 pi f_c (clip(u_cmd) - u_a), its rate clipped to
+    +-slew_rate [V/s] when one is given; the plant sees u_a."""
+    amp = model.amplifier
+    u_in = cs.fmin(cs.fmax(u_cmd, -u_max), u_max)
+    if not amp.dynamic:
+        return u_in, cs.SX(0, 1)
+    rate = cs.vertcat(*(2 * np.pi * amp.bandwidth[i] * (u_in[i] - u_a[i]) for i in range(N_U)))
+    if amp.slew_rate is not None:
+        s = cs.DM(amp.slew_rate)
+        rate = cs.fmin(cs.fmax(rate, -s), s)
+    return u_a, rate
+
+
 def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axes: list[Axis], tip: Tip,
              law) -> Loop:
     """The CasADi kernels of scenario ``sc`` with control law ``law`` (the collapsed form
@@ -121,7 +144,8 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
     opts = {"cse": True}
     obs_kind = sc.observer
     n_o = 3 * ob.n if ob else 0
-    n_w = N_X + n_o
+    n_a = N_U if model.amplifier.dynamic else 0
+    n_w = N_X + n_o + n_a
 
     x1z = cs.SX.sym("x1z")
     fun_fts = cs.Function(f"{p}_f_ts", [x1z], [f_ts(x1z, tip, z_b)], ["x1z"], ["f_ts"], opts)
@@ -152,15 +176,19 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
         f_obs = cs.vertcat(*observer_rhs(vax, ob, xh, x[0:3], x[6:9], u))  # u: the applied input
         L_o = constant_jacobian(f_obs, w, w, f"observer.{obs_kind}", "the IMEX split")
         B_u = constant_jacobian(f_obs, u, w, f"observer.{obs_kind}", "the IMEX split")
-        obs_dot = cs.substitute(f_obs, u, u_law)
+        obs_dot = cs.substitute(f_obs, u, u_law)  # the observer knows the command, not the amplifier's output
+    if n_a:
+        L_o = np.hstack([L_o, np.zeros((n_o, n_a))])
+    u_plant, amp_dot = amplifier(model, u_law, w[N_X + n_o :], pr[P_AMP : P_AMP + N_U])
     # Implicit part of the IMEX method: the loop's Jacobian with the input held, at the
     # equilibrium (plant with f_ts'(0); observer exactly, it is linear). The input path
-    # (controller gains, saturation) and the plant's nonlinear remainder stay explicit.
-    L_p = np.hstack([plant_linear(axes, tip)[0], np.zeros((N_X, n_o))])
-    L = np.vstack([L_p, L_o])
-    plant_cl = fun_plant(x, u_law)
-    expl = cs.vertcat(plant_cl - cs.mtimes(cs.sparsify(cs.DM(L_p)), w), cs.mtimes(cs.sparsify(cs.DM(B_u)), u_law))
-    wdot = cs.vertcat(plant_cl, obs_dot)
+    # (controller gains, saturation, amplifier) and the plant's nonlinear remainder stay explicit.
+    L_p = np.hstack([plant_linear(axes, tip)[0], np.zeros((N_X, n_o + n_a))])
+    L = np.vstack([L_p, L_o, np.zeros((n_a, n_w))])
+    plant_cl = fun_plant(x, u_plant)
+    expl = cs.vertcat(plant_cl - cs.mtimes(cs.sparsify(cs.DM(L_p)), w), cs.mtimes(cs.sparsify(cs.DM(B_u)), u_law),
+                      amp_dot)
+    wdot = cs.vertcat(plant_cl, obs_dot, amp_dot)
     # outputs densified: the C loop reads every output as a dense vector, whereas CasADi
     # writes only structural non-zeros of a sparse output
     fun_ctrl = cs.Function(f"{p}_control", [t, w, pr], [cs.densify(u_law)], ["t", "w", "p"], ["u"], opts)
@@ -168,8 +196,8 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
     fun_expl = cs.Function(f"{p}_rhs_explicit", [t, w, pr], [cs.densify(expl)], ["t", "w", "p"], ["wdot"], opts)
     fns = {"f_ts": fun_fts, "reference": fun_ref, "plant": fun_plant, "control": fun_ctrl, "rhs": fun_rhs,
            "rhs_explicit": fun_expl}
-    p0 = cs.DM([0.0, model.raster.line_period, 0.0, np.inf, np.inf, np.inf])
+    p0 = cs.DM([0.0, model.raster.line_period, 0.0, np.inf, np.inf, np.inf, *model.amplifier.u_max])
     J = np.array(cs.evalf(cs.substitute(cs.jacobian(wdot, w), cs.vertcat(t, w, pr), cs.vertcat(0, cs.DM.zeros(n_w), p0))))
-    return Loop(functions=fns, n_w=n_w, n_o=n_o, observer=obs_kind, L=L, J=J)
+    return Loop(functions=fns, n_w=n_w, n_o=n_o, n_a=n_a, observer=obs_kind, L=L, J=J)
 
 

@@ -191,6 +191,22 @@ def raster_reference(t, amplitude_x, line_period, line_step_y, m):
     return x_ref, y_ref, zero, vx_ref, zero, zero
 
 
+def raster_voltage_need(plant, amplitude_x: float, line_period: float) -> float:
+    """A lower bound [V] of the x-axis voltage a raster needs (docs/amplifier.md): to
+    follow the triangle of amplitude A and speed v = 4 A / line_period the piezotube must,
+    just before a reversal, hold x_p = A while moving at v, so (2.2) asks T u = k_p A + c_p v
+    at least (the mass and the cantilever's pull only add to it)."""
+    v = 4.0 * amplitude_x / line_period
+    return (plant.k_p[0] * amplitude_x + plant.c_p[0] * v) / plant.T[0]
+
+
+def shortest_line_period(plant, amplitude_x: float, u_max: float) -> float:
+    """The shortest line period [s] for which :func:`raster_voltage_need` stays within
+    u_max [V] on x; inf when even a static deflection A needs more."""
+    room = plant.T[0] * u_max - plant.k_p[0] * amplitude_x
+    return 4.0 * amplitude_x * plant.c_p[0] / room if room > 0 else float("inf")
+
+
 # ---------------------------------------------------------------------------------------
 # numeric views
 

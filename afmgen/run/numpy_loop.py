@@ -19,8 +19,8 @@ from afmgen.spec.types import ModelFile
 
 def closed_loop(model: ModelFile, scenario: str, p_ref: np.ndarray):
     """f(t, w) -> dw/dt of the closed loop (2.2) with the scenario's controller (and, for
-    output feedback, its observer (5.8)/(5.12) and the saturated law (5.10)/(5.13)), in
-    numpy; p_ref = run-time parameters (afmgen.run.runtime.reference_parameters). Built
+    output feedback, its observer (5.8)/(5.12) and the saturated law (5.10)/(5.13)) and
+    the amplifier of ``[amplifier]``, in numpy; p_ref = run-time parameters (afmgen.run.runtime.reference_parameters). Built
     from the design's law as written, not the collapsed map the C evaluates."""
     desc = describe(model, scenario)
     d, tip, ob = desc.design, desc.tip, desc.observer
@@ -28,6 +28,9 @@ def closed_loop(model: ModelFile, scenario: str, p_ref: np.ndarray):
     vec = stacked_axis(list(desc.axes))
     law = controller(NUMPY_OPS, d, list(desc.axes), lambda h: f_ts(h, tip, z_b))
     u_max = np.asarray(p_ref[3:6], dtype=float)
+    u_amp = np.asarray(p_ref[6:9], dtype=float)  # the amplifier's range
+    amp = model.amplifier
+    n_o = 3 * ob.n if ob is not None else 0
 
     def f(t, w):
         x = w[0:12]
@@ -40,10 +43,18 @@ def closed_loop(model: ModelFile, scenario: str, p_ref: np.ndarray):
             u_raw = d.law(NUMPY_OPS, np.concatenate([e1, e2]), np.concatenate([z1, z2]), np.array([0.0, 0.0, f_hat[2]]))
             u = np.clip(u_raw, -u_max, u_max)
         F = np.array([0.0, 0.0, f_ts(x[2], tip, z_b)])
-        dx = np.concatenate(plant_rhs(vec, x[0:3], x[3:6], x[6:9], x[9:12], u, F))
-        if ob is None:
-            return dx
-        return np.concatenate([dx, *observer_rhs(vec, ob, xh, x[0:3], x[6:9], u)])
+        u_in = np.minimum(np.maximum(u, -u_amp), u_amp)
+        if amp.dynamic:  # first-order amplifier, rate clipped to the slew limit
+            u_a = w[12 + n_o :]
+            rate = 2 * np.pi * np.asarray(amp.bandwidth) * (u_in - u_a)
+            if amp.slew_rate is not None:
+                rate = np.clip(rate, -np.asarray(amp.slew_rate), np.asarray(amp.slew_rate))
+            u_plant, extra = u_a, [rate]
+        else:
+            u_plant, extra = u_in, []
+        dx = np.concatenate(plant_rhs(vec, x[0:3], x[3:6], x[6:9], x[9:12], u_plant, F))
+        obs = observer_rhs(vec, ob, xh, x[0:3], x[6:9], u) if ob is not None else []  # the observer sees the command
+        return np.concatenate([dx, *obs, *extra])
 
     return f
 

@@ -21,7 +21,7 @@ from afmgen.design.description import Description, describe
 from afmgen.design.stability import eigenvalues, largest_stable_step
 from afmgen.errors import InputError, SimulationFault
 from afmgen.files import check_out_file, write_atomic
-from afmgen.physics.model import raster_reference
+from afmgen.physics.model import raster_reference, raster_voltage_need, shortest_line_period
 from afmgen.physics.observers import STATE_NAMES
 from afmgen.design.safety import stability_fingerprint
 from afmgen.run.build import Built, cache_key, ensure_built
@@ -91,6 +91,16 @@ class Result:
         """Reference velocity x_2* (N, 3) [m/s]."""
         return self.ref[:, 3:6]
 
+    @property
+    def u_amp(self):
+        """Voltage the amplifier applies to the piezotube (N, 3) [V]: its output state when
+        it has a bandwidth, else the command ``u`` clipped to its range (meta ``amplifier``)."""
+        amp = self.meta.get("amplifier") or {"u_max": [np.inf] * 3, "bandwidth": None}
+        if amp["bandwidth"]:
+            return self.x[:, -3:]
+        lim = np.asarray(amp["u_max"], dtype=float)
+        return np.where(self.u > lim, lim, np.where(self.u < -lim, -lim, self.u))
+
     def observer_state(self, name: str) -> np.ndarray:
         """(N, 3) observer component ``name`` (see afmgen.physics.observers.STATE_NAMES)."""
         names = STATE_NAMES[self.meta["observer"]]
@@ -100,8 +110,8 @@ class Result:
     def arrays(self) -> dict[str, np.ndarray]:
         """The arrays of the .npz (README, "Output format"), SI: t, the plant state, u,
         f_ts, the reference x_ref, v_ref, the tip error e_1, and the observer's estimates."""
-        out = {"t": self.t, "x_t": self.x_t, "v_t": self.v_t, "x_p": self.x_p, "v_p": self.v_p, "u": self.u, "f_ts": self.f_ts,
-               "x_ref": self.x_ref, "v_ref": self.v_ref, "e_1": self.e_1}
+        out = {"t": self.t, "x_t": self.x_t, "v_t": self.v_t, "x_p": self.x_p, "v_p": self.v_p, "u": self.u,
+               "u_amp": self.u_amp, "f_ts": self.f_ts, "x_ref": self.x_ref, "v_ref": self.v_ref, "e_1": self.e_1}
         kind = self.meta.get("observer")
         if kind:
             for key, name in (("xhat_t", "xhat_1t"), ("vhat_t", "xhat_2t"), ("xhat_p", "xhat_1p"), ("vhat_p", "xhat_2p")):
@@ -126,8 +136,9 @@ def _load_wrapper(built: Built):
 
 
 def reference_parameters(model: ModelFile, reference: str, u_max=(np.inf,) * 3) -> np.ndarray:
-    """Run-time parameters p = [amplitude_x m, line_period s, line_step_y m, u_max (3) V]
-    of a named reference and a saturation bound (default: none)."""
+    """Run-time parameters p = [amplitude_x m, line_period s, line_step_y m, u_max (3) V,
+    u_amp (3) V] of a named reference, a saturation bound of the output-feedback law
+    (default: none) and the amplifier's output range (``[amplifier] u_max``)."""
     ras = model.raster
     if reference == "raster":
         ref = [ras.amplitude_x, ras.line_period, ras.line_step_y]
@@ -135,7 +146,34 @@ def reference_parameters(model: ModelFile, reference: str, u_max=(np.inf,) * 3) 
         ref = [0.0, ras.line_period, 0.0]
     else:
         raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
-    return np.array([*ref, *u_max], dtype=float)
+    return np.array([*ref, *u_max, *model.amplifier.u_max], dtype=float)
+
+
+def check_raster_voltage(model: ModelFile) -> None:
+    """InputError when the raster of the model file needs more voltage on x than the
+    amplifier delivers (:func:`afmgen.physics.model.raster_voltage_need`, a lower bound):
+    no controller can follow that scan, so it is refused before any computation."""
+    ras, u_amp = model.raster, model.amplifier.u_max[0]
+    need = raster_voltage_need(model.plant, ras.amplitude_x, ras.line_period)
+    if need > u_amp:
+        shortest = shortest_line_period(model.plant, ras.amplitude_x, u_amp)
+        raise InputError(
+            f"reference.raster: line_period = {ras.line_period:g} s with amplitude_x = {ras.amplitude_x:g} m needs at "
+            f"least {need:.4g} V on x ((k_p A + c_p 4 A/line_period)/T), beyond amplifier.u_max = {u_amp:g} V; "
+            f"use line_period >= {shortest:.3g} s or a smaller amplitude_x")
+
+
+def amplifier_flags(model: ModelFile, saturated: np.ndarray, slewed: np.ndarray, points: int) -> list[str]:
+    """The summary's warnings for a run whose command exceeded the amplifier's range (or
+    hit its slew limit) on more than ``[amplifier] max_saturated_fraction`` of its points."""
+    limit = model.amplifier.max_saturated_fraction
+    flags = []
+    for what, counts in (("beyond the amplifier's range", saturated), ("at the amplifier's slew-rate limit", slewed)):
+        frac = np.asarray(counts) / max(points, 1)
+        for i in np.flatnonzero(frac > limit):
+            flags.append(f"{'xyz'[i]}: the command was {what} on {frac[i]:.3g} of the steps "
+                         f"(amplifier.max_saturated_fraction = {limit:g}): the instrument cannot follow this run")
+    return flags
 
 
 def saturation_bound(model: ModelFile, reference: str) -> np.ndarray:
@@ -207,13 +245,16 @@ def simulate(
     if not isinstance(record_every, int) or not 1 <= record_every < 2**62:
         raise InputError(f"--record-every: must be an integer in [1, 2**62), got {record_every!r}")
     observer = sc.observer
-    n_w = 12 + (3 * len(STATE_NAMES[observer]) if observer else 0)
     if reference not in REFERENCES:
         raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
+    if reference == "raster":
+        check_raster_voltage(model)
     desc = describe(model, scenario)
+    n_w = desc.loop.n_w
     x0 = desc.x0 if x0 is None else np.asarray(x0, dtype=float)
     if x0.shape != (n_w,):
-        raise InputError(f"x0: must have {n_w} entries (x_t, v_t, x_p, v_p, observer states), got shape {x0.shape}")
+        raise InputError(f"x0: must have {n_w} entries (x_t, v_t, x_p, v_p, observer states, amplifier), "
+                         f"got shape {x0.shape}")
     if not t_end / dt < 2**62:
         raise InputError(f"--t-end/--dt: the number of steps must be below 2**62, got {t_end / dt:.3g}")
     n_steps = int(round(t_end / dt))
@@ -232,7 +273,8 @@ def simulate(
     p_ref = reference_parameters(model, reference, u_max)
     chunk = max(1, CHUNK_STEPS // record_every) * record_every
     parts, done, x, status, bar = [], 0, x0, SimStatus.OK, None
-    peak_e1, peak_u, peak_f, saturated = np.zeros(3), np.zeros(3), 0.0, np.zeros(3, dtype=np.int64)
+    peak_e1, peak_u, peak_f = np.zeros(3), np.zeros(3), 0.0
+    saturated, amp_sat, slewed = (np.zeros(3, dtype=np.int64) for _ in range(3))
     if progress and n_steps > chunk:
         from tqdm import tqdm  # noqa: PLC0415
 
@@ -248,8 +290,14 @@ def simulate(
         peak_u = np.maximum(peak_u, out["peak_abs_u"])
         peak_f = max(peak_f, out["peak_abs_f_ts"])
         saturated += out["saturated_steps"]
-        if parts and len(out["u"]) and observer:
-            saturated -= (np.abs(out["u"][0]) >= u_max).astype(np.int64)
+        amp_sat += out["amplifier_saturated_steps"]
+        slewed += out["slew_limited_steps"]
+        if parts and len(out["u"]):
+            u0 = out["u"][0]
+            if observer:
+                saturated -= (np.abs(u0) >= u_max).astype(np.int64)
+            amp_sat -= (np.abs(u0) > p_ref[6:9]).astype(np.int64)
+            slewed -= _slew_limited(model, u0, out["x"][0], p_ref[6:9]).astype(np.int64)
         parts.append({k: out[k][keep] for k in ("t", "x", "u", "f_ts")})
         done += out["steps"]
         status = out["status"]
@@ -300,6 +348,18 @@ def simulate(
         "peak_abs_f_ts": float(peak_f),
         "saturated_steps": saturated.tolist(),
         "saturated_fraction": (saturated / (done + 1)).tolist(),
+        # the amplifier ([amplifier]): its range u_amp (3,) V, bandwidth (3,) Hz or None,
+        # slew_rate (3,) V/s or None; points whose command exceeded the range, or whose
+        # output was slew-limited, per axis, and their fractions of the steps + 1 points
+        "amplifier": {"u_max": [float(v) for v in model.amplifier.u_max],
+                      "bandwidth": list(model.amplifier.bandwidth) if model.amplifier.bandwidth else None,
+                      "slew_rate": list(model.amplifier.slew_rate) if model.amplifier.slew_rate else None,
+                      "max_saturated_fraction": model.amplifier.max_saturated_fraction},
+        "amplifier_saturated_steps": amp_sat.tolist(),
+        "amplifier_saturated_fraction": (amp_sat / (done + 1)).tolist(),
+        "slew_limited_steps": slewed.tolist(),
+        "slew_limited_fraction": (slewed / (done + 1)).tolist(),
+        "flags": amplifier_flags(model, amp_sat, slewed, done + 1),
     }
     result = Result(t=t, x=rec["x"], u=rec["u"], f_ts=rec["f_ts"], ref=ref, meta=meta, wall_s=wall, steps=done)
     if status != SimStatus.OK:
@@ -316,6 +376,17 @@ def simulate(
         meta["fault"] = {"t": t_fault, "step": step_fault, "state": bad.tolist()}
         raise SimulationFault(msg, result)
     return result
+
+
+def _slew_limited(model: ModelFile, u: np.ndarray, w: np.ndarray, u_amp: np.ndarray) -> np.ndarray:
+    """(3,) bool: the amplifier's output is at its slew limit at the point (w, command u),
+    the same test the C loop counts (``<p>_sim.c``, saturated[SAT_SLEW])."""
+    amp = model.amplifier
+    if amp.slew_rate is None:
+        return np.zeros(3, dtype=bool)
+    u_in = np.where(u > u_amp, u_amp, np.where(u < -u_amp, -u_amp, u))
+    omega = 2 * np.pi * np.asarray(amp.bandwidth)
+    return np.abs(omega * (u_in - w[len(w) - 3 :])) > np.asarray(amp.slew_rate)
 
 
 def check_out_path(path: str | Path) -> Path:
@@ -430,6 +501,22 @@ def summary(result: Result) -> str:
             frac = ", ".join(f"{v:.3g}" for v in meta["saturated_fraction"])
             line += f", saturated steps [{', '.join(str(n) for n in meta['saturated_steps'])}] (fraction [{frac}])"
         lines.append(line)
+    if "amplifier" in meta:
+        amp = meta["amplifier"]
+        text = ", ".join("inf" if not np.isfinite(v) else f"{v:.4g}" for v in amp["u_max"])
+        line = f"amplifier |u| <= [{text}] V"
+        if amp.get("bandwidth"):
+            line += f", bandwidth [{', '.join(f'{v:.4g}' for v in amp['bandwidth'])}] Hz"
+        if amp.get("slew_rate"):
+            line += f", slew rate [{', '.join(f'{v:.4g}' for v in amp['slew_rate'])}] V/s"
+        frac = ", ".join(f"{v:.3g}" for v in meta["amplifier_saturated_fraction"])
+        line += f"; command beyond range on [{', '.join(str(n) for n in meta['amplifier_saturated_steps'])}] steps " \
+                f"(fraction [{frac}])"
+        if amp.get("slew_rate"):
+            line += f", slew-limited on [{', '.join(str(n) for n in meta['slew_limited_steps'])}]"
+        lines.append(line)
+    for flag in meta.get("flags", []):
+        lines.append(f"FLAGGED {flag}")
     lines.append(f"largest stable step of {meta['integrator']}: {meta['largest_stable_step']:.4g} s")
     lines.append(f"steps {result.steps}, rows {len(result.t)}, wall {result.wall_s:.3f} s, {rate:.3e} steps/s")
     return "\n".join(lines)

@@ -41,12 +41,14 @@ SECTIONS_OF_CHOICE = ("observer", "controller")
 class Key:
     """Schema entry of one key: its kind, unit and admissible range."""
 
-    kind: str  # "pos", "nonneg", "real", "unit_open", "gt1", "int_pos", "choice", "bool", "hurwitz", "name"
+    kind: str  # "pos", "pos_inf", "nonneg", "real", "unit_open", "fraction", "gt1", "int_pos", "choice", "bool", "hurwitz", "name"
     unit: str = ""
     per_axis: bool = False
     choices: tuple[str, ...] = ()
     length: int = 0  # "hurwitz": number of coefficients
     note: str = ""  # appended to the constraint in error messages
+    optional: bool = False  # the key may be left out; it then takes ``default``
+    default: Any = None
 
     def describe(self) -> str:
         text = self._describe()
@@ -60,6 +62,8 @@ class Key:
     def _describe(self) -> str:
         return {
             "pos": "a finite number > 0",
+            "pos_inf": "a number > 0 (inf: unbounded)",
+            "fraction": "a number in [0, 1]",
             "nonneg": "a finite number >= 0",
             "real": "a finite number",
             "unit_open": "a number in (0, 1)",
@@ -156,6 +160,12 @@ _SCHEMA: dict[str, dict[str, Any]] = {
         "dlqr_weights": Key("choice", choices=("linear", "nonlinear")),
         "eps_h_scale": Key("pos", "1"),
     },
+    "amplifier": {  # the piezo amplifier between the controller's output and the piezotube (docs/amplifier.md)
+        "u_max": Key("pos_inf", "V", per_axis=True),
+        "bandwidth": Key("pos", "Hz", per_axis=True, optional=True),
+        "slew_rate": Key("pos", "V/s", per_axis=True, optional=True),
+        "max_saturated_fraction": Key("fraction", "1", optional=True, default=0.01),
+    },
 }
 
 # Optional sections: absent means defaults (documented where they are used).
@@ -173,10 +183,12 @@ def _check_number(where: str, key: Key, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputError(f"{where}: must be {key.describe()}{_unit(key)}, got {value!r}")
     v = float(value)
-    if not math.isfinite(v):
+    if not (math.isfinite(v) or (key.kind == "pos_inf" and v == math.inf)):
         raise InputError(f"{where}: must be {key.describe()}{_unit(key)}, got {value!r}")
     ok = {
         "pos": v > 0,
+        "pos_inf": v > 0,
+        "fraction": 0 <= v <= 1,
         "nonneg": v >= 0,
         "real": True,
         "unit_open": 0 < v < 1,
@@ -252,6 +264,9 @@ def _check_table(where: str, schema: dict[str, Any], table: Any, optional_tables
     for k, spec in schema.items():
         path = f"{where}.{k}"
         if k not in table and optional_tables and not isinstance(spec, Key):
+            continue
+        if k not in table and isinstance(spec, Key) and spec.optional:
+            out[k] = spec.default
             continue
         if k not in table:
             raise InputError(f"{path}: missing key")
@@ -340,6 +355,10 @@ def _check_consistency(values: dict[str, Any]) -> None:
     sim = values["simulation"]
     if sim["dt"] > sim["t_end"]:
         raise InputError(f"simulation.dt: must be <= simulation.t_end ({sim['t_end']} s), got {sim['dt']}")
+    amp = values["amplifier"]
+    if amp["slew_rate"] is not None and amp["bandwidth"] is None:
+        raise InputError("amplifier.slew_rate: needs amplifier.bandwidth (the slew limit bounds the rate of "
+                         "the first-order amplifier's output)")
     check_sections(values)
     check_plausible(values)
 
@@ -384,6 +403,9 @@ PLAUSIBLE: dict[tuple[str, str], Plausible] = {
     ("plant", "k_p"): Plausible(1e2, 1e10, "piezotube stiffness", (("N/um", 1e6), ("N/mm", 1e3), ("N/nm", 1e9))),
     ("plant", "T"): Plausible(1e-4, 1e4, "piezotube transformation ratio", (("mN/V", 1e-3), ("kN/V", 1e3))),
     ("initial", "x_t"): Plausible(0.0, 1e-6, "initial tip position", _LENGTH_SMALL, magnitude=True),
+    ("amplifier", "u_max"): Plausible(1e-3, 1e4, "amplifier output range", (("mV", 1e-3), ("kV", 1e3))),
+    ("amplifier", "bandwidth"): Plausible(1.0, 1e9, "amplifier bandwidth", (("kHz", 1e3), ("MHz", 1e6))),
+    ("amplifier", "slew_rate"): Plausible(1.0, 1e12, "amplifier slew rate", (("V/us", 1e6), ("V/ms", 1e3))),
 }
 
 
@@ -407,8 +429,12 @@ def _range_error(where: str, key: Key, p: Plausible, v: float) -> InputError:
 def _check_ranges(values: dict[str, Any], keys: list[tuple[str, str]]) -> None:
     for section, name in keys:
         p, key, value = PLAUSIBLE[(section, name)], _SCHEMA[section][name], values[section][name]
+        if value is None:  # an optional key left out
+            continue
         axes = value if isinstance(value, tuple) else (value,)
         for i, v in enumerate(axes):
+            if key.kind == "pos_inf" and v == math.inf:  # unbounded on purpose
+                continue
             if not p.contains(v):
                 raise _range_error(_axis_where(f"{section}.{name}", axes, i), key, p, v)
 
@@ -453,6 +479,7 @@ def check_plausible(values: dict[str, Any]) -> None:
             f"simulation.contact_gap = {gap:g} m: the tip starts in contact (x_t,z is the height above "
             f"z_b = {z_b:.3g} m)")
     _check_ranges(values, [("initial", "x_t")])
+    _check_ranges(values, [("amplifier", k) for k in ("u_max", "bandwidth", "slew_rate")])
 
 
 def needed_sections(values: dict[str, Any]) -> list[tuple[str, str, str]]:
@@ -520,6 +547,9 @@ def with_changes(model: ModelFile, changes: dict[tuple[str, ...], Any], label: s
         key = schema.get(path[-1]) if isinstance(schema, dict) else None
         if not isinstance(key, Key):
             raise InputError(f"{where}: unknown key")
+        if value is None and key.optional:
+            node[path[-1]] = key.default  # None: leave the optional key out
+            continue
         node[path[-1]] = _check_value(where, key, list(value) if isinstance(value, tuple) else value)
     _check_consistency(values)
     digest = hashlib.sha256((model.sha256 + repr(sorted(changes.items()))).encode()).hexdigest()

@@ -114,6 +114,22 @@ class Firmware:
 
 
 @dataclass(frozen=True)
+class Amplifier:
+    """The piezo amplifier (docs/amplifier.md): the voltage it can deliver, and optionally
+    its first-order bandwidth and slew-rate limit (None: absent)."""
+
+    u_max: Vec3  # V, output range +-u_max per axis (inf: the thesis' unbounded amplifier)
+    bandwidth: Vec3 | None  # Hz, -3 dB frequency of the first-order response
+    slew_rate: Vec3 | None  # V/s, limit of |du/dt| (needs bandwidth)
+    max_saturated_fraction: float  # 1, a run saturating longer than this fraction of its steps is flagged
+
+    @property
+    def dynamic(self) -> bool:
+        """True when the amplifier has a state (a bandwidth): three more loop states."""
+        return self.bandwidth is not None
+
+
+@dataclass(frozen=True)
 class VerifyDomain:
     """Half-widths of the box D of `afmgen verify`."""
 
@@ -162,6 +178,7 @@ class ModelFile:
     raster: Raster
     simulation: Simulation
     firmware: Firmware
+    amplifier: Amplifier
     verify: VerifyDomain | None
     scenarios: Mapping[str, Scenario]
     _values: Mapping[str, Any] = field(repr=False, compare=False)
@@ -202,6 +219,7 @@ def typed(name: str, sha256: str, values: dict[str, Any]) -> ModelFile:
         raster=Raster(**values["reference"]["raster"]),
         simulation=sim,
         firmware=fw,
+        amplifier=Amplifier(**values["amplifier"]),
         verify=VerifyDomain(**values["verify"]) if "verify" in values else None,
         scenarios=FrozenDict(sc),
         _values=FrozenDict(values),
