@@ -43,6 +43,44 @@ def _positive_int(text):
     return v
 
 
+def _count(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return v
+
+
+def _noise(text):
+    out = {}
+    for part in text.split(","):
+        name, eq, value = part.partition("=")
+        try:
+            sigma = float(value)
+        except ValueError:
+            sigma = None
+        if not eq or not name or sigma is None or not (sigma >= 0 and sigma < float("inf")):
+            raise argparse.ArgumentTypeError(f"must be CHANNEL=STD,... with STD a finite number >= 0, got {text!r}")
+        out[name.strip()] = sigma
+    return out
+
+
+def _adc(text):
+    from afmgen.run.sampled import Adc  # noqa: PLC0415
+
+    bits, comma, rng = text.partition(",")
+    try:
+        b, r = int(bits), float(rng)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be BITS,RANGE (an integer, a range in m), got {text!r}") from None
+    if not comma or not 1 <= b <= 30 or not (r > 0 and r < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be BITS,RANGE with BITS in [1, 30] and RANGE a finite number > 0 m, "
+                                         f"got {text!r}")
+    return Adc(b, r)
+
+
 def _parser() -> argparse.ArgumentParser:
     from afmgen.spec.schema import INTEGRATORS  # noqa: PLC0415
 
@@ -59,8 +97,21 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--integrator", choices=list(INTEGRATORS), help="fixed-step method")
     s.add_argument("--record-every", type=_positive_int, help="record one row every K steps")
     s.add_argument("--out", help="write the recorded rows to FILE.npz")
-    s.add_argument("--force", action="store_true", help="run even if --dt is beyond the method's stability bound")
+    s.add_argument("--force", action="store_true",
+                   help="run even if --dt is beyond the method's stability bound (with --sampled: even if the "
+                        "sampled loop is unstable at Ts)")
     s.add_argument("--quiet", action="store_true", help="no summary")
+    sd = s.add_argument_group("sampled-data run (the firmware controller at its Ts in the loop; docs/sampled.md)")
+    sd.add_argument("--sampled", action="store_true",
+                    help="run the generated firmware controller <s>_ctrl.c at [firmware] Ts, zero-order hold")
+    sd.add_argument("--float32", action="store_true", help="with --sampled: the float build <s>_ctrl_f32.c")
+    sd.add_argument("--delay", type=_count, default=0, metavar="K", help="with --sampled: computation delay, samples")
+    sd.add_argument("--noise", type=_noise, metavar="CH=STD,...",
+                    help="with --sampled: white measurement noise, standard deviation per measured channel group "
+                         "(x_t, x_p in m; v_t, v_p in m/s), e.g. x_t=1e-12,x_p=1e-12")
+    sd.add_argument("--seed", type=_count, default=0, help="with --sampled: seed of the noise (default 0)")
+    sd.add_argument("--adc", type=_adc, metavar="BITS,RANGE",
+                    help="with --sampled: ADC on the position channels, BITS over +-RANGE m, e.g. 16,1e-7")
 
     b = sub.add_parser("bench", help="benchmark the generated loop against the alternatives")
     b.add_argument("--quick", action="store_true", help="shorter runs, one repeat")
@@ -115,19 +166,35 @@ def _simulate(args) -> int:
         _check_file_out(args.out)
         check_out_path(args.out)
         _check_writable(Path(args.out).parent, "--out")
+    sampled_only = {"--float32": args.float32, "--delay": args.delay, "--noise": args.noise,
+                    "--seed": args.seed, "--adc": args.adc}
+    if not args.sampled:
+        for name, value in sampled_only.items():
+            if value:
+                raise InputError(f"{name}: applies to a sampled-data run only (add --sampled)")
+    elif args.integrator is not None:
+        raise InputError("--integrator: not used with --sampled (the plant is integrated by RK4 between samples)")
     model = load_model(args.model)
     try:
-        res = simulate(
-            model,
-            args.scenario,
-            reference=args.reference,
-            t_end=args.t_end,
-            dt=args.dt,
-            integrator=args.integrator,
-            record_every=args.record_every,
-            progress=sys.stderr.isatty(),
-            force=args.force,
-        )
+        if args.sampled:
+            from afmgen.run.sampled import simulate_sampled  # noqa: PLC0415
+
+            res = simulate_sampled(model, args.scenario, reference=args.reference, t_end=args.t_end, dt=args.dt,
+                                   float32=args.float32, delay=args.delay, noise=args.noise, adc=args.adc,
+                                   seed=args.seed, record_every=args.record_every, progress=sys.stderr.isatty(),
+                                   force=args.force)
+        else:
+            res = simulate(
+                model,
+                args.scenario,
+                reference=args.reference,
+                t_end=args.t_end,
+                dt=args.dt,
+                integrator=args.integrator,
+                record_every=args.record_every,
+                progress=sys.stderr.isatty(),
+                force=args.force,
+            )
     except SimulationFault as fault:
         if args.out is not None and fault.result is not None:
             write_npz(fault.result, args.out)  # rows up to the fault, meta.truncated = true

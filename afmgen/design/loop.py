@@ -12,6 +12,8 @@ Kernels (CasADi work-vector ABI, prefix = C name of the scenario):
   <p>_control(t, w, p_ref) -> u [V]                             controller of the scenario (its command)
   <p>_rhs(t, w, p_ref) -> dw/dt of the closed loop              (2.2) with u = control
   <p>_rhs_explicit(t, w, p_ref) -> the part IMEX treats explicitly
+  <p>_plant_amp(xa, u, u_amp) -> dxa/dt, xa = [x; u_a]          the plant behind the amplifier,
+                                                                driven by a command u (sampled runs)
 """
 
 from __future__ import annotations
@@ -194,8 +196,14 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
     fun_ctrl = cs.Function(f"{p}_control", [t, w, pr], [cs.densify(u_law)], ["t", "w", "p"], ["u"], opts)
     fun_rhs = cs.Function(f"{p}_rhs", [t, w, pr], [cs.densify(wdot)], ["t", "w", "p"], ["wdot"], opts)
     fun_expl = cs.Function(f"{p}_rhs_explicit", [t, w, pr], [cs.densify(expl)], ["t", "w", "p"], ["wdot"], opts)
+    # the plant behind the amplifier, for the sampled-data run (the firmware's command held)
+    xa = cs.SX.sym("xa", N_X + n_a)
+    ua = cs.SX.sym("u_amp", N_U)
+    u_pa, amp_pa = amplifier(model, u, xa[N_X:], ua)
+    xa_dot = cs.vertcat(cs.vertcat(*plant_vector(axes, xa[0:N_X], u_pa, [0, 0, f_ts(xa[2], tip, z_b)])), amp_pa)
+    fun_pa = cs.Function(f"{p}_plant_amp", [xa, u, ua], [cs.densify(xa_dot)], ["xa", "u", "u_amp"], ["xadot"], opts)
     fns = {"f_ts": fun_fts, "reference": fun_ref, "plant": fun_plant, "control": fun_ctrl, "rhs": fun_rhs,
-           "rhs_explicit": fun_expl}
+           "rhs_explicit": fun_expl, "plant_amp": fun_pa}
     p0 = cs.DM([0.0, model.raster.line_period, 0.0, np.inf, np.inf, np.inf, *model.amplifier.u_max])
     J = np.array(cs.evalf(cs.substitute(cs.jacobian(wdot, w), cs.vertcat(t, w, pr), cs.vertcat(0, cs.DM.zeros(n_w), p0))))
     return Loop(functions=fns, n_w=n_w, n_o=n_o, n_a=n_a, observer=obs_kind, L=L, J=J)

@@ -80,12 +80,20 @@ def _compiler_identity(cc: str) -> str:
 _IDENTITY: dict[str, str] = {}
 
 
-def cache_key(desc: Description) -> str:
-    """The build cache key of a scenario: (description, printer, compiler, flags)."""
+# What a build holds: "sim", the closed-loop simulation library (<p>_sim.c and its kernels);
+# "sampled", the firmware controller library <p>_ctrl*.c with the sampled-data driver
+# <p>*_sampled.c and the kernels (afmgen simulate --sampled).
+TARGETS = ("sim", "sampled")
+
+
+def cache_key(desc: Description, target: str = "sim") -> str:
+    """The build cache key of a scenario: (description, target, printer, compiler, flags)."""
     cc = compiler()
     if cc not in _IDENTITY:
         _IDENTITY[cc] = _compiler_identity(cc)
     parts = [desc.sha256, _printer_fingerprint(), _IDENTITY[cc], " ".join(CFLAGS)]
+    if target != "sim":  # the simulation library keeps the keys it always had
+        parts.append(target)
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
 
 
@@ -119,16 +127,21 @@ def _valid(entry: Path) -> Built | None:
         return None
 
 
-def compile_tree(src: Path, files: dict[str, str], out: Path, log: Path) -> list[str]:
+def _compiled(files: dict[str, str], target: str) -> list[str]:
+    """The C files of ``files`` that the library of ``target`` is compiled from."""
+    c = sorted(n for n in files if n.endswith(".c") and not n.startswith("main_"))
+    if target == "sim":  # the loop and its kernels
+        return [n for n in c if not n.endswith(("_ctrl.c", "_ctrl_f32.c", "_sampled.c"))]
+    return [n for n in c if n.endswith(("_kernels.c", "_ctrl.c", "_ctrl_f32.c", "_sampled.c"))]
+
+
+def compile_tree(src: Path, files: dict[str, str], out: Path, log: Path, target: str = "sim") -> list[str]:
     """Compile the scenario's C sources in ``src`` into ``out``; returns the command.
 
     On failure the compiler's output is kept in ``log`` and the first error line is
     raised as BuildError."""
     cc = compiler()
-    # the simulation library: the loop and its kernels (the firmware library <p>_ctrl*.c is
-    # delivered by `generate` and checked at its sample period there, see afmgen.design.safety)
-    sources = sorted(n for n in files if n.endswith(".c") and not n.startswith("main_")
-                     and not n.endswith(("_ctrl.c", "_ctrl_f32.c")))
+    sources = _compiled(files, target)
     cmd = [cc, *CFLAGS, "-shared", "-o", str(out), *sources, "-lm"]
     try:
         proc = subprocess.run(cmd, cwd=src, capture_output=True, text=True, timeout=600)
@@ -149,17 +162,18 @@ def checked(desc: Description, firmware: bool = True) -> safety.Verdict:
     return safety.check(desc, cached, firmware=firmware)
 
 
-def ensure_built(desc: Description, force: bool = False) -> Built:
+def ensure_built(desc: Description, force: bool = False, target: str = "sim") -> Built:
     """Return the compiled scenario, generating and compiling it only on a cache miss.
 
     A design whose continuous loop is unstable (``checked``) raises InputError unless
-    ``force``; forced, its files carry the warning in their banners. The library holds the
-    simulation only, so the firmware's sampled loop is checked by ``generate``, which
-    delivers the firmware library."""
-    warning = safety.refuse(checked(desc, firmware=False), "build", force)
+    ``force``; forced, its files carry the warning in their banners. The "sim" library
+    holds the simulation only, so the firmware's sampled loop is checked where the
+    firmware library is used: by ``generate``, which delivers it, and for the "sampled"
+    target, which runs it."""
+    warning = safety.refuse(checked(desc, firmware=target == "sampled"), "build", force)
     root = cache_root()
     root.mkdir(parents=True, exist_ok=True)
-    key = cache_key(desc)
+    key = cache_key(desc, target)
     entry = root / key
     hit = _valid(entry)
     if hit is not None:
@@ -170,13 +184,16 @@ def ensure_built(desc: Description, force: bool = False) -> Built:
         if hit is not None:
             return hit
         from afmgen.codegen import code_hash, render  # noqa: PLC0415  (the printer, only on a miss)
+        from afmgen.codegen.sampled import sources as sampled_sources  # noqa: PLC0415
 
         files = render(desc, warning)
+        if target == "sampled":
+            files = {**files, **sampled_sources(desc)}
         tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=root))
         try:
             for name, text in files.items():
                 (tmp / name).write_text(text)
-            cmd = compile_tree(tmp, files, tmp / "lib.so", root / f"{key}.compile.log")
+            cmd = compile_tree(tmp, files, tmp / "lib.so", root / f"{key}.compile.log", target)
             wrapper = next(n for n in files if n.endswith("_wrapper.py"))
             info = {
                 "command": cmd,

@@ -54,6 +54,7 @@ class Result:
     meta: dict = field(default_factory=dict)
     wall_s: float = 0.0
     steps: int = 0
+    extra: dict = field(default_factory=dict)  # more (N, ...) arrays of the .npz, e.g. a sampled run's y
 
     @property
     def x_t(self):
@@ -99,7 +100,8 @@ class Result:
         if amp["bandwidth"]:
             return self.x[:, -3:]
         lim = np.asarray(amp["u_max"], dtype=float)
-        return np.where(self.u > lim, lim, np.where(self.u < -lim, -lim, self.u))
+        u = self.extra.get("u_held", self.u)  # a sampled run holds a (delayed) command
+        return np.where(u > lim, lim, np.where(u < -lim, -lim, u))
 
     def observer_state(self, name: str) -> np.ndarray:
         """(N, 3) observer component ``name`` (see afmgen.physics.observers.STATE_NAMES)."""
@@ -112,7 +114,8 @@ class Result:
         f_ts, the reference x_ref, v_ref, the tip error e_1, and the observer's estimates."""
         out = {"t": self.t, "x_t": self.x_t, "v_t": self.v_t, "x_p": self.x_p, "v_p": self.v_p, "u": self.u,
                "u_amp": self.u_amp, "f_ts": self.f_ts, "x_ref": self.x_ref, "v_ref": self.v_ref, "e_1": self.e_1}
-        kind = self.meta.get("observer")
+        kind = self.meta.get("observer") if "sampled" not in self.meta else None  # the firmware keeps its estimate
+        out.update(self.extra)
         if kind:
             for key, name in (("xhat_t", "xhat_1t"), ("vhat_t", "xhat_2t"), ("xhat_p", "xhat_1p"), ("vhat_p", "xhat_2p")):
                 out[key] = self.observer_state(name)
@@ -480,6 +483,13 @@ def summary(result: Result) -> str:
     meta = result.meta
     lines = [f"scenario {meta['scenario']} ({meta['controller']}), reference {meta['reference']}, "
              f"{meta['integrator']} dt = {meta['dt']:g} s, t_end = {meta['t_end']:g} s"]
+    smp = meta.get("sampled")
+    if smp:
+        noise = ", ".join(f"{k} {v:g}" for k, v in smp["noise_std"].items()) or "none"
+        adc = f"{smp['adc']['bits']} bits over +-{smp['adc']['range']:g} m" if smp["adc"] else "none"
+        lines.append(f"sampled: firmware controller ({smp['precision']}, law {smp['law']}) at Ts = {smp['Ts']:g} s, "
+                     f"zero-order hold, delay {smp['delay_samples']} samples, noise std [{noise}], ADC {adc}, "
+                     f"seed {smp['seed']}")
     raster = meta.get("reference") == "raster" and "reference_parameters" in meta and len(result.t) > 0
     notes = _final_at_event(result) if raster else {}
     lines.append("axis   final |e1| [m]   peak |e1| [m]   peak |u| [V]")
@@ -494,7 +504,11 @@ def summary(result: Result) -> str:
     if raster:
         lines += _tracking_lines(line_tracking(result), meta["reference_parameters"]["line_period"])
     rate = result.steps / result.wall_s if result.wall_s > 0 else float("inf")
-    if meta.get("observer"):
+    if smp:
+        counts = ", ".join(f"{k} {v}" for k, v in smp["ctrl_status_counts"].items() if v)
+        lines.append(f"controller saturation |u| <= [{', '.join(f'{v:.4g}' for v in meta['u_max'])}] V; "
+                     f"step status counts: {counts}")
+    elif meta.get("observer"):
         u_max = ", ".join(f"{v:.4g}" for v in meta["u_max"])
         line = f"observer {meta['observer']}, saturation |u| <= [{u_max}] V"
         if "saturated_steps" in meta:
@@ -517,8 +531,10 @@ def summary(result: Result) -> str:
         lines.append(line)
     for flag in meta.get("flags", []):
         lines.append(f"FLAGGED {flag}")
-    lines.append(f"largest stable step of {meta['integrator']}: {meta['largest_stable_step']:.4g} s")
-    lines.append(f"steps {result.steps}, rows {len(result.t)}, wall {result.wall_s:.3f} s, {rate:.3e} steps/s")
+    if not smp:
+        lines.append(f"largest stable step of {meta['integrator']}: {meta['largest_stable_step']:.4g} s")
+    what = "samples" if smp else "steps"
+    lines.append(f"{what} {result.steps}, rows {len(result.t)}, wall {result.wall_s:.3f} s, {rate:.3e} {what}/s")
     return "\n".join(lines)
 
 

@@ -127,6 +127,24 @@ int combined_hgo_rhs_explicit_work_bytes(casadi_int *sz_arg, casadi_int* sz_res,
 #define combined_hgo_rhs_explicit_SZ_RES 1
 #define combined_hgo_rhs_explicit_SZ_IW 0
 #define combined_hgo_rhs_explicit_SZ_W 0
+int combined_hgo_plant_amp(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int combined_hgo_plant_amp_checkout(void);
+void combined_hgo_plant_amp_release(int mem);
+void combined_hgo_plant_amp_incref(void);
+void combined_hgo_plant_amp_decref(void);
+casadi_int combined_hgo_plant_amp_n_in(void);
+casadi_int combined_hgo_plant_amp_n_out(void);
+casadi_real combined_hgo_plant_amp_default_in(casadi_int i);
+const char* combined_hgo_plant_amp_name_in(casadi_int i);
+const char* combined_hgo_plant_amp_name_out(casadi_int i);
+const casadi_int* combined_hgo_plant_amp_sparsity_in(casadi_int i);
+const casadi_int* combined_hgo_plant_amp_sparsity_out(casadi_int i);
+int combined_hgo_plant_amp_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int combined_hgo_plant_amp_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define combined_hgo_plant_amp_SZ_ARG 3
+#define combined_hgo_plant_amp_SZ_RES 1
+#define combined_hgo_plant_amp_SZ_IW 0
+#define combined_hgo_plant_amp_SZ_W 0
 void combined_hgo_kernels_casadi_version(int* major, int* minor, int* patch);
 int combined_hgo_kernels_casadi_int_size(void);
 int combined_hgo_kernels_casadi_real_size(void);

@@ -38,6 +38,7 @@ extern "C" {
 #define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_f4 CASADI_PREFIX(f4)
 #define casadi_f5 CASADI_PREFIX(f5)
+#define casadi_f6 CASADI_PREFIX(f6)
 #define casadi_fabs CASADI_PREFIX(fabs)
 #define casadi_fmax CASADI_PREFIX(fmax)
 #define casadi_fmin CASADI_PREFIX(fmin)
@@ -1144,6 +1145,186 @@ CASADI_SYMBOL_EXPORT int linear_rhs_explicit_work(casadi_int *sz_arg, casadi_int
 }
 
 CASADI_SYMBOL_EXPORT int linear_rhs_explicit_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* linear_plant_amp:(xa[12],u[3],u_amp[3])->(xadot[12]) */
+static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13;
+  (void)iw; (void)w; (void)mem;
+  a00=arg[0]? arg[0][3] : 0;
+  if (res[0]!=0) res[0][0]=a00;
+  a01=arg[0]? arg[0][4] : 0;
+  if (res[0]!=0) res[0][1]=a01;
+  a02=arg[0]? arg[0][5] : 0;
+  if (res[0]!=0) res[0][2]=a02;
+  a03=500000000000.;
+  a04=6.9999999999999998e-09;
+  a00=(a04*a00);
+  a05=9.9999999999999986e+01;
+  a06=arg[0]? arg[0][0] : 0;
+  a07=arg[0]? arg[0][6] : 0;
+  a06=(a06-a07);
+  a06=(a05*a06);
+  a00=(a00+a06);
+  a00=(a03*a00);
+  a00=(-a00);
+  if (res[0]!=0) res[0][3]=a00;
+  a01=(a04*a01);
+  a00=arg[0]? arg[0][1] : 0;
+  a08=arg[0]? arg[0][7] : 0;
+  a00=(a00-a08);
+  a00=(a05*a00);
+  a01=(a01+a00);
+  a01=(a03*a01);
+  a01=(-a01);
+  if (res[0]!=0) res[0][4]=a01;
+  a01=1.1330000000000000e-79;
+  a09=1.7019044643598933e-09;
+  a10=arg[0]? arg[0][2] : 0;
+  a09=(a09+a10);
+  a09=casadi_sq(a09);
+  a11=(1./a09);
+  a11=casadi_sq(a11);
+  a11=casadi_sq(a11);
+  a01=(a01*a11);
+  a11=4.6625000000000004e-27;
+  a11=(a11/a09);
+  a01=(a01-a11);
+  a04=(a04*a02);
+  a01=(a01-a04);
+  a04=arg[0]? arg[0][8] : 0;
+  a10=(a10-a04);
+  a05=(a05*a10);
+  a01=(a01-a05);
+  a03=(a03*a01);
+  if (res[0]!=0) res[0][5]=a03;
+  a03=arg[0]? arg[0][9] : 0;
+  if (res[0]!=0) res[0][6]=a03;
+  a01=arg[0]? arg[0][10] : 0;
+  if (res[0]!=0) res[0][7]=a01;
+  a10=arg[0]? arg[0][11] : 0;
+  if (res[0]!=0) res[0][8]=a10;
+  a02=2.6666666666666669e+02;
+  a11=10.;
+  a09=arg[1]? arg[1][0] : 0;
+  a12=arg[2]? arg[2][0] : 0;
+  a13=(-a12);
+  a09=casadi_fmax(a09,a13);
+  a09=casadi_fmin(a09,a12);
+  a09=(a11*a09);
+  a12=150.;
+  a03=(a12*a03);
+  a09=(a09-a03);
+  a03=6000000.;
+  a07=(a03*a07);
+  a09=(a09-a07);
+  a09=(a09+a06);
+  a09=(a02*a09);
+  if (res[0]!=0) res[0][9]=a09;
+  a09=arg[1]? arg[1][1] : 0;
+  a06=arg[2]? arg[2][1] : 0;
+  a07=(-a06);
+  a09=casadi_fmax(a09,a07);
+  a09=casadi_fmin(a09,a06);
+  a09=(a11*a09);
+  a01=(a12*a01);
+  a09=(a09-a01);
+  a08=(a03*a08);
+  a09=(a09-a08);
+  a09=(a09+a00);
+  a09=(a02*a09);
+  if (res[0]!=0) res[0][10]=a09;
+  a09=arg[1]? arg[1][2] : 0;
+  a00=arg[2]? arg[2][2] : 0;
+  a08=(-a00);
+  a09=casadi_fmax(a09,a08);
+  a09=casadi_fmin(a09,a00);
+  a11=(a11*a09);
+  a12=(a12*a10);
+  a11=(a11-a12);
+  a03=(a03*a04);
+  a11=(a11-a03);
+  a11=(a11+a05);
+  a02=(a02*a11);
+  if (res[0]!=0) res[0][11]=a02;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int linear_plant_amp(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f6(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int linear_plant_amp_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void linear_plant_amp_release(int mem) {
+  (void)mem;
+}
+
+CASADI_SYMBOL_EXPORT void linear_plant_amp_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void linear_plant_amp_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int linear_plant_amp_n_in(void) { return 3;}
+
+CASADI_SYMBOL_EXPORT casadi_int linear_plant_amp_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real linear_plant_amp_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* linear_plant_amp_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "xa";
+    case 1: return "u";
+    case 2: return "u_amp";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* linear_plant_amp_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "xadot";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* linear_plant_amp_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s3;
+    case 1: return casadi_s4;
+    case 2: return casadi_s4;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* linear_plant_amp_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s3;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int linear_plant_amp_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 3;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int linear_plant_amp_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);

@@ -127,6 +127,24 @@ int nonlinear_rhs_explicit_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, ca
 #define nonlinear_rhs_explicit_SZ_RES 1
 #define nonlinear_rhs_explicit_SZ_IW 0
 #define nonlinear_rhs_explicit_SZ_W 0
+int nonlinear_plant_amp(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int nonlinear_plant_amp_checkout(void);
+void nonlinear_plant_amp_release(int mem);
+void nonlinear_plant_amp_incref(void);
+void nonlinear_plant_amp_decref(void);
+casadi_int nonlinear_plant_amp_n_in(void);
+casadi_int nonlinear_plant_amp_n_out(void);
+casadi_real nonlinear_plant_amp_default_in(casadi_int i);
+const char* nonlinear_plant_amp_name_in(casadi_int i);
+const char* nonlinear_plant_amp_name_out(casadi_int i);
+const casadi_int* nonlinear_plant_amp_sparsity_in(casadi_int i);
+const casadi_int* nonlinear_plant_amp_sparsity_out(casadi_int i);
+int nonlinear_plant_amp_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int nonlinear_plant_amp_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define nonlinear_plant_amp_SZ_ARG 3
+#define nonlinear_plant_amp_SZ_RES 1
+#define nonlinear_plant_amp_SZ_IW 0
+#define nonlinear_plant_amp_SZ_W 0
 void nonlinear_kernels_casadi_version(int* major, int* minor, int* patch);
 int nonlinear_kernels_casadi_int_size(void);
 int nonlinear_kernels_casadi_real_size(void);

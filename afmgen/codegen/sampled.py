@@ -1,0 +1,44 @@
+"""The sampled-data target: ``<q>_sampled.c/.h`` for q = <p> (double) and <p>_f32 (float),
+the driver that runs the firmware controller library of a scenario (``<p>_ctrl*.c``, the
+files ``generate`` delivers) in the loop with the continuous plant behind the amplifier
+(kernel ``<p>_plant_amp``). Built into the cache by ``afmgen.run.build`` for
+``afmgen simulate --sampled``; not part of the generated tree."""
+
+from __future__ import annotations
+
+import math
+
+from afmgen.codegen.render import banner, c_literal, c_name, environment, state_rows
+from afmgen.design.description import Description
+from afmgen.design.loop import P_AMP
+from afmgen.spec import facts
+
+MAX_DELAY = 64  # samples of computation delay the driver holds
+
+
+def sources(desc: Description) -> dict[str, str]:
+    """``{file name: text}`` of the sampled-data driver of one scenario, both precisions."""
+    j = desc.json()
+    fns = desc.loop.functions
+    used = [fns[k] for k in ("plant_amp", "reference", "f_ts")]
+    p = c_name(j["scenario"])
+    amp = j["parameters"]["amplifier"]
+    slew = amp["slew_rate"] is not None
+    env = environment()
+    files = {}
+    for real, suffix in (("double", ""), ("float", "_f32")):
+        q = p + suffix
+        ctx = dict(
+            banner=banner(j), scenario=j["scenario"], p=p, P=p.upper(), q=q, Q=q.upper(), real=real,
+            ctrl_header=f"{p}_ctrl{suffix}.h", n_x=j["n_x"], n_a=j["n_a"], n_xa=j["n_x"] + j["n_a"],
+            n_y=len(j["firmware"]["y_index"]), n_p=j["n_p"], p_amp=P_AMP, max_delay=MAX_DELAY,
+            n_ctrl_status=len(facts.CtrlStatus), slew=slew,
+            amp_omega=[c_literal(2 * math.pi * f) for f in amp["bandwidth"]] if slew else [],
+            amp_slew=[c_literal(v) for v in amp["slew_rate"]] if slew else [],
+            max_arg=max(f.sz_arg() for f in used), max_res=max(f.sz_res() for f in used),
+            max_iw=max(f.sz_iw() for f in used), max_w=max(f.sz_w() for f in used),
+            **state_rows(),
+        )
+        files[f"{q}_sampled.h"] = env.get_template("sampled.h.j2").render(**ctx)
+        files[f"{q}_sampled.c"] = env.get_template("sampled.c.j2").render(**ctx)
+    return files

@@ -1,0 +1,291 @@
+"""Sampled-data simulation: the firmware controller library in the loop.
+
+``simulate_sampled`` runs the scenario's firmware controller (``<s>_ctrl.c``, or
+``<s>_ctrl_f32.c`` with ``float32``), the C that ``generate`` delivers, at its sample
+period Ts with a zero-order hold, inside the continuous plant (2.2) behind the amplifier.
+The measurement can carry seeded white noise and pass an ADC; the command can reach the
+plant some samples late. The driver is ``templates/sampled.c.j2``; see docs/sampled.md.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from afmgen.codegen.sampled import MAX_DELAY
+from afmgen.design.description import describe
+from afmgen.errors import InputError, SimulationFault
+from afmgen.physics.model import raster_reference
+from afmgen.run.build import checked, ensure_built
+from afmgen.run.runtime import (
+    META_UNITS, REFERENCES, STATUS_TEXT, Result, amplifier_flags, check_raster_voltage, reference_parameters,
+    saturation_bound,
+)
+from afmgen.spec import facts
+from afmgen.spec.facts import CtrlStatus, SimStatus
+from afmgen.spec.types import ModelFile
+
+CHUNK_SAMPLES = 1_000_000
+# The measured channels of each kind of scenario: names of the plant-state groups the
+# firmware reads, in the order of its y (<s>_ctrl.h, <S>_CTRL_Y_INDEX).
+POSITIONS = ("x_t", "x_p")  # the channels an ADC quantises (velocities of state feedback are taken as measured)
+
+
+@dataclass(frozen=True)
+class Adc:
+    """An ADC on the position channels: ``bits`` and the full-scale range +-``range_m`` [m]."""
+
+    bits: int
+    range_m: float
+
+    @property
+    def lsb_m(self) -> float:
+        """One least significant bit [m]."""
+        return 2.0 * self.range_m / 2.0**self.bits
+
+
+def channels(model: ModelFile, scenario: str) -> list[str]:
+    """Names of the measured channels y of a scenario's firmware, e.g. ['x_t_x', ..., 'x_p_z']."""
+    desc = describe(model, scenario)
+    names = [f"{n}_{a}" for n, _ in facts.PLANT_STATES for a in "xyz"]
+    return [names[i] for i in desc.json()["firmware"]["y_index"]]
+
+
+def _groups(chan: list[str]) -> list[str]:
+    return list(dict.fromkeys(c[:-2] for c in chan))
+
+
+def _noise_vector(noise: dict[str, float] | None, chan: list[str]) -> np.ndarray:
+    groups = _groups(chan)
+    out = np.zeros(len(chan))
+    for name, sigma in (noise or {}).items():
+        if name not in groups:
+            raise InputError(f"--noise: {name!r} is not measured by this scenario (measured: {', '.join(groups)})")
+        if isinstance(sigma, bool) or not isinstance(sigma, (int, float)) or not (math.isfinite(sigma) and sigma >= 0):
+            raise InputError(f"--noise: {name} must be a finite standard deviation >= 0 (SI), got {sigma!r}")
+        out[[i for i, c in enumerate(chan) if c[:-2] == name]] = float(sigma)
+    return out
+
+
+def _check_adc(adc: Adc | None) -> None:
+    if adc is None:
+        return
+    if isinstance(adc.bits, bool) or not isinstance(adc.bits, int) or not 1 <= adc.bits <= 30:
+        raise InputError(f"--adc: bits must be an integer in [1, 30], got {adc.bits!r}")
+    if not (isinstance(adc.range_m, (int, float)) and math.isfinite(adc.range_m) and adc.range_m > 0):
+        raise InputError(f"--adc: range must be a finite number > 0 m, got {adc.range_m!r}")
+
+
+class _Lib:
+    """ctypes view of one precision's driver in a sampled build."""
+
+    def __init__(self, path, q: str):
+        lib = ctypes.CDLL(str(path))
+        D, L, I = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_longlong), ctypes.POINTER(ctypes.c_int)
+        self.size = getattr(lib, f"{q}_sampled_size")
+        self.size.restype = ctypes.c_size_t
+        self.init = getattr(lib, f"{q}_sampled_init")
+        self.init.restype = ctypes.c_int
+        self.init.argtypes = [ctypes.c_void_p, D, D, D, D, D, ctypes.c_ulonglong, ctypes.c_int, D, ctypes.c_int,
+                              ctypes.c_longlong]
+        self.run = getattr(lib, f"{q}_sampled_run")
+        self.run.restype = ctypes.c_int
+        self.run.argtypes = [ctypes.c_void_p, ctypes.c_longlong, ctypes.c_longlong, D, D, D, D, D, I,
+                             ctypes.c_longlong, L, L]
+        self.state = getattr(lib, f"{q}_sampled_state")
+        self.state.restype = None
+        self.state.argtypes = [ctypes.c_void_p, L, D, D, D, D, D, I, D, L]
+        self.lib = lib
+
+
+_LIBS: dict[tuple[str, str], _Lib] = {}
+
+
+DIVERGING_GROWTH = 10.0  # peak |e_1| over the start's |e_1|, with the controller mostly saturated
+
+
+def _regulation_flags(model: ModelFile, verdict, saturated: int, samples: int, peak_e1: np.ndarray,
+                      e1_start: np.ndarray) -> list[str]:
+    """Warnings of a sampled run: a design forced past the safety check, and a loop that
+    does not regulate: the controller at its bound on more than ``[amplifier]
+    max_saturated_fraction`` of the samples while |e_1| grew DIVERGING_GROWTH-fold."""
+    flags = [f"forced: {verdict.message}"] if not verdict.safe else []
+    frac, limit = saturated / max(samples, 1), model.amplifier.max_saturated_fraction
+    start, peak = float(np.max(e1_start)), float(np.max(peak_e1))
+    if frac > limit and peak > DIVERGING_GROWTH * start:
+        flags.append(f"diverging: the controller sat at its bound on {frac:.3g} of the samples while |e_1| grew "
+                     f"from {start:.3g} m to {peak:.3g} m: the sampled loop does not regulate")
+    return flags
+
+
+def _ptr(a):
+    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double)) if a is not None else None
+
+
+def simulate_sampled(
+    model: ModelFile,
+    scenario: str,
+    reference: str = "zero",
+    t_end: float | None = None,
+    dt: float | None = None,
+    float32: bool = False,
+    delay: int = 0,
+    noise: dict[str, float] | None = None,
+    adc: Adc | None = None,
+    seed: int = 0,
+    record_every: int | None = None,
+    progress: bool = False,
+    force: bool = False,
+) -> Result:
+    """Run the firmware controller of ``scenario`` at its Ts in the loop with the plant.
+
+    ``dt`` [s] bounds the plant's RK4 step (default: the scenario's dt); the plant takes
+    h = Ts / ceil(Ts / dt) steps. ``delay`` [samples] holds each command that many periods before the plant sees it;
+    ``noise`` maps a measured channel group (x_t, v_t, x_p, v_p, as the scenario
+    measures them) to a standard deviation [SI]; ``adc`` quantises the position
+    channels; ``seed`` makes the noise reproducible bit for bit. ``record_every`` counts
+    samples (default: the [simulation] row spacing in time, at least one sample). The
+    controller's saturation bound is the continuous simulation's for output feedback
+    (5.10), the model file's ``[firmware] u_max`` for state feedback. A design whose
+    sampled loop is unstable at Ts is refused (InputError naming the largest stable Ts)
+    unless ``force``; a run that then diverges raises SimulationFault.
+    """
+    sc = model.scenario(scenario)
+    sim = sc.options
+    Ts = float(sc.Ts)
+    t_end = sim.t_end if t_end is None else t_end
+    dt = sim.dt if dt is None else dt
+    if not (isinstance(t_end, (int, float)) and math.isfinite(t_end) and t_end >= Ts):
+        raise InputError(f"--t-end: must be a finite number >= Ts = {Ts:g} s, got {t_end!r}")
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise InputError(f"--dt: must be a finite number > 0 s, got {dt!r}")
+    if not t_end / Ts < 2**62:
+        raise InputError(f"--t-end: the number of samples t_end/Ts must be below 2**62, got {t_end / Ts:.3g}")
+    if reference not in REFERENCES:
+        raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
+    if isinstance(delay, bool) or not isinstance(delay, int) or not 0 <= delay <= MAX_DELAY:
+        raise InputError(f"--delay: must be an integer number of samples in [0, {MAX_DELAY}], got {delay!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**64:
+        raise InputError(f"--seed: must be an integer in [0, 2**64), got {seed!r}")
+    if record_every is None:
+        record_every = max(1, int(round(sim.record_every * sim.dt / Ts)))
+    if isinstance(record_every, bool) or not isinstance(record_every, int) or not 1 <= record_every < 2**62:
+        raise InputError(f"--record-every: must be an integer in [1, 2**62), got {record_every!r}")
+    _check_adc(adc)
+    if reference == "raster":
+        check_raster_voltage(model)
+    desc = describe(model, scenario)
+    chan = channels(model, scenario)
+    sigma = _noise_vector(noise, chan)
+    adc_range = np.array([adc.range_m if c[:-2] in POSITIONS else 0.0 for c in chan]) if adc else np.zeros(len(chan))
+    n_samples = int(round(t_end / Ts))
+    substeps = max(1, math.ceil(Ts / dt * (1 - 1e-12)))  # plant steps h = Ts / substeps <= dt
+    n_xa = facts.N_X + desc.loop.n_a
+    n_y = len(chan)
+
+    wall0 = time.perf_counter()
+    built = ensure_built(desc, force=force, target="sampled")  # refuses an unstable sampled loop unless force
+    verdict = checked(desc)  # safe, or forced: then its reason is a flag of the run
+    q = sc.c_name + ("_f32" if float32 else "")
+    key = (str(built.lib), q)
+    if key not in _LIBS:
+        _LIBS[key] = _Lib(built.lib, q)
+    lib = _LIBS[key]
+    u_max = saturation_bound(model, reference) if sc.observer else np.array(model.firmware.u_max, dtype=float)
+    p = reference_parameters(model, reference)
+    limits = np.array([sim.contact_gap, sim.state_bound])
+    run = ctypes.create_string_buffer(lib.size() + 16)
+    handle = ctypes.addressof(run) + (-ctypes.addressof(run)) % 16  # aligned for doubles
+    xa0 = np.concatenate([desc.x0[: facts.N_X], np.zeros(desc.loop.n_a)])
+    status = lib.init(handle, _ptr(xa0), _ptr(p), _ptr(limits), _ptr(u_max), _ptr(sigma), seed,
+                      adc.bits if adc else 0, _ptr(adc_range), delay, substeps)
+    if status == SimStatus.BAD_ARGUMENT:
+        raise InputError("--sampled: the driver refused its arguments (noise, ADC, delay or u_max out of range)")
+    rows = {"t": [], "x": [], "u": [], "y": [], "f": [], "s": []}
+    done, bar = 0, None
+    if progress and n_samples > CHUNK_SAMPLES:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        bar = tqdm(total=n_samples, unit="sample", unit_scale=True, file=sys.stderr, leave=False)
+    while status == SimStatus.OK and done < n_samples:
+        n = min(CHUNK_SAMPLES, n_samples - done)
+        cap = n // record_every + 2
+        t, x, u = np.empty(cap), np.empty((cap, n_xa)), np.empty((cap, 6))
+        y, f, s = np.empty((cap, n_y)), np.empty(cap), np.empty(cap, dtype=np.intc)
+        n_rows, k = ctypes.c_longlong(0), ctypes.c_longlong(0)
+        status = lib.run(handle, n, record_every, _ptr(t), _ptr(x), _ptr(u), _ptr(y), _ptr(f),
+                         s.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), cap, ctypes.byref(n_rows), ctypes.byref(k))
+        m = n_rows.value
+        for name, a in (("t", t), ("x", x), ("u", u), ("y", y), ("f", f), ("s", s)):
+            rows[name].append(a[:m])
+        done += k.value
+        if bar is not None:
+            bar.update(k.value)
+    if bar is not None:
+        bar.close()
+    # the sample the run stands at (t_end), the last row: the driver writes a row before a period
+    k_now, t_now, f_now, s_now = ctypes.c_longlong(0), ctypes.c_double(0), ctypes.c_double(0), ctypes.c_int(0)
+    x_now, u_now, y_now = np.empty(n_xa), np.empty(6), np.empty(n_y)
+    peaks, counts = np.empty(7), np.zeros(len(CtrlStatus) + 6, dtype=np.int64)
+    lib.state(handle, ctypes.byref(k_now), ctypes.byref(t_now), _ptr(x_now), _ptr(u_now), _ptr(y_now),
+              ctypes.byref(f_now), ctypes.byref(s_now), _ptr(peaks), counts.ctypes.data_as(ctypes.POINTER(ctypes.c_longlong)))
+    if status == SimStatus.OK:
+        for name, a in (("t", [t_now.value]), ("x", [x_now]), ("u", [u_now]), ("y", [y_now]), ("f", [f_now.value]),
+                        ("s", [s_now.value])):
+            rows[name].append(np.asarray(a))
+    wall = time.perf_counter() - wall0
+    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in rows.items()}
+    t = cat["t"]
+    ref = np.column_stack(raster_reference(t, *p[0:3], np)) if len(t) else np.zeros((0, 6))
+    n_ctrl = len(CtrlStatus)
+    substep_points = max(done * substeps, 1)
+    amp_sat, slewed = counts[n_ctrl : n_ctrl + 3], counts[n_ctrl + 3 : n_ctrl + 6]
+    meta = {
+        "scenario": scenario, "controller": sc.controller, "model_file": model.name, "model_sha256": model.sha256,
+        "code_sha256": built.code_sha256, "observer": sc.observer, "reference": reference,
+        "reference_parameters": {"amplitude_x": float(p[0]), "line_period": float(p[1]), "line_step_y": float(p[2])},
+        "sampled": {"Ts": Ts, "precision": "float" if float32 else "double", "law": model.firmware.law,
+                    "delay_samples": delay, "noise_std": dict(noise or {}), "seed": seed,
+                    "adc": {"bits": adc.bits, "range": adc.range_m, "lsb": adc.lsb_m} if adc else None,
+                    "channels": chan, "plant_substeps": substeps, "plant_step": Ts / substeps,
+                    "ctrl_status_counts": {s.name: int(counts[int(s)]) for s in CtrlStatus}},
+        "u_max": u_max.tolist(), "z_b": desc.z_b, "K_t": [float(ax.k_t) for ax in desc.axes], "m_t": model.plant.m_t,
+        "A_H": model.plant.A_H, "R_H": model.plant.R_H, "r_t": model.plant.r_t, "epsilon": model.plant.epsilon,
+        "units": {**META_UNITS, "sampled.Ts": "s", "sampled.plant_step": "s", "sampled.adc.range": "m",
+                  "sampled.adc.lsb": "m", "sampled.noise_std": "SI of the channel (m, m/s)"},
+        "dt": Ts / substeps, "t_end": n_samples * Ts, "integrator": "rk4", "record_every": record_every,
+        "largest_stable_step": float("nan"), "steps": done, "truncated": status != SimStatus.OK,
+        "status": STATUS_TEXT.get(status, "ok"),
+        # peaks over every plant substep (e_1, f_ts) and every command (u)
+        "peak_abs_e1": peaks[0:3].tolist(), "peak_abs_u": peaks[3:6].tolist(), "peak_abs_f_ts": float(peaks[6]),
+        "saturated_steps": [int(counts[CtrlStatus.SATURATED])] * 3 if sc.observer else [0, 0, 0],
+        "saturated_fraction": [counts[CtrlStatus.SATURATED] / max(done + 1, 1)] * 3 if sc.observer else [0.0] * 3,
+        "amplifier": {"u_max": [float(v) for v in model.amplifier.u_max],
+                      "bandwidth": list(model.amplifier.bandwidth) if model.amplifier.bandwidth else None,
+                      "slew_rate": list(model.amplifier.slew_rate) if model.amplifier.slew_rate else None,
+                      "max_saturated_fraction": model.amplifier.max_saturated_fraction},
+        "amplifier_saturated_steps": amp_sat.tolist(),
+        "amplifier_saturated_fraction": (amp_sat / substep_points).tolist(),
+        "slew_limited_steps": slewed.tolist(),
+        "slew_limited_fraction": (slewed / substep_points).tolist(),
+        "flags": amplifier_flags(model, amp_sat, slewed, substep_points),
+    }
+    meta["flags"] += _regulation_flags(model, verdict, counts[CtrlStatus.SATURATED], done + 1, peaks[0:3],
+                                       np.abs(cat["x"][0, 0:3] - ref[0, 0:3]) if len(t) else np.zeros(3))
+    extra = {"u_held": cat["u"][:, 3:6] if len(t) else np.zeros((0, 3)), "y": cat["y"],
+             "ctrl_status": cat["s"].astype(np.int32)}
+    result = Result(t=t, x=cat["x"], u=cat["u"][:, 0:3] if len(t) else np.zeros((0, 3)), f_ts=cat["f"], ref=ref,
+                    meta=meta, wall_s=wall, steps=done, extra=extra)
+    if status != SimStatus.OK:
+        bad = x_now
+        msg = (f"sampled simulation: {STATUS_TEXT.get(status, 'fault')} at t = {t_now.value:.6g} s (sample "
+               f"{k_now.value}); x_t = [{', '.join(f'{v:.4g}' for v in bad[0:3])}] m, gap z_b + x_tz = "
+               f"{desc.z_b + bad[2]:.4g} m, x_p = [{', '.join(f'{v:.4g}' for v in bad[6:9])}] m")
+        meta["fault"] = {"t": t_now.value, "sample": k_now.value, "state": bad.tolist()}
+        raise SimulationFault(msg, result)
+    return result
