@@ -32,7 +32,7 @@ def sources(desc: Description) -> dict[str, str]:
             banner=banner(j), scenario=j["scenario"], p=p, P=p.upper(), q=q, Q=q.upper(), real=real,
             ctrl_header=f"{p}_ctrl{suffix}.h", n_x=j["n_x"], n_a=j["n_a"], n_xa=j["n_x"] + j["n_a"],
             n_y=len(j["firmware"]["y_index"]), n_p=j["n_p"], p_amp=P_AMP, max_delay=MAX_DELAY,
-            n_ctrl_status=len(facts.CtrlStatus), slew=slew,
+            n_ctrl_status=len(facts.CtrlStatus), slew=slew, Ts_lit=c_literal(j["firmware"]["Ts"]),
             amp_omega=[c_literal(2 * math.pi * f) for f in amp["bandwidth"]] if slew else [],
             amp_slew=[c_literal(v) for v in amp["slew_rate"]] if slew else [],
             max_arg=max(f.sz_arg() for f in used), max_res=max(f.sz_res() for f in used),

@@ -179,8 +179,6 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
         L_o = constant_jacobian(f_obs, w, w, f"observer.{obs_kind}", "the IMEX split")
         B_u = constant_jacobian(f_obs, u, w, f"observer.{obs_kind}", "the IMEX split")
         obs_dot = cs.substitute(f_obs, u, u_law)  # the observer knows the command, not the amplifier's output
-    if n_a:
-        L_o = np.hstack([L_o, np.zeros((n_o, n_a))])
     u_plant, amp_dot = amplifier(model, u_law, w[N_X + n_o :], pr[P_AMP : P_AMP + N_U])
     # Implicit part of the IMEX method: the loop's Jacobian with the input held, at the
     # equilibrium (plant with f_ts'(0); observer exactly, it is linear). The input path
