@@ -231,3 +231,41 @@ def trajectory_distance(a: Result, b: Result, t_min: float = 0.0) -> np.ndarray:
     common, ia, ib = np.intersect1d(ta, tb, return_indices=True)
     keep = common >= t_min
     return np.max(np.abs(a.x_t[ia][keep] - b.x_t[ib][keep]), axis=0)
+
+
+# "What the instrument sees": the thesis raster run as an instrument would run it. The
+# measurement of the sampled runs: white noise of 1 pm on each position channel, and an
+# 18-bit ADC over +-250 nm (LSB 1.9 pm); the seed makes the report reproducible.
+INSTRUMENT_NOISE = {"x_t": 1e-12, "x_p": 1e-12}  # m, standard deviation
+INSTRUMENT_ADC_BITS, INSTRUMENT_ADC_RANGE = 18, 2.5e-7  # bits, m
+INSTRUMENT_SEED = 1
+
+
+def instrument_views(model: ModelFile, t_end: float) -> list[dict]:
+    """The nonlinear controller's raster run (ideal: continuous, unbounded amplifier; then
+    with the model's amplifier), and the float32 firmware at the 1 MHz option (state
+    feedback nonlinear, and combined-hgo) sampled with noise and ADC, over ``t_end`` [s].
+    Each entry: ``label``, ``result`` (or None) and ``fault`` (the message, or "")."""
+    from afmgen.design.sampled import ONE_MEGAHERTZ  # noqa: PLC0415
+    from afmgen.run.sampled import Adc, simulate_sampled  # noqa: PLC0415
+
+    ideal = with_changes(model, {("amplifier", "u_max"): float("inf")}, "unbounded amplifier")
+    mhz = with_changes(model, ONE_MEGAHERTZ, "1 MHz")
+    adc = Adc(INSTRUMENT_ADC_BITS, INSTRUMENT_ADC_RANGE)
+    runs = [
+        ("ideal: continuous, unbounded amplifier", lambda: simulate(ideal, "nonlinear", reference="raster", t_end=t_end)),
+        (f"continuous, amplifier +-{model.amplifier.u_max[0]:g} V",
+         lambda: simulate(model, "nonlinear", reference="raster", t_end=t_end)),
+    ]
+    for sc in ("nonlinear", "combined-hgo"):
+        if sc in model.scenarios:
+            runs.append((f"firmware float32 at 1 MHz (dlqr), {sc}, noise + ADC",
+                         lambda sc=sc: simulate_sampled(mhz, sc, reference="raster", t_end=t_end, float32=True,
+                                                        noise=INSTRUMENT_NOISE, adc=adc, seed=INSTRUMENT_SEED)))
+    out = []
+    for label, run in runs:
+        try:
+            out.append({"label": label, "result": run(), "fault": ""})
+        except AfmgenError as exc:
+            out.append({"label": label, "result": getattr(exc, "result", None), "fault": str(exc)})
+    return out

@@ -19,6 +19,7 @@ from afmgen.report import analysis as A
 from afmgen.report import figures as F
 from afmgen.spec.types import ModelFile
 from afmgen.physics.model import axes_from_model, initial_state
+from afmgen.run.runtime import line_tracking
 
 def deviations(model: ModelFile) -> list[str]:
     """The deviations from the printed thesis, with this model's numbers."""
@@ -84,11 +85,50 @@ def build(model: ModelFile, out: Path, quick: bool = False) -> Path:
             laterals_nm=(0.0, 30.0, 3000.0))
     roa_fig = F.roa_figure(roa, fig_dir, axes_from_model(model.plant)[1].z_b * 1e9, model=model)
 
+    say("report: what the instrument sees ...")
+    views = A.instrument_views(model, t_end) if "nonlinear" in model.scenarios else []
+    inst_fig = F.instrument_figure(views, fig_dir, model=model) if views else None
+
     text = _render(model, out, results, figure_groups, sweep, eps_figs, comp_fig, roa, roa_fig, t_end)
+    text += _instrument_section(model, out, views, inst_fig)
     path = out / "report.md"
     path.write_text(text)
     say(f"report: wrote {path}")
     return path
+
+
+def _instrument_section(model: ModelFile, out: Path, views: list[dict], fig: Path | None) -> str:
+    """The report's "what the instrument sees" section: the table of the views of
+    ``afmgen.report.analysis.instrument_views`` and their figure."""
+    if not views:
+        return ""
+    L = ["", "## What the instrument sees", "",
+         "The nonlinear controller's raster run as an instrument would make it: first ideal (continuous law, the "
+         "thesis' unbounded amplifier), then with the model file's amplifier range, then with the float32 firmware "
+         "library in the loop at the 1 MHz option (law \"dlqr\", docs/firmware.md), zero-order hold, white noise of "
+         f"{', '.join(f'{k} {v * 1e12:g} pm' for k, v in A.INSTRUMENT_NOISE.items())} (seed {A.INSTRUMENT_SEED}) and an "
+         f"{A.INSTRUMENT_ADC_BITS}-bit ADC over ±{A.INSTRUMENT_ADC_RANGE * 1e9:g} nm on the measured positions. "
+         "Peaks are over every step; the line RMS leaves out the turnarounds (5 % of the line period around each "
+         "reversal and y step).", "",
+         "| run | Ts [s] | peak abs(u) x/y/z [V] | amplifier clipped (max axis) | RMS abs(e_1) x/y, last line [pm] | "
+         "peak abs(e_1) z after the first line [pm] | final abs(e_1) z [pm] | flags |", "|---|---|---|---|---|---|---|---|"]
+    for v in views:
+        r = v["result"]
+        if r is None or not len(r.t):
+            L.append(f"| {v['label']} | – | – | – | – | – | – | fault: {v['fault']} |")
+            continue
+        m = r.meta
+        ts = f"{m['sampled']['Ts']:g}" if "sampled" in m else "continuous"
+        last = line_tracking(r)[-1]
+        late = r.t >= m["reference_parameters"]["line_period"]
+        pz = f"{np.max(np.abs(r.e_1[late, 2])) * 1e12:.3g}" if late.any() else "–"
+        flags = "; ".join(m["flags"]) or ("fault: " + v["fault"] if v["fault"] else "none")
+        L.append(f"| {v['label']} | {ts} | {'/'.join(f'{u:.3g}' for u in m['peak_abs_u'])} | "
+                 f"{max(m['amplifier_saturated_fraction']):.3g} | {'/'.join(f'{e * 1e12:.3g}' for e in last['rms'])} | "
+                 f"{pz} | {abs(r.e_1[-1, 2]) * 1e12:.3g} | {flags} |")
+    if fig is not None:
+        L += ["", f"![what the instrument sees]({_rel(fig, out)})"]
+    return "\n".join(L) + "\n"
 
 
 def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig, t_end) -> str:

@@ -196,3 +196,24 @@ def roa_figure(roa: dict, out: Path, z_b_nm: float, model: ModelFile | None = No
     fig.legend([handles[o] for o in order], order, loc="outside right upper", fontsize=8, title="outcome", title_fontsize=8)
     fig.suptitle(f"region of attraction: linear vs nonlinear control\n{_tag(model)}")
     return _save(fig, out / "region_of_attraction.png")
+
+
+def instrument_figure(views: list[dict], out: Path, model: ModelFile | None = None) -> Path:
+    """Tip error e_1 on x (fast scan axis) and z (height) of the instrument views."""
+    fig = Figure(figsize=(9, 6))
+    axes = fig.subplots(2, 1, sharex=True)
+    for v in views:
+        r = v["result"]
+        if r is None or not len(r.t):
+            continue
+        for ax, i in zip(axes, (0, 2)):
+            ax.plot(r.t * 1e3, r.e_1[:, i] * 1e9, lw=0.8, label=v["label"])
+    axes[0].set_ylabel("e_1 x [nm]")
+    axes[1].set_ylabel("e_1 z [nm]")
+    axes[1].set_xlabel("t [ms]")
+    axes[0].set_title("what the instrument sees: nonlinear raster run, ideal vs amplifier vs sampled firmware")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="upper right")
+    fig.text(0.99, 0.005, _tag(model), ha="right", va="bottom", fontsize=6, color="0.4")
+    return _save(fig, out / "instrument.png")

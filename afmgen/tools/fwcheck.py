@@ -20,7 +20,7 @@ import numpy as np
 from afmgen.codegen.ctrl import sources as ctrl_sources
 from afmgen.codegen.render import c_name
 from afmgen.design.description import describe
-from afmgen.design.sampled import largest_stable_Ts, spectral_radius
+from afmgen.design.sampled import ONE_MEGAHERTZ, largest_stable_Ts, spectral_radius
 from afmgen.spec.facts import CtrlStatus
 from afmgen.spec.schema import with_changes
 from afmgen.errors import AfmgenError
@@ -169,9 +169,7 @@ def variant_tree(model, scenario: str, folder: Path, paths: Paths = CHECKOUT) ->
     return lb
 
 
-# The 1 MHz option of docs/firmware.md: discrete-time LQR at Ts = 1e-6 s and, for the
-# combined observer, eps_h = 1000 * 1e-10 = 1e-7.
-MHZ_CHANGES = {("firmware", "Ts"): 1e-6, ("firmware", "law"): "dlqr", ("firmware", "eps_h_scale"): 1000.0}
+MHZ_CHANGES = ONE_MEGAHERTZ  # the 1 MHz option of docs/firmware.md
 MHZ_SCENARIOS = ["linear", "nonlinear", "pd", "combined-hgo"]
 
 
