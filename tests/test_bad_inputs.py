@@ -77,7 +77,7 @@ def test_bad_input(tmp_path, capsys, case, text, args, code, pattern):
         model = tmp_path / "model.toml"
         model.write_text(text)
         argv += ["--model", str(model)]
-    got, stdout, err = run_cli(argv, capsys)
+    got, _, err = run_cli(argv, capsys)
     assert got == code, err
     assert "Traceback" not in err and err.count("\n") == 1, err
     assert re.search(pattern, err), err
