@@ -103,8 +103,8 @@ def test_saturation_is_flagged_in_meta_summary_and_exit_code(tmp_path, capsys):
     out = tmp_path / "r.npz"
     code, stdout, err = run_cli(["simulate", "nonlinear", "--model", path, "--t-end", "1e-5", "--out", out], capsys)
     assert code == 5, err
-    assert "FLAGGED z: the command was beyond the amplifier's range" in stdout
-    assert err.count("afmgen: flagged: ") == 3 and "Traceback" not in err
+    assert "FLAGGED the command was beyond the amplifier's range on a fraction x " in stdout
+    assert err.count("afmgen: flagged: ") == 1 and "Traceback" not in err
     data = np.load(out)
     assert np.max(np.abs(data["u_amp"])) <= 0.5 < np.max(np.abs(data["u"]))
 

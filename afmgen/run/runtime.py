@@ -168,14 +168,17 @@ def check_raster_voltage(model: ModelFile) -> None:
 
 def amplifier_flags(model: ModelFile, saturated: np.ndarray, slewed: np.ndarray, points: int) -> list[str]:
     """The summary's warnings for a run whose command exceeded the amplifier's range (or
-    hit its slew limit) on more than ``[amplifier] max_saturated_fraction`` of its points."""
+    hit its slew limit) on more than ``[amplifier] max_saturated_fraction`` of its points:
+    one line per kind, naming the axes and their fractions."""
     limit = model.amplifier.max_saturated_fraction
     flags = []
     for what, counts in (("beyond the amplifier's range", saturated), ("at the amplifier's slew-rate limit", slewed)):
         frac = np.asarray(counts) / max(points, 1)
-        for i in np.flatnonzero(frac > limit):
-            flags.append(f"{'xyz'[i]}: the command was {what} on {frac[i]:.3g} of the steps "
-                         f"(amplifier.max_saturated_fraction = {limit:g}): the instrument cannot follow this run")
+        over = np.flatnonzero(frac > limit)
+        if len(over):
+            axes = ", ".join(f"{'xyz'[i]} {frac[i]:.3g}" for i in over)
+            flags.append(f"the command was {what} on a fraction {axes} of the steps (amplifier.max_saturated_fraction "
+                         f"= {limit:g}): the instrument cannot follow this run")
     return flags
 
 
