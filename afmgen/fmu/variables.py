@@ -1,0 +1,200 @@
+"""The model variables of a scenario's FMU, per kind, as data for the templates.
+
+A :class:`Variable` is one FMI 2.0 ScalarVariable: name, type (Real or Integer), causality,
+variability, initial, start value, SI unit and description. Value references are the
+position in the instance's array of its type (``r[]`` for Real, ``iv[]`` for Integer,
+Integer references offset by the number of Reals so that every reference is unique).
+Variables come in groups (``y``, ``ref``, ``u``, ``x``, ...): the C template addresses a
+group by its first slot.
+
+Kinds (docs/fmu.md):
+  * ``controller``: the firmware controller library ``<p>_ctrl.c`` (or ``_f32``);
+  * ``plant``: the plant (2.2) with the tip force (2.4), kernel ``<p>_plant``, RK4;
+  * ``closed-loop``: the scenario's simulation loop ``<p>_simulate``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from afmgen.design.description import Description
+from afmgen.spec import facts
+
+KINDS = ("controller", "plant", "closed-loop")
+AXES = "xyz"
+
+# SI units and their base-unit exponents (kg, m, s, A) for UnitDefinitions.
+UNITS = {
+    "m": {"m": 1},
+    "m/s": {"m": 1, "s": -1},
+    "m/s2": {"m": 1, "s": -2},
+    "s": {"s": 1},
+    "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "J": {"kg": 1, "m": 2, "s": -2},
+    "J.m6": {"kg": 1, "m": 8, "s": -2},
+}
+_UNIT_NAME = {"m/s^2": "m/s2"}  # facts' spelling -> the UnitDefinitions name
+
+_PLANT_DOC = {"x_t": "tip position", "v_t": "tip velocity", "x_p": "piezotube position", "v_p": "piezotube velocity"}
+
+
+@dataclass(frozen=True)
+class Variable:
+    name: str
+    type: str  # "Real" or "Integer"
+    causality: str  # input, output, parameter, local
+    variability: str  # continuous, discrete, fixed, tunable, constant
+    initial: str | None  # exact, calculated, or None (not given: inputs)
+    start: float | int | None
+    unit: str | None
+    description: str
+    group: str
+    vr: int = -1
+
+
+def _unit(u: str) -> str:
+    return _UNIT_NAME.get(u, u)
+
+
+def _plant_names() -> list[tuple[str, str, str]]:
+    """(name, unit, description) of the 12 plant states, component-major like x."""
+    out = []
+    for comp, unit in facts.PLANT_STATES:
+        for a in AXES:
+            extra = " (height above the force equilibrium z_b)" if comp == "x_t" and a == "z" else ""
+            out.append((f"{comp}_{a}", unit, f"{_PLANT_DOC[comp]}, {a} axis{extra}"))
+    return out
+
+
+def _real(name, causality, variability, initial, start, unit, doc, group) -> Variable:
+    return Variable(name, "Real", causality, variability, initial, None if start is None else float(start),
+                    _unit(unit), doc, group)
+
+
+def _outputs_x(desc: Description, group: str = "x") -> list[Variable]:
+    return [_real(n, "output", "continuous", "calculated", None, u, d, group) for n, u, d in _plant_names()]
+
+
+def _x0_parameters(desc: Description, n: int) -> list[Variable]:
+    names = [n_ for n_, _, _ in _plant_names()]
+    units = [u for _, u, _ in _plant_names()]
+    docs = [f"initial {d}" for _, _, d in _plant_names()]
+    j = desc.json()
+    for s in j["observer_states"]:
+        for a in AXES:
+            names.append(f"{s}_{a}")
+            units.append(facts.observer_unit(s))
+            docs.append(f"initial {j['observer']} observer estimate {s}, {a} axis")
+    return [_real(f"{names[k]}_0", "parameter", "fixed", "exact", desc.x0[k], units[k], docs[k] + " (Table 3.2)", "x0")
+            for k in range(n)]
+
+
+def _constants(desc: Description) -> list[Variable]:
+    """The tip-force constants, compiled into the kernels as numbers: shown, not settable."""
+    pl = desc.model.plant
+    note = "; compiled into the generated kernel, not settable"
+    return [
+        _real("z_b", "local", "constant", "exact", desc.z_b, "m", "force equilibrium of (2.4), origin of the tip height" + note,
+              "const"),
+        _real("A_H", "local", "constant", "exact", pl.A_H, "J", "attractive Hamaker constant" + note, "const"),
+        _real("R_H", "local", "constant", "exact", pl.R_H, "J.m6", "repulsive Hamaker constant" + note, "const"),
+    ]
+
+
+def _limits(desc: Description) -> list[Variable]:
+    o = desc.scenario.options
+    return [
+        _real("contact_gap", "parameter", "fixed", "exact", o.contact_gap, "m",
+              "jump-to-contact limit: a tip-sample gap z_b + x_t_z at or below it stops the run (fmi2Error)", "contact_gap"),
+        _real("state_bound", "parameter", "fixed", "exact", o.state_bound, "m",
+              "divergence limit on |x_t| and |x_p| per axis (fmi2Error beyond it)", "state_bound"),
+    ]
+
+
+def controller_variables(desc: Description, float32: bool) -> list[Variable]:
+    fw = desc.json()["firmware"]
+    plant = _plant_names()
+    out = [_real(f"y_{plant[i][0]}", "input", "continuous", None, 0.0, plant[i][1], f"measurement: {plant[i][2]}", "y")
+           for i in fw["y_index"]]
+    for k, (comp, unit) in enumerate((("x1_ref", "m"), ("x2_ref", "m/s"))):
+        what = "reference tip position x_1*" if k == 0 else "reference tip velocity x_2*"
+        out += [_real(f"{comp}_{a}", "input", "continuous", None, 0.0, unit, f"{what}, {a} axis", "ref") for a in AXES]
+    out += [_real(f"u_max_{a}", "parameter", "tunable", "exact", desc.model.firmware.u_max[i], "V",
+                  f"saturation bound of u, {a} axis (> 0)", "u_max") for i, a in enumerate(AXES)]
+    out += [_real(f"u_{a}", "output", "discrete", "calculated", None, "V",
+                  f"piezotube voltage, {a} axis: the controller's output, held over the step", "u") for a in AXES]
+    codes = ", ".join(f"{int(s)} {s.name}" for s in facts.CtrlStatus)
+    out.append(Variable("status", "Integer", "output", "discrete", "calculated", None, None,
+                        f"status code of the last controller step: {codes}", "status"))
+    return out
+
+
+def plant_variables(desc: Description) -> list[Variable]:
+    out = [_real(f"u_{a}", "input", "continuous", None, 0.0, "V", f"piezotube voltage, {a} axis (held over the step)", "u")
+           for a in AXES]
+    out += _outputs_x(desc)
+    out.append(_real("f_ts", "output", "continuous", "calculated", None, "N",
+                     "tip-sample force (2.4) on the z axis, positive = repulsive", "f_ts"))
+    out += _x0_parameters(desc, facts.N_X)
+    out.append(_real("dt", "parameter", "fixed", "exact", desc.scenario.options.dt, "s",
+                     "RK4 step; a communication step must be a whole number of dt", "dt"))
+    out += _limits(desc)
+    out += _constants(desc)
+    return out
+
+
+def closed_loop_variables(desc: Description) -> list[Variable]:
+    j = desc.json()
+    ras = desc.model.raster
+    out = _outputs_x(desc)
+    for s in j["observer_states"]:
+        unit = facts.observer_unit(s)
+        out += [_real(f"{s}_{a}", "output", "continuous", "calculated", None, unit,
+                      f"{j['observer']} observer estimate {s}, {a} axis", "x") for a in AXES]
+    out += [_real(f"u_{a}", "output", "continuous", "calculated", None, "V", f"piezotube voltage, {a} axis", "u")
+            for a in AXES]
+    out.append(_real("f_ts", "output", "continuous", "calculated", None, "N",
+                     "tip-sample force (2.4) on the z axis, positive = repulsive", "f_ts"))
+    out += [
+        _real("amplitude_x", "parameter", "fixed", "exact", ras.amplitude_x, "m",
+              "raster reference: fast-axis triangle amplitude (0 with line_step_y 0: the zero reference)", "p"),
+        _real("line_period", "parameter", "fixed", "exact", ras.line_period, "s", "raster reference: period of one line", "p"),
+        _real("line_step_y", "parameter", "fixed", "exact", ras.line_step_y, "m", "raster reference: slow-axis step per line",
+              "p"),
+    ]
+    # group "p": the loop's run-time parameters p[6] of <p>_sim.h, in its order
+    sat = "saturation bound of the output-feedback law" if j["observer"] else "unused by state feedback"
+    out += [_real(f"u_max_{a}", "parameter", "fixed", "exact", desc.model.firmware.u_max[i], "V", f"{sat}, {a} axis",
+                  "p") for i, a in enumerate(AXES)]
+    out += _x0_parameters(desc, j["n_w"])
+    out.append(_real("dt", "parameter", "fixed", "exact", desc.scenario.options.dt, "s",
+                     "integrator step; a communication step must be a whole number of dt", "dt"))
+    names = ", ".join(f"{m.id} {m.name}" for m in facts.INTEGRATORS)
+    out.append(Variable("integrator", "Integer", "parameter", "fixed", "exact",
+                        facts.INTEGRATOR_ID[desc.scenario.options.integrator], None, f"fixed-step method: {names}",
+                        "integrator"))
+    out += _limits(desc)
+    out += _constants(desc)
+    return out
+
+
+def variables(desc: Description, kind: str, float32: bool = False) -> list[Variable]:
+    """The FMU's variables, value references assigned (Reals first, then Integers)."""
+    vs = {"controller": lambda: controller_variables(desc, float32), "plant": lambda: plant_variables(desc),
+          "closed-loop": lambda: closed_loop_variables(desc)}[kind]()
+    reals = [v for v in vs if v.type == "Real"]
+    ints = [v for v in vs if v.type == "Integer"]
+    vr = {id(v): k for k, v in enumerate(reals)}
+    vr.update({id(v): len(reals) + k for k, v in enumerate(ints)})
+    return [replace(v, vr=vr[id(v)]) for v in vs]
+
+
+def offsets(vs: list[Variable]) -> dict[str, int]:
+    """The first slot of each group in its type's array (Integer slots from 0)."""
+    n_real = sum(v.type == "Real" for v in vs)
+    out: dict[str, int] = {}
+    for v in vs:
+        slot = v.vr if v.type == "Real" else v.vr - n_real
+        out.setdefault(v.group, slot)
+    return out
