@@ -1,4 +1,4 @@
-"""Command line: ``afmgen simulate``, ``generate``, ``plot``, ``figures``, ``report``,
+"""Command line: ``afmgen simulate``, ``generate``, ``fmu``, ``plot``, ``figures``, ``report``,
 ``verify`` and ``bench``.
 
 Exit codes: 0 success, 2 bad input (one line, no traceback, nothing written),
@@ -103,6 +103,15 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--force", action="store_true",
                    help="write a design whose continuous or sampled (firmware Ts) loop is unstable, with a warning in its banners")
     g.add_argument("scenarios", nargs="*", help="scenarios (default: all in the model file)")
+
+    fm = sub.add_parser("fmu", help="write an FMI 2.0 Co-Simulation FMU of a scenario's controller, plant or closed loop")
+    fm.add_argument("scenario", help="scenario name from the model file")
+    fm.add_argument("--kind", required=True, help="controller (firmware library), plant (2.2) with (2.4), or closed-loop")
+    fm.add_argument("--model", help="model file (default: models/thesis.toml)")
+    fm.add_argument("--float32", action="store_true", help="controller: the float library <s>_ctrl_f32.c")
+    fm.add_argument("--force", action="store_true",
+                    help="export a design whose continuous or (controller) sampled loop is unstable, with a warning in its description")
+    fm.add_argument("--out", default=None, help="output folder (default: ./out/fmu, in the current folder)")
     return p
 
 
@@ -162,10 +171,26 @@ def _generate(args) -> int:
     return 0
 
 
+def _fmu(args) -> int:
+    from afmgen.design.description import describe  # noqa: PLC0415
+    from afmgen.fmu import check_kind, export, write  # noqa: PLC0415
+    from afmgen.spec import load_model  # noqa: PLC0415
+
+    check_kind(args.kind, args.float32)
+    out = _out_folder(args.out, DEFAULT_OUT["fmu"])  # before the design and the build
+    model = load_model(args.model)
+    fmu = export(describe(model, args.scenario), args.kind, float32=args.float32, force=args.force)
+    path = write(fmu, _make_folder(out))
+    print(f"wrote {path} (GUID {fmu.guid})")
+    if fmu.warning:
+        print(f"afmgen: {args.scenario}: {fmu.warning}", file=sys.stderr)
+    return 0
+
+
 # Default output folders, relative to the current folder (`make generate` runs from the
 # repository's top, so it rewrites the committed generated/).
 DEFAULT_OUT = {"generate": Path("generated"), "verify": Path("out") / "verify", "report": Path("out"),
-               "figures": Path("out") / "figures"}
+               "figures": Path("out") / "figures", "fmu": Path("out") / "fmu"}
 
 
 def _check_writable(folder: Path, flag: str) -> None:
@@ -295,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         commands = {"simulate": _simulate, "generate": _generate, "bench": _bench, "report": _report, "figures": _figures,
-                    "verify": _verify, "plot": _plot}
+                    "verify": _verify, "plot": _plot, "fmu": _fmu}
         return commands[args.command](args)
     except AfmgenError as exc:
         print(f"afmgen: {exc}", file=sys.stderr)
