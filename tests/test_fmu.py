@@ -25,6 +25,8 @@ from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.validation import validate_fmu
 
 import afmgen
+from afmgen.design.loop import N_P
+from afmgen.run.sampled import simulate_sampled
 from afmgen import fmu as F
 from afmgen.design.loop import plant_linear
 from afmgen.run.runtime import reference_parameters, saturation_bound
@@ -253,7 +255,7 @@ def test_controller_and_plant_coupled_by_fmpy_track_the_continuous_loop(model, f
     res = afmgen.simulate(model, "nonlinear", t_end=(N - 1) * Ts, dt=Ts, record_every=1)
     W = np.hstack([res.x_t, res.v_t, res.x_p, res.v_p])
     fns = d.loop.functions
-    t, w, pr = cs.SX.sym("t"), cs.SX.sym("w", 12), cs.SX.sym("p", 6)
+    t, w, pr = cs.SX.sym("t"), cs.SX.sym("w", 12), cs.SX.sym("p", N_P)
     u = fns["control"](t, w, pr)
     udot = cs.Function("udot", [t, w, pr], [cs.jacobian(u, w) @ fns["rhs"](t, w, pr) + cs.jacobian(u, t)]).map(N)
     ud = np.array(udot(res.t[None, :], W.T, np.repeat(reference_parameters(model, "zero")[:, None], N, 1)))
@@ -263,7 +265,11 @@ def test_controller_and_plant_coupled_by_fmpy_track_the_continuous_loop(model, f
     assert np.max(dev[:, 0:3] / np.maximum(bound[:, 0:3], 1e-300)) > 0.3
     e0 = np.max(np.abs(model.initial.x_t))
     assert np.max(dev[:, 0:3]) < 1e-4 * e0  # 0.01 % of the initial error
-    print("max |x_t dev|/e0", np.max(dev[:, 0:3], axis=0) / e0, "bound/e0", np.max(bound[:, 0:3], axis=0) / e0)
+    # and it is the sampled-data run of `afmgen simulate --sampled` (the same controller C and
+    # plant kernel; the two RK4 loops round differently in the last bits)
+    fw = simulate_sampled(model, "nonlinear", t_end=(N - 1) * Ts, record_every=1)
+    assert fw.x.shape == (N, 12)
+    assert np.max(np.abs(X - fw.x)[:, 0:3]) <= 1e-12 * e0
 
 
 def test_rebuilt_from_sources_is_bit_identical(fmus, tmp_path):

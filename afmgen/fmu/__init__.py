@@ -106,7 +106,9 @@ def check_kind(kind: str, float32: bool) -> None:
 
 
 def _start_text(v: Variable) -> str:
-    return str(int(v.start)) if v.type == "Integer" else repr(float(v.start))
+    if v.type == "Integer":
+        return str(int(v.start))
+    return "INF" if v.start == float("inf") else repr(float(v.start))  # xs:double spells infinity INF
 
 
 def _experiment(desc: Description, kind: str) -> tuple[float, float]:
@@ -153,10 +155,11 @@ def render(desc: Description, kind: str, float32: bool = False, warning: str = "
     ctx = dict(
         banner=banner(j, "c", warning), scenario=desc.name, kind=kind, p=p, P=p.upper(), q=q, Q=q.upper(),
         real="float" if float32 else "double", ctrl_header=f"{p}_ctrl{'_f32' if float32 else ''}.h",
-        guid=g, nr=len(reals), ni=len(ints), off=offsets(vs), n_w=j["n_w"] if kind == "closed-loop" else facts.N_X,
+        guid=g, nr=len(reals), ni=len(ints), off=offsets(vs), n_w=j["n_w"] if kind == "closed-loop" else facts.N_X + desc.loop.n_a,
         n_y=len(j["firmware"]["y_index"]), Ts=c_literal(float(desc.scenario.Ts)), Ts_text=f"{desc.scenario.Ts:g}",
         observer=j["observer"], z_b=c_literal(j["z_b"]), rk=rk,
-        r_start=[c_literal(v.start) if v.start is not None else "0.0" for v in reals],
+        r_start=[("HUGE_VAL" if v.start == float("inf") else c_literal(v.start)) if v.start is not None else "0.0"
+                 for v in reals],
         r_set=[_SETTABLE.get((v.causality, v.variability if v.causality == "parameter" else None), 0) for v in reals],
         i_start=[str(int(v.start)) if v.start is not None else "0" for v in ints],
         i_set=[_SETTABLE.get((v.causality, v.variability if v.causality == "parameter" else None), 0) for v in ints],

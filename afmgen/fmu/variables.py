@@ -67,6 +67,19 @@ def _plant_names() -> list[tuple[str, str, str]]:
     return out
 
 
+def _amp_names(desc: Description) -> list[tuple[str, str, str]]:
+    """(name, unit, description) of the amplifier's output states (none without a bandwidth)."""
+    if not desc.loop.n_a:
+        return []
+    return [(f"u_a_{a}", "V", f"amplifier output voltage (the piezotube's input), {a} axis") for a in AXES]
+
+
+def _amp_range(desc: Description, group: str) -> list[Variable]:
+    return [_real(f"u_amp_{a}", "parameter", "fixed", "exact", desc.model.amplifier.u_max[i], "V",
+                  f"amplifier output range +-u_amp, {a} axis: the command is clipped to it (INF: unbounded)", group)
+            for i, a in enumerate(AXES)]
+
+
 def _real(name, causality, variability, initial, start, unit, doc, group) -> Variable:
     return Variable(name, "Real", causality, variability, initial, None if start is None else float(start),
                     _unit(unit), doc, group)
@@ -76,17 +89,23 @@ def _outputs_x(desc: Description, group: str = "x") -> list[Variable]:
     return [_real(n, "output", "continuous", "calculated", None, u, d, group) for n, u, d in _plant_names()]
 
 
-def _x0_parameters(desc: Description, n: int) -> list[Variable]:
+def _x0_parameters(desc: Description, n: int, observer: bool = True) -> list[Variable]:
     names = [n_ for n_, _, _ in _plant_names()]
     units = [u for _, u, _ in _plant_names()]
     docs = [f"initial {d}" for _, _, d in _plant_names()]
     j = desc.json()
-    for s in j["observer_states"]:
+    for s in j["observer_states"] if observer else []:
         for a in AXES:
             names.append(f"{s}_{a}")
             units.append(facts.observer_unit(s))
             docs.append(f"initial {j['observer']} observer estimate {s}, {a} axis")
-    return [_real(f"{names[k]}_0", "parameter", "fixed", "exact", desc.x0[k], units[k], docs[k] + " (Table 3.2)", "x0")
+    for name, unit, doc in _amp_names(desc):
+        names.append(name)
+        units.append(unit)
+        docs.append(f"initial {doc}")
+    x0 = list(desc.x0[: facts.N_X]) + (list(desc.x0[facts.N_X : j["n_w"] - desc.loop.n_a]) if observer else []) + \
+        [0.0] * desc.loop.n_a
+    return [_real(f"{names[k]}_0", "parameter", "fixed", "exact", x0[k], units[k], docs[k] + " (Table 3.2)", "x0")
             for k in range(n)]
 
 
@@ -131,12 +150,15 @@ def controller_variables(desc: Description, float32: bool) -> list[Variable]:
 
 
 def plant_variables(desc: Description) -> list[Variable]:
-    out = [_real(f"u_{a}", "input", "continuous", None, 0.0, "V", f"piezotube voltage, {a} axis (held over the step)", "u")
+    out = [_real(f"u_{a}", "input", "continuous", None, 0.0, "V",
+                 f"commanded piezotube voltage, {a} axis (held over the step; the amplifier applies it)", "u")
            for a in AXES]
     out += _outputs_x(desc)
+    out += [_real(n, "output", "continuous", "calculated", None, u, d, "x") for n, u, d in _amp_names(desc)]
     out.append(_real("f_ts", "output", "continuous", "calculated", None, "N",
                      "tip-sample force (2.4) on the z axis, positive = repulsive", "f_ts"))
-    out += _x0_parameters(desc, facts.N_X)
+    out += _amp_range(desc, "u_amp")
+    out += _x0_parameters(desc, facts.N_X + desc.loop.n_a, observer=False)
     out.append(_real("dt", "parameter", "fixed", "exact", desc.scenario.options.dt, "s",
                      "RK4 step; a communication step must be a whole number of dt", "dt"))
     out += _limits(desc)
@@ -152,8 +174,9 @@ def closed_loop_variables(desc: Description) -> list[Variable]:
         unit = facts.observer_unit(s)
         out += [_real(f"{s}_{a}", "output", "continuous", "calculated", None, unit,
                       f"{j['observer']} observer estimate {s}, {a} axis", "x") for a in AXES]
-    out += [_real(f"u_{a}", "output", "continuous", "calculated", None, "V", f"piezotube voltage, {a} axis", "u")
-            for a in AXES]
+    out += [_real(n, "output", "continuous", "calculated", None, u, d, "x") for n, u, d in _amp_names(desc)]
+    out += [_real(f"u_{a}", "output", "continuous", "calculated", None, "V",
+                  f"the controller's command, {a} axis (the amplifier applies it to the piezotube)", "u") for a in AXES]
     out.append(_real("f_ts", "output", "continuous", "calculated", None, "N",
                      "tip-sample force (2.4) on the z axis, positive = repulsive", "f_ts"))
     out += [
@@ -163,10 +186,11 @@ def closed_loop_variables(desc: Description) -> list[Variable]:
         _real("line_step_y", "parameter", "fixed", "exact", ras.line_step_y, "m", "raster reference: slow-axis step per line",
               "p"),
     ]
-    # group "p": the loop's run-time parameters p[6] of <p>_sim.h, in its order
+    # group "p": the loop's run-time parameters p[9] of <p>_sim.h, in its order
     sat = "saturation bound of the output-feedback law" if j["observer"] else "unused by state feedback"
     out += [_real(f"u_max_{a}", "parameter", "fixed", "exact", desc.model.firmware.u_max[i], "V", f"{sat}, {a} axis",
                   "p") for i, a in enumerate(AXES)]
+    out += _amp_range(desc, "p")
     out += _x0_parameters(desc, j["n_w"])
     out.append(_real("dt", "parameter", "fixed", "exact", desc.scenario.options.dt, "s",
                      "integrator step; a communication step must be a whole number of dt", "dt"))
