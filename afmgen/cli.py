@@ -1,4 +1,4 @@
-"""Command line: ``afmgen simulate``, ``generate``, ``fmu``, ``plot``, ``figures``, ``report``,
+"""Command line: ``afmgen simulate``, ``scan``, ``generate``, ``fmu``, ``plot``, ``figures``, ``report``,
 ``verify`` and ``bench``.
 
 Exit codes: 0 success, 2 bad input (one line, no traceback, nothing written),
@@ -81,6 +81,38 @@ def _adc(text):
     return Adc(b, r)
 
 
+def _pair_m(text):
+    parts = text.split(",")
+    try:
+        vals = [float(v) for v in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be X[,Y], finite numbers > 0 in m, got {text!r}") from None
+    if len(vals) not in (1, 2) or not all(v > 0 and v < float("inf") for v in vals):
+        raise argparse.ArgumentTypeError(f"must be X[,Y], finite numbers > 0 in m, got {text!r}")
+    return (vals[0], vals[-1])
+
+
+def _pair_px(text):
+    parts = text.split(",")
+    try:
+        vals = [int(v) for v in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be N[,M], integers >= 2, got {text!r}") from None
+    if len(vals) not in (1, 2) or not all(v >= 2 for v in vals):
+        raise argparse.ArgumentTypeError(f"must be N[,M], integers >= 2, got {text!r}")
+    return (vals[0], vals[-1])
+
+
+def _hz(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0 (Hz), got {text!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0 (Hz), got {text!r}")
+    return v
+
+
 def _parser() -> argparse.ArgumentParser:
     from afmgen.spec.schema import INTEGRATORS  # noqa: PLC0415
 
@@ -155,6 +187,22 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--force", action="store_true",
                    help="write a design whose continuous or sampled (firmware Ts) loop is unstable, with a warning in its banners")
     g.add_argument("scenarios", nargs="*", help="scenarios (default: all in the model file)")
+
+    sc = sub.add_parser("scan", help="scan a sample: one raster frame, its image in Gwyddion files (docs/imaging.md)")
+    sc.add_argument("scenario", help="scenario name from the model file")
+    sc.add_argument("--sample", required=True, metavar="SPEC",
+                    help="a built-in (flat, step, lattice, defects, particle, rough, domains; e.g. step:height=3.35e-10), "
+                         "a sample file .toml, a Gwyddion .gwy/.gsf, or a .npy height map [m]")
+    sc.add_argument("--sample-size", type=_pair_m, metavar="X,Y", help="extent of a .npy height map [m]")
+    sc.add_argument("--size", type=_pair_m, required=True, metavar="X[,Y]", help="frame size [m] (Y defaults to X)")
+    sc.add_argument("--pixels", type=_pair_px, required=True, metavar="N[,M]", help="pixels per line, lines (M defaults to N)")
+    sc.add_argument("--line-rate", type=_hz, required=True, metavar="HZ", help="lines (trace + retrace) per second [Hz]")
+    sc.add_argument("--mode", choices=["gap", "force"], default="gap",
+                    help="gap: z follows the surface (an ideal gap sensor); force: a PI loop holds the force ([scan])")
+    sc.add_argument("--model", help="model file (default: models/thesis.toml)")
+    sc.add_argument("--dt", type=_seconds, help="largest integrator step [s] (default: the scenario's)")
+    sc.add_argument("--force", action="store_true", help="run even if --dt is beyond the method's stability bound")
+    sc.add_argument("--out", default=None, help="output folder (default: ./out/scan, in the current folder)")
 
     fm = sub.add_parser("fmu", help="write an FMI 2.0 Co-Simulation FMU of a scenario's controller, plant or closed loop")
     fm.add_argument("scenario", help="scenario name from the model file")
@@ -241,6 +289,25 @@ def _generate(args) -> int:
     return 0
 
 
+def _scan(args) -> int:
+    from afmgen.imaging import parse_spec, scan  # noqa: PLC0415
+    from afmgen.imaging.export import summary, write  # noqa: PLC0415
+    from afmgen.imaging.scan import plan  # noqa: PLC0415
+    from afmgen.spec import load_model  # noqa: PLC0415
+
+    out = _out_folder(args.out, DEFAULT_OUT["scan"])  # before any work
+    model = load_model(args.model)
+    model.scenario(args.scenario)
+    sample = parse_spec(args.sample, args.sample_size)
+    plan(model, args.scenario, sample, args.size, args.pixels, args.line_rate, args.mode, args.dt)  # checks, cheap
+    frame = scan(model, args.scenario, sample, args.size, args.pixels, args.line_rate, args.mode, dt=args.dt,
+                 progress=sys.stderr.isatty(), force=args.force)
+    write(frame, _make_folder(out))
+    print(summary(frame))
+    print(f"wrote {out}/scan.gwy, scan_*.gsf, scan.npz, scan.png")
+    return 0
+
+
 def _fmu(args) -> int:
     from afmgen.design.description import describe  # noqa: PLC0415
     from afmgen.fmu import check_kind, export, write  # noqa: PLC0415
@@ -260,7 +327,7 @@ def _fmu(args) -> int:
 # Default output folders, relative to the current folder (`make generate` runs from the
 # repository's top, so it rewrites the committed generated/).
 DEFAULT_OUT = {"generate": Path("generated"), "verify": Path("out") / "verify", "report": Path("out"),
-               "figures": Path("out") / "figures", "fmu": Path("out") / "fmu"}
+               "figures": Path("out") / "figures", "fmu": Path("out") / "fmu", "scan": Path("out") / "scan"}
 
 
 def _check_writable(folder: Path, flag: str) -> None:
@@ -390,7 +457,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         commands = {"simulate": _simulate, "generate": _generate, "bench": _bench, "report": _report, "figures": _figures,
-                    "verify": _verify, "plot": _plot, "fmu": _fmu}
+                    "verify": _verify, "plot": _plot, "fmu": _fmu, "scan": _scan}
         return commands[args.command](args)
     except AfmgenError as exc:
         print(f"afmgen: {exc}", file=sys.stderr)

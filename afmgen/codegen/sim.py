@@ -99,6 +99,8 @@ def csv_columns(j: dict) -> list[dict]:
     groups += [(n, facts.observer_unit(n), f"{j['observer']} observer's estimate {n}", True) for n in j["observer_states"]]
     if j["n_a"]:
         groups.append(("u_a", "V", "amplifier output voltage (the piezotube's input)", True))
+    if j.get("n_s"):
+        groups.append(("zeta", "m", "force loop's integrator (the z reference before its proportional part)", False))
     groups += [("u", "V", "piezotube voltages", True), ("f_ts", "N", "tip-sample force (2.4), positive = repulsive", False)]
     out = []
     for name, unit, doc, per_axis in groups:
@@ -151,7 +153,8 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
 
     ref_raster = [ras["amplitude_x"], ras["line_period"], ras["line_step_y"]]
     ref_zero = [0.0, ras["line_period"], 0.0]
-    p_values = {k: [*r, np.inf, np.inf, np.inf, *u_amp] for k, r in (("raster", ref_raster), ("zero", ref_zero))}
+    settle = [j["parameters"]["scan"]["settle"]] if j.get("scan") else []  # p[9] of a scan loop
+    p_values = {k: [*r, np.inf, np.inf, np.inf, *u_amp, *settle] for k, r in (("raster", ref_raster), ("zero", ref_zero))}
     slew = amp["slew_rate"] is not None
     return dict(
         p=p,
@@ -171,7 +174,9 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         D=[c_literal(x) for x in lin["imex_scaling"]],
         Ls=[c_literal(x) for row in lin["L_scaled"] for x in row],
         L_rows=[[(k, c_literal(c)) for k, c in enumerate(row) if c != 0] for row in lin["L"]],
-        axis_decoupled=len(axis_blocks(L)) == 3,
+        # the block solve covers the indices a + 3 k of the three axes: every state must be one
+        # (a force loop's zeta is not, so that loop takes the full solve)
+        axis_decoupled=len(axis_blocks(L)) == 3 and n_w % 3 == 0,
         sizes=sizes,
         max_w=max(s["w"] for s in sizes.values()),
         max_iw=max(s["iw"] for s in sizes.values()),
@@ -194,6 +199,8 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         p_raster_py=[py_or_inf(v) for v in p_values["raster"]],
         p_zero_py=[py_or_inf(v) for v in p_values["zero"]],
         p_amp=P_AMP,
+        scan=j.get("scan"),
+        n_surface=len(j.get("surface", [])),
         n_a=j["n_a"],
         amp_index=n_w - j["n_a"],
         slew=slew,

@@ -23,10 +23,11 @@ import scipy.linalg as sla
 
 from afmgen import __version__
 from afmgen.design.laws import Design, design
-from afmgen.design.loop import N_P, N_U, N_X, Loop, assemble, collapsed_law, law_matrix
+from afmgen.design.loop import N_P, N_P_SCAN, N_U, N_X, SCAN_MODES, SURFACE, Loop, assemble, collapsed_law, law_matrix
 from afmgen.design.sampled import FirmwareDesign, firmware_design
 from afmgen.physics.model import Axis, Tip, axes_from_model, initial_state
 from afmgen.physics.observers import STATE_NAMES, Observer
+from afmgen.errors import InputError
 from afmgen.spec import facts
 from afmgen.spec.types import ModelFile, Scenario
 
@@ -97,9 +98,10 @@ class Description:
             "observer_states": list(STATE_NAMES[lp.observer]) if lp.observer else [],
             "n_x": N_X,
             "n_u": N_U,
-            "n_p": N_P,
+            "n_p": N_P_SCAN if lp.scan else N_P,
             "n_w": lp.n_w,
             "n_a": lp.n_a,
+            **({"scan": lp.scan, "n_s": lp.n_s, "surface": list(SURFACE)} if lp.scan else {}),
             "z_b": self.z_b,
             "x0": self.x0.tolist(),
             "linearisation": {"J": lp.J.tolist(), "L": lp.L.tolist(), "imex_scaling": scale.tolist(),
@@ -137,21 +139,28 @@ def _jsonable(a):
     return a
 
 
-_MEMO: dict[tuple[str, str, str], Description] = {}
+_MEMO: dict[tuple[str, str, str, str | None], Description] = {}
 
 
-def describe(model: ModelFile, scenario: str) -> Description:
+def describe(model: ModelFile, scenario: str, scan: str | None = None) -> Description:
     """The :class:`Description` of ``scenario`` in ``model`` (InputError for an unknown
-    scenario), built once per (model content hash, scenario) in a process."""
+    scenario), built once per (model content hash, scenario, scan) in a process. ``scan``
+    ("gap" or "force") describes the imaging loop of the scenario instead
+    (afmgen.design.loop.assemble); the force mode needs the model's [scan] section."""
     sc = model.scenario(scenario)
-    key = (model.sha256, model.name, scenario)  # the name is part of the description (banners, design.json)
+    if scan is not None and scan not in SCAN_MODES:
+        raise InputError(f"--mode: must be one of {', '.join(SCAN_MODES)}, got {scan!r}")
+    if scan == "force" and model.scan is None:
+        raise InputError(f"{model.name}: scan: the force mode needs a [scan] section (force_setpoint, k_i, k_p, settle)")
+    key = (model.sha256, model.name, scenario, scan)  # the name is part of the description (banners, design.json)
     if key not in _MEMO:
         axes, tip = axes_from_model(model.plant)
         d = design(model, sc.controller)
         K = law_matrix(d)
         law = collapsed_law(d, K)
         ob = Observer.from_model(model, sc.observer) if sc.observer else None
-        loop = assemble(model, sc, d, ob, axes, tip, law)
-        x0 = np.concatenate([initial_state(model), np.zeros(loop.n_o + loop.n_a)])  # the amplifier starts at 0 V
+        loop = assemble(model, sc, d, ob, axes, tip, law, scan=scan)
+        # the observer and the amplifier start at 0 (V), the force loop's zeta at 0 m
+        x0 = np.concatenate([initial_state(model), np.zeros(loop.n_o + loop.n_a + loop.n_s)])
         _MEMO[key] = Description(model, sc, tuple(axes), tip, d, K, law, ob, loop, x0)
     return _MEMO[key]

@@ -25,7 +25,7 @@ import numpy as np
 
 from afmgen.design.laws import Design, Ops, controller
 from afmgen.errors import InputError
-from afmgen.physics.model import Axis, Tip, f_ts, plant_vector, raster_reference, stacked_axis
+from afmgen.physics.model import Axis, Tip, f_ts, f_ts_local, plant_vector, raster_reference, scan_reference, stacked_axis
 from afmgen.physics.observers import Observer, estimates, observer_rhs
 from afmgen.spec import facts
 from afmgen.spec.types import ModelFile, Scenario
@@ -36,6 +36,15 @@ N_U = 3
 # output-feedback law's bound u_max (3) [V], the amplifier's output range (3) [V]
 N_P = 9
 P_AMP = 6  # offset of the amplifier's range in p
+# A scan (imaging) loop: p[0:3] are the frame's half-size x [m], line period [s] and line
+# step y [m] (afmgen.physics.model.scan_reference), then u_max and the amplifier as above,
+# and p[9] the settling time before the frame [s]. The surface under the tip enters as
+# s = [h (m), dh/dx, dh/dy (1), A_H scale, R_H scale (1)] (SURFACE), read from the sample's
+# grid by the C loop at every stage.
+N_P_SCAN = 10
+P_SETTLE = 9
+SURFACE = ("h", "h_x", "h_y", "a_A", "a_R")
+SCAN_MODES = ("gap", "force")
 
 CASADI_OPS = Ops(
     mat=lambda m: cs.sparsify(cs.DM(np.asarray(m, dtype=float))),
@@ -78,9 +87,10 @@ def collapsed_law(d: Design, K: np.ndarray | None):
 class Loop:
     """The kernels, shapes and linear implicit part of a scenario's closed loop.
 
-    w = [x (12); xhat (n_o); u_a (n_a)], observer components component-major like x, and
-    u_a the amplifier's output voltage [V] per axis when it has a bandwidth (n_a = 3, else
-    0: a static amplifier is the clip of the command to its range). ``L`` is the
+    w = [x (12); xhat (n_o); u_a (n_a); zeta (n_s)], observer components component-major
+    like x, u_a the amplifier's output voltage [V] per axis when it has a bandwidth (n_a =
+    3, else 0: a static amplifier is the clip of the command to its range), and zeta [m]
+    the force loop's integrator of a scan in force mode (n_s = 1, else 0). ``L`` is the
     (n_w x n_w) Jacobian of the loop with the input u held, at the equilibrium (the
     observers are linear in w; checked): the part the IMEX integrator treats implicitly.
     ``J`` is the closed loop's Jacobian at the equilibrium w = 0, zero reference.
@@ -95,6 +105,8 @@ class Loop:
     observer: str | None
     L: np.ndarray
     J: np.ndarray
+    scan: str | None = None  # None, or the imaging mode of SCAN_MODES (kernels take the surface s)
+    n_s: int = 0
 
 
 def constant_jacobian(expr, wrt, at, what: str, needed_by: str) -> np.ndarray:
@@ -138,24 +150,43 @@ def amplifier(model: ModelFile, u_cmd, u_a, u_max):
 
 
 def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axes: list[Axis], tip: Tip,
-             law) -> Loop:
+             law, scan: str | None = None) -> Loop:
     """The CasADi kernels of scenario ``sc`` with control law ``law`` (the collapsed form
-    of ``d``'s law, see :func:`collapsed_law`) and the loop's Jacobians."""
+    of ``d``'s law, see :func:`collapsed_law`) and the loop's Jacobians.
+
+    ``scan`` ("gap" or "force") builds the imaging loop instead (docs/imaging.md): the
+    force is (2.4) at the local gap with the local Hamaker constants of the surface s, the
+    lateral reference is the frame's raster, and the z reference is the surface height
+    under the tip ("gap": an ideal gap sensor) or the output of a PI loop on the measured
+    (state feedback) or estimated (output feedback) force ("force", gains in [scan])."""
     p = sc.c_name
     z_b = tip.z_b
     opts = {"cse": True}
     obs_kind = sc.observer
     n_o = 3 * ob.n if ob else 0
     n_a = N_U if model.amplifier.dynamic else 0
-    n_w = N_X + n_o + n_a
+    n_s = 1 if scan == "force" else 0
+    n_w = N_X + n_o + n_a + n_s
+    n_p = N_P_SCAN if scan else N_P
+
+    surf = cs.SX.sym("s", len(SURFACE)) if scan else None
+    extra = [surf] if scan else []  # the kernels' extra input
+    extra_names = ["s"] if scan else []
+
+    def force(z):  # the physical force at tip height z above z_b
+        return f_ts_local(z, tip, z_b, surf[0], surf[3], surf[4]) if scan else f_ts(z, tip, z_b)
 
     x1z = cs.SX.sym("x1z")
-    fun_fts = cs.Function(f"{p}_f_ts", [x1z], [f_ts(x1z, tip, z_b)], ["x1z"], ["f_ts"], opts)
+    fun_fts = cs.Function(f"{p}_f_ts", [x1z, *extra], [force(x1z)], ["x1z", *extra_names], ["f_ts"], opts)
 
     t = cs.SX.sym("t")
-    pr = cs.SX.sym("p", N_P)
-    ref = cs.vertcat(*raster_reference(t, pr[0], pr[1], pr[2], cs))
-    fun_ref = cs.Function(f"{p}_reference", [t, pr], [cs.densify(ref)], ["t", "p"], ["ref"], opts)
+    pr = cs.SX.sym("p", n_p)
+    if scan:
+        lat = scan_reference(t, pr[0], pr[1], pr[2], pr[P_SETTLE], cs)
+        ref_lat = cs.vertcat(lat[0], lat[1], 0, lat[2], lat[3], 0)
+    else:
+        ref_lat = cs.vertcat(*raster_reference(t, pr[0], pr[1], pr[2], cs))
+    fun_ref = cs.Function(f"{p}_reference", [t, pr], [cs.densify(ref_lat)], ["t", "p"], ["ref"], opts)
 
     w = cs.SX.sym("w", n_w)
     x = w[0:N_X]
@@ -164,13 +195,24 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
     xdot = cs.vertcat(*plant_vector(axes, x, u, F))
     fun_plant = cs.Function(f"{p}_plant", [x, u], [cs.densify(xdot)], ["x", "u"], ["xdot"], opts)
 
+    vax = stacked_axis(axes, cs.DM)
+    xh = [w[N_X + 3 * j : N_X + 3 * j + 3] for j in range(ob.n)] if ob else []
+    ref, zeta_dot = ref_lat, cs.SX(0, 1)
+    if scan == "gap":  # the surface under the tip, moving with the tip: d/dt h = grad h . v_t
+        ref = cs.vertcat(ref_lat[0], ref_lat[1], surf[0], ref_lat[3], ref_lat[4], surf[1] * x[3] + surf[2] * x[4])
+    elif scan == "force":
+        sec = model.scan
+        f_meas = estimates(vax, ob, xh, ref_lat[0:3], ref_lat[3:6])[4][2] if ob else force(x[2])
+        lim = sec.force_error_limit  # N: the observers' peaking must not wind the loop up
+        e_f = cs.fmin(cs.fmax(f_meas - sec.force_setpoint, -lim), lim)  # positive: too repulsive, the tip is to rise
+        zeta = w[n_w - 1]
+        ref = cs.vertcat(ref_lat[0], ref_lat[1], zeta + sec.k_p * e_f, ref_lat[3], ref_lat[4], sec.k_i * e_f)
+        zeta_dot = sec.k_i * e_f
     if ob is None:
         u_law = controller(CASADI_OPS, d, axes, lambda h: f_ts(h, tip, z_b), law=law)(x, ref)
         obs_dot = cs.SX(0, 1)
         L_o, B_u = np.zeros((0, n_w)), np.zeros((0, N_U))
     else:
-        vax = stacked_axis(axes, cs.DM)
-        xh = [w[N_X + 3 * j : N_X + 3 * j + 3] for j in range(ob.n)]
         e1, e2, z1, z2, f_hat = estimates(vax, ob, xh, ref[0:3], ref[3:6])  # (5.9)
         F_hat = cs.vertcat(0, 0, f_hat[2])  # F_ts = [0, 0, f_ts]: the estimate on z
         u_raw = law(CASADI_OPS, cs.vertcat(e1, e2), cs.vertcat(z1, z2), F_hat)  # (5.10)/(5.13)
@@ -179,21 +221,22 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
         L_o = constant_jacobian(f_obs, w, w, f"observer.{obs_kind}", "the IMEX split")
         B_u = constant_jacobian(f_obs, u, w, f"observer.{obs_kind}", "the IMEX split")
         obs_dot = cs.substitute(f_obs, u, u_law)  # the observer knows the command, not the amplifier's output
-    u_plant, amp_dot = amplifier(model, u_law, w[N_X + n_o :], pr[P_AMP : P_AMP + N_U])
+    u_plant, amp_dot = amplifier(model, u_law, w[N_X + n_o : N_X + n_o + n_a], pr[P_AMP : P_AMP + N_U])
     # Implicit part of the IMEX method: the loop's Jacobian with the input held, at the
     # equilibrium (plant with f_ts'(0); observer exactly, it is linear). The input path
     # (controller gains, saturation, amplifier) and the plant's nonlinear remainder stay explicit.
-    L_p = np.hstack([plant_linear(axes, tip)[0], np.zeros((N_X, n_o + n_a))])
-    L = np.vstack([L_p, L_o, np.zeros((n_a, n_w))])
-    plant_cl = fun_plant(x, u_plant)
+    L_p = np.hstack([plant_linear(axes, tip)[0], np.zeros((N_X, n_o + n_a + n_s))])
+    L = np.vstack([L_p, L_o, np.zeros((n_a + n_s, n_w))])
+    plant_cl = cs.vertcat(*plant_vector(axes, x, u_plant, [0, 0, force(x[2])])) if scan else fun_plant(x, u_plant)
     expl = cs.vertcat(plant_cl - cs.mtimes(cs.sparsify(cs.DM(L_p)), w), cs.mtimes(cs.sparsify(cs.DM(B_u)), u_law),
-                      amp_dot)
-    wdot = cs.vertcat(plant_cl, obs_dot, amp_dot)
+                      amp_dot, zeta_dot)
+    wdot = cs.vertcat(plant_cl, obs_dot, amp_dot, zeta_dot)
     # outputs densified: the C loop reads every output as a dense vector, whereas CasADi
     # writes only structural non-zeros of a sparse output
-    fun_ctrl = cs.Function(f"{p}_control", [t, w, pr], [cs.densify(u_law)], ["t", "w", "p"], ["u"], opts)
-    fun_rhs = cs.Function(f"{p}_rhs", [t, w, pr], [cs.densify(wdot)], ["t", "w", "p"], ["wdot"], opts)
-    fun_expl = cs.Function(f"{p}_rhs_explicit", [t, w, pr], [cs.densify(expl)], ["t", "w", "p"], ["wdot"], opts)
+    args, names = [t, w, pr, *extra], ["t", "w", "p", *extra_names]
+    fun_ctrl = cs.Function(f"{p}_control", args, [cs.densify(u_law)], names, ["u"], opts)
+    fun_rhs = cs.Function(f"{p}_rhs", args, [cs.densify(wdot)], names, ["wdot"], opts)
+    fun_expl = cs.Function(f"{p}_rhs_explicit", args, [cs.densify(expl)], names, ["wdot"], opts)
     # the plant behind the amplifier, for the sampled-data run (the firmware's command held)
     xa = cs.SX.sym("xa", N_X + n_a)
     ua = cs.SX.sym("u_amp", N_U)
@@ -202,8 +245,11 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
     fun_pa = cs.Function(f"{p}_plant_amp", [xa, u, ua], [cs.densify(xa_dot)], ["xa", "u", "u_amp"], ["xadot"], opts)
     fns = {"f_ts": fun_fts, "reference": fun_ref, "plant": fun_plant, "control": fun_ctrl, "rhs": fun_rhs,
            "rhs_explicit": fun_expl, "plant_amp": fun_pa}
-    p0 = cs.DM([0.0, model.raster.line_period, 0.0, np.inf, np.inf, np.inf, *model.amplifier.u_max])
-    J = np.array(cs.evalf(cs.substitute(cs.jacobian(wdot, w), cs.vertcat(t, w, pr), cs.vertcat(0, cs.DM.zeros(n_w), p0))))
-    return Loop(functions=fns, n_w=n_w, n_o=n_o, n_a=n_a, observer=obs_kind, L=L, J=J)
+    p0 = [0.0, model.raster.line_period, 0.0, np.inf, np.inf, np.inf, *model.amplifier.u_max] + ([0.0] if scan else [])
+    at, val = cs.vertcat(t, w, pr), cs.vertcat(0, cs.DM.zeros(n_w), cs.DM(p0))
+    if scan:  # the flat, uniform sample of the thesis
+        at, val = cs.vertcat(at, surf), cs.vertcat(val, cs.DM([0.0, 0.0, 0.0, 1.0, 1.0]))
+    J = np.array(cs.evalf(cs.substitute(cs.jacobian(wdot, w), at, val)))
+    return Loop(functions=fns, n_w=n_w, n_o=n_o, n_a=n_a, observer=obs_kind, L=L, J=J, scan=scan, n_s=n_s)
 
 

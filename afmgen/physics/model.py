@@ -81,6 +81,34 @@ def f_ts(x1z, tip: Tip, z_b=None):
     return (tip.R_H * tip.r_t / 180) * inv_g2**4 - (tip.A_H * tip.r_t / 6) * inv_g2
 
 
+def f_ts_local(x1z, tip: Tip, z_b, h, a_A, a_R):
+    """Tip-sample force (2.4) [N] over a sample: the sphere-plane force at the local gap
+    z_b + x_1z - h [m] to the tip-dilated surface of height h [m] under the tip, with the
+    local Hamaker constants a_A A_H and a_R R_H (a_A, a_R: scale factors, 1 on the
+    thesis' sample). h = 0, a_A = a_R = 1 is :func:`f_ts`."""
+    gap = z_b + x1z - h
+    inv_g2 = 1 / gap**2
+    return (a_R * tip.R_H * tip.r_t / 180) * inv_g2**4 - (a_A * tip.A_H * tip.r_t / 6) * inv_g2
+
+
+def scan_reference(t, half_size, line_period, line_step, settle, m):
+    """Lateral reference of a raster frame [x*, y*, vx*, vy*] (m, m/s) at time t [s].
+
+    The tip rests at the frame's first pixel (x* = -half_size, y* = 0) until ``settle``
+    [s]; then each line of period ``line_period`` is a trace from -half_size to
+    +half_size and a retrace back, and y* steps by ``line_step`` at the start of each line
+    (at x* = -half_size, a turnaround). ``m`` supplies floor, fabs and sign."""
+    tau = t - settle
+    run = (tau + m.fabs(tau)) / 2  # 0 while settling
+    s = run / line_period
+    ph = s - m.floor(s)  # phase in the line, [0, 1): trace [0, 1/2), retrace [1/2, 1)
+    x = -half_size + 2 * half_size * (1 - m.fabs(1 - 2 * ph))
+    moving = (m.sign(tau) + 1) / 2
+    vx = moving * 4 * half_size / line_period * m.sign(1 - 2 * ph)
+    y = line_step * m.floor(s)
+    return x, y, vx, 0 * s
+
+
 def plant_rhs(ax: Axis, x_t, v_t, x_p, v_p, u, F):
     """Physical plant (2.1)/(2.2) on one axis: returns (dx_t, dv_t, dx_p, dv_p).
 

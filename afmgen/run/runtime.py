@@ -21,7 +21,8 @@ from afmgen.design.description import Description, describe
 from afmgen.design.stability import eigenvalues, largest_stable_step
 from afmgen.errors import InputError, SimulationFault
 from afmgen.files import check_out_file, write_atomic
-from afmgen.physics.model import raster_reference, raster_voltage_need, shortest_line_period
+from afmgen.design.loop import P_SETTLE
+from afmgen.physics.model import raster_reference, raster_voltage_need, scan_reference, shortest_line_period
 from afmgen.physics.observers import STATE_NAMES
 from afmgen.design.safety import stability_fingerprint
 from afmgen.run.build import Built, cache_key, ensure_built
@@ -226,6 +227,7 @@ def simulate(
     x0: np.ndarray | None = None,
     progress: bool = False,
     force: bool = False,
+    scan: tuple[str, np.ndarray, tuple, np.ndarray] | None = None,
 ) -> Result:
     """Simulate the physical plant (2.2) in closed loop with the scenario's controller
     (and observer, for output feedback; observer states start at 0 as in the thesis).
@@ -234,6 +236,12 @@ def simulate(
     step beyond the method's stability bound on the linearised loop is refused
     (InputError) unless ``force``. Raises SimulationFault (carrying the truncated result)
     on a numerical fault.
+
+    ``scan`` = (mode, grid, geometry, p) runs the imaging loop of the scenario instead
+    (afmgen.imaging builds it): mode "gap" or "force", the sample's grid (3, ny, nx) and
+    geometry (x0, y0, dx, dy) [m], and the run-time parameters p (frame half-size, line
+    period, line step, law bound, amplifier range, settling time; ``reference`` is then
+    ignored).
     """
     sc = model.scenario(scenario)
     sim = sc.options
@@ -253,9 +261,9 @@ def simulate(
     observer = sc.observer
     if reference not in REFERENCES:
         raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
-    if reference == "raster":
+    if reference == "raster" and scan is None:
         check_raster_voltage(model)
-    desc = describe(model, scenario)
+    desc = describe(model, scenario, scan=scan[0] if scan else None)
     n_w = desc.loop.n_w
     x0 = desc.x0 if x0 is None else np.asarray(x0, dtype=float)
     if x0.shape != (n_w,):
@@ -275,8 +283,13 @@ def simulate(
             f"--dt: {dt:g} s is beyond the stability bound of {integrator} on this closed loop "
             f"(largest stable step {h_stable:.4g} s); use a smaller --dt, another --integrator, or --force"
         )
-    u_max = saturation_bound(model, reference) if observer else np.full(3, np.inf)
-    p_ref = reference_parameters(model, reference, u_max)
+    if scan is None:
+        u_max = saturation_bound(model, reference) if observer else np.full(3, np.inf)
+        p_ref = reference_parameters(model, reference, u_max)
+    else:
+        p_ref = np.asarray(scan[3], dtype=float)
+        u_max = p_ref[3:6]
+    surface = (scan[1], scan[2]) if scan else None
     chunk = max(1, CHUNK_STEPS // record_every) * record_every
     parts, done, x, status, bar = [], 0, x0, SimStatus.OK, None
     peak_e1, peak_u, peak_f = np.zeros(3), np.zeros(3), 0.0
@@ -287,7 +300,7 @@ def simulate(
         bar = tqdm(total=n_steps, unit="step", unit_scale=True, file=sys.stderr, leave=False)
     while True:
         n = min(chunk, n_steps - done)
-        out = simr.run(x, done, dt, n, record_every, integrator, p_ref, limits)
+        out = simr.run(x, done, dt, n, record_every, integrator, p_ref, limits, **({"surface": surface} if scan else {}))
         keep = slice(0 if not parts else 1, None)  # the first row repeats the previous chunk's last
         # peaks over every step of the chunk (its start point included): max of the maxima,
         # sum of the counts, less the start point of a continued chunk (the previous chunk's
@@ -317,7 +330,11 @@ def simulate(
     wall = time.perf_counter() - wall0
     t = np.concatenate([p["t"] for p in parts])
     rec = {k: np.concatenate([p[k] for p in parts]) for k in ("x", "u", "f_ts")}
-    ref = np.column_stack(raster_reference(t, *p_ref[0:3], np)) if len(t) else np.zeros((0, 6))
+    if scan:  # the lateral reference of the frame; z* is the loop's own (the surface or the force loop)
+        lat = scan_reference(t, *p_ref[0:3], p_ref[P_SETTLE], np)
+        ref = np.column_stack([lat[0], lat[1], 0 * t, lat[2], lat[3], 0 * t]) if len(t) else np.zeros((0, 6))
+    else:
+        ref = np.column_stack(raster_reference(t, *p_ref[0:3], np)) if len(t) else np.zeros((0, 6))
     meta = {
         "scenario": scenario,
         "controller": sc.controller,
@@ -325,7 +342,7 @@ def simulate(
         "model_sha256": model.sha256,
         "code_sha256": built.code_sha256,
         "observer": observer,
-        "reference": reference,
+        "reference": reference if scan is None else f"scan ({scan[0]} mode)",
         "u_max": u_max.tolist() if observer else None,
         "reference_parameters": {"amplitude_x": float(p_ref[0]), "line_period": float(p_ref[1]),
                                  "line_step_y": float(p_ref[2])},

@@ -170,6 +170,13 @@ _SCHEMA: dict[str, dict[str, Any]] = {
 
 # Optional sections: absent means defaults (documented where they are used).
 _OPTIONAL: dict[str, dict[str, Any]] = {
+    "scan": {  # imaging (`afmgen scan`, docs/imaging.md): the force mode's PI loop and the frame's settling
+        "force_setpoint": Key("real", "N"),
+        "k_i": Key("pos", "m/(N s)"),
+        "k_p": Key("nonneg", "m/N"),
+        "force_error_limit": Key("pos", "N"),
+        "settle": Key("nonneg", "s"),
+    },
     "verify": {  # the domain D of `afmgen verify`: a box of half-widths around the origin
         "e_1": Key("pos", "m", per_axis=True),
         "e_2": Key("pos", "m/s", per_axis=True),

@@ -130,6 +130,19 @@ class Amplifier:
 
 
 @dataclass(frozen=True)
+class Scan:
+    """Imaging settings (docs/imaging.md): the force mode's PI loop on the measured or
+    estimated force, z* = zeta + k_p e, dzeta/dt = k_i e with e = F - F_set clipped to
+    +-force_error_limit, and the settling time at the first pixel before a frame."""
+
+    force_setpoint: float  # N
+    k_i: float  # m/(N s)
+    k_p: float  # m/N
+    force_error_limit: float  # N
+    settle: float  # s
+
+
+@dataclass(frozen=True)
 class VerifyDomain:
     """Half-widths of the box D of `afmgen verify`."""
 
@@ -180,6 +193,7 @@ class ModelFile:
     firmware: Firmware
     amplifier: Amplifier
     verify: VerifyDomain | None
+    scan: Scan | None
     scenarios: Mapping[str, Scenario]
     _values: Mapping[str, Any] = field(repr=False, compare=False)
 
@@ -221,6 +235,7 @@ def typed(name: str, sha256: str, values: dict[str, Any]) -> ModelFile:
         firmware=fw,
         amplifier=Amplifier(**values["amplifier"]),
         verify=VerifyDomain(**values["verify"]) if "verify" in values else None,
+        scan=Scan(**values["scan"]) if "scan" in values else None,
         scenarios=FrozenDict(sc),
         _values=FrozenDict(values),
     )
