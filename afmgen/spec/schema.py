@@ -554,3 +554,14 @@ def with_changes(model: ModelFile, changes: dict[tuple[str, ...], Any], label: s
     _check_consistency(values)
     digest = hashlib.sha256((model.sha256 + repr(sorted(changes.items()))).encode()).hexdigest()
     return typed(f"{model.name} [{label}]", digest, values)
+
+
+def schema_key(path: tuple[str, ...]) -> Key | None:
+    """The schema entry of the model-file key ``path`` (e.g. ``("plant", "A_H")``), or
+    None when no such key exists (parameter studies check the keys they will change)."""
+    node: Any = {**_SCHEMA, **_OPTIONAL}
+    for part in path:
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node if isinstance(node, Key) else None

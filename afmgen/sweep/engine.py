@@ -1,0 +1,250 @@
+"""Sweep stage, the driver: plan batches, hand them to an executor, store what comes back.
+
+One code path serves every place a sweep runs. :func:`executor` gives an object with
+``submit(fn, batch)``, ``as_completed(futures)``, ``workers`` and ``close()``:
+
+* the local default, a process pool over every core (``concurrent.futures``, started by
+  a fork server, so the workers start from a clean interpreter); no cluster, no server;
+* ``local:N``, a ``dask.distributed.LocalCluster`` of N single-threaded worker processes;
+* any other address, an existing ``dask.distributed`` scheduler.
+
+Each task is :func:`afmgen.sweep.worker.run_batch` on a :class:`~afmgen.sweep.worker.Batch`:
+runs of one build variant, enough of them that a task lasts at least about
+``MIN_BATCH_S`` (Dask's per-task overhead is milliseconds). The driver is the only
+writer of the store: each finished batch is written at once (``afmgen.sweep.store``),
+so an interruption loses only the batches in flight. A batch lost with its worker is
+rerun: Dask reschedules it, and the local pool is restarted with the batches not yet
+stored.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import math
+import multiprocessing
+import os
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from afmgen.errors import InputError
+from afmgen.sweep import store
+from afmgen.sweep.spec import Sweep, variant_label
+from afmgen.sweep.worker import STATUS_NAMES, Batch, run_batch
+
+MIN_BATCH_S = 0.1  # s: the shortest task worth its scheduling overhead
+MAX_BATCH_S = 5.0  # s: the longest, so that an interruption loses little and the load spreads
+STEP_COST_S = 1.7e-7  # s: estimated cost of one loop step (nonlinear, RK4: 0.17 s per 1e6 steps here)
+BUILD_COST_S = 1.0  # s: estimated cost of describing and compiling a variant, once per worker
+CONNECT_TIMEOUT_S = 5  # s: waiting for a scheduler before --scheduler is reported unreachable
+LOCAL_RESTARTS = 3  # times the local pool is restarted after losing a worker
+
+
+def plan(sweep: Sweep, todo, workers: int) -> list[Batch]:
+    """Batches of the runs ``todo`` (flat indices): runs of one (scenario, build variant)
+    only, each batch about ``clip(total / (4 workers), MIN_BATCH_S, MAX_BATCH_S)`` long by
+    the step-cost estimate, so there are several tasks per worker to balance the load."""
+    groups: dict[tuple, list] = {}
+    for flat in todo:
+        scenario, vals, _ = sweep.point(int(flat))
+        build, initial = sweep.changes(vals)
+        key = (scenario, tuple(sorted(build.items())))
+        groups.setdefault(key, []).append((int(flat), tuple(sorted(initial.items()))))
+    cost = {s: sweep.run_steps(s) * STEP_COST_S for s in sweep.scenarios}
+    total = sum(cost[s] * len(runs) for (s, _), runs in groups.items()) + BUILD_COST_S * len(groups)
+    target = min(max(total / (4 * max(workers, 1)), MIN_BATCH_S), MAX_BATCH_S)
+    batches = []
+    for (scenario, build), runs in groups.items():
+        per = max(1, math.ceil(target / cost[scenario]))
+        for i in range(0, len(runs), per):
+            batches.append(Batch(sweep.model, scenario, build, variant_label(dict(build)), tuple(runs[i:i + per]),
+                                 sweep.reference, sweep.t_end, sweep.dt, sweep.integrator,
+                                 sweep.record_every_for(scenario), sweep.metrics))
+    return batches
+
+
+class LocalPool:
+    """Every core of this machine, as a process pool (no cluster, no server)."""
+
+    def __init__(self, workers: int | None = None):
+        self.workers = workers or os.cpu_count() or 1
+        self._ctx = multiprocessing.get_context("forkserver")
+        self._ctx.set_forkserver_preload(["afmgen.sweep.worker"])
+        self._pool = None
+
+    def _ensure(self):
+        if self._pool is None:
+            self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx)
+        return self._pool
+
+    def submit(self, fn, batch):
+        return self._ensure().submit(fn, batch)
+
+    def as_completed(self, futures):
+        return cf.as_completed(futures)
+
+    def lost_worker(self, exc: BaseException) -> bool:
+        """True when ``exc`` says a worker process died (its pool is then unusable)."""
+        return isinstance(exc, cf.process.BrokenProcessPool)
+
+    def restart(self):
+        self.close()
+        self._ensure()
+
+    def worker_pids(self) -> list[int]:
+        return list(self._pool._processes) if self._pool is not None else []
+
+    def close(self, cancel: bool = False):
+        if self._pool is not None:
+            self._pool.shutdown(wait=not cancel, cancel_futures=True)
+            self._pool = None
+
+
+class DaskCluster:
+    """A ``dask.distributed`` client: of a ``LocalCluster`` started here (``local:N``),
+    or of the scheduler at ``address``."""
+
+    def __init__(self, address: str):
+        import logging  # noqa: PLC0415
+
+        from distributed import Client, LocalCluster  # noqa: PLC0415  (only --scheduler needs Dask)
+
+        self.cluster = None
+        if address.startswith("local:"):
+            n = address.partition(":")[2]
+            if not n.isdigit() or int(n) < 1:
+                raise InputError(f"--scheduler: local:N needs N an integer >= 1, got {address!r}")
+            self.cluster = LocalCluster(n_workers=int(n), threads_per_worker=1, processes=True,
+                                        dashboard_address=None, silence_logs=logging.ERROR)
+            self.client = Client(self.cluster)
+        else:
+            try:
+                self.client = Client(address, timeout=f"{CONNECT_TIMEOUT_S}s")
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise InputError(f"--scheduler: cannot reach a Dask scheduler at {address!r} "
+                                 f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no answer'})") from None
+        self.workers = max(1, sum(self.client.nthreads().values()))
+
+    def submit(self, fn, batch):
+        return self.client.submit(fn, batch, pure=False)
+
+    def as_completed(self, futures):
+        from distributed import as_completed  # noqa: PLC0415
+
+        return as_completed(list(futures))
+
+    def lost_worker(self, exc: BaseException) -> bool:
+        return False  # Dask reruns the tasks of a lost worker itself
+
+    def worker_pids(self) -> list[int]:
+        return list(self.client.run(os.getpid).values())
+
+    def close(self, cancel: bool = False):
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+        if self.cluster is not None:
+            self.cluster.close()
+            self.cluster = None
+
+
+def executor(scheduler: str | None, workers: int | None = None):
+    """The local pool (``scheduler`` None) or a Dask client (InputError when unreachable)."""
+    if scheduler is None:
+        return LocalPool(workers)
+    if not isinstance(scheduler, str) or not scheduler:
+        raise InputError(f"--scheduler: must be a scheduler address or local:N, got {scheduler!r}")
+    return DaskCluster(scheduler)
+
+
+@dataclass
+class Outcome:
+    """What one ``afmgen sweep`` did: runs written now, runs already stored, the status
+    counts of the written runs, the first message of each kind of fault, wall time [s]."""
+
+    written: int = 0
+    already: int = 0
+    total: int = 0
+    counts: Counter = field(default_factory=Counter)
+    messages: dict = field(default_factory=dict)
+    wall_s: float = 0.0
+    batches: int = 0
+
+
+def execute(sweep: Sweep, folder: Path, ex, resume: bool = False, progress: bool = False, on_batch=None) -> Outcome:
+    """Run the runs of ``sweep`` that ``folder``'s store lacks on ``ex`` (see
+    :func:`executor`), writing each finished batch. ``on_batch(outcome, ex)`` is called
+    after each write (the tests interrupt a sweep and kill workers from it)."""
+    t0 = time.perf_counter()
+    folder = Path(folder)
+    if not store.check_resumable(sweep, folder, resume):
+        folder.mkdir(parents=True, exist_ok=True)
+        store.create(sweep, folder)
+    todo = store.missing(sweep, folder)
+    out = Outcome(already=sweep.size - len(todo), total=sweep.size)
+    writer = store.Writer(sweep, folder)
+    pending = {i: b for i, b in enumerate(plan(sweep, todo, ex.workers))}
+    bar = None
+    if progress:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        bar = tqdm(total=sweep.size, initial=out.already, unit="run", desc=sweep.name, file=sys.stderr)
+    restarts = 0
+    try:
+        while pending:
+            futures = {ex.submit(run_batch, b): i for i, b in pending.items()}
+            try:
+                for fut in ex.as_completed(futures):
+                    results = fut.result()
+                    writer.write(results)
+                    del pending[futures[fut]]
+                    out.written += len(results)
+                    out.batches += 1
+                    for _, metrics, message in results:
+                        name = STATUS_NAMES[metrics["status"]]
+                        out.counts[name] += 1
+                        if message:
+                            out.messages.setdefault(name, message)
+                    if bar is not None:
+                        bar.update(len(results))
+                    if on_batch is not None:
+                        on_batch(out, ex)
+            except Exception as exc:
+                if not ex.lost_worker(exc) or restarts >= LOCAL_RESTARTS:
+                    raise
+                restarts += 1
+                ex.restart()  # the batches not yet stored go to a fresh pool
+    except BaseException:
+        ex.close(cancel=True)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        out.wall_s = time.perf_counter() - t0
+    return out
+
+
+def run_sweep(sweep: Sweep, folder: str | Path, scheduler: str | None = None, resume: bool = False,
+              progress: bool = False, on_batch=None, workers: int | None = None) -> Outcome:
+    """``afmgen sweep``: run ``sweep`` into ``folder`` (``sweep.zarr``, ``sweep.csv``,
+    ``sweep.toml``) locally or on ``scheduler``; the CSV is written also when interrupted."""
+    folder = Path(folder)
+    if (folder / store.STORE).exists():
+        store.check_resumable(sweep, folder, resume)  # before a cluster is started
+    ex = executor(scheduler, workers)
+    try:
+        return execute(sweep, folder, ex, resume=resume, progress=progress, on_batch=on_batch)
+    finally:
+        ex.close()
+        if (folder / store.STORE).exists():
+            store.write_csv(folder)
+
+
+def status_counts(ds) -> dict[str, int]:
+    """{status name: runs} of a stored sweep."""
+    vals, counts = np.unique(ds["status"].values, return_counts=True)
+    return {STATUS_NAMES.get(int(v), str(int(v))): int(c) for v, c in zip(vals, counts)}
