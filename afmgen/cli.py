@@ -1,5 +1,5 @@
 """Command line: ``afmgen simulate``, ``generate``, ``fmu``, ``plot``, ``figures``, ``report``,
-``verify`` and ``bench``.
+``verify``, ``bench`` and ``sweep``.
 
 Exit codes: 0 success, 2 bad input (one line, no traceback, nothing written),
 3 numerical fault during simulation, 4 build failure, 5 a simulation that ran but is
@@ -130,7 +130,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="draw only scenario S (repeatable; default: every scenario of the model file)")
 
     pl = sub.add_parser("plot", help="the standard panels of a saved run (.npz), PNG")
-    pl.add_argument("run", metavar="RUN.npz", help="a run written by `afmgen simulate --out`")
+    pl.add_argument("run", metavar="RUN.npz|DIR", help="a run written by `afmgen simulate --out`, or a sweep's folder "
+                                                      "(`afmgen sweep --out DIR`: its standard views into DIR/figures)")
     pl.add_argument("--window", metavar="T0,T1", help="show only t in [T0, T1] seconds")
     pl.add_argument("--channels", metavar="LIST",
                     help="comma-separated panels: tip,piezo,error,u,force,estimates (default: all the run has)")
@@ -164,7 +165,52 @@ def _parser() -> argparse.ArgumentParser:
     fm.add_argument("--force", action="store_true",
                     help="export a design whose continuous or (controller) sampled loop is unstable, with a warning in its description")
     fm.add_argument("--out", default=None, help="output folder (default: ./out/fmu, in the current folder)")
+    sw = sub.add_parser("sweep", help="run a scenario's loop over a grid or a Monte Carlo sample of parameters (docs/sweep.md)")
+    sw.add_argument("file", metavar="FILE.toml", help="sweep file: scenarios, parameters, run settings, metrics")
+    sw.add_argument("--out", required=True, metavar="DIR",
+                    help="folder for sweep.zarr (the dataset), sweep.csv and figures/")
+    sw.add_argument("--scheduler", metavar="ADDRESS",
+                    help="run on the dask.distributed scheduler at ADDRESS, or local:N for a LocalCluster of N "
+                         "workers (default: a process pool over every core, no cluster)")
+    sw.add_argument("--resume", action="store_true", help="complete the sweep stored in DIR: run only the missing runs")
+    sw.add_argument("--plot", action="store_true", help="also draw the standard views into DIR/figures")
+    sw.add_argument("--workers", type=_positive_int, help="local default only: worker processes (default: every core)")
     return p
+
+
+def _sweep(args) -> int:
+    from afmgen.sweep.engine import run_sweep, status_counts  # noqa: PLC0415
+    from afmgen.sweep.spec import load_sweep  # noqa: PLC0415
+    from afmgen.sweep.store import CSV, STORE, check_resumable, load  # noqa: PLC0415
+
+    if args.workers is not None and args.scheduler is not None:
+        raise InputError("--workers: applies to the local default only (a cluster has its own workers)")
+    sweep = load_sweep(args.file)  # every point validated before anything is written
+    out = _out_folder(args.out)
+    if (out / STORE).exists():
+        check_resumable(sweep, out, args.resume)
+    try:
+        done = run_sweep(sweep, out, scheduler=args.scheduler, resume=args.resume, progress=sys.stderr.isatty(),
+                         workers=args.workers)
+    except KeyboardInterrupt:
+        if (out / STORE).exists():
+            n = int(load(out)["done"].sum())
+            print(f"afmgen: interrupted: {n} of {sweep.size} runs stored in {out / STORE}; "
+                  f"complete it with --resume", file=sys.stderr)
+        raise
+    ds = load(out)
+    counts = ", ".join(f"{k} {v}" for k, v in sorted(status_counts(ds).items()))
+    print(f"sweep {sweep.name}: {sweep.size} runs ({done.written} now, {done.already} stored before) in "
+          f"{done.wall_s:.1f} s: {counts}")
+    for kind, message in sorted(done.messages.items()):
+        print(f"  first {kind}: {message}")
+    print(f"wrote {out / STORE} and {out / CSV}")
+    if args.plot:
+        from afmgen.sweep.plot import figures  # noqa: PLC0415
+
+        for path in figures(ds, out):
+            print(f"wrote {path}")
+    return 0
 
 
 def _simulate(args) -> int:
@@ -377,6 +423,19 @@ def _figures(args) -> int:
 def _plot(args) -> int:
     from afmgen.report.plot import check_plot_out, default_out, plot  # noqa: PLC0415
 
+    if Path(args.run).is_dir():  # a sweep's folder
+        from afmgen.sweep.plot import figures  # noqa: PLC0415
+        from afmgen.sweep.store import load  # noqa: PLC0415
+
+        for name, value in (("--window", args.window), ("--channels", args.channels), ("--out", args.out)):
+            if value is not None:
+                raise InputError(f"{name}: applies to a saved run, not to a sweep's folder")
+        ds = load(args.run)
+        _check_writable(Path(args.run), "RUN")
+        for path in figures(ds, args.run):
+            print(f"wrote {path}")
+        return 0
+
     out = default_out(args.run) if args.out is None else args.out
     _check_file_out(out)
     out = check_plot_out(out)
@@ -390,7 +449,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         commands = {"simulate": _simulate, "generate": _generate, "bench": _bench, "report": _report, "figures": _figures,
-                    "verify": _verify, "plot": _plot, "fmu": _fmu}
+                    "verify": _verify, "plot": _plot, "fmu": _fmu, "sweep": _sweep}
         return commands[args.command](args)
     except AfmgenError as exc:
         print(f"afmgen: {exc}", file=sys.stderr)

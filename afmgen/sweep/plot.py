@@ -1,0 +1,151 @@
+"""Sweep stage, the pictures of a stored sweep (``afmgen sweep --plot``, ``afmgen plot DIR``).
+
+* one swept parameter: each metric against it, one curve per scenario;
+* two or more: heat maps over the first two parameters, one row per scenario (converged,
+  settling time, peak |e_1|), the other parameters reduced (all converged, the worst
+  value);
+* a Monte Carlo: histograms of each metric, one per scenario, with the converged count.
+
+Per-axis metrics show their largest axis. Units are in every label; the files go to
+``DIR/figures/`` and are written atomically.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from afmgen.files import write_atomic
+
+FIGURES = "figures"
+CURVE_METRICS = ("converged", "settling_time", "peak_abs_e1", "peak_abs_u", "J_c")
+MAP_METRICS = ("converged", "settling_time", "peak_abs_e1")
+HIST_METRICS = ("settling_time", "peak_abs_e1", "peak_abs_u", "J_c")
+SCALES = {"s": (1e6, "µs"), "m": (1e9, "nm")}  # shown units of the SI values
+
+
+def _label(ds, name: str) -> str:
+    var = ds[name]
+    unit = var.attrs.get("units", "")
+    shown = SCALES.get(unit, (1.0, unit))[1]
+    text = name.replace("_", " ")
+    if "axis" in var.dims:
+        text = f"max over axes of {text}"
+    if name in ds.coords and var.attrs.get("relative"):
+        return f"{var.attrs.get('key', name)} / model value"
+    if name in ds.coords:
+        return f"{var.attrs.get('key', name)} [{shown}]"
+    return f"{text} [{shown}]" if shown and shown != "1" else text
+
+
+def _values(ds, name: str) -> np.ndarray:
+    var = ds[name]
+    v = var.values.astype(float)
+    if "axis" in var.dims:
+        with np.errstate(invalid="ignore"):
+            v = np.nanmax(v, axis=var.dims.index("axis")) if np.any(np.isfinite(v)) else v[..., 0]
+    return v * SCALES.get(var.attrs.get("units", ""), (1.0, ""))[0]
+
+
+def _coord(ds, name: str) -> np.ndarray:
+    return ds[name].values.astype(float) * SCALES.get(ds[name].attrs.get("units", ""), (1.0, ""))[0]
+
+
+def _log_axis(values: np.ndarray) -> bool:
+    v = values[np.isfinite(values)]
+    return len(v) > 2 and np.all(v > 0) and v.max() / v.min() > 20
+
+
+def _save(fig, path: Path) -> Path:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    write_atomic(path, lambda f: f.write(buf.getvalue()))
+    return path
+
+
+def figures(ds, folder: str | Path) -> list[Path]:
+    """Draw the standard views of the sweep dataset ``ds`` into ``folder/figures``."""
+    import matplotlib  # noqa: PLC0415  (only the pictures need matplotlib)
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    out = Path(folder) / FIGURES
+    out.mkdir(parents=True, exist_ok=True)
+    title = f"{ds.attrs.get('sweep_file_name', 'sweep')} ({ds.attrs.get('model_file', '')}, t_end = {ds.attrs.get('t_end_s', 0):g} s)"
+    scen = [str(s) for s in ds["scenario"].values]
+    params = [d for d in ds["status"].dims if d not in ("scenario", "run")]
+    files = []
+    if ds.attrs.get("kind") == "monte-carlo":
+        metrics = [m for m in HIST_METRICS if m in ds.data_vars]
+        fig, axs = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.4), squeeze=False)
+        for ax, m in zip(axs[0], metrics):
+            v = _values(ds, m)
+            for i, s in enumerate(scen):
+                x = v[i][np.isfinite(v[i])]
+                conv = int(ds["converged"].values[i].sum()) if "converged" in ds else None
+                lab = s + (f" ({conv}/{v.shape[1]} converged)" if conv is not None else "")
+                if len(x):
+                    ax.hist(x, bins=30, alpha=0.55, label=lab)
+            ax.set_xlabel(_label(ds, m))
+            ax.set_ylabel("runs")
+        axs[0][0].legend(fontsize=7)
+        fig.suptitle(f"Monte Carlo, {ds.sizes['run']} draws: {title}", fontsize=9)
+        files.append(_save(fig, out / "histograms.png"))
+        plt.close(fig)
+        return files
+    if len(params) == 1:
+        p = params[0]
+        x = _coord(ds, p)
+        metrics = [m for m in CURVE_METRICS if m in ds.data_vars]
+        fig, axs = plt.subplots(1, len(metrics), figsize=(3.8 * len(metrics), 3.2), squeeze=False)
+        for ax, m in zip(axs[0], metrics):
+            v = _values(ds, m)
+            for i, s in enumerate(scen):
+                ax.plot(x, v[i], "o-", ms=3, label=s)
+            ax.set_xlabel(_label(ds, p))
+            ax.set_ylabel(_label(ds, m))
+            if _log_axis(x):
+                ax.set_xscale("log")
+            if m != "converged" and _log_axis(v):
+                ax.set_yscale("log")
+        axs[0][0].legend(fontsize=7)
+        fig.suptitle(title, fontsize=9)
+        files.append(_save(fig, out / f"curves_{p}.png"))
+        plt.close(fig)
+        return files
+    p1, p2 = params[0], params[1]
+    x, y = _coord(ds, p2), _coord(ds, p1)
+    metrics = [m for m in MAP_METRICS if m in ds.data_vars]
+    fig, axs = plt.subplots(len(scen), len(metrics), figsize=(4.4 * len(metrics), 3.4 * len(scen)), squeeze=False,
+                            layout="constrained")
+    for i, s in enumerate(scen):
+        for j, m in enumerate(metrics):
+            ax = axs[i][j]
+            v = _values(ds, m)[i]
+            while v.ndim > 2:  # the other parameters: all converged / the worst value
+                v = v.min(axis=-1) if m == "converged" else np.nanmax(v, axis=-1)
+            shown = np.where(np.isfinite(v), v, np.nan)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                img = np.log10(shown) if m != "converged" and _log_axis(shown.ravel()) else shown
+            mesh = ax.pcolormesh(np.arange(len(x) + 1), np.arange(len(y) + 1), img,
+                                 cmap="RdYlGn" if m == "converged" else "viridis", shading="flat",
+                                 vmin=0 if m == "converged" else None, vmax=1 if m == "converged" else None)
+            faulted = ds["status"].values[i]
+            while faulted.ndim > 2:
+                faulted = faulted.max(axis=-1)
+            for (r, c) in zip(*np.nonzero((faulted > 0))):
+                ax.text(c + 0.5, r + 0.5, "×", ha="center", va="center", fontsize=7, color="k")
+            ax.set_xticks(np.arange(len(x)) + 0.5, [f"{t:.3g}" for t in x], rotation=90, fontsize=6)
+            ax.set_yticks(np.arange(len(y)) + 0.5, [f"{t:.3g}" for t in y], fontsize=6)
+            ax.set_xlabel(_label(ds, p2), fontsize=8)
+            ax.set_ylabel(_label(ds, p1), fontsize=8)
+            is_log = m != "converged" and img is not shown
+            ax.set_title(f"{s}: {'log10 ' if is_log else ''}{_label(ds, m)}", fontsize=8)
+            fig.colorbar(mesh, ax=ax)
+    fig.suptitle(f"{title}; × = fault (jump-to-contact, divergence) or refused; blank = never settled", fontsize=9)
+    files.append(_save(fig, out / f"maps_{p1}_{p2}.png"))
+    plt.close(fig)
+    return files
