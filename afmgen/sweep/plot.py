@@ -91,7 +91,10 @@ def figures(ds, folder: str | Path) -> list[Path]:
                     ax.hist(x, bins=30, alpha=0.55, label=lab)
             ax.set_xlabel(_label(ds, m))
             ax.set_ylabel("runs")
-        axs[0][0].legend(fontsize=7)
+        for ax in axs[0]:
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=7)
+                break
         fig.suptitle(f"Monte Carlo, {ds.sizes['run']} draws: {title}", fontsize=9)
         files.append(_save(fig, out / "histograms.png"))
         plt.close(fig)
