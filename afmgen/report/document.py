@@ -20,6 +20,7 @@ from afmgen.report import figures as F
 from afmgen.spec.types import ModelFile
 from afmgen.physics.model import axes_from_model, initial_state
 from afmgen.run.runtime import line_tracking
+from afmgen.report.sweeps import robustness_section
 
 def deviations(model: ModelFile) -> list[str]:
     """The deviations from the printed thesis, with this model's numbers."""
@@ -91,6 +92,8 @@ def build(model: ModelFile, out: Path, quick: bool = False) -> Path:
 
     text = _render(model, out, results, figure_groups, sweep, eps_figs, comp_fig, roa, roa_fig, t_end)
     text += _instrument_section(model, out, views, inst_fig)
+    say("report: robustness sweeps (Hamaker constants, Monte Carlo) ...")
+    text += robustness_section(model, out, quick)
     path = out / "report.md"
     path.write_text(text)
     say(f"report: wrote {path}")

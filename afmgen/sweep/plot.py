@@ -43,9 +43,9 @@ def _label(ds, name: str) -> str:
 def _values(ds, name: str) -> np.ndarray:
     var = ds[name]
     v = var.values.astype(float)
-    if "axis" in var.dims:
-        with np.errstate(invalid="ignore"):
-            v = np.nanmax(v, axis=var.dims.index("axis")) if np.any(np.isfinite(v)) else v[..., 0]
+    if "axis" in var.dims:  # the largest axis; NaN where every axis is NaN (a faulted run)
+        ax = var.dims.index("axis")
+        v = np.where(np.all(np.isnan(v), axis=ax), np.nan, np.max(np.where(np.isnan(v), -np.inf, v), axis=ax))
     return v * SCALES.get(var.attrs.get("units", ""), (1.0, ""))[0]
 
 
