@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import json
+import os
 import platform
 import statistics
 import subprocess
@@ -343,6 +344,50 @@ def machine() -> dict:
             "numpy": np.__version__, "scipy": scipy.__version__, "casadi": casadi.__version__, "cc": cc, "cflags": " ".join(CFLAGS)}
 
 
+SWEEP_BENCH = """# the acceptance sweep: 20 x 20 = 400 runs of nonlinear control, A_H scale x initial height
+scenarios = ["nonlinear"]
+[run]
+t_end = {t_end:g}
+[parameters.A_H]
+key = "plant.A_H"
+relative = true
+range = {{ start = 0.25, stop = 4.0, num = {n}, spacing = "log" }}
+[parameters.height]
+key = "initial.x_t.z"
+range = {{ start = -1.0e-9, stop = 3e-9, num = {n} }}
+"""
+
+
+def bench_sweep(model: ModelFile, quick: bool, tmp: Path) -> dict:
+    """Wall time of the acceptance sweep (400 runs of 1 ms; --quick: 100 of 0.2 ms): once
+    with a cold build cache (one design and compilation per A_H value), then warm on the
+    local default (a process pool over every core), on a Dask LocalCluster of 2 workers
+    (cluster start included) and of 1 worker. The Dask overhead is the LocalCluster's wall
+    time over the local default's, both with every core."""
+    from afmgen.sweep import load, parse_sweep, run_sweep  # noqa: PLC0415  (the sweep rows only)
+
+    n, t_end = (10, 2e-4) if quick else (20, 1e-3)
+    sweep = parse_sweep(SWEEP_BENCH.format(n=n, t_end=t_end), "bench-sweep.toml", model=model)
+    cache = tmp / "cache"
+    old = os.environ.get("AFMGEN_CACHE_DIR")
+    os.environ["AFMGEN_CACHE_DIR"] = str(cache)  # cold: a fresh build cache (the workers inherit it)
+    try:
+        walls = {}
+        for label, scheduler in (("cold", None), ("local", None), ("local:2", "local:2"), ("local:1", "local:1")):
+            t0 = time.perf_counter()
+            run_sweep(sweep, tmp / label.replace(":", "-"), scheduler=scheduler)
+            walls[label] = time.perf_counter() - t0
+        same = all(load(tmp / "local").identical(load(tmp / k.replace(":", "-"))) for k in ("local:2", "local:1"))
+    finally:
+        if old is None:
+            os.environ.pop("AFMGEN_CACHE_DIR", None)
+        else:
+            os.environ["AFMGEN_CACHE_DIR"] = old
+    return {"runs": sweep.size, "t_end_s": t_end, "variants": n, "cores": os.cpu_count(), "wall_s": walls,
+            "dask_overhead": walls["local:2"] / walls["local"] - 1, "scaling_1_to_2": walls["local:1"] / walls["local:2"],
+            "identical": same}
+
+
 def _fmt(v, spec):
     return "–" if v is None else format(v, spec)
 
@@ -380,6 +425,18 @@ def render(results: dict) -> str:
                 f"{_fmt(mem, '.1f')} | {_fmt(r['tip_diff_to_row1_m'], '.2e')} | {r['tip_diff_to_reference_m']:.2e} | {r['note']} |"
             )
         out.append("")
+    sw = results.get("sweep")
+    if sw is not None:
+        w = sw["wall_s"]
+        out += [f"## afmgen sweep ({sw['runs']} runs of nonlinear control, {sw['t_end_s'] * 1e3:g} ms each, "
+                f"{sw['variants']} A_H values x {sw['variants']} initial heights)", "",
+                "| executor | wall [s] | note |", "|---|---|---|",
+                f"| local default, cold build cache | {w['cold']:.2f} | one design and compilation per A_H value, on the workers |",
+                f"| local default ({sw['cores']} processes) | {w['local']:.2f} | warm cache |",
+                f"| Dask LocalCluster, 2 workers | {w['local:2']:.2f} | cluster start included; overhead "
+                f"{sw['dask_overhead'] * 100:+.1f} % of the local default |",
+                f"| Dask LocalCluster, 1 worker | {w['local:1']:.2f} | 1 -> 2 workers: {sw['scaling_1_to_2']:.2f}x faster |",
+                "", f"The three warm datasets are {'identical' if sw['identical'] else 'NOT identical'}.", ""]
     return "\n".join(out)
 
 
@@ -394,6 +451,10 @@ def main(quick: bool = False, out_dir: Path | None = None) -> dict:
             d.mkdir()
             results["scenarios"].append(bench_scenario(model, scenario, quick, d))
         results["generate_command"] = generate_command(Path(tmp), results["repeats"])
+        print("sweep ...", file=sys.stderr, flush=True)
+        sweep_dir = Path(tmp) / "sweep"
+        sweep_dir.mkdir()
+        results["sweep"] = bench_sweep(model, quick, sweep_dir)
     (out_dir / "results.json").write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
     text = render(results)
     (out_dir / "results.md").write_text(text + "\n")
