@@ -35,7 +35,7 @@ BAD = [
     (_with('composite = "derived"', 'composite = "guess"'), "bad.toml: controller.linear.composite: must be one of 'derived', 'printed', got 'guess'"),
     (_with("r = 1e-4 ", "r = 0 "), "bad.toml: controller.linear.r: must be a finite number > 0 (the weight matrices must be positive definite) [V^-2], got 0"),
     (_with('pd = { controller = "pd" }', 'pd = { controller = "pid" }'), "bad.toml: scenarios.pd.controller: must be one of 'linear', 'nonlinear', 'pd', got 'pid'"),
-    (TEXT + "\n[extra]\nx = 1\n", "bad.toml: extra: unknown key (allowed: plant, initial, observer, output_feedback, controller, reference, simulation, firmware, amplifier, verify, scenarios)"),
+    (TEXT + "\n[extra]\nx = 1\n", "bad.toml: extra: unknown key (allowed: plant, initial, observer, output_feedback, controller, reference, simulation, firmware, amplifier, scan, verify, scenarios)"),
     ("m_t = = 2", None),
     (_with('eps_h = 1e-10 ', 'eps_h = 0.0 '),
      'bad.toml: observer.combined.eps_h: must be a number in (0, 1) [1], got 0.0'),

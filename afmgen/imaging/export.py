@@ -90,7 +90,8 @@ def picture(frame, path: Path) -> Path:
         ax.set_xlabel("x [nm]")
         ax.set_ylabel("y [nm] (first line on top)")
         fig.colorbar(im, ax=ax, shrink=0.8, label=unit)
-        bar = 10 ** np.floor(np.log10(X * 1e9 / 4))  # a round length near a quarter of the frame
+        quarter = X * 1e9 / 4  # a round length (1, 2 or 5 times a power of ten) up to a quarter of the frame
+        bar = max(c * 10.0**e for e in range(-3, 6) for c in (1, 2, 5) if c * 10.0**e <= quarter)
         x0, y0 = extent[0] + 0.05 * X * 1e9, extent[2] - 0.08 * Y * 1e9
         ax.plot([x0, x0 + bar], [y0, y0], color="w" if unit == "nm" else "k", lw=3)
         ax.text(x0 + bar / 2, y0 - 0.03 * Y * 1e9, f"{bar:g} nm", ha="center", va="bottom", fontsize=8,

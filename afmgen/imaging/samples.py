@@ -53,7 +53,7 @@ KINDS: dict[str, dict[str, tuple[Any, str]]] = {
     "rough": {"rms": (2e-10, "m"), "correlation": (2e-9, "m"), "seed": (1, "")},
     "domains": {"a_A": (1.5, "1"), "a_R": (1.0, "1")},  # right half: A_H and R_H scaled
 }
-COMMON = {"size": ((4e-8, 4e-8), "m"), "points": ((401, 401), "")}
+COMMON = {"size": ((4e-8, 4e-8), "m"), "points": ((201, 201), "")}  # 0.2 nm spacing
 
 
 def _pair(name: str, value, integer: bool = False) -> tuple:
