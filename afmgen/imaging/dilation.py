@@ -9,10 +9,13 @@ h_dil, not h: this is the tip convolution every AFM image carries.
 
 from __future__ import annotations
 
+import hashlib
 import math
 
 import numpy as np
 from scipy import ndimage
+
+_CACHE: dict[str, np.ndarray] = {}  # dilated surfaces of this process, by content
 
 
 def footprint_radius(height: np.ndarray, r_t: float) -> float:
@@ -26,7 +29,17 @@ def footprint_radius(height: np.ndarray, r_t: float) -> float:
 
 def dilate(height: np.ndarray, dx: float, dy: float, r_t: float) -> np.ndarray:
     """h_dil on the same grid (ny, nx) [m] for a sphere of radius r_t [m]; the edges are
-    continued by their nearest values."""
+    continued by their nearest values. Kept per process by the content of the inputs
+    (frames of one sample dilate it once)."""
+    height = np.ascontiguousarray(height, dtype=float)
+    key = hashlib.sha256(height.tobytes() + repr((height.shape, dx, dy, r_t)).encode()).hexdigest()
+    if key not in _CACHE:
+        _CACHE[key] = _dilate(height, dx, dy, r_t)
+        _CACHE[key].setflags(write=False)
+    return _CACHE[key]
+
+
+def _dilate(height: np.ndarray, dx: float, dy: float, r_t: float) -> np.ndarray:
     reach = footprint_radius(height, r_t)
     ri, rj = int(math.floor(reach / dx)), int(math.floor(reach / dy))
     if ri == 0 and rj == 0:

@@ -388,6 +388,29 @@ def bench_sweep(model: ModelFile, quick: bool, tmp: Path) -> dict:
             "identical": same}
 
 
+# Imaging frames: (scenario, --dt or None for the scenario's own step). A 128 x 128 frame at
+# 1 kHz lines is 0.128 s of scanning after the 5 ms settling; --quick scans 128 x 16.
+SCAN_CASES = [("nonlinear", None), ("nonlinear", 1e-8), ("combined-hgo", None)]
+
+
+def bench_scan(model: ModelFile, quick: bool) -> list[dict]:
+    """Wall time of one frame of the step sample per SCAN_CASES row, the build and the
+    stability analysis done first (not timed), and the frame's RMS height error."""
+    from afmgen.imaging import build, scan  # noqa: PLC0415  (the scan rows only)
+
+    lines = 16 if quick else 128
+    sample = build("step", {"size": (6.4e-8, 6.4e-8), "points": (321, 321)})
+    rows = []
+    for scenario, dt in SCAN_CASES:
+        scan(model, scenario, sample, (6e-8, 6e-8), (8, 2), 1000.0, "gap", dt=dt)  # build, stability: cached
+        t0 = time.perf_counter()
+        f = scan(model, scenario, sample, (6e-8, 6e-8), (128, lines), 1000.0, "gap", dt=dt)
+        rows.append({"scenario": scenario, "dt": f.meta["dt"], "pixels": [128, lines], "line_rate_hz": 1000.0,
+                     "wall_s": time.perf_counter() - t0, "steps": f.meta["steps"],
+                     "rms_height_error_m": f.metrics["rms_height_error"], "step_height_m": f.metrics.get("step_height")})
+    return rows
+
+
 def _fmt(v, spec):
     return "–" if v is None else format(v, spec)
 
@@ -425,6 +448,15 @@ def render(results: dict) -> str:
                 f"{_fmt(mem, '.1f')} | {_fmt(r['tip_diff_to_row1_m'], '.2e')} | {r['tip_diff_to_reference_m']:.2e} | {r['note']} |"
             )
         out.append("")
+    sc_rows = results.get("scan")
+    if sc_rows:
+        out += ["## afmgen scan (step sample, gap mode, 60 nm frame, 1 kHz lines, after 5 ms settling)", "",
+                "| scenario | step dt [s] | pixels | steps | wall [s] | RMS height error [m] | step height [m] |",
+                "|---|---|---|---|---|---|---|"]
+        for r in sc_rows:
+            out.append(f"| {r['scenario']} | {r['dt']:.3g} | {r['pixels'][0]} x {r['pixels'][1]} | {r['steps']} | "
+                       f"{r['wall_s']:.2f} | {r['rms_height_error_m']:.3g} | {_fmt(r['step_height_m'], '.5g')} |")
+        out.append("")
     sw = results.get("sweep")
     if sw is not None:
         w = sw["wall_s"]
@@ -451,6 +483,8 @@ def main(quick: bool = False, out_dir: Path | None = None) -> dict:
             d.mkdir()
             results["scenarios"].append(bench_scenario(model, scenario, quick, d))
         results["generate_command"] = generate_command(Path(tmp), results["repeats"])
+        print("scan ...", file=sys.stderr, flush=True)
+        results["scan"] = bench_scan(model, quick)
         print("sweep ...", file=sys.stderr, flush=True)
         sweep_dir = Path(tmp) / "sweep"
         sweep_dir.mkdir()
