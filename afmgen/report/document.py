@@ -19,6 +19,7 @@ from afmgen.report import analysis as A
 from afmgen.report import figures as F
 from afmgen.spec.types import ModelFile
 from afmgen.physics.model import axes_from_model, initial_state
+from afmgen.report.imaging import section as imaging_section
 from afmgen.run.runtime import line_tracking
 from afmgen.report.sweeps import robustness_section
 
@@ -94,6 +95,8 @@ def build(model: ModelFile, out: Path, quick: bool = False) -> Path:
     text += _instrument_section(model, out, views, inst_fig)
     say("report: robustness sweeps (Hamaker constants, Monte Carlo) ...")
     text += robustness_section(model, out, quick)
+    say("report: imaging (frames over a step, a lattice and two materials) ...")
+    text += imaging_section(model, out, quick)
     path = out / "report.md"
     path.write_text(text)
     say(f"report: wrote {path}")

@@ -1,0 +1,143 @@
+"""The report's imaging section: frames of the thesis' controllers over a step, a lattice
+and a two-material sample in both modes, their metrics, the fastest line rate that keeps
+the RMS height error under 10 pm, and whether the observer loops, which estimate the
+force, withstand a change of the Hamaker constants better than the laws that assume (2.4).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from afmgen.errors import AfmgenError
+from afmgen.imaging import build, scan
+from afmgen.imaging.export import picture
+from afmgen.physics.model import axes_from_model
+from afmgen.spec.types import ModelFile
+
+RMS_LIMIT = 1e-11  # m: the line-rate search keeps the RMS height error below it
+SF_DT = 1e-8  # s: the state-feedback frames' step (their rk4 is stable to 3.3e-8 s); observers keep their own
+
+
+def _samples(quick: bool) -> dict:
+    pts = 161 if quick else 321
+    return {
+        "step": (build("step", {"size": (6.4e-8, 2.4e-8), "points": (pts, 61)}), (6e-8, 2e-8)),
+        "lattice": (build("lattice", {"size": (4.4e-8, 2.4e-8), "points": (221, 121), "period": 5e-9, "amplitude": 1e-10}),
+                    (4e-8, 2e-8)),
+        "domains": (build("domains", {"size": (4.4e-8, 2.4e-8), "points": (111, 61), "a_A": 1.5}), (4e-8, 2e-8)),
+    }
+
+
+def _frame(model, scenario, sample, size, pixels, rate, mode):
+    dt = SF_DT if model.scenarios[scenario].observer is None else None
+    return scan(model, scenario, sample, size, pixels, rate, mode, dt=dt)
+
+
+def max_line_rate(model: ModelFile, scenario: str, sample, size, pixels, mode: str, lo: float = 1.0,
+                  hi: float = 2e4, iterations: int = 6) -> float | None:
+    """The largest line rate [Hz] in [lo, hi] at which the frame's RMS height error stays
+    below RMS_LIMIT, by bisection in log rate (None if even ``lo`` fails)."""
+    def ok(rate):
+        try:
+            return _frame(model, scenario, sample, size, pixels, rate, mode).metrics["rms_height_error"] < RMS_LIMIT
+        except AfmgenError:
+            return False
+
+    if not ok(lo):
+        return None
+    if ok(hi):
+        return hi
+    for _ in range(iterations):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+def section(model: ModelFile, out: Path, quick: bool = False) -> str:
+    """The Markdown section, with its images written into ``out``/figures."""
+    if model.scan is None:
+        return ""
+    fig_dir = out / "figures"
+    scenarios = [s for s in (("nonlinear", "combined-hgo") if quick else tuple(model.scenarios)) if s in model.scenarios]
+    samples = _samples(quick)
+    pixels, rate = ((16, 2), 50.0) if quick else ((32, 4), 50.0)
+    rows, frames = [], {}
+    for sc in scenarios:
+        observer = model.scenarios[sc].observer is not None
+        for name, (sample, size) in samples.items():
+            if (quick or observer) and name == "lattice":
+                continue
+            for mode in ("gap", "force"):
+                try:  # the observer loops run at their 1 ns step: smaller frames
+                    f = _frame(model, sc, sample, size, (16, 2) if observer else pixels, rate, mode)
+                    frames[(sc, name, mode)] = f
+                    rows.append((sc, name, mode, f.metrics, ""))
+                except AfmgenError as exc:
+                    rows.append((sc, name, mode, {}, str(exc)))
+    tip = axes_from_model(model.plant)[1]
+    dz = (tip.R_H / (30 * 1.5 * tip.A_H)) ** (1 / 6) - tip.z_b
+    L = ["", "## Imaging", "",
+         f"Frames of {pixels[0]} x {pixels[1]} pixels at {rate:g} lines/s over a 0.335 nm step (60 x 20 nm), a 5 nm "
+         "square lattice of 100 pm (40 x 20 nm) and a flat sample whose right half has 1.5 x A_H (40 x 20 nm), in gap "
+         f"mode (z follows the surface, an ideal gap sensor) and force mode (a PI loop on the measured or estimated "
+         f"force, `[scan]`). Step: {SF_DT:g} s for state feedback; the observer loops keep their own step and scan "
+         "16 x 2 pixels, without the lattice. The image is the z reference; the z-piezo position is in the crosstalk "
+         "column too (docs/imaging.md).", "",
+         "| scenario | sample | mode | RMS height error [pm] | trace-retrace RMS [pm] | step height [nm] | "
+         "crosstalk image / z-piezo [pm] | note |", "|---|---|---|---|---|---|---|---|"]
+    for sc, name, mode, m, note in rows:
+        if not m:
+            L.append(f"| {sc} | {name} | {mode} | – | – | – | – | {note} |")
+            continue
+        step = f"{m['step_height'] * 1e9:.4f}" if "step_height" in m else "–"
+        xt = (f"{m['material_crosstalk'] * 1e12:.3g} / {m['material_crosstalk_z_piezo'] * 1e12:.3g}"
+              if "material_crosstalk" in m else "–")
+        L.append(f"| {sc} | {name} | {mode} | {m['rms_height_error'] * 1e12:.3g} | {m['trace_retrace_rms'] * 1e12:.3g} | "
+                 f"{step} | {xt} | |")
+    # the observers against the laws: the force mode's image should move by the change of z_b
+    # (the physics), the gap mode's z-piezo not at all (the loop's rejection of the unknown force)
+    L += ["", f"The local force equilibrium moves by z_b(1.5 A_H) − z_b(A_H) = {dz * 1e12:.4g} pm (closed form).", ""]
+    verdict = []
+    for sc in scenarios:
+        g, f = frames.get((sc, "domains", "gap")), frames.get((sc, "domains", "force"))
+        if g and f:
+            verdict.append((sc, abs(g.metrics["material_crosstalk_z_piezo"]), f.metrics["material_crosstalk"]))
+    if verdict:
+        L.append("| scenario | observer | gap-mode z-piezo response to 1.5 x A_H [pm] | force-mode image step [pm] "
+                 "(closed form " + f"{dz * 1e12:.4g}) |")
+        L.append("|---|---|---|---|")
+        for sc, zp, fm in verdict:
+            L.append(f"| {sc} | {model.scenarios[sc].observer or 'none (assumes (2.4))'} | {zp * 1e12:.3g} | {fm * 1e12:.4g} |")
+        sf = [v for v in verdict if model.scenarios[v[0]].observer is None]
+        of = [v for v in verdict if model.scenarios[v[0]].observer is not None]
+        if sf and of:
+            best_sf, best_of = min(v[1] for v in sf), min(v[1] for v in of)
+            answer = ("yes" if best_of < best_sf else "no")
+            L += ["", f"Do the observer loops withstand the Hamaker change better? **{answer}**: in gap mode the "
+                  f"smallest z-piezo response of the observer loops is {best_of * 1e12:.3g} pm against "
+                  f"{best_sf * 1e12:.3g} pm for the laws that assume (2.4). In force mode every loop images the "
+                  "change of the equilibrium itself, as an instrument must; it is the physics, not a control error."]
+    # fastest line rate, state feedback (each observer frame takes tens of seconds at its 1 ns step)
+    if not quick:
+        step_sample, size = samples["step"]
+        L += ["", f"Fastest line rate keeping the RMS height error under {RMS_LIMIT * 1e12:g} pm on the step "
+              f"({pixels[0]} x {pixels[1]} px, bisection in log rate between 1 Hz and 20 kHz):", "",
+              "| scenario | gap mode [Hz] | force mode [Hz] |", "|---|---|---|"]
+        for sc in scenarios:
+            if model.scenarios[sc].observer is not None:
+                L.append(f"| {sc} | not searched | not searched |")
+                continue
+            r = [max_line_rate(model, sc, step_sample, size, pixels, m) for m in ("gap", "force")]
+            L.append(f"| {sc} | {'–' if r[0] is None else f'{r[0]:.3g}'} | {'–' if r[1] is None else f'{r[1]:.3g}'} |")
+        L += ["", "The observer loops were not searched: each of their frames runs at the observers' 1 ns step "
+              "(tens of seconds each)."]
+    imgs = []
+    for key in (("nonlinear", "step", "gap"), ("nonlinear", "step", "force"), ("nonlinear", "domains", "force"),
+                ("combined-hgo", "domains", "gap"), ("nonlinear", "lattice", "gap")):
+        f = frames.get(key)
+        if f is not None:
+            path = picture(f, fig_dir / f"scan_{'_'.join(key)}.png")
+            imgs.append(f"![{' '.join(key)}](figures/{path.name})")
+    L += ["", *imgs, ""]
+    return "\n".join(L) + "\n"
