@@ -146,7 +146,7 @@ def test_float_controller_tracks_double(scenario, loops):
 def test_cascade_float_fails_as_the_analysis_predicts(model, loops):
     """cascaded-ehgo: the sampled loop is stable in double only below Ts = 2.7e-13 s, and
     with its coefficients rounded to float it is unstable at every Ts (spectral radius
-    > 1), so the float controller leaves the double one: the issue's 1 % bound is not met
+    > 1), so the float controller leaves the double one: the 1 % of e_0 bound the others meet fails
     (docs/firmware.md)."""
     Ts = model.scenarios["cascaded-ehgo"].Ts
     assert fw.spectral_radius(describe(model, "cascaded-ehgo"), Ts) < 1 < fw.spectral_radius(describe(model, "cascaded-ehgo"), Ts, np.float32)
