@@ -390,24 +390,32 @@ def bench_sweep(model: ModelFile, quick: bool, tmp: Path) -> dict:
 
 # Imaging frames: (scenario, --dt or None for the scenario's own step). A 128 x 128 frame at
 # 1 kHz lines is 0.128 s of scanning after the 5 ms settling; --quick scans 128 x 16.
-SCAN_CASES = [("nonlinear", None), ("nonlinear", 1e-8), ("combined-hgo", None)]
+SCAN_CASES = [("nonlinear", None), ("nonlinear", 1e-8), ("combined-hgo", None), ("combined-hgo", 1e-8)]
 
 
 def bench_scan(model: ModelFile, quick: bool) -> list[dict]:
     """Wall time of one frame of the step sample per SCAN_CASES row, the build and the
-    stability analysis done first (not timed), and the frame's RMS height error."""
+    stability analysis done first (not timed), the frame's RMS height error, and (for a
+    row with a --dt) the largest difference of its z-piezo image to the same frame at
+    the scenario's own step [m]."""
     from afmgen.imaging import build, scan  # noqa: PLC0415  (the scan rows only)
 
     lines = 16 if quick else 128
     sample = build("step", {"size": (6.4e-8, 6.4e-8), "points": (321, 321)})
-    rows = []
+    rows, own = [], {}
     for scenario, dt in SCAN_CASES:
         scan(model, scenario, sample, (6e-8, 6e-8), (8, 2), 1000.0, "gap", dt=dt)  # build, stability: cached
         t0 = time.perf_counter()
         f = scan(model, scenario, sample, (6e-8, 6e-8), (128, lines), 1000.0, "gap", dt=dt)
+        wall = time.perf_counter() - t0
+        if dt is None:
+            own[scenario] = f
+        ref = own.get(scenario)
+        diff = float(np.max(np.abs(f.channels["z_piezo"] - ref.channels["z_piezo"]))) if dt is not None and ref else None
         rows.append({"scenario": scenario, "dt": f.meta["dt"], "pixels": [128, lines], "line_rate_hz": 1000.0,
-                     "wall_s": time.perf_counter() - t0, "steps": f.meta["steps"],
-                     "rms_height_error_m": f.metrics["rms_height_error"], "step_height_m": f.metrics.get("step_height")})
+                     "wall_s": wall, "steps": f.meta["steps"], "integrator": model.scenarios[scenario].options.integrator,
+                     "rms_height_error_m": f.metrics["rms_height_error"], "step_height_m": f.metrics.get("step_height"),
+                     "z_piezo_diff_to_own_dt_m": diff})
     return rows
 
 
@@ -451,11 +459,13 @@ def render(results: dict) -> str:
     sc_rows = results.get("scan")
     if sc_rows:
         out += ["## afmgen scan (step sample, gap mode, 60 nm frame, 1 kHz lines, after 5 ms settling)", "",
-                "| scenario | step dt [s] | pixels | steps | wall [s] | RMS height error [m] | step height [m] |",
-                "|---|---|---|---|---|---|---|"]
+                "| scenario | integrator, step dt [s] | pixels | steps | wall [s] | RMS height error [m] | step height [m] "
+                "| max z-piezo difference to the scenario's own dt [m] |",
+                "|---|---|---|---|---|---|---|---|"]
         for r in sc_rows:
-            out.append(f"| {r['scenario']} | {r['dt']:.3g} | {r['pixels'][0]} x {r['pixels'][1]} | {r['steps']} | "
-                       f"{r['wall_s']:.2f} | {r['rms_height_error_m']:.3g} | {_fmt(r['step_height_m'], '.5g')} |")
+            out.append(f"| {r['scenario']} | {r['integrator']}, {r['dt']:.3g} | {r['pixels'][0]} x {r['pixels'][1]} | "
+                       f"{r['steps']} | {r['wall_s']:.2f} | {r['rms_height_error_m']:.3g} | "
+                       f"{_fmt(r['step_height_m'], '.5g')} | {_fmt(r['z_piezo_diff_to_own_dt_m'], '.2e')} |")
         out.append("")
     sw = results.get("sweep")
     if sw is not None:
