@@ -40,7 +40,7 @@ from afmgen.errors import BuildError, InputError
 from afmgen.files import source_fingerprint, write_atomic
 from afmgen.fmu.variables import KINDS, UNITS, Variable, offsets, variables
 from afmgen.paths import PACKAGE_DIR, TEMPLATE_DIR
-from afmgen.run.build import CFLAGS, checked, compiler
+from afmgen.run.build import CFLAGS, checked, compiler, run_compiler
 from afmgen.run.derived import cache_root
 from afmgen.spec import facts
 
@@ -197,18 +197,7 @@ def _identity(cc: str) -> str:
 def compile_fmu(folder: Path, sources: list[str], out: Path) -> list[str]:
     """Compile ``sources`` (in ``folder``, with the FMI headers there) into the shared
     object ``out``; BuildError with the compiler's first error line on failure."""
-    cc = compiler()
-    cmd = [cc, *FMU_CFLAGS, "-shared", f"-I{folder}", "-o", str(out), *sources, "-lm"]
-    try:
-        proc = subprocess.run(cmd, cwd=folder, capture_output=True, text=True, timeout=600)
-    except OSError as exc:
-        raise BuildError(f"fmu: cannot run {cc!r} ({exc.strerror})") from None
-    except subprocess.TimeoutExpired:
-        raise BuildError(f"fmu: {cc} did not finish within 600 s") from None
-    if proc.returncode != 0:
-        first = next((line for line in proc.stderr.splitlines() if "error" in line), proc.stderr.strip()[:200])
-        raise BuildError(f"fmu: {cc} failed: {first}")
-    return [cc, *FMU_CFLAGS, "-shared", "-o", out.name, *sources, "-lm"]
+    return run_compiler([*FMU_CFLAGS, "-I."], folder, sources, out, "fmu")  # the headers are in folder, the cwd
 
 
 def _binary(ident: str, files: dict[str, str]) -> tuple[bytes, bool]:

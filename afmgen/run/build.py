@@ -140,20 +140,29 @@ def compile_tree(src: Path, files: dict[str, str], out: Path, log: Path, target:
 
     On failure the compiler's output is kept in ``log`` and the first error line is
     raised as BuildError."""
-    cc = compiler()
     sources = _compiled(files, target)
-    cmd = [cc, *CFLAGS, "-shared", "-o", str(out), *sources, "-lm"]
+    return run_compiler(CFLAGS, src, sources, out, "build", log)
+
+
+def run_compiler(flags: list[str], folder: Path, sources: list[str], out: Path, what: str,
+                 log: Path | None = None) -> list[str]:
+    """``cc flags -shared -o out sources -lm`` in ``folder``; returns the command (with the
+    output's file name). On failure BuildError names ``what`` and the compiler's first
+    error line (the whole output kept in ``log`` when given)."""
+    cc = compiler()
+    cmd = [cc, *flags, "-shared", "-o", str(out), *sources, "-lm"]
     try:
-        proc = subprocess.run(cmd, cwd=src, capture_output=True, text=True, timeout=600)
+        proc = subprocess.run(cmd, cwd=folder, capture_output=True, text=True, timeout=600)
     except OSError as exc:
-        raise BuildError(f"build: cannot run {cc!r} ({exc.strerror})") from None
+        raise BuildError(f"{what}: cannot run {cc!r} ({exc.strerror})") from None
     except subprocess.TimeoutExpired:
-        raise BuildError(f"build: {cc} did not finish within 600 s") from None
+        raise BuildError(f"{what}: {cc} did not finish within 600 s") from None
     if proc.returncode != 0:
-        first = next((l for l in proc.stderr.splitlines() if "error" in l), proc.stderr.strip()[:200])
-        log.write_text(proc.stderr)
-        raise BuildError(f"build: {cc} failed: {first} (full output: {log})")
-    return [cc, *CFLAGS, "-shared", "-o", out.name, *sources, "-lm"]
+        first = next((line for line in proc.stderr.splitlines() if "error" in line), proc.stderr.strip()[:200])
+        if log is not None:
+            log.write_text(proc.stderr)
+        raise BuildError(f"{what}: {cc} failed: {first}" + (f" (full output: {log})" if log is not None else ""))
+    return [cc, *flags, "-shared", "-o", out.name, *sources, "-lm"]
 
 
 def checked(desc: Description, firmware: bool = True) -> safety.Verdict:

@@ -31,9 +31,8 @@ from afmgen.spec.facts import CtrlStatus, SimStatus
 from afmgen.spec.types import ModelFile
 
 CHUNK_SAMPLES = 1_000_000
-# The measured channels of each kind of scenario: names of the plant-state groups the
-# firmware reads, in the order of its y (<s>_ctrl.h, <S>_CTRL_Y_INDEX).
-POSITIONS = ("x_t", "x_p")  # the channels an ADC quantises (velocities of state feedback are taken as measured)
+# The channel groups an ADC quantises (the velocities of state feedback are taken as measured).
+POSITIONS = ("x_t", "x_p")
 
 
 @dataclass(frozen=True)
