@@ -165,11 +165,13 @@ def test_scan_kernels_match_casadi(model):
     (["--sample", "flat:size=1e-8,points=101"], "--size: the frame 2e-08 m x 2e-08 m is outside the sample"),
     (["--sample", "step:wobble=1"], "sample.wobble: unknown key for kind 'step'"),
     (["--sample", "missing.npy"], "--sample: missing.npy: no such file"),
+    (["--sample", "flat:size=2.4e-5,points=3001", "--size", "2e-5", "--pixels", "16", "--line-rate", "2e5"],
+     "--line-rate: 200000 Hz over 2e-05 m needs at least 126 V on x"),  # (6e6 * 1e-5 + 150 * 8) / 10
 ])
 def test_bad_scans_exit_2_and_write_nothing(tmp_path, capsys, args, message):
     out = tmp_path / "scan"
-    code, _, err = run_cli(["scan", "nonlinear", *args, "--size", "2e-8", "--pixels", "16", "--line-rate", "500",
-                            "--out", out], capsys)
+    defaults = ["--size", "2e-8", "--pixels", "16", "--line-rate", "500"]  # a case's own options come later and win
+    code, _, err = run_cli(["scan", "nonlinear", *defaults, *args, "--out", out], capsys)
     assert code == 2 and err.startswith(f"afmgen: {message}") and err.count("\n") == 1, err
     assert not out.exists()
 

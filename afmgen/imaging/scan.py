@@ -21,6 +21,7 @@ from afmgen.design.loop import SCAN_MODES
 from afmgen.errors import InputError
 from afmgen.imaging.dilation import dilate, footprint_radius
 from afmgen.imaging.samples import Sample
+from afmgen.physics.model import raster_voltage_need, shortest_line_period
 from afmgen.run.runtime import Result, saturation_bound, simulate
 from afmgen.spec.types import ModelFile
 
@@ -104,6 +105,11 @@ def plan(model: ModelFile, scenario: str, sample: Sample, size, pixels, line_rat
         raise InputError(f"--sample: its grid ({sample.dx:.3g} m x {sample.dy:.3g} m) is coarser than the scan's pixels "
                          f"({X / N:.3g} m x {Y / M:.3g} m): give the sample more points or the scan fewer pixels")
     T = 1.0 / rate
+    need = raster_voltage_need(model.plant, X / 2, T)  # the same triangle as the raster reference's
+    if need > model.amplifier.u_max[0]:
+        raise InputError(f"--line-rate: {rate:g} Hz over {X:g} m needs at least {need:.4g} V on x "
+                         f"((k_p A + c_p v)/T with A = X/2, v = 4 A x line rate), beyond amplifier.u_max = {model.amplifier.u_max[0]:g} V; "
+                         f"use a line rate <= {1 / shortest_line_period(model.plant, X / 2, model.amplifier.u_max[0]):.3g} Hz")
     half_pixel = T / (4 * N)  # a line: trace and retrace of N pixels each
     k = max(1, math.ceil(half_pixel / dt_req * (1 - 1e-12)))
     step = half_pixel / k
