@@ -34,20 +34,22 @@ def _frame(model, scenario, sample, size, pixels, rate, mode):
     return scan(model, scenario, sample, size, pixels, rate, mode, dt=dt)
 
 
-def max_line_rate(model: ModelFile, scenario: str, sample, size, pixels, mode: str, lo: float = 1.0,
-                  hi: float = 2e4, iterations: int = 6) -> float | None:
+def max_line_rate(model: ModelFile, scenario: str, sample, size, pixels, mode: str, lo: float = 10.0,
+                  hi: float = 2e4, iterations: int = 5) -> float | None:
     """The largest line rate [Hz] in [lo, hi] at which the frame's RMS height error stays
-    below RMS_LIMIT, by bisection in log rate (None if even ``lo`` fails)."""
+    below RMS_LIMIT, by bisection in log rate (None if even ``lo`` fails). A frame's
+    simulated time is its lines over the rate, so the search scans two lines."""
+    pixels = (pixels[0], 2)
     def ok(rate):
         try:
             return _frame(model, scenario, sample, size, pixels, rate, mode).metrics["rms_height_error"] < RMS_LIMIT
         except AfmgenError:
             return False
 
+    if ok(hi):  # the cheap end first: a frame's time falls with the rate
+        return hi
     if not ok(lo):
         return None
-    if ok(hi):
-        return hi
     for _ in range(iterations):
         mid = math.sqrt(lo * hi)
         lo, hi = (mid, hi) if ok(mid) else (lo, mid)
@@ -122,7 +124,7 @@ def section(model: ModelFile, out: Path, quick: bool = False) -> str:
     if not quick:
         step_sample, size = samples["step"]
         L += ["", f"Fastest line rate keeping the RMS height error under {RMS_LIMIT * 1e12:g} pm on the step "
-              f"({pixels[0]} x {pixels[1]} px, bisection in log rate between 1 Hz and 20 kHz):", "",
+              f"({pixels[0]} x 2 px, bisection in log rate between 10 Hz and 20 kHz, five halvings: a factor of 1.27; – : not even at 10 Hz):", "",
               "| scenario | gap mode [Hz] | force mode [Hz] |", "|---|---|---|"]
         for sc in scenarios:
             if model.scenarios[sc].observer is not None:
