@@ -36,6 +36,7 @@ _API = {
     "write_npz": "afmgen.run.runtime",
     "summary": "afmgen.run.runtime",
     "simulate_sampled": "afmgen.run.sampled",
+    "scan": "afmgen.imaging",
     "Adc": "afmgen.run.sampled",
     "generate": "afmgen.codegen",
     "write_tree": "afmgen.codegen",
