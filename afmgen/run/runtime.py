@@ -99,7 +99,8 @@ class Result:
         it has a bandwidth, else the command ``u`` clipped to its range (meta ``amplifier``)."""
         amp = self.meta.get("amplifier") or {"u_max": [np.inf] * 3, "bandwidth": None}
         if amp["bandwidth"]:
-            return self.x[:, -3:]
+            k = amp["state_index"]
+            return self.x[:, k : k + 3]
         lim = np.asarray(amp["u_max"], dtype=float)
         u = self.extra.get("u_held", self.u)  # a sampled run holds a (delayed) command
         return np.where(u > lim, lim, np.where(u < -lim, -lim, u))
@@ -316,7 +317,7 @@ def simulate(
             if observer:
                 saturated -= (np.abs(u0) >= u_max).astype(np.int64)
             amp_sat -= (np.abs(u0) > p_ref[6:9]).astype(np.int64)
-            slewed -= _slew_limited(model, u0, out["x"][0], p_ref[6:9]).astype(np.int64)
+            slewed -= _slew_limited(model, u0, out["x"][0][amp_index(desc)], p_ref[6:9]).astype(np.int64)
         parts.append({k: out[k][keep] for k in ("t", "x", "u", "f_ts")})
         done += out["steps"]
         status = out["status"]
@@ -377,7 +378,8 @@ def simulate(
         "amplifier": {"u_max": [float(v) for v in model.amplifier.u_max],
                       "bandwidth": list(model.amplifier.bandwidth) if model.amplifier.bandwidth else None,
                       "slew_rate": list(model.amplifier.slew_rate) if model.amplifier.slew_rate else None,
-                      "max_saturated_fraction": model.amplifier.max_saturated_fraction},
+                      "max_saturated_fraction": model.amplifier.max_saturated_fraction,
+                      "state_index": amp_index(desc).start if desc.loop.n_a else None},
         "amplifier_saturated_steps": amp_sat.tolist(),
         "amplifier_saturated_fraction": (amp_sat / (done + 1)).tolist(),
         "slew_limited_steps": slewed.tolist(),
@@ -401,15 +403,21 @@ def simulate(
     return result
 
 
-def _slew_limited(model: ModelFile, u: np.ndarray, w: np.ndarray, u_amp: np.ndarray) -> np.ndarray:
-    """(3,) bool: the amplifier's output is at its slew limit at the point (w, command u),
-    the same test the C loop counts (``<p>_sim.c``, saturated[SAT_SLEW])."""
+def amp_index(desc: Description) -> slice:
+    """Where the amplifier's output u_a sits in the loop's state w (empty without a bandwidth)."""
+    k = desc.loop.n_w - desc.loop.n_s - desc.loop.n_a
+    return slice(k, k + desc.loop.n_a)
+
+
+def _slew_limited(model: ModelFile, u: np.ndarray, u_a: np.ndarray, u_amp: np.ndarray) -> np.ndarray:
+    """(3,) bool: the amplifier's output u_a is at its slew limit under the command u, the
+    same test the C loop counts (``<p>_sim.c``, saturated[SAT_SLEW])."""
     amp = model.amplifier
     if amp.slew_rate is None:
         return np.zeros(3, dtype=bool)
     u_in = np.where(u > u_amp, u_amp, np.where(u < -u_amp, -u_amp, u))
     omega = 2 * np.pi * np.asarray(amp.bandwidth)
-    return np.abs(omega * (u_in - w[len(w) - 3 :])) > np.asarray(amp.slew_rate)
+    return np.abs(omega * (u_in - u_a)) > np.asarray(amp.slew_rate)
 
 
 def check_out_path(path: str | Path) -> Path:

@@ -267,7 +267,8 @@ def simulate_sampled(
         "amplifier": {"u_max": [float(v) for v in model.amplifier.u_max],
                       "bandwidth": list(model.amplifier.bandwidth) if model.amplifier.bandwidth else None,
                       "slew_rate": list(model.amplifier.slew_rate) if model.amplifier.slew_rate else None,
-                      "max_saturated_fraction": model.amplifier.max_saturated_fraction},
+                      "max_saturated_fraction": model.amplifier.max_saturated_fraction,
+                      "state_index": facts.N_X if desc.loop.n_a else None},  # the plant's state, then u_a
         "amplifier_saturated_steps": amp_sat.tolist(),
         "amplifier_saturated_fraction": (amp_sat / substep_points).tolist(),
         "slew_limited_steps": slewed.tolist(),
