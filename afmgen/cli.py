@@ -23,14 +23,21 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"afmgen: error: {message}\n")
 
 
-def _seconds(text):
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number > 0 (s), got {text!r}") from None
-    if not (v > 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0 (s), got {text!r}")
-    return v
+def _positive(unit: str):
+    """An argparse type: a finite number > 0 in ``unit``."""
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number > 0 ({unit}), got {text!r}") from None
+        if not (v > 0 and v < float("inf")):
+            raise argparse.ArgumentTypeError(f"must be a finite number > 0 ({unit}), got {text!r}")
+        return v
+
+    return parse
+
+
+_seconds = _positive("s")
 
 
 def _integer(minimum: int):
@@ -100,14 +107,7 @@ def _pair_px(text):
     return (vals[0], vals[-1])
 
 
-def _hz(text):
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0 (Hz), got {text!r}") from None
-    if not (v > 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0 (Hz), got {text!r}")
-    return v
+_hz = _positive("Hz")
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -140,7 +140,8 @@ def test_interrupted_then_resumed_equals_uninterrupted(reference_400, tmp_path, 
     assert load(tmp_path).identical(ds)
 
 
-def test_killed_worker_loses_nothing(reference_400, tmp_path):
+@pytest.mark.parametrize("executor", [{"scheduler": "local:2"}, {"workers": 2}], ids=["LocalCluster", "local pool"])
+def test_killed_worker_loses_nothing(reference_400, tmp_path, executor):
     sweep, ds, _ = reference_400
     killed = []
 
@@ -150,22 +151,7 @@ def test_killed_worker_loses_nothing(reference_400, tmp_path):
             os.kill(pid, signal.SIGKILL)
             killed.append(pid)
 
-    outcome = run_sweep(sweep, tmp_path, scheduler="local:2", on_batch=kill_one)
-    assert killed and outcome.written == 400
-    assert load(tmp_path).identical(ds)
-
-
-def test_killed_local_worker_loses_nothing(reference_400, tmp_path):
-    sweep, ds, _ = reference_400
-    killed = []
-
-    def kill_one(outcome, ex):
-        if not killed:
-            pid = ex.worker_pids()[0]
-            os.kill(pid, signal.SIGKILL)
-            killed.append(pid)
-
-    outcome = run_sweep(sweep, tmp_path, workers=2, on_batch=kill_one)
+    outcome = run_sweep(sweep, tmp_path, on_batch=kill_one, **executor)
     assert killed and outcome.written == 400
     assert load(tmp_path).identical(ds)
 
