@@ -122,9 +122,16 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--model", help="model file (default: models/thesis.toml)")
     s.add_argument("--reference", default="zero", choices=["zero", "raster"], help="reference trajectory")
     s.add_argument("--t-end", type=_seconds, help="simulated time [s]")
-    s.add_argument("--dt", type=_seconds, help="fixed step [s]")
-    s.add_argument("--integrator", choices=list(INTEGRATORS), help="fixed-step method")
-    s.add_argument("--record-every", type=_positive_int, help="record one row every K steps")
+    s.add_argument("--dt", type=_seconds, help="fixed step [s]; adaptive integrators: the unit of the rows' spacing")
+    s.add_argument("--integrator", choices=list(INTEGRATORS),
+                   help="fixed-step (euler, heun, rk4, dopri5, imex) or adaptive (dopri54, etd3) method "
+                        "(docs/integrators.md)")
+    s.add_argument("--record-every", type=_positive_int, help="record one row every K steps (of --dt)")
+    s.add_argument("--rtol", type=float, help="adaptive integrators: relative tolerance, in [1e-13, 1) "
+                                              "(default: the scenario's)")
+    s.add_argument("--atol", type=float, help="adaptive integrators: absolute tolerance on positions [m], >= 0 "
+                                              "(default: rtol * 1e-9 m)")
+    s.add_argument("--max-steps", type=_positive_int, help="adaptive integrators: budget of trial steps (default 1e9)")
     s.add_argument("--out", help="write the recorded rows to FILE.npz")
     s.add_argument("--force", action="store_true",
                    help="run even if --dt is beyond the method's stability bound (with --sampled: even if the "
@@ -274,6 +281,10 @@ def _simulate(args) -> int:
                 raise InputError(f"{name}: applies to a sampled-data run only (add --sampled)")
     elif args.integrator is not None:
         raise InputError("--integrator: not used with --sampled (the plant is integrated by RK4 between samples)")
+    else:
+        for name, value in (("--rtol", args.rtol), ("--atol", args.atol), ("--max-steps", args.max_steps)):
+            if value is not None:
+                raise InputError(f"{name}: not used with --sampled (the plant is integrated by RK4 between samples)")
     model = load_model(args.model)
     try:
         if args.sampled:
@@ -294,6 +305,9 @@ def _simulate(args) -> int:
                 record_every=args.record_every,
                 progress=sys.stderr.isatty(),
                 force=args.force,
+                rtol=args.rtol,
+                atol=args.atol,
+                max_steps=args.max_steps,
             )
     except SimulationFault as fault:
         if args.out is not None and fault.result is not None:

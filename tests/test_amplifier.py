@@ -81,7 +81,7 @@ def test_bandwidth_and_slew_match_the_numpy_loop(model):
     steps counted by the C loop equal those of the rows."""
     var = _clipped(model, 10.0, bandwidth=1e5, slew_rate=2e5)
     n, dt = 3000, 1e-9
-    r = simulate(var, "nonlinear", t_end=n * dt, record_every=1)
+    r = simulate(var, "nonlinear", t_end=n * dt, record_every=1, integrator="rk4")
     assert r.x.shape[1] == 15 and np.all(r.x[0, 12:] == 0)
     f = closed_loop(var, "nonlinear", reference_parameters(var, "zero"))
     want = rk4(f, r.x[0], 0.0, dt, n)

@@ -50,16 +50,16 @@ def test_composite_cost_against_a_closed_form(model):
 
 def test_region_of_attraction_classifies_a_small_grid(model):
     """3 nm (Table 3.2) converges for both; a 0.12 nm gap is inside contact_gap for both;
-    at x_tz,0 = -1.45 nm (0.25 nm gap) the linear controller has not settled after 1 ms,
-    even at the 25x smaller step, while the nonlinear one has (the default step alone
-    faults both)."""
+    at x_tz,0 = -1.45 nm (0.25 nm gap) the linear controller has not settled after 1 ms
+    while the nonlinear one has. The default integrator is error-controlled, so no run is
+    repeated at a smaller step (a fixed rk4 step of 1 ns faulted both there)."""
     roa = A.region_of_attraction(model, heights_nm=(-1.58, -1.45, 3.0), laterals_nm=(0.0,), t_end=1e-3)
     grid, refined = roa["grid"], roa["refined"]
     for c in ("linear", "nonlinear"):
         assert grid[(c, 3.0, 0.0)] == "converged"
         assert grid[(c, -1.58, 0.0)] == "contact"
     assert grid[("nonlinear", -1.45, 0.0)] == "converged"
-    assert ("nonlinear", "-1.45", "0.0") in refined  # failed at the default step first
+    assert refined == {}
     assert grid[("linear", -1.45, 0.0)] == "not converged"
     assert roa["boundary"]["linear_only_fails_nm"] == [-1.45]
 
@@ -80,6 +80,6 @@ def test_epsilon_sweep_small(model):
 def test_trajectory_distance_on_common_times(model):
     from afmgen.run.runtime import simulate
 
-    a = simulate(model, "nonlinear", t_end=1e-5, record_every=100)
-    b = simulate(model, "nonlinear", t_end=1e-5, record_every=50)
+    a = simulate(model, "nonlinear", t_end=1e-5, record_every=100, integrator="rk4")  # the same steps
+    b = simulate(model, "nonlinear", t_end=1e-5, record_every=50, integrator="rk4")
     assert np.all(A.trajectory_distance(a, b) == 0)

@@ -156,7 +156,7 @@ def test_generated_code_states_the_facts(model, scenario, tmp_path):
     for m in facts.INTEGRATORS:
         assert sim[f"{P}_SIM_{m.name.upper()}"] == str(m.id)
     assert sim[f"{P}_SIM_NINTEGRATORS"] == str(len(facts.INTEGRATORS))
-    default = model.scenarios[scenario].options.integrator
+    default = model.scenarios[scenario].fixed_integrator  # the main steps at a fixed dt
     assert sim[f"{P}_SIM_INTEGRATOR"] == f"{P}_SIM_{default.upper()}"
     for suffix in ("", "_f32"):
         ctrl = _macros(files[f"{p}_ctrl{suffix}.h"])

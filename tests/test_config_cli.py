@@ -29,7 +29,10 @@ BAD = [
     (_with("epsilon = 0.1 ", "epsilon = 1.5 "), "bad.toml: plant.epsilon: must be a number in (0, 1) [1], got 1.5"),
     (_with("c_p = 150.0 ", "c_p = -150.0 "), "bad.toml: plant.c_p: must be a finite number >= 0 [N s/m], got -150.0"),
     (_with("r_t = 150e-9 ", ""), "bad.toml: plant.r_t: missing key"),
-    (_with('integrator = "rk4"', 'integrator = "rk45"'), "bad.toml: simulation.integrator: must be one of 'euler', 'heun', 'rk4', 'dopri5', 'imex', got 'rk45'"),
+    (_with('integrator = "etd3"', 'integrator = "rk45"'), "bad.toml: simulation.integrator: must be one of 'euler', 'heun', 'rk4', 'dopri5', 'imex', 'dopri54', 'etd3', got 'rk45'"),
+    (_with("rtol = 3e-8 ", "rtol = 1e-20 "), "bad.toml: simulation.rtol: must be in [1e-13, 1) (below it the error estimate is double-precision round-off), got 1e-20"),
+    (_with('linear = { controller = "linear", rtol = 1e-7 }', 'linear = { controller = "linear", rtol = 0 }'),
+     "bad.toml: scenarios.linear.rtol: must be in [1e-13, 1) (below it the error estimate is double-precision round-off), got 0.0"),
     (_with("record_every = 500", "record_every = 0"), "bad.toml: simulation.record_every: must be an integer >= 1, got 0"),
     (_with("dt = 1e-9 ", "dt = 1.0 "), "bad.toml: simulation.dt: must be <= simulation.t_end (0.005 s), got 1.0"),
     (_with('composite = "derived"', 'composite = "guess"'), "bad.toml: controller.linear.composite: must be one of 'derived', 'printed', got 'guess'"),
@@ -57,10 +60,10 @@ BAD = [
      "bad.toml: output_feedback.saturation_source: must name a state-feedback scenario (linear, nonlinear, pd), got 'combined-hgo'"),
     (_with('cascaded-ehgo = { controller = "nonlinear", observer = "cascaded", integrator = "rk4", dt = 2e-9, Ts = 2e-13 }', 'cascaded-ehgo = { controller = "nonlinear", observer = "cascaded", integrator = "rk4", dt = -2e-9, Ts = 2e-13 }'),
      'bad.toml: scenarios.cascaded-ehgo.dt: must be a finite number > 0 [s], got -2e-09'),
-    (_with('combined-hgo = { controller = "nonlinear", observer = "combined", integrator = "imex" }', 'combined-hgo = { controller = "nonlinear", observer = "kalman", integrator = "imex" }'),
+    (_with('combined-hgo = { controller = "nonlinear", observer = "combined" }', 'combined-hgo = { controller = "nonlinear", observer = "kalman" }'),
      "bad.toml: scenarios.combined-hgo.observer: must be one of 'combined', 'cascaded', got 'kalman'"),
     (_with('pd = { controller = "pd" }', 'pd = { controller = "pd", gains = 1 }'),
-     'bad.toml: scenarios.pd.gains: unknown key (allowed: controller, observer, integrator, dt, Ts)'),
+     'bad.toml: scenarios.pd.gains: unknown key (allowed: controller, observer, integrator, dt, Ts, rtol, atol)'),
     (_with('law = "thesis" ', 'law = "kalman" '),
      "bad.toml: firmware.law: must be one of 'thesis', 'dlqr', got 'kalman'"),
     (_with('pd = { controller = "pd" }', 'pd = { controller = "pd", Ts = 0 }'),
@@ -96,7 +99,9 @@ def test_thesis_model_loads():
     assert m.scenarios["combined-hgo"].observer == "combined" and m.scenarios["pd"].observer is None
     # merged options: the scenario's own integrator/dt/Ts over [simulation] and [firmware]
     assert m.scenarios["cascaded-ehgo"].options.dt == 2e-9 and m.scenarios["cascaded-ehgo"].Ts == 2e-13
-    assert m.scenarios["combined-hgo"].options.integrator == "imex" and m.scenarios["pd"].options.dt == 1e-9
+    assert m.scenarios["combined-hgo"].options.integrator == "etd3" and m.scenarios["pd"].options.dt == 1e-9
+    assert m.scenarios["linear"].options.rtol == 1e-7 and m.scenarios["pd"].options.rtol == 3e-8
+    assert m.scenarios["cascaded-ehgo"].options.integrator == "rk4"
     assert m.scenarios["pd"].Ts == m.firmware.Ts == 1e-9
 
 
@@ -114,6 +119,12 @@ BAD_INPUT = [
     (["simulate", "pd", "--out", "run.csv"], "afmgen: --out: must end in .npz, got 'run.csv'"),
     (["simulate", "pd", "--out", "no/such/r.npz"], "afmgen: --out: folder 'no/such' does not exist"),
     (["simulate", "pd", "--t-end", "1e300"], "afmgen: --t-end/--dt: the number of steps must be below 2**62"),
+    (["simulate", "pd", "--rtol", "0"], "afmgen: --rtol: must be a number in [1e-13, 1)"),
+    (["simulate", "pd", "--rtol", "1e-20"], "afmgen: --rtol: must be a number in [1e-13, 1)"),
+    (["simulate", "pd", "--rtol", "nan"], "afmgen: --rtol: must be a number in [1e-13, 1)"),
+    (["simulate", "pd", "--atol=-1e-9"], "afmgen: --atol: must be a finite number >= 0 m"),
+    (["simulate", "pd", "--integrator", "rk4", "--rtol", "1e-6"], "afmgen: --rtol: only with an adaptive integrator"),
+    (["simulate", "pd", "--max-steps", "0"], "argument --max-steps: must be an integer >= 1, got '0'"),
     (["generate", "--out", "no/such/gen"], "afmgen: --out: folder 'no/such' does not exist"),
 ]
 
@@ -165,7 +176,8 @@ def test_undamped_model_is_refused_by_design(tmp_path, capsys):
 
 def test_cli_simulate_summary_and_npz(tmp_path, capsys):
     out = tmp_path / "r.npz"
-    code, stdout, err = run_cli(["simulate", "nonlinear", "--t-end", "1e-4", "--record-every", "1000", "--out", out], capsys)
+    code, stdout, err = run_cli(["simulate", "nonlinear", "--t-end", "1e-4", "--record-every", "1000", "--integrator",
+                                 "rk4", "--out", out], capsys)
     assert code == 0, err
     assert "steps 100000" in stdout and "peak |u| [V]" in stdout
     data = np.load(out)
@@ -173,17 +185,31 @@ def test_cli_simulate_summary_and_npz(tmp_path, capsys):
 
 
 def test_cli_fault_exit_3(tmp_path, capsys):
-    """A start 0.25 nm from the sample (outside contact_gap, so the file loads; a start in
-    contact is refused at load, tests/test_plausibility.py) jumps to contact during the run
-    (with the thesis' unbounded amplifier: a 10 V range changes the run)."""
+    """A tip thrown at the sample (5 m/s from 1 nm above z_b) reaches contact_gap after
+    0.5 ns: exit code 3 with one line naming the time and the state. dopri54 at rtol
+    1e-10 puts the contact at 5.0070e-10 s; the default (etd3) lands on a step end within
+    1e-13 s of it, rk4 at 1e-12 s at step 501. (A start at rest 0.25 nm above z_b, which rk4 at
+    its 1e-9 s default reported as a jump-to-contact at 5.4e-7 s, recovers when integrated to
+    tolerance.)"""
     m = tmp_path / "contact.toml"
-    text = _with("x_t = 3e-9 ", "x_t = [3e-9, 3e-9, -1.45e-9] ")
-    m.write_text(text.replace("\nu_max = 10.0                 # V       output range", "\nu_max = inf                  # V       output range"))
+    m.write_text(_with("x_t = 3e-9 ", "x_t = [3e-9, 3e-9, 1e-9] ").replace("v_t = 0.0 ", "v_t = [0.0, 0.0, -5.0] "))
     out = tmp_path / "f.npz"
     code, _, err = run_cli(["simulate", "nonlinear", "--model", m, "--t-end", "1e-6", "--out", out], capsys)
-    assert code == 3
-    assert "jump-to-contact" in err and "at t = 5.4e-07 s (step 540)" in err
-    assert "Traceback" not in err
+    assert code == 3 and "jump-to-contact" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    t_fault = float(err.split("at t = ")[1].split(" s")[0])
+    assert abs(t_fault - 5.007e-10) < 1e-13
+    code, _, err = run_cli(["simulate", "nonlinear", "--model", m, "--t-end", "1e-6", "--integrator", "rk4", "--dt",
+                            "1e-12", "--record-every", "100"], capsys)
+    assert code == 3 and "at t = 5.01e-10 s (step 501)" in err
+
+
+def test_cli_adaptive_budget_exit_3(tmp_path, capsys):
+    """An exhausted step budget stops the run with exit code 3 and one line naming the
+    time and the state (the non-finite trials: tests/test_adaptive.py)."""
+    code, _, err = run_cli(["simulate", "nonlinear", "--t-end", "1e-4", "--max-steps", "100"], capsys)
+    assert code == 3 and "step budget exhausted" in err and "at t = " in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
 
 
 def test_binary_model_file_exit_2(tmp_path, capsys):

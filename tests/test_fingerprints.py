@@ -18,7 +18,8 @@ def test_results_are_bit_identical_to_fingerprints(model, scenario, reference):
     from afmgen.run.runtime import simulate
 
     ref = np.load(FINGERPRINTS / f"{scenario}_{reference}.npz")
-    r = simulate(model, scenario, reference=reference, t_end=1e-4, record_every=400)
+    r = simulate(model, scenario, reference=reference, t_end=1e-4, record_every=400,
+                 integrator=model.scenarios[scenario].fixed_integrator)
     for name in ("t", "x", "u", "f_ts", "ref"):
         got = getattr(r, name)
         assert got.shape == ref[name].shape, name

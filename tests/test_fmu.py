@@ -131,7 +131,8 @@ def test_closed_loop_reproduces_simulate(model, fmus, scenario, reference):
     afmgen.simulate (the same C loop, cut into communication steps)."""
     d = afmgen.describe(model, scenario)
     dt, every, n = d.scenario.options.dt, 500, 40
-    res = afmgen.simulate(model, scenario, reference=reference, t_end=n * every * dt, record_every=every)
+    res = afmgen.simulate(model, scenario, reference=reference, t_end=n * every * dt, record_every=every,
+                          integrator=model.scenarios[scenario].fixed_integrator)  # the FMU steps at a fixed dt
     p = reference_parameters(model, reference, saturation_bound(model, reference) if d.observer else (10.0,) * 3)
     start = dict(zip(["amplitude_x", "line_period", "line_step_y", "u_max_x", "u_max_y", "u_max_z"], p))
     names = [f"{c}_{a}" for c in ("x_t", "v_t", "x_p", "v_p") for a in "xyz"] + ["u_x", "u_y", "u_z", "f_ts"]

@@ -131,11 +131,15 @@ def test_combined_force_estimate_tracks_f_ts(runs):
     assert np.max(np.abs(a["xhat_t"] - of.x_t)[w]) < 1e-3 * 3e-9  # estimates converged
 
 
-def test_saturation_active_only_during_peaking(runs):
+def test_saturation_active_only_during_peaking(model, runs):
+    """The law (5.10) is at its bound while the observer peaks, the first ~2 ns (rows every
+    10 ps), and never after 1 us; the peak over every step reaches the bound."""
     _, of = runs
-    sat = np.isclose(np.abs(of.u), np.array(of.meta["u_max"]), rtol=1e-12).any(axis=1)
-    assert sat[of.t < 1e-7].any()  # peaking of the high-gain observer
-    assert not sat[of.t > 1e-6].any()
+    assert of.meta["peak_abs_u"] == pytest.approx(of.meta["u_max"], rel=1e-12)
+    fine = simulate(model, "combined-hgo", t_end=2e-6, dt=1e-11, record_every=1)
+    sat = np.isclose(np.abs(fine.u), np.array(fine.meta["u_max"]), rtol=1e-12).any(axis=1)
+    assert sat[fine.t < 1e-8].any()  # peaking of the high-gain observer
+    assert not sat[fine.t > 1e-6].any()
     assert of.meta["u_max"] == pytest.approx(1.2 * np.array([1.571983, 1.571983, 1.576624]), rel=1e-5)
 
 

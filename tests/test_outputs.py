@@ -187,7 +187,7 @@ def test_main_help(model, mains, scenario, flag):
     assert f"simulated time [s] (default {sc.options.t_end:g})" in text
     assert f"fixed step [s] (default {sc.options.dt:g})" in text
     assert "reference (default zero)" in text and "saturation bound of |u| per axis [V] (default: none)" in text
-    assert f"every {sc.options.record_every} steps" in text and f"integrator {sc.options.integrator}" in text
+    assert f"every {sc.options.record_every} steps" in text and f"integrator {sc.fixed_integrator}" in text
     cols, _ = _expected_header(scenario)
     lines = text.splitlines()
     described = lines[lines.index("columns:") + 1:]

@@ -23,7 +23,8 @@ def _from_rows(r):
 def _runs(model, scenario, t_end, ks):
     from afmgen.run.runtime import simulate
 
-    return {k: simulate(model, scenario, reference="raster", t_end=t_end, record_every=k) for k in ks}
+    fixed = model.scenarios[scenario].fixed_integrator  # fixed steps: the same steps whatever record_every
+    return {k: simulate(model, scenario, reference="raster", t_end=t_end, record_every=k, integrator=fixed) for k in ks}
 
 
 @pytest.fixture(scope="module")
@@ -72,9 +73,10 @@ def test_chunking_keeps_peaks_and_counts(model, monkeypatch):
     gives the same maxima and counts as one call."""
     from afmgen.run import runtime
 
-    one = runtime.simulate(model, OUTPUT_FEEDBACK[0], reference="raster", t_end=2e-5, record_every=7)
+    fixed = model.scenarios[OUTPUT_FEEDBACK[0]].fixed_integrator
+    one = runtime.simulate(model, OUTPUT_FEEDBACK[0], reference="raster", t_end=2e-5, record_every=7, integrator=fixed)
     monkeypatch.setattr(runtime, "CHUNK_STEPS", 70)
-    many = runtime.simulate(model, OUTPUT_FEEDBACK[0], reference="raster", t_end=2e-5, record_every=7)
+    many = runtime.simulate(model, OUTPUT_FEEDBACK[0], reference="raster", t_end=2e-5, record_every=7, integrator=fixed)
     for key in (*PEAKS, "saturated_fraction"):
         assert many.meta[key] == one.meta[key], key
     assert np.array_equal(many.u, one.u)

@@ -75,7 +75,7 @@ def test_decimation_and_chunking(model, monkeypatch):
 
 
 def test_npz_output(model, tmp_path):
-    res = simulate(model, "linear", reference="raster", t_end=2e-5, dt=1e-9, record_every=50)
+    res = simulate(model, "linear", reference="raster", t_end=2e-5, dt=1e-9, record_every=50, integrator="rk4")
     out = tmp_path / "run.npz"
     runtime.write_npz(res, out)
     data = np.load(out)
@@ -113,7 +113,7 @@ def test_jump_to_contact_mid_run_keeps_rows(model):
     x0 = initial_state(model)
     x0[2], x0[5], x0[11] = 1e-9, -5.0, -5.0
     with pytest.raises(SimulationFault) as info:
-        simulate(model, "nonlinear", t_end=1e-6, dt=1e-12, record_every=50, x0=x0)
+        simulate(model, "nonlinear", t_end=1e-6, dt=1e-12, record_every=50, x0=x0, integrator="rk4")
     res = info.value.result
     fault = res.meta["fault"]
     assert "jump-to-contact" in str(info.value)

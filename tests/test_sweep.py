@@ -17,7 +17,6 @@ from conftest import run_cli
 from afmgen.physics.model import initial_state
 from afmgen.run.metrics import composite_cost, settling_time
 from afmgen.run.runtime import simulate
-from afmgen.errors import SimulationFault
 from afmgen.spec.schema import with_changes
 from afmgen.sweep import load, parse_sweep, run_sweep
 from afmgen.sweep.engine import plan
@@ -49,20 +48,17 @@ def test_400_runs_local_default(reference_400):
     sweep, ds, outcome = reference_400
     assert ds["status"].shape == (1, 20, 20) and sweep.size == 400
     assert bool(ds["done"].all()) and outcome.written == 400
-    # the lowest height faults (the repulsion throws the tip off: divergence): results, with their fault time
-    contact = ds["status"].values > 0
-    assert 0 < contact.sum() < 400
-    assert np.all(np.isfinite(ds["fault_time"].values[contact]))
-    assert np.all(np.isnan(ds["fault_time"].values[~contact]))
-    # one faulted point against the direct run
-    i = np.argwhere(contact[0])[0]
-    h, lat = float(ds["height"][i[0]]), float(ds["lateral"][i[1]])
+    # integrated to its tolerance, every start recovers: the lowest heights are thrown ~70 nm up by
+    # the repulsion and come back (a fixed rk4 step of 1 ns is unstable there and reported a divergence)
+    assert int((ds["status"].values > 0).sum()) == 0
+    low = float(ds["peak_abs_e1"].values[0, 0, 0, 2])
+    assert 6e-8 < low < 8e-8
+    # the lowest, lateral-0 point against the direct run
+    h, lat = float(ds["height"][0]), float(ds["lateral"][0])
     model = sweep.model
     full = with_changes(model, {("initial", "x_t"): (lat, 3e-9, h)}, "direct")
-    with pytest.raises(SimulationFault) as fault:
-        simulate(full, "nonlinear", t_end=2e-5, record_every=sweep.record_every_for("nonlinear"))
-    assert fault.value.result.meta["fault"]["t"] == float(ds["fault_time"].values[0, i[0], i[1]])
-    assert list(ds["peak_abs_e1"].values[0, i[0], i[1]]) == fault.value.result.meta["peak_abs_e1"]
+    res = simulate(full, "nonlinear", t_end=2e-5, record_every=sweep.record_every_for("nonlinear"))
+    assert list(ds["peak_abs_e1"].values[0, 0, 0]) == res.meta["peak_abs_e1"]
 
 
 def test_400_runs_dask_local_cluster_identical(reference_400, tmp_path):
@@ -95,13 +91,6 @@ values = [-1.2e-9, 1e-9, 3e-9]
             variant = with_changes(model, {("plant", "A_H"): scale * model.plant.A_H,
                                            ("initial", "x_t"): (3e-9, 3e-9, h)}, "direct")
             at = (0, a, b)
-            if scale == 2.0 and h < 0:  # stronger attraction, 0.5 nm above the sample: jump-to-contact
-                with pytest.raises(SimulationFault, match="jump-to-contact") as fault:
-                    simulate(variant, "nonlinear", t_end=1e-4, record_every=rec)
-                assert int(ds["status"].values[at]) == 2 and not bool(ds["converged"].values[at])
-                assert float(ds["fault_time"].values[at]) == fault.value.result.meta["fault"]["t"]
-                assert np.isnan(ds["J_c"].values[at]) and np.all(np.isnan(ds["settling_time"].values[at]))
-                continue
             res = simulate(variant, "nonlinear", t_end=1e-4, record_every=rec)
             assert int(ds["status"].values[at]) == 0
             assert list(ds["peak_abs_e1"].values[at]) == res.meta["peak_abs_e1"]

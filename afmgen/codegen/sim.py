@@ -120,7 +120,7 @@ def integrator_rows() -> list[dict]:
     their coefficients as C literals (zeros left out)."""
     rows = []
     for m in facts.INTEGRATORS:
-        row = dict(name=m.name, id=m.id, order=m.order, comment=m.comment, explicit=m.explicit)
+        row = dict(name=m.name, id=m.id, order=m.order, comment=m.comment, explicit=m.explicit, adaptive=m.adaptive)
         if m.explicit:
             tab = m.tableau
             row.update(
@@ -174,9 +174,12 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         D=[c_literal(x) for x in lin["imex_scaling"]],
         Ls=[c_literal(x) for row in lin["L_scaled"] for x in row],
         L_rows=[[(k, c_literal(c)) for k, c in enumerate(row) if c != 0] for row in lin["L"]],
+        J_rows=[[(k, c_literal(c)) for k, c in enumerate(row) if c != 0] for row in lin["J"]],
         # the block solve covers the indices a + 3 k of the three axes: every state must be one
         # (a force loop's zeta is not, so that loop takes the full solve)
         axis_decoupled=len(axis_blocks(L)) == 3 and n_w % 3 == 0,
+        # the same for the exponential method's tables (functions of J)
+        j_decoupled=len(axis_blocks(np.array(lin["J"]), L)) == 3 and n_w % 3 == 0,
         sizes=sizes,
         max_w=max(s["w"] for s in sizes.values()),
         max_iw=max(s["iw"] for s in sizes.values()),
@@ -192,7 +195,9 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         dt=c_literal(opts["dt"]),
         t_end=c_literal(opts["t_end"]),
         record_every=opts["record_every"],
-        default_integrator=opts["integrator"],  # a name of facts.INTEGRATORS (checked on load)
+        # the standalone main steps at a fixed dt: the default integrator, or for an adaptive
+        # default its fixed-step counterpart (facts.Integrator.fixed)
+        default_integrator=j["fixed_integrator"],
         p_raster=[c_literal(v) for v in ref_raster],
         p_raster_c=[c_or_inf(v) for v in p_values["raster"]],
         p_zero_c=[c_or_inf(v) for v in p_values["zero"]],
@@ -221,7 +226,7 @@ def sources(desc: Description) -> dict[str, str]:
     fns = desc.loop.functions
     p = c_name(j["scenario"])
     files = {k: banner(j) + v for k, v in kernel_sources(fns, p).items()}
-    ctx = context(j, fns)
+    ctx = context({**j, "fixed_integrator": desc.scenario.fixed_integrator}, fns)
     env = environment()
     for tpl, out in TEMPLATES:
         files[out.format(p=p)] = env.get_template(tpl).render(**ctx)

@@ -196,7 +196,7 @@ def closed_loop_variables(desc: Description) -> list[Variable]:
                      "integrator step; a communication step must be a whole number of dt", "dt"))
     names = ", ".join(f"{m.id} {m.name}" for m in facts.INTEGRATORS)
     out.append(Variable("integrator", "Integer", "parameter", "fixed", "exact",
-                        facts.INTEGRATOR_ID[desc.scenario.options.integrator], None, f"fixed-step method: {names}",
+                        facts.INTEGRATOR_ID[desc.scenario.fixed_integrator], None, f"fixed-step method: {names}",
                         "integrator"))
     out += _limits(desc)
     out += _constants(desc)

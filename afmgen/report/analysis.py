@@ -19,6 +19,7 @@ from afmgen.errors import AfmgenError
 from afmgen.design.description import describe
 from afmgen.physics.model import initial_state
 from afmgen.run.metrics import composite_cost, settling_time, sp_coordinates, trapezoid  # noqa: F401  (used by report, figures)
+from afmgen.spec import facts
 from afmgen.run.runtime import Result, simulate, simulator, stable_step  # noqa: F401  (simulate: used by report)
 
 EPSILONS = (0.1, 0.05, 0.02, 0.01)
@@ -114,7 +115,8 @@ def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_
     varied. A run converges when no fault (jump-to-contact, divergence) stopped it and
     every axis' tip error ends within 2 % of its start, or of 1 nm if it started smaller. A run that
     fails at the model's step is repeated at 5x and then 25x smaller steps and counts as
-    failed only if it fails at the smallest (``refined``: the earlier outcomes)."""
+    failed only if it fails at the smallest (``refined``: the earlier outcomes); with an
+    adaptive default integrator (error-controlled) the first outcome is final."""
     heights_nm = heights_nm if heights_nm is not None else (-1.4, -1.2, -1.0, -0.8, -0.5, 0.5, 1, 3, 10, 30, 100, 300, 1000)
     laterals_nm = laterals_nm if laterals_nm is not None else (0.0, 3.0, 30.0, 300.0, 3000.0)
     base = initial_state(model)
@@ -141,10 +143,13 @@ def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_
     # The step check linearises at the origin; near contact the force's own stiffness
     # (f_ts' reaches 2.4e7 N/m at a 0.32 nm gap) makes the default step too large, so a
     # failure counts only if it persists at smaller steps.
+    # An adaptive default (afmgen.spec.facts.ADAPTIVE) has met its tolerance already: its
+    # outcome stands.
     dt0 = model.simulation.dt
     outcome = {r.label: outcome_of(*done[r.label]) for r in runs}
     refined = {}
-    for factor in (5, 25):
+    adaptive = all(facts.INTEGRATOR[model.scenario(c).options.integrator].adaptive for c in ("linear", "nonlinear"))
+    for factor in () if adaptive else (5, 25):
         retry = [Run(r.label, r.model, r.scenario, r.t_end, dt=dt0 / factor, x0=r.x0, record_every=200 * factor)
                  for r in runs if outcome[r.label] != "converged"]
         if not retry:

@@ -27,12 +27,17 @@ from afmgen.physics.observers import STATE_NAMES
 from afmgen.design.safety import stability_fingerprint
 from afmgen.run.build import Built, cache_key, ensure_built
 from afmgen.run.derived import cached
+from afmgen.run import adaptive as ad
+from afmgen.spec import facts
 from afmgen.spec.facts import SimStatus
 from afmgen.spec.schema import INTEGRATORS
 from afmgen.spec.types import ModelFile
 
 REFERENCES = ("zero", "raster")
 CHUNK_STEPS = 10_000_000
+CHUNK_ROWS = 100_000  # output times per call of the adaptive loop (progress; the result does not depend on it)
+MAX_STEPS = 10**9  # default budget of trial steps of an adaptive run
+H_MAX_SAFETY = 0.9  # DOPRI54's largest step: this fraction of its stability bound on the linearised loop
 TURNAROUND = 0.05  # fraction of the line period left out on each side of a raster event (summary)
 # Units of the dimensional entries of Result.meta (also written into it as meta["units"]).
 META_UNITS = {
@@ -206,6 +211,11 @@ def stable_step(desc: Description, integrator: str) -> tuple[float, float]:
     description and kept in the derived-results cache."""
     J, L = desc.loop.J, desc.loop.L
     code = stability_fingerprint()
+    method = facts.INTEGRATOR[integrator]
+    if method.name == "etd3":  # J itself is integrated exactly: the linearised loop is stable at every step
+        a = cached([desc.sha256, code, "abscissa"], lambda: max(float(ev.real.max()) for ev in eigenvalues(J)))
+        return float("inf"), float(a)
+    integrator = method.fixed or integrator  # DOPRI54 steps with the dopri5 tableau
     h = cached([desc.sha256, code, "largest_stable_step", integrator], lambda: largest_stable_step(J, L, integrator))
     a = cached([desc.sha256, code, "abscissa"], lambda: max(float(ev.real.max()) for ev in eigenvalues(J)))
     return float(h), float(a)
@@ -229,6 +239,9 @@ def simulate(
     progress: bool = False,
     force: bool = False,
     scan: tuple[str, np.ndarray, tuple, np.ndarray] | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+    max_steps: int | None = None,
 ) -> Result:
     """Simulate the physical plant (2.2) in closed loop with the scenario's controller
     (and observer, for output feedback; observer states start at 0 as in the thesis).
@@ -243,11 +256,19 @@ def simulate(
     geometry (x0, y0, dx, dy) [m], and the run-time parameters p (frame half-size, line
     period, line step, law bound, amplifier range, settling time; ``reference`` is then
     ignored).
+
+    An adaptive ``integrator`` (afmgen.spec.facts.ADAPTIVE: dopri54, etd3) chooses its
+    steps to meet ``rtol`` (1) and ``atol`` (m, for positions; the other states' follow
+    from it, :func:`afmgen.run.adaptive.atol_vector`); ``dt`` and ``record_every`` then
+    only place the rows (every record_every dt, the fixed-step rows' times), and
+    ``max_steps`` bounds the trial steps. Defaults: the scenario's ``rtol``/``atol``.
     """
     sc = model.scenario(scenario)
     sim = sc.options
     t_end = sim.t_end if t_end is None else t_end
     dt = sim.dt if dt is None else dt
+    if integrator is None and rtol is not None and not facts.INTEGRATOR[sim.integrator].adaptive:
+        integrator = "dopri54" if sim.integrator != "imex" else "etd3"  # --rtol alone: the adaptive method of its kind
     integrator = sim.integrator if integrator is None else integrator
     record_every = sim.record_every if record_every is None else record_every
     for name, val in (("--t-end", t_end), ("--dt", dt)):
@@ -257,6 +278,13 @@ def simulate(
         raise InputError(f"--dt: must be <= --t-end ({t_end} s), got {dt}")
     if integrator not in INTEGRATORS:
         raise InputError(f"--integrator: must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
+    adaptive = facts.INTEGRATOR[integrator].adaptive
+    if adaptive:
+        rtol, atol, max_steps = _tolerances(sim, rtol, atol, max_steps)
+    elif rtol is not None or atol is not None or max_steps is not None:
+        what = "--rtol" if rtol is not None else "--atol" if atol is not None else "--max-steps"
+        raise InputError(f"{what}: only with an adaptive integrator ({', '.join(facts.ADAPTIVE)}); {integrator} steps "
+                         f"at the fixed --dt")
     if not isinstance(record_every, int) or not 1 <= record_every < 2**62:
         raise InputError(f"--record-every: must be an integer in [1, 2**62), got {record_every!r}")
     observer = sc.observer
@@ -279,7 +307,7 @@ def simulate(
     built = ensure_built(desc, force=force)  # refuses an unstable loop unless force (afmgen.design.safety)
     simr = _load_wrapper(built)
     h_stable, _ = stable_step(desc, integrator)
-    if dt > h_stable and not force:
+    if not adaptive and dt > h_stable and not force:
         raise InputError(
             f"--dt: {dt:g} s is beyond the stability bound of {integrator} on this closed loop "
             f"(largest stable step {h_stable:.4g} s); use a smaller --dt, another --integrator, or --force"
@@ -291,43 +319,12 @@ def simulate(
         p_ref = np.asarray(scan[3], dtype=float)
         u_max = p_ref[3:6]
     surface = (scan[1], scan[2]) if scan else None
-    chunk = max(1, CHUNK_STEPS // record_every) * record_every
-    parts, done, x, status, bar = [], 0, x0, SimStatus.OK, None
-    peak_e1, peak_u, peak_f = np.zeros(3), np.zeros(3), 0.0
-    saturated, amp_sat, slewed = (np.zeros(3, dtype=np.int64) for _ in range(3))
-    if progress and n_steps > chunk:
-        from tqdm import tqdm  # noqa: PLC0415
-
-        bar = tqdm(total=n_steps, unit="step", unit_scale=True, file=sys.stderr, leave=False)
-    while True:
-        n = min(chunk, n_steps - done)
-        out = simr.run(x, done, dt, n, record_every, integrator, p_ref, limits, **({"surface": surface} if scan else {}))
-        keep = slice(0 if not parts else 1, None)  # the first row repeats the previous chunk's last
-        # peaks over every step of the chunk (its start point included): max of the maxima,
-        # sum of the counts, less the start point of a continued chunk (the previous chunk's
-        # last point, counted there already; the same u, so the same test |u| >= u_max)
-        peak_e1 = np.maximum(peak_e1, out["peak_abs_e1"])
-        peak_u = np.maximum(peak_u, out["peak_abs_u"])
-        peak_f = max(peak_f, out["peak_abs_f_ts"])
-        saturated += out["saturated_steps"]
-        amp_sat += out["amplifier_saturated_steps"]
-        slewed += out["slew_limited_steps"]
-        if parts and len(out["u"]):
-            u0 = out["u"][0]
-            if observer:
-                saturated -= (np.abs(u0) >= u_max).astype(np.int64)
-            amp_sat -= (np.abs(u0) > p_ref[6:9]).astype(np.int64)
-            slewed -= _slew_limited(model, u0, out["x"][0][amp_index(desc)], p_ref[6:9]).astype(np.int64)
-        parts.append({k: out[k][keep] for k in ("t", "x", "u", "f_ts")})
-        done += out["steps"]
-        status = out["status"]
-        if bar is not None:
-            bar.update(out["steps"])
-        if status != SimStatus.OK or done >= n_steps:
-            break
-        x = out["x_final"]
-    if bar is not None:
-        bar.close()
+    run = _run_adaptive if adaptive else _run_fixed
+    r = run(simr, model, desc, integrator, x0, n_steps, dt, record_every, p_ref, u_max, limits, surface, progress,
+            rtol=rtol, atol=atol, max_steps=max_steps, h_stable=h_stable, scan=scan)
+    parts, status, done, points = r["parts"], r["status"], r["steps"], r["points"]
+    peak_e1, peak_u, peak_f = r["peak_e1"], r["peak_u"], r["peak_f"]
+    saturated, amp_sat, slewed = r["saturated"], r["amp_sat"], r["slewed"]
     wall = time.perf_counter() - wall0
     t = np.concatenate([p["t"] for p in parts])
     rec = {k: np.concatenate([p[k] for p in parts]) for k in ("x", "u", "f_ts")}
@@ -371,7 +368,7 @@ def simulate(
         "peak_abs_u": peak_u.tolist(),
         "peak_abs_f_ts": float(peak_f),
         "saturated_steps": saturated.tolist(),
-        "saturated_fraction": (saturated / (done + 1)).tolist(),
+        "saturated_fraction": (saturated / points).tolist(),
         # the amplifier ([amplifier]): its range u_amp (3,) V, bandwidth (3,) Hz or None,
         # slew_rate (3,) V/s or None; points whose command exceeded the range, or whose
         # output was slew-limited, per axis, and their fractions of the steps + 1 points
@@ -381,17 +378,15 @@ def simulate(
                       "max_saturated_fraction": model.amplifier.max_saturated_fraction,
                       "state_index": amp_index(desc).start if desc.loop.n_a else None},
         "amplifier_saturated_steps": amp_sat.tolist(),
-        "amplifier_saturated_fraction": (amp_sat / (done + 1)).tolist(),
+        "amplifier_saturated_fraction": (amp_sat / points).tolist(),
         "slew_limited_steps": slewed.tolist(),
-        "slew_limited_fraction": (slewed / (done + 1)).tolist(),
-        "flags": amplifier_flags(model, amp_sat, slewed, done + 1),
+        "slew_limited_fraction": (slewed / points).tolist(),
+        "flags": amplifier_flags(model, amp_sat, slewed, points),
+        **r["meta"],
     }
     result = Result(t=t, x=rec["x"], u=rec["u"], f_ts=rec["f_ts"], ref=ref, meta=meta, wall_s=wall, steps=done)
     if status != SimStatus.OK:
-        bad = out["x_final"]
-        at_start = len(out["t"]) == 0  # the state handed to the loop was already bad
-        step_fault = done if at_start else done + 1
-        t_fault = step_fault * dt
+        bad, t_fault, step_fault = r["fault"]["state"], r["fault"]["t"], r["fault"]["step"]
         z_b = desc.z_b
         msg = (
             f"simulation: {STATUS_TEXT.get(status, 'fault')} at t = {t_fault:.6g} s (step {step_fault}); "
@@ -401,6 +396,140 @@ def simulate(
         meta["fault"] = {"t": t_fault, "step": step_fault, "state": bad.tolist()}
         raise SimulationFault(msg, result)
     return result
+
+
+def _run_fixed(simr, model, desc, integrator, x0, n_steps, dt, record_every, p_ref, u_max, limits, surface, progress,
+               **_) -> dict:
+    """The fixed-step loop, in chunks of whole recording periods: rows, status, peaks and
+    counts over every step (the start point included, once)."""
+    observer = desc.scenario.observer
+    scan = surface is not None
+    chunk = max(1, CHUNK_STEPS // record_every) * record_every
+    parts, done, x, status, bar = [], 0, x0, SimStatus.OK, None
+    peak_e1, peak_u, peak_f = np.zeros(3), np.zeros(3), 0.0
+    saturated, amp_sat, slewed = (np.zeros(3, dtype=np.int64) for _ in range(3))
+    if progress and n_steps > chunk:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        bar = tqdm(total=n_steps, unit="step", unit_scale=True, file=sys.stderr, leave=False)
+    while True:
+        n = min(chunk, n_steps - done)
+        out = simr.run(x, done, dt, n, record_every, integrator, p_ref, limits, **({"surface": surface} if scan else {}))
+        keep = slice(0 if not parts else 1, None)  # the first row repeats the previous chunk's last
+        # peaks over every step of the chunk (its start point included): max of the maxima,
+        # sum of the counts, less the start point of a continued chunk (the previous chunk's
+        # last point, counted there already; the same u, so the same test |u| >= u_max)
+        peak_e1 = np.maximum(peak_e1, out["peak_abs_e1"])
+        peak_u = np.maximum(peak_u, out["peak_abs_u"])
+        peak_f = max(peak_f, out["peak_abs_f_ts"])
+        saturated += out["saturated_steps"]
+        amp_sat += out["amplifier_saturated_steps"]
+        slewed += out["slew_limited_steps"]
+        if parts and len(out["u"]):
+            u0 = out["u"][0]
+            if observer:
+                saturated -= (np.abs(u0) >= u_max).astype(np.int64)
+            amp_sat -= (np.abs(u0) > p_ref[6:9]).astype(np.int64)
+            slewed -= _slew_limited(model, u0, out["x"][0][amp_index(desc)], p_ref[6:9]).astype(np.int64)
+        parts.append({k: out[k][keep] for k in ("t", "x", "u", "f_ts")})
+        done += out["steps"]
+        status = out["status"]
+        if bar is not None:
+            bar.update(out["steps"])
+        if status != SimStatus.OK or done >= n_steps:
+            break
+        x = out["x_final"]
+    if bar is not None:
+        bar.close()
+    fault = None
+    if status != SimStatus.OK:
+        at_start = len(out["t"]) == 0  # the state handed to the loop was already bad
+        step_fault = done if at_start else done + 1
+        fault = {"t": step_fault * dt, "step": step_fault, "state": out["x_final"]}
+    return dict(parts=parts, status=status, steps=done, points=done + 1, peak_e1=peak_e1, peak_u=peak_u,
+                peak_f=peak_f, saturated=saturated, amp_sat=amp_sat, slewed=slewed, fault=fault, meta={})
+
+
+def _tolerances(sim, rtol, atol, max_steps) -> tuple[float, float, int]:
+    """rtol, atol [m] and max_steps of an adaptive run: the arguments, else the scenario's
+    (or [simulation]'s) defaults, checked (InputError names the argument)."""
+    rtol = sim.rtol if rtol is None else rtol
+    if rtol is None:
+        raise InputError("--rtol: an adaptive integrator needs a relative tolerance (simulation.rtol in the model file)")
+    if not (isinstance(rtol, (int, float)) and np.isfinite(rtol) and ad.RTOL_MIN <= rtol < 1):
+        raise InputError(f"--rtol: must be a number in [{ad.RTOL_MIN:g}, 1) (below it the error estimate is "
+                         f"double-precision round-off), got {rtol!r}")
+    atol = (sim.atol if sim.atol is not None else rtol * ad.LENGTH_SCALE) if atol is None else atol
+    if not (isinstance(atol, (int, float)) and np.isfinite(atol) and atol >= 0):
+        raise InputError(f"--atol: must be a finite number >= 0 m, got {atol!r}")
+    max_steps = MAX_STEPS if max_steps is None else max_steps
+    if not (isinstance(max_steps, int) and 1 <= max_steps < 2**62):
+        raise InputError(f"--max-steps: must be an integer in [1, 2**62), got {max_steps!r}")
+    return float(rtol), float(atol), max_steps
+
+
+def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, p_ref, u_max, limits, surface,
+                  progress, rtol, atol, max_steps, h_stable, scan) -> dict:
+    """The adaptive loop over the rows' times (afmgen.run.adaptive.output_times), in chunks
+    of CHUNK_ROWS: the C loop keeps its state across calls (ctl), so the chunks do not
+    change the result. Peaks over the output points and every accepted step's end;
+    saturation counts over the output points (equally spaced: fractions of time)."""
+    t_out = ad.output_times(n_steps, dt, record_every)
+    t_stop = float(t_out[-1])
+    atol_w = ad.atol_vector(desc, atol, observer=integrator != "etd3")
+    settle = float(p_ref[P_SETTLE]) if scan else None
+    breaks = ad.reference_breaks(p_ref, 0.0, t_stop, settle)
+    ctl = np.zeros(8)
+    etd = etd_last = None
+    h_max = H_MAX_SAFETY * h_stable if np.isfinite(h_stable) else np.inf
+    if integrator == "etd3":
+        span = record_every * dt
+        etd = ad.etd_pair(desc, span, ad.n_levels(span))
+        ctl[5] = span
+        if len(t_out) > 1 and t_out[-1] - t_out[-2] != span:
+            last = float(t_out[-1] - t_out[-2])
+            etd_last = ad.etd_pair(desc, last, etd.shape[1] - 1)
+            ctl[4] = last
+        h_max = span
+    parts, status, bar = [], SimStatus.OK, None
+    peak_e1, peak_u, peak_f = np.zeros(3), np.zeros(3), 0.0
+    saturated, amp_sat, slewed = (np.zeros(3, dtype=np.int64) for _ in range(3))
+    steps = rejected = evals = 0
+    x, g = np.asarray(x0, dtype=float), 0
+    if progress and len(t_out) > CHUNK_ROWS:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        bar = tqdm(total=t_stop, unit="s", unit_scale=True, file=sys.stderr, leave=False)
+    while g < len(t_out):
+        chunk = t_out[g:g + CHUNK_ROWS]
+        out = simr.run_adaptive(x, chunk, t_stop, integrator, rtol, atol_w, ctl, h_max=h_max,
+                                max_steps=max_steps - steps - rejected, breaks=breaks, etd=etd, etd_last=etd_last,
+                                resume=g > 0, p=p_ref, limits=limits, **({"surface": surface} if scan else {}))
+        peak_e1 = np.maximum(peak_e1, out["peak_abs_e1"])
+        peak_u = np.maximum(peak_u, out["peak_abs_u"])
+        peak_f = max(peak_f, out["peak_abs_f_ts"])
+        saturated += out["saturated_steps"]
+        amp_sat += out["amplifier_saturated_steps"]
+        slewed += out["slew_limited_steps"]
+        parts.append({k: out[k] for k in ("t", "x", "u", "f_ts")})
+        steps, rejected, evals = steps + out["steps"], rejected + out["rejected"], evals + out["evaluations"]
+        status = out["status"]
+        if bar is not None:
+            bar.update(float(ctl[0]) - bar.n)
+        if status != SimStatus.OK:
+            break
+        g += len(chunk)
+        x = out["x_final"]
+    if bar is not None:
+        bar.close()
+    points = sum(len(p["t"]) for p in parts)
+    fault = None
+    if status != SimStatus.OK:
+        fault = {"t": float(ctl[0]), "step": steps, "state": out["x_final"]}
+    meta = {"rtol": rtol, "atol": atol, "atol_per_state": atol_w.tolist(), "h_max": float(h_max),
+            "rejected_steps": rejected, "rhs_evaluations": evals, "max_steps": max_steps, "reference_breaks": len(breaks)}
+    return dict(parts=parts, status=status, steps=steps, points=max(points, 1), peak_e1=peak_e1, peak_u=peak_u,
+                peak_f=peak_f, saturated=saturated, amp_sat=amp_sat, slewed=slewed, fault=fault, meta=meta)
 
 
 def amp_index(desc: Description) -> slice:

@@ -8,7 +8,8 @@ state unit is never spelled twice. Pure data: no import beyond the tableaux.
 * ``CtrlStatus``: codes returned by the firmware step ``<q>_step`` (``<Q>_CTRL_<NAME>`` in
   ``<q>_ctrl.h``; ``<q>`` is ``<p>`` or ``<p>_f32``).
 * ``INTEGRATORS``: the run-time integrator ids, the explicit tableaux of
-  ``afmgen.spec.tableaux`` in their order, then IMEX (``<P>_SIM_<NAME>``).
+  ``afmgen.spec.tableaux`` in their order, then IMEX, then the adaptive methods
+  (``<P>_SIM_<NAME>``); ``FIXED_STEP`` and ``ADAPTIVE`` name the two kinds.
 * ``PLANT_STATES``, ``REFERENCE_STATES``, ``observer_unit``: names and SI units of the
   state, reference and observer components (three entries each, axes x, y, z).
 """
@@ -59,6 +60,19 @@ class SimStatus(IntEnum):
         5, "kernel error", "a generated CasADi kernel returned an error code (the state is the one the failed step started from)",
         "a CasADi kernel (<p>_kernels.c) returned nonzero; x_final is the state the failed step started from",
     )
+    STEP_BUDGET = (
+        6, "step budget exhausted",
+        "step budget exhausted: the adaptive integrator used --max-steps steps (accepted and rejected) before the end "
+        "of the run; raise --max-steps or loosen --rtol/--atol",
+        "adaptive: max_steps trial steps (accepted + rejected) used before the end",
+    )
+    STEP_UNDERFLOW = (
+        7, "step size underflow",
+        "step size underflow: the adaptive integrator's step fell below its smallest step without meeting --rtol/--atol "
+        "(every trial non-finite or too inaccurate: an unstable loop, a singular force, or a tolerance below the "
+        "double-precision round-off of this state)",
+        "adaptive: the step fell below h_min (every trial rejected: non-finite or error above tolerance)",
+    )
 
 
 class CtrlStatus(IntEnum):
@@ -85,25 +99,42 @@ class CtrlStatus(IntEnum):
 
 @dataclass(frozen=True)
 class Integrator:
-    """One run-time integrator: its id in the C loop, name, order, and the explicit
-    Butcher tableau (None for IMEX, written out in templates/sim.c.j2)."""
+    """One run-time integrator: its id in the C loop, name, order, the explicit Butcher
+    tableau (None for IMEX and the exponential method, written out in
+    templates/sim.c.j2), and for an adaptive method (``adaptive``: steps chosen from
+    rtol/atol) the fixed-step method of the same family (``fixed``), used where a fixed
+    step is needed (the FMU's steps, the stability bound)."""
 
     id: int
     name: str
     order: int
     tableau: Tableau | None
     comment: str
+    adaptive: bool = False
+    fixed: str = ""
 
     @property
     def explicit(self) -> bool:
-        return self.tableau is not None
+        return self.tableau is not None and not self.adaptive
 
 
+_N_TAB = len(_TABLEAUX)
+_DOPRI5 = next(t for t in _TABLEAUX if t.name == "dopri5")
 INTEGRATORS: tuple[Integrator, ...] = tuple(
     Integrator(i, t.name, t.order, t, f"explicit, order {t.order}, {len(t.c)} stage(s)") for i, t in enumerate(_TABLEAUX)
-) + (Integrator(len(_TABLEAUX), "imex", 2, None, "IMEX ARS(2,2,2), order 2: loop Jacobian with u held implicit"),)
+) + (
+    Integrator(_N_TAB, "imex", 2, None, "IMEX ARS(2,2,2), order 2: loop Jacobian with u held implicit"),
+    Integrator(_N_TAB + 1, "dopri54", 5, _DOPRI5, "adaptive Dormand-Prince 5(4), PI step control, dense output",
+               adaptive=True, fixed="dopri5"),
+    Integrator(_N_TAB + 2, "etd3", 3, None, "adaptive exponential RK (Cox-Matthews ETD3RK, embedded exponential "
+               "midpoint), loop Jacobian exact, dyadic steps", adaptive=True, fixed="imex"),
+)
 INTEGRATOR_NAMES: tuple[str, ...] = tuple(m.name for m in INTEGRATORS)
 INTEGRATOR_ID: dict[str, int] = {m.name: m.id for m in INTEGRATORS}
+INTEGRATOR: dict[str, Integrator] = {m.name: m for m in INTEGRATORS}
+RTOL_MIN = 1e-13  # smallest rtol of an adaptive method: below it the error estimate is round-off (~500 eps)
+FIXED_STEP: tuple[str, ...] = tuple(m.name for m in INTEGRATORS if not m.adaptive)
+ADAPTIVE: tuple[str, ...] = tuple(m.name for m in INTEGRATORS if m.adaptive)
 
 # Plant state x = [x_t, v_t, x_p, v_p], component-major: each component holds the axes
 # (x, y, z). The reference x* = [x_1*, x_2*] likewise.

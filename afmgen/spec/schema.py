@@ -24,7 +24,7 @@ from typing import Any
 
 from afmgen.errors import InputError
 from afmgen.paths import DEFAULT_MODEL
-from afmgen.spec.facts import INTEGRATOR_NAMES
+from afmgen.spec.facts import INTEGRATOR_NAMES, RTOL_MIN
 from afmgen.spec.types import ModelFile, typed
 
 AXES = ("x", "y", "z")
@@ -32,7 +32,7 @@ INTEGRATORS = INTEGRATOR_NAMES  # afmgen.spec.facts.INTEGRATORS, in id order
 CONTROLLERS = ("linear", "nonlinear", "pd")
 OBSERVERS = ("combined", "cascaded")
 COMPOSITE_FORMS = ("derived", "printed")
-SCENARIO_KEYS = ("controller", "observer", "integrator", "dt", "Ts")  # Ts: firmware sample period [s]
+SCENARIO_KEYS = ("controller", "observer", "integrator", "dt", "Ts", "rtol", "atol")  # Ts: firmware sample period [s]
 # Sections whose subsections may each be omitted when no scenario needs them (check_sections).
 SECTIONS_OF_CHOICE = ("observer", "controller")
 
@@ -152,6 +152,8 @@ _SCHEMA: dict[str, dict[str, Any]] = {
         "record_every": Key("int_pos"),
         "contact_gap": Key("pos", "m"),
         "state_bound": Key("pos", "m"),
+        "rtol": Key("fraction", "1", optional=True),  # adaptive integrators only
+        "atol": Key("nonneg", "m", optional=True),  # default rtol * 1 nm
     },
     "firmware": {  # the controller library generated/<scenario>/<s>_ctrl*.c (docs/firmware.md)
         "Ts": Key("pos", "s"),
@@ -313,8 +315,19 @@ def _check_scenarios(where: str, table: Any) -> dict[str, dict]:
         for k in ("dt", "Ts"):
             if k in spec:
                 opts[k] = _check_value(f"{path}.{k}", Key("pos", "s"), spec[k])
+        if "rtol" in spec:
+            opts["rtol"] = _check_rtol(f"{path}.rtol", _check_value(f"{path}.rtol", Key("fraction", "1"), spec["rtol"]))
+        if "atol" in spec:
+            opts["atol"] = _check_value(f"{path}.atol", Key("nonneg", "m"), spec["atol"])
         entries[name] = {"controller": ctrl, "observer": obs, **opts}
     return entries
+
+
+def _check_rtol(where: str, rtol: float) -> float:
+    if not RTOL_MIN <= rtol < 1:
+        raise InputError(f"{where}: must be in [{RTOL_MIN:g}, 1) (below it the error estimate is double-precision "
+                         f"round-off), got {rtol!r}")
+    return rtol
 
 
 def parse_model(text: str, name: str = "<string>") -> ModelFile:
@@ -360,6 +373,8 @@ def parse_model(text: str, name: str = "<string>") -> ModelFile:
 
 def _check_consistency(values: dict[str, Any]) -> None:
     sim = values["simulation"]
+    if sim.get("rtol") is not None:
+        _check_rtol("simulation.rtol", sim["rtol"])
     if sim["dt"] > sim["t_end"]:
         raise InputError(f"simulation.dt: must be <= simulation.t_end ({sim['t_end']} s), got {sim['dt']}")
     amp = values["amplifier"]

@@ -102,6 +102,8 @@ class Simulation:
     record_every: int
     contact_gap: float  # m
     state_bound: float  # m
+    rtol: float | None = None  # 1, relative tolerance of the adaptive integrators (None: not set)
+    atol: float | None = None  # m, their absolute tolerance on positions (None: rtol * 1 nm)
 
 
 @dataclass(frozen=True)
@@ -167,6 +169,17 @@ class Scenario:
         """C identifier prefix ("combined-hgo" -> "combined_hgo")."""
         return self.name.replace("-", "_")
 
+    @property
+    def fixed_integrator(self) -> str:
+        """The fixed-step method where a fixed step is needed (the standalone main, the
+        FMU, ensembles): the default integrator when it steps at a fixed dt, else the
+        fixed-step method of its kind (dopri54: dopri5; etd3: imex for output feedback,
+        whose observer is stiff, rk4 for state feedback)."""
+        name = self.options.integrator
+        if name == "etd3":
+            return "imex" if self.observer else "rk4"
+        return "dopri5" if name == "dopri54" else name
+
 
 @dataclass(frozen=True)
 class ModelFile:
@@ -217,7 +230,7 @@ def typed(name: str, sha256: str, values: dict[str, Any]) -> ModelFile:
     fw = Firmware(**values["firmware"])
     sc = {}
     for n, entry in values["scenarios"].items():
-        opts = {k: v for k, v in entry.items() if k in ("integrator", "dt")}
+        opts = {k: v for k, v in entry.items() if k in ("integrator", "dt", "rtol", "atol")}
         merged = Simulation(**{**values["simulation"], **opts})
         sc[n] = Scenario(n, entry["controller"], entry["observer"], merged, entry.get("Ts", fw.Ts))
     ctrl = values.get("controller", {})

@@ -58,8 +58,8 @@ int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     long long step0 = size > 2 ? (long long)(data[2] % 3) * 1000000LL : 0;
     long long max_rows = size > 3 ? data[3] % 9 : 8;
     /* every integrator id, and the ids just outside the range */
-    for (i = -1; i <= UP(_SIM_NINTEGRATORS); ++i) {
-      int known = i >= 0 && i < UP(_SIM_NINTEGRATORS);
+    for (i = -1; i <= UP(_SIM_NFIXED); ++i) {
+      int known = i >= 0 && i < UP(_SIM_NFIXED);
       status = FN(_simulate)(w, step0, dt, n, i, record_every, p, limits, rt, rx, ru, rf, max_rows, &rows, xf, &steps, NULL, NULL);
       if (status < UP(_SIM_OK) || status >= UP(_SIM_NSTATUS) || status == UP(_SIM_KERNEL_ERROR)) abort();
       if (!known && status != UP(_SIM_BAD_ARGUMENT)) abort();

@@ -53,7 +53,7 @@ int main(void) {
   long per_step;
   int m, status;
 
-  for (m = 0; m < UP(_SIM_NINTEGRATORS); ++m) {
+  for (m = 0; m < UP(_SIM_NFIXED); ++m) {
     /* one good step, not recorded: the state after it and the kernel calls it takes */
     budget_rhs = budget_ctrl = -1;
     calls_rhs = 0;
@@ -86,6 +86,6 @@ int main(void) {
   budget_rhs = budget_ctrl = -1;
   if (FN(_eval_rhs)(0.0, FN(_x0), FN(_p_raster), xf) != UP(_SIM_OK)) return 9;
   if (FN(_eval_control)(0.0, FN(_x0), FN(_p_raster), ru) != UP(_SIM_OK)) return 10;
-  printf("kernel faults reported for %d integrators\n", UP(_SIM_NINTEGRATORS));
+  printf("kernel faults reported for %d integrators\n", UP(_SIM_NFIXED));
   return 0;
 }
