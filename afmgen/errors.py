@@ -21,6 +21,13 @@ class BuildError(AfmgenError):
     exit_code = 4
 
 
+class CodegenError(AfmgenError):
+    """The code generator met generated text it cannot transform (exit code 4, like a
+    build failure: no code is written)."""
+
+    exit_code = 4
+
+
 class SimulationFault(AfmgenError):
     """The C loop stopped on a numerical fault (exit code 3).
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import casadi as cs
 import numpy as np
 
+from afmgen.codegen import lanes
 from afmgen.codegen.render import banner, c_frac, c_literal, c_name, environment, observer_state_doc, state_rows, status_rows
 from afmgen.design.description import Description
 from afmgen.design.loop import P_AMP
@@ -225,4 +226,5 @@ def sources(desc: Description) -> dict[str, str]:
     env = environment()
     for tpl, out in TEMPLATES:
         files[out.format(p=p)] = env.get_template(tpl).render(**ctx)
+    files.update(lanes.sources(ctx, fns, files[f"{p}_kernels.c"]))
     return files

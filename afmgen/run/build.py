@@ -17,7 +17,10 @@ built (InputError) unless ``force``; the numbers of that check live in the deriv
 cache, so it costs a file read after the first time.
 
 Compilation is strict IEEE (no -ffast-math, -ffp-contract=off) so results do not depend
-on the optimiser.
+on the optimiser. The ensemble loop (``<p>_ensemble.c``) is compiled on its own with
+ENSEMBLE_CFLAGS added (-O3 and -march=native, for the vector units of this machine; still
+-ffp-contract=off, so each lane computes what the scalar loop computes, docs/ensembles.md);
+what -march=native means here is part of the cache key.
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ from afmgen.paths import PACKAGE_DIR, TEMPLATE_DIR
 from afmgen.run.derived import cache_root, cached
 
 CFLAGS = ["-O2", "-std=c99", "-fPIC", "-ffp-contract=off"]
+ENSEMBLE_CFLAGS = [*CFLAGS, "-O3", "-march=native"]  # the later -O3 wins
+ENSEMBLE_SUFFIX = "_ensemble.c"
 
 
 def compiler() -> str:
@@ -70,10 +75,15 @@ def _printer_fingerprint() -> str:
 
 
 def _compiler_identity(cc: str) -> str:
-    try:
-        out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=60).stdout
-    except (OSError, subprocess.TimeoutExpired):
-        out = ""
+    """The compiler's version, and the target -march=native selects on this machine (the
+    driver's expanded command line names the CPU)."""
+    out = ""
+    for args in (["--version"], ["-march=native", "-###", "-E", "-x", "c", os.devnull]):
+        try:
+            proc = subprocess.run([cc, *args], capture_output=True, text=True, timeout=60)
+            out += proc.stdout + proc.stderr
+        except (OSError, subprocess.TimeoutExpired):
+            pass
     return cc + "\n" + out
 
 
@@ -91,7 +101,7 @@ def cache_key(desc: Description, target: str = "sim") -> str:
     cc = compiler()
     if cc not in _IDENTITY:
         _IDENTITY[cc] = _compiler_identity(cc)
-    parts = [desc.sha256, _printer_fingerprint(), _IDENTITY[cc], " ".join(CFLAGS)]
+    parts = [desc.sha256, _printer_fingerprint(), _IDENTITY[cc], " ".join(CFLAGS), " ".join(ENSEMBLE_CFLAGS)]
     if target != "sim":  # the simulation library keeps the keys it always had
         parts.append(target)
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
@@ -136,21 +146,34 @@ def _compiled(files: dict[str, str], target: str) -> list[str]:
 
 
 def compile_tree(src: Path, files: dict[str, str], out: Path, log: Path, target: str = "sim") -> list[str]:
-    """Compile the scenario's C sources in ``src`` into ``out``; returns the command.
+    """Compile the scenario's C sources in ``src`` into ``out``; returns the command (the
+    ensemble loop's object command first, joined by "&&", when there is one).
 
     On failure the compiler's output is kept in ``log`` and the first error line is
     raised as BuildError."""
     sources = _compiled(files, target)
-    return run_compiler(CFLAGS, src, sources, out, "build", log)
+    objects, cmds = [], []
+    for name in [n for n in sources if n.endswith(ENSEMBLE_SUFFIX)]:  # the ensemble loop, vectorised
+        obj = name[:-2] + ".o"
+        cmds += [*run_compiler(ENSEMBLE_CFLAGS, src, [name], src / obj, "build", log, mode=["-c"]), "&&"]
+        sources = [obj if n == name else n for n in sources]
+        objects.append(obj)
+    cmds += run_compiler(CFLAGS, src, sources, out, "build", log)
+    for obj in objects:
+        (src / obj).unlink()
+    return cmds
 
 
 def run_compiler(flags: list[str], folder: Path, sources: list[str], out: Path, what: str,
-                 log: Path | None = None) -> list[str]:
-    """``cc flags -shared -o out sources -lm`` in ``folder``; returns the command (with the
-    output's file name). On failure BuildError names ``what`` and the compiler's first
+                 log: Path | None = None, mode: list[str] | None = None) -> list[str]:
+    """``cc flags -shared -o out sources -lm`` in ``folder`` (``mode`` replaces
+    ``-shared``, e.g. ``["-c"]`` for an object, without -lm); returns the command (with
+    the output's file name). On failure BuildError names ``what`` and the compiler's first
     error line (the whole output kept in ``log`` when given)."""
     cc = compiler()
-    cmd = [cc, *flags, "-shared", "-o", str(out), *sources, "-lm"]
+    mode = ["-shared"] if mode is None else mode
+    libs = ["-lm"] if mode == ["-shared"] else []
+    cmd = [cc, *flags, *mode, "-o", str(out), *sources, *libs]
     try:
         proc = subprocess.run(cmd, cwd=folder, capture_output=True, text=True, timeout=600)
     except OSError as exc:
@@ -162,7 +185,7 @@ def run_compiler(flags: list[str], folder: Path, sources: list[str], out: Path, 
         if log is not None:
             log.write_text(proc.stderr)
         raise BuildError(f"{what}: {cc} failed: {first}" + (f" (full output: {log})" if log is not None else ""))
-    return [cc, *flags, "-shared", "-o", out.name, *sources, "-lm"]
+    return [cc, *flags, *mode, "-o", out.name, *sources, *libs]
 
 
 def checked(desc: Description, firmware: bool = True) -> safety.Verdict:
