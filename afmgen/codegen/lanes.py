@@ -160,6 +160,7 @@ def lane_kernels(kernels_c: str, fns: dict[str, cs.Function]) -> list[LaneKernel
 
 
 TEMPLATES = (("ensemble.h.j2", "{p}_ensemble.h"), ("ensemble.c.j2", "{p}_ensemble.c"))
+BLOCK = 32  # lanes per block of the loop: one step of a block stays in the first-level cache
 
 
 def sources(ctx: dict, fns: dict[str, cs.Function], kernels_c: str) -> dict[str, str]:
@@ -169,6 +170,6 @@ def sources(ctx: dict, fns: dict[str, cs.Function], kernels_c: str) -> dict[str,
     if ctx["scan"]:
         return {}
     env = environment()
-    ens = dict(ctx, lane_kernels=lane_kernels(kernels_c, fns),
+    ens = dict(ctx, lane_kernels=lane_kernels(kernels_c, fns), block=BLOCK,
                n_stages=max(m["stages"] for m in ctx["integrators"] if m["explicit"]))
     return {out.format(p=ctx["p"]): env.get_template(tpl).render(**ens) for tpl, out in TEMPLATES}

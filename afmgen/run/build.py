@@ -18,7 +18,8 @@ cache, so it costs a file read after the first time.
 
 Compilation is strict IEEE (no -ffast-math, -ffp-contract=off) so results do not depend
 on the optimiser. The ensemble loop (``<p>_ensemble.c``) is compiled on its own with
-ENSEMBLE_CFLAGS added (-O3 and -march=native, for the vector units of this machine; still
+ENSEMBLE_CFLAGS added (-O3 and -march=native, for the vector units of this machine, and
+512-bit vectors where the compiler takes the flag; still
 -ffp-contract=off, so each lane computes what the scalar loop computes, docs/ensembles.md);
 what -march=native means here is part of the cache key.
 """
@@ -45,6 +46,22 @@ from afmgen.run.derived import cache_root, cached
 
 CFLAGS = ["-O2", "-std=c99", "-fPIC", "-ffp-contract=off"]
 ENSEMBLE_CFLAGS = [*CFLAGS, "-O3", "-march=native"]  # the later -O3 wins
+# used when the compiler takes it (x86: GCC's default for AVX-512 CPUs is 256-bit vectors)
+ENSEMBLE_WIDE = ["-mprefer-vector-width=512"]
+_ENSEMBLE_FLAGS: dict[str, list[str]] = {}
+
+
+def ensemble_flags() -> list[str]:
+    """ENSEMBLE_CFLAGS, with ENSEMBLE_WIDE when the compiler accepts it."""
+    cc = compiler()
+    if cc not in _ENSEMBLE_FLAGS:
+        try:
+            ok = subprocess.run([cc, *ENSEMBLE_WIDE, "-Werror", "-E", "-x", "c", os.devnull], capture_output=True,
+                                timeout=60).returncode == 0
+        except (OSError, subprocess.TimeoutExpired):
+            ok = False
+        _ENSEMBLE_FLAGS[cc] = ENSEMBLE_CFLAGS + (ENSEMBLE_WIDE if ok else [])
+    return _ENSEMBLE_FLAGS[cc]
 ENSEMBLE_SUFFIX = "_ensemble.c"
 
 
@@ -101,7 +118,7 @@ def cache_key(desc: Description, target: str = "sim") -> str:
     cc = compiler()
     if cc not in _IDENTITY:
         _IDENTITY[cc] = _compiler_identity(cc)
-    parts = [desc.sha256, _printer_fingerprint(), _IDENTITY[cc], " ".join(CFLAGS), " ".join(ENSEMBLE_CFLAGS)]
+    parts = [desc.sha256, _printer_fingerprint(), _IDENTITY[cc], " ".join(CFLAGS), " ".join(ensemble_flags())]
     if target != "sim":  # the simulation library keeps the keys it always had
         parts.append(target)
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
@@ -155,7 +172,7 @@ def compile_tree(src: Path, files: dict[str, str], out: Path, log: Path, target:
     objects, cmds = [], []
     for name in [n for n in sources if n.endswith(ENSEMBLE_SUFFIX)]:  # the ensemble loop, vectorised
         obj = name[:-2] + ".o"
-        cmds += [*run_compiler(ENSEMBLE_CFLAGS, src, [name], src / obj, "build", log, mode=["-c"]), "&&"]
+        cmds += [*run_compiler(ensemble_flags(), src, [name], src / obj, "build", log, mode=["-c"]), "&&"]
         sources = [obj if n == name else n for n in sources]
         objects.append(obj)
     cmds += run_compiler(CFLAGS, src, sources, out, "build", log)

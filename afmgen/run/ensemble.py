@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from afmgen.codegen.lanes import BLOCK
 from afmgen.codegen.render import c_name
 from afmgen.codegen.sim import N_PEAKS, PEAK_INDEX
 from afmgen.design.description import describe
@@ -42,8 +43,10 @@ class Ensemble:
     the offending state, or x0 when it failed the check at the start), ``fault_step[l]``
     (the step that faulted, 0 for the start, -1 when none), and the running peaks over
     every point like ``Result.meta`` of a single run. Recorded rows (``record_every``
-    given): ``t`` (R,) s, ``x`` (N, R, n_w), ``u`` (N, R, 3) V, ``f_ts`` (N, R) N; the
-    rows of a trajectory after its last accepted step are NaN."""
+    given): ``t`` (R,) s, ``x`` (N, R, n_w), ``u`` (N, R, 3) V, ``f_ts`` (N, R) N, at the
+    start, every record_every steps and the last step; the rows of a trajectory after its
+    last accepted step are NaN (a single run's extra row at the last good state, off the
+    grid, is not kept)."""
 
     status: list[SimStatus]
     steps: np.ndarray  # (N,)
@@ -173,7 +176,7 @@ def simulate_many(
     n_steps = int(round(t_end / dt))
     limits = np.array([opts.contact_gap, opts.state_bound])
     stages = max(len(m.tableau.c) for m in INTEGRATORS if m.explicit)
-    work = np.empty((3 + stages) * n_w * N + (n_u + 7) * N)
+    work = np.empty(n_w * N + ((3 + stages) * n_w + n_p + n_u + 7) * BLOCK)
     x = np.ascontiguousarray(x0s.T)  # (n_w, N): the C layout, entry k of lane l at k * N + l
     p_soa = np.ascontiguousarray(params.T)
     status = np.zeros(N, dtype=np.intc)
@@ -231,11 +234,6 @@ def simulate_many(
         out.x = np.concatenate([q[1] for q in parts]).transpose(2, 0, 1).copy()
         out.u = np.concatenate([q[2] for q in parts]).transpose(2, 0, 1).copy()
         out.f_ts = np.concatenate([q[3] for q in parts]).T.copy()
-        row_step = np.rint(t / dt).astype(np.int64)
-        stale = (row_step[None, :] > steps[:, None]) | (fault_step[:, None] == 0)
-        out.x[stale] = np.nan
-        out.u[stale] = np.nan
-        out.f_ts[stale] = np.nan
     out.meta = {
         "scenario": scenario, "controller": sc.controller, "model_file": model.name, "model_sha256": model.sha256,
         "code_sha256": built.code_sha256, "observer": sc.observer, "reference": reference, "n": N, "dt": dt,
