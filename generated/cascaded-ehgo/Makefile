@@ -3,6 +3,10 @@
 CC ?= cc
 CFLAGS ?= -O2 -std=c99 -ffp-contract=off -Wall -Wextra -Wpedantic
 SRC = cascaded_ehgo_sim.c cascaded_ehgo_kernels.c
+# the ensemble loop (cascaded_ehgo_ensemble.h): vectorised; add -march=native for this machine's
+# vector units (keep -ffp-contract=off, which CFLAGS holds, for bitwise equal lanes)
+ENSEMBLE_CFLAGS ?= -O3
+OBJ = cascaded_ehgo_ensemble.o
 
 all: libcascaded_ehgo.so main_cascaded_ehgo
 
@@ -12,13 +16,16 @@ ctrl: cascaded_ehgo_ctrl.o cascaded_ehgo_ctrl_f32.o
 %.o: %.c
 	$(CC) $(CFLAGS) -c -o $@ $<
 
-libcascaded_ehgo.so: $(SRC) cascaded_ehgo_sim.h cascaded_ehgo_kernels.h
-	$(CC) $(CFLAGS) -fPIC -shared -o $@ $(SRC) -lm
+cascaded_ehgo_ensemble.o: cascaded_ehgo_ensemble.c cascaded_ehgo_ensemble.h cascaded_ehgo_sim.h
+	$(CC) $(CFLAGS) $(ENSEMBLE_CFLAGS) -fPIC -c -o $@ cascaded_ehgo_ensemble.c
+
+libcascaded_ehgo.so: $(SRC) $(OBJ) cascaded_ehgo_sim.h cascaded_ehgo_kernels.h
+	$(CC) $(CFLAGS) -fPIC -shared -o $@ $(SRC) $(OBJ) -lm
 
 main_cascaded_ehgo: main_cascaded_ehgo.c $(SRC) cascaded_ehgo_sim.h cascaded_ehgo_kernels.h
 	$(CC) $(CFLAGS) -o $@ main_cascaded_ehgo.c $(SRC) -lm
 
 clean:
-	rm -f libcascaded_ehgo.so main_cascaded_ehgo cascaded_ehgo_ctrl.o cascaded_ehgo_ctrl_f32.o
+	rm -f libcascaded_ehgo.so main_cascaded_ehgo $(OBJ) cascaded_ehgo_ctrl.o cascaded_ehgo_ctrl_f32.o
 
 .PHONY: all ctrl clean

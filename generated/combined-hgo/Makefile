@@ -3,6 +3,10 @@
 CC ?= cc
 CFLAGS ?= -O2 -std=c99 -ffp-contract=off -Wall -Wextra -Wpedantic
 SRC = combined_hgo_sim.c combined_hgo_kernels.c
+# the ensemble loop (combined_hgo_ensemble.h): vectorised; add -march=native for this machine's
+# vector units (keep -ffp-contract=off, which CFLAGS holds, for bitwise equal lanes)
+ENSEMBLE_CFLAGS ?= -O3
+OBJ = combined_hgo_ensemble.o
 
 all: libcombined_hgo.so main_combined_hgo
 
@@ -12,13 +16,16 @@ ctrl: combined_hgo_ctrl.o combined_hgo_ctrl_f32.o
 %.o: %.c
 	$(CC) $(CFLAGS) -c -o $@ $<
 
-libcombined_hgo.so: $(SRC) combined_hgo_sim.h combined_hgo_kernels.h
-	$(CC) $(CFLAGS) -fPIC -shared -o $@ $(SRC) -lm
+combined_hgo_ensemble.o: combined_hgo_ensemble.c combined_hgo_ensemble.h combined_hgo_sim.h
+	$(CC) $(CFLAGS) $(ENSEMBLE_CFLAGS) -fPIC -c -o $@ combined_hgo_ensemble.c
+
+libcombined_hgo.so: $(SRC) $(OBJ) combined_hgo_sim.h combined_hgo_kernels.h
+	$(CC) $(CFLAGS) -fPIC -shared -o $@ $(SRC) $(OBJ) -lm
 
 main_combined_hgo: main_combined_hgo.c $(SRC) combined_hgo_sim.h combined_hgo_kernels.h
 	$(CC) $(CFLAGS) -o $@ main_combined_hgo.c $(SRC) -lm
 
 clean:
-	rm -f libcombined_hgo.so main_combined_hgo combined_hgo_ctrl.o combined_hgo_ctrl_f32.o
+	rm -f libcombined_hgo.so main_combined_hgo $(OBJ) combined_hgo_ctrl.o combined_hgo_ctrl_f32.o
 
 .PHONY: all ctrl clean

@@ -3,6 +3,10 @@
 CC ?= cc
 CFLAGS ?= -O2 -std=c99 -ffp-contract=off -Wall -Wextra -Wpedantic
 SRC = linear_sim.c linear_kernels.c
+# the ensemble loop (linear_ensemble.h): vectorised; add -march=native for this machine's
+# vector units (keep -ffp-contract=off, which CFLAGS holds, for bitwise equal lanes)
+ENSEMBLE_CFLAGS ?= -O3
+OBJ = linear_ensemble.o
 
 all: liblinear.so main_linear
 
@@ -12,13 +16,16 @@ ctrl: linear_ctrl.o linear_ctrl_f32.o
 %.o: %.c
 	$(CC) $(CFLAGS) -c -o $@ $<
 
-liblinear.so: $(SRC) linear_sim.h linear_kernels.h
-	$(CC) $(CFLAGS) -fPIC -shared -o $@ $(SRC) -lm
+linear_ensemble.o: linear_ensemble.c linear_ensemble.h linear_sim.h
+	$(CC) $(CFLAGS) $(ENSEMBLE_CFLAGS) -fPIC -c -o $@ linear_ensemble.c
+
+liblinear.so: $(SRC) $(OBJ) linear_sim.h linear_kernels.h
+	$(CC) $(CFLAGS) -fPIC -shared -o $@ $(SRC) $(OBJ) -lm
 
 main_linear: main_linear.c $(SRC) linear_sim.h linear_kernels.h
 	$(CC) $(CFLAGS) -o $@ main_linear.c $(SRC) -lm
 
 clean:
-	rm -f liblinear.so main_linear linear_ctrl.o linear_ctrl_f32.o
+	rm -f liblinear.so main_linear $(OBJ) linear_ctrl.o linear_ctrl_f32.o
 
 .PHONY: all ctrl clean

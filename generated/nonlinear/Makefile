@@ -3,6 +3,10 @@
 CC ?= cc
 CFLAGS ?= -O2 -std=c99 -ffp-contract=off -Wall -Wextra -Wpedantic
 SRC = nonlinear_sim.c nonlinear_kernels.c
+# the ensemble loop (nonlinear_ensemble.h): vectorised; add -march=native for this machine's
+# vector units (keep -ffp-contract=off, which CFLAGS holds, for bitwise equal lanes)
+ENSEMBLE_CFLAGS ?= -O3
+OBJ = nonlinear_ensemble.o
 
 all: libnonlinear.so main_nonlinear
 
@@ -12,13 +16,16 @@ ctrl: nonlinear_ctrl.o nonlinear_ctrl_f32.o
 %.o: %.c
 	$(CC) $(CFLAGS) -c -o $@ $<
 
-libnonlinear.so: $(SRC) nonlinear_sim.h nonlinear_kernels.h
-	$(CC) $(CFLAGS) -fPIC -shared -o $@ $(SRC) -lm
+nonlinear_ensemble.o: nonlinear_ensemble.c nonlinear_ensemble.h nonlinear_sim.h
+	$(CC) $(CFLAGS) $(ENSEMBLE_CFLAGS) -fPIC -c -o $@ nonlinear_ensemble.c
+
+libnonlinear.so: $(SRC) $(OBJ) nonlinear_sim.h nonlinear_kernels.h
+	$(CC) $(CFLAGS) -fPIC -shared -o $@ $(SRC) $(OBJ) -lm
 
 main_nonlinear: main_nonlinear.c $(SRC) nonlinear_sim.h nonlinear_kernels.h
 	$(CC) $(CFLAGS) -o $@ main_nonlinear.c $(SRC) -lm
 
 clean:
-	rm -f libnonlinear.so main_nonlinear nonlinear_ctrl.o nonlinear_ctrl_f32.o
+	rm -f libnonlinear.so main_nonlinear $(OBJ) nonlinear_ctrl.o nonlinear_ctrl_f32.o
 
 .PHONY: all ctrl clean

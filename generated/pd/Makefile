@@ -3,6 +3,10 @@
 CC ?= cc
 CFLAGS ?= -O2 -std=c99 -ffp-contract=off -Wall -Wextra -Wpedantic
 SRC = pd_sim.c pd_kernels.c
+# the ensemble loop (pd_ensemble.h): vectorised; add -march=native for this machine's
+# vector units (keep -ffp-contract=off, which CFLAGS holds, for bitwise equal lanes)
+ENSEMBLE_CFLAGS ?= -O3
+OBJ = pd_ensemble.o
 
 all: libpd.so main_pd
 
@@ -12,13 +16,16 @@ ctrl: pd_ctrl.o pd_ctrl_f32.o
 %.o: %.c
 	$(CC) $(CFLAGS) -c -o $@ $<
 
-libpd.so: $(SRC) pd_sim.h pd_kernels.h
-	$(CC) $(CFLAGS) -fPIC -shared -o $@ $(SRC) -lm
+pd_ensemble.o: pd_ensemble.c pd_ensemble.h pd_sim.h
+	$(CC) $(CFLAGS) $(ENSEMBLE_CFLAGS) -fPIC -c -o $@ pd_ensemble.c
+
+libpd.so: $(SRC) $(OBJ) pd_sim.h pd_kernels.h
+	$(CC) $(CFLAGS) -fPIC -shared -o $@ $(SRC) $(OBJ) -lm
 
 main_pd: main_pd.c $(SRC) pd_sim.h pd_kernels.h
 	$(CC) $(CFLAGS) -o $@ main_pd.c $(SRC) -lm
 
 clean:
-	rm -f libpd.so main_pd pd_ctrl.o pd_ctrl_f32.o
+	rm -f libpd.so main_pd $(OBJ) pd_ctrl.o pd_ctrl_f32.o
 
 .PHONY: all ctrl clean
