@@ -8,6 +8,7 @@ The public Python API (documented in docs/api.md)::
     desc = afmgen.describe(model, "nonlinear")                   # design solved once
     res = afmgen.simulate(model, "nonlinear", reference="raster", t_end=1e-3)
     res.t, res.x_t, res.x_ref, res.e_1, res.u                    # SI arrays
+    ens = afmgen.simulate_many(model, "nonlinear", params="raster", n=256, t_end=2e-5)  # 256 trajectories, one call
     fw = afmgen.simulate_sampled(model, "nonlinear", float32=True)  # the firmware in the loop
     afmgen.write_npz(res, "run.npz")
     files = afmgen.generate(model, "nonlinear")                  # {file name: text}
@@ -35,6 +36,8 @@ _API = {
     "Result": "afmgen.run.runtime",
     "write_npz": "afmgen.run.runtime",
     "summary": "afmgen.run.runtime",
+    "simulate_many": "afmgen.run.ensemble",
+    "Ensemble": "afmgen.run.ensemble",
     "simulate_sampled": "afmgen.run.sampled",
     "scan": "afmgen.imaging",
     "Adc": "afmgen.run.sampled",
