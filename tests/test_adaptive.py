@@ -1,0 +1,192 @@
+"""The adaptive integrators of the generated loop (docs/integrators.md): convergence orders,
+exactness of the exponential method on a linear loop, the tolerance met on the thesis
+runs, chunk invariance, and the faults of error control."""
+
+from __future__ import annotations
+
+import mpmath as mp
+import numpy as np
+import pytest
+
+from afmgen.design.description import describe
+from afmgen.errors import InputError
+from afmgen.run import adaptive as ad
+from afmgen.run import runtime
+from afmgen.run.runtime import reference_parameters, simulate, simulator
+from afmgen.spec.facts import SimStatus
+
+
+def _run(model, scenario, integrator, t_out, rtol, atol_m, ctl=None, x0=None, limits=None, **kw):
+    """The C loop through its wrapper: the rows' tip positions and the call's result."""
+    desc = describe(model, scenario)
+    simr, _ = simulator(model, scenario)
+    p = reference_parameters(model, "zero")
+    span = float(t_out[1] - t_out[0])
+    ctl = np.zeros(8) if ctl is None else ctl
+    etd = None
+    if integrator == "etd3":
+        etd = ad.etd_pair(desc, span, ad.n_levels(span))
+        ctl[5] = span
+    out = simr.run_adaptive(desc.x0 if x0 is None else x0, t_out, t_out[-1], integrator, rtol,
+                            ad.atol_vector(desc, atol_m, observer=integrator != "etd3"), ctl, etd=etd, p=p,
+                            **({"limits": limits} if limits is not None else {}), **kw)
+    return out
+
+
+def test_etd3_order_three_at_fixed_steps(model):
+    """ETD3RK at a fixed level (rtol loose enough to accept every step, the smallest level
+    pinned by ctl[7]): halving the step divides the tip error by 2^3 (nonlinear, 2 us)."""
+    t_out = np.linspace(0.0, 2e-6, 3)  # span 1 us
+    ref = _run(model, "nonlinear", "etd3", t_out, 1e-3, 1e-12, ctl=_level(14))["x"][:, :3]
+    errs = []
+    for lev in (4, 5, 6):
+        out = _run(model, "nonlinear", "etd3", t_out, 0.5, 1.0, ctl=_level(lev))
+        assert out["status"] == SimStatus.OK and out["rejected"] == 0 and out["steps"] == 2 * 2**lev
+        errs.append(np.abs(out["x"][:, :3] - ref).max())
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all((orders > 2.7) & (orders < 3.5)), orders
+
+
+def _level(lev):
+    ctl = np.zeros(8)
+    ctl[3] = ctl[7] = lev
+    return ctl
+
+
+def test_dopri54_order_five_at_fixed_steps(model):
+    """DOPRI54 at a fixed step (h_max, every step accepted): halving h divides the error at
+    the step ends by 2^5; its rows between steps (the continuous extension) converge at
+    order 4 or better."""
+    t_end = 2e-6
+    ref = simulate(model, "nonlinear", integrator="dopri5", dt=2e-11, t_end=t_end, record_every=1000)
+    errs, dense = [], []
+    at_steps = ref.t[::4]  # every 8e-8 s: step ends of all three step sizes (below the stability bound 3.5e-8 s)
+    for h in (1.6e-8, 8e-9, 4e-9):
+        out = _run(model, "nonlinear", "dopri54", at_steps, 0.5, 1.0, h_max=h)
+        assert out["status"] == SimStatus.OK and out["rejected"] == 0
+        errs.append(np.abs(out["x"][:, :3] - ref.x_t[::4]).max())
+        mid = _run(model, "nonlinear", "dopri54", ref.t, 0.5, 1.0, h_max=h * 0.999)  # rows off the step ends
+        dense.append(np.abs(mid["x"][:, :3] - ref.x_t).max())
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all((orders > 4.5) & (orders < 5.6)), orders
+    dense_orders = np.log2(np.array(dense[:-1]) / np.array(dense[1:]))
+    assert np.all(dense_orders > 3.7), dense_orders
+
+
+def test_etd3_is_exact_on_a_linear_loop(model):
+    """The linear controller on the x axis alone (z at the force equilibrium, no lateral
+    force) is a linear loop: etd3 at any step equals exp(J t) w0, computed here by mpmath
+    at 30 digits, to round-off, with the largest steps (rtol loose: every step accepted
+    at the top of the ladder)."""
+    desc = describe(model, "linear")
+    x0 = np.zeros(desc.loop.n_w)
+    x0[0], x0[6] = 3e-9, 3.1e-9  # x_tx, x_px
+    t_out = np.linspace(0.0, 5e-5, 11)
+    out = _run(model, "linear", "etd3", t_out, 0.5, 1.0, x0=x0)
+    assert out["status"] == SimStatus.OK and out["steps"] == 10 and out["rejected"] == 0
+    idx = list(range(0, desc.loop.n_w, 3))  # the x axis block
+    with mp.workdps(30):
+        A = mp.matrix(desc.loop.J[np.ix_(idx, idx)].tolist())
+        exact = [np.array((mp.expm(A * mp.mpf(t)) * mp.matrix(x0[idx].tolist())).tolist(), dtype=float).ravel()
+                 for t in t_out]
+    got = out["x"][:, idx]
+    scale = np.abs(np.array(exact)).max(axis=0)
+    assert np.all(np.abs(got - np.array(exact)) <= 1e-12 * scale)
+    assert np.all(out["x"][:, 1::3] == 0)  # y stays at rest
+    # z too, but for the round-off of f_ts(z_b) = 0 (a difference of two 1e-11 N terms)
+    assert np.abs(out["x"][:, 2::3][:, [0, 2]]).max() < 1e-24  # x_tz, x_pz [m]
+
+
+def test_etd_tables_match_the_matrix_exponential(model):
+    """The ladder's e^{hA} and phi_1 (doubling from the finest level) against mpmath's
+    expm and (e^{hA} - I)(hA)^-1 at 40 digits, on the stiff combined-hgo z block."""
+    from afmgen.design.stability import axis_blocks
+
+    J = describe(model, "combined-hgo").loop.J
+    idx = axis_blocks(J)[2]
+    A = J[np.ix_(idx, idx)]
+    lad = ad._ladder_block(A, 5e-7, ad.n_levels(5e-7))
+    with mp.workdps(40):
+        for lev in (0, 12, 30):
+            h = 5e-7 * 2.0**-lev
+            Z = mp.matrix(A.tolist()) * h
+            E = mp.expm(Z, method="pade")
+            P1 = (E - mp.eye(len(idx))) * mp.inverse(Z)
+            for got, want in ((lad[lev, 0], E), (lad[lev, 1], P1)):
+                want = np.array(want.tolist(), dtype=float)
+                assert np.abs(got - want).max() <= 1e-13 * np.abs(want).max(), lev
+
+
+@pytest.fixture(scope="module")
+def references(model):
+    """Table 3.2 runs, 1 ms: dopri54 at rtol 1e-11 against etd3 at 1e-11 (two methods);
+    combined-hgo's dopri54 at 1e-10 (its observer makes a tighter one 10^7 steps/ms)."""
+    out = {}
+    for sc in ("linear", "nonlinear", "pd", "combined-hgo"):
+        a = simulate(model, sc, integrator="dopri54", rtol=1e-10 if sc == "combined-hgo" else 1e-11, t_end=1e-3)
+        b = simulate(model, sc, integrator="etd3", rtol=1e-11, t_end=1e-3)
+        peak = np.abs(a.x_t).max()
+        assert np.abs(a.x_t - b.x_t).max() <= 1e-9 * peak, sc  # the two references agree
+        out[sc] = (a.x_t, peak)
+    return out
+
+
+@pytest.mark.parametrize("scenario", ["linear", "nonlinear", "pd", "combined-hgo"])
+@pytest.mark.parametrize("rtol", [1e-6, 1e-8])
+def test_etd3_meets_its_tolerance(model, references, scenario, rtol):
+    """The tip's error relative to its peak stays below rtol (Table 3.2 run, 1 ms)."""
+    ref, peak = references[scenario]
+    res = simulate(model, scenario, integrator="etd3", rtol=rtol, t_end=1e-3)
+    assert np.abs(res.x_t - ref).max() <= rtol * peak
+
+
+@pytest.mark.parametrize("scenario", ["linear", "pd"])
+def test_dopri54_meets_its_tolerance(model, references, scenario):
+    ref, peak = references[scenario]
+    res = simulate(model, scenario, integrator="dopri54", rtol=1e-6, t_end=1e-3)
+    assert np.abs(res.x_t - ref).max() <= 1e-6 * peak
+
+
+@pytest.mark.parametrize("integrator", ["dopri54", "etd3"])
+def test_chunks_do_not_change_the_result(model, monkeypatch, integrator):
+    """A run cut into calls of 7 rows (the C loop hands its state on in ctl) gives the
+    same rows, peaks and counts as one call, bit for bit; the raster's corners included."""
+    kw = dict(reference="raster", t_end=4e-4, record_every=2000, integrator=integrator)
+    one = simulate(model, "nonlinear", **kw)
+    monkeypatch.setattr(runtime, "CHUNK_ROWS", 7)
+    many = simulate(model, "nonlinear", **kw)
+    assert np.array_equal(one.x, many.x) and np.array_equal(one.t, many.t)
+    for key in ("peak_abs_e1", "peak_abs_u", "steps", "rejected_steps", "saturated_steps"):
+        assert one.meta[key] == many.meta[key], key
+    assert one.meta["reference_breaks"] == 1  # the raster's first reversal at T/4 (line period 1 ms)
+
+
+def test_rows_are_the_fixed_step_rows(model):
+    """The adaptive rows sit where the fixed-step rows do, and end at t_end exactly."""
+    a = simulate(model, "nonlinear", t_end=1.23e-5, record_every=700, integrator="rk4")
+    b = simulate(model, "nonlinear", t_end=1.23e-5, record_every=700)
+    assert np.array_equal(a.t, b.t) and b.t[-1] == 1.23e-5
+    assert np.abs(a.x_t - b.x_t).max() <= 1e-7 * np.abs(a.x_t).max()
+
+
+def test_non_finite_trials_end_in_step_underflow(model):
+    """A state whose right-hand side is not finite (the tip on the surface, gap 0: the
+    force 1/z^2 is infinite; the contact check switched off) makes every trial step
+    non-finite: each is rejected and the step shrinks until it underflows, with the
+    state it started from."""
+    desc = describe(model, "nonlinear")
+    x0 = desc.x0.copy()
+    x0[2] = -desc.z_b
+    for integrator in ("dopri54", "etd3"):
+        out = _run(model, "nonlinear", integrator, np.linspace(0.0, 1e-6, 3), 1e-8, 1e-17, x0=x0,
+                   limits=np.array([-1.0, 1e-3]))
+        assert out["status"] == SimStatus.STEP_UNDERFLOW, integrator
+        assert out["steps"] == 0 and out["rejected"] > 0 and np.array_equal(out["x_final"], x0)
+
+
+def test_bad_tolerances_are_refused(model):
+    for kw, needle in ((dict(rtol=0.0), "--rtol: must be a number in"), (dict(rtol=1e-20), "--rtol: must be a number in"),
+                       (dict(rtol=float("nan")), "--rtol"), (dict(atol=-1.0), "--atol: must be a finite number >= 0"),
+                       (dict(max_steps=0), "--max-steps"), (dict(integrator="rk4", rtol=1e-6), "only with an adaptive")):
+        with pytest.raises(InputError, match=needle):
+            simulate(model, "nonlinear", t_end=1e-6, **kw)
