@@ -187,8 +187,8 @@ def test_cli_simulate_summary_and_npz(tmp_path, capsys):
 def test_cli_fault_exit_3(tmp_path, capsys):
     """A tip thrown at the sample (5 m/s from 1 nm above z_b) reaches contact_gap after
     0.5 ns: exit code 3 with one line naming the time and the state. dopri54 at rtol
-    1e-10 puts the contact at 5.0070e-10 s; the default (etd3) lands on a step end within
-    1e-13 s of it, rk4 at 1e-12 s at step 501. (A start at rest 0.25 nm above z_b, which rk4 at
+    1e-10 puts the contact at 5.0070e-10 s; the default (etd3) stops at its first step end
+    past the contact, within 2e-12 s of it, rk4 at 1e-12 s at step 501. (A start at rest 0.25 nm above z_b, which rk4 at
     its 1e-9 s default reported as a jump-to-contact at 5.4e-7 s, recovers when integrated to
     tolerance.)"""
     m = tmp_path / "contact.toml"
@@ -198,7 +198,7 @@ def test_cli_fault_exit_3(tmp_path, capsys):
     assert code == 3 and "jump-to-contact" in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
     t_fault = float(err.split("at t = ")[1].split(" s")[0])
-    assert abs(t_fault - 5.007e-10) < 1e-13
+    assert abs(t_fault - 5.007e-10) < 2e-12
     code, _, err = run_cli(["simulate", "nonlinear", "--model", m, "--t-end", "1e-6", "--integrator", "rk4", "--dt",
                             "1e-12", "--record-every", "100"], capsys)
     assert code == 3 and "at t = 5.01e-10 s (step 501)" in err

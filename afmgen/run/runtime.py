@@ -486,7 +486,7 @@ def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, 
         span = record_every * dt
         etd = ad.etd_pair(desc, span, ad.n_levels(span))
         ctl[5] = span
-        if len(t_out) > 1 and t_out[-1] - t_out[-2] != span:
+        if len(t_out) > 1 and abs(t_out[-1] - t_out[-2] - span) > 1e-9 * span:  # a shorter last span
             last = float(t_out[-1] - t_out[-2])
             etd_last = ad.etd_pair(desc, last, etd.shape[1] - 1)
             ctl[4] = last

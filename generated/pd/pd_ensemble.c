@@ -601,50 +601,69 @@ int pd_simulate_many(long long n_lanes, const double* x0, const double* p, long 
     status[l] = pd_ens_check(x, n, l, limits);
     running += status[l] == PD_SIM_OK;
   }
-  for (s = 0; s <= n_steps && (running > 0 || s == 0); ++s) {
-    const double t = (double)(step0 + s - 1) * dt, t1 = (double)(step0 + s) * dt; /* the step's start, its end */
-    const int rec = (s == 0 || s % record_every == 0 || s == n_steps) && rows < max_rows;
-    if (s == 0 && !rec && resume) continue; /* the start point: already folded, no row */
-    if (rec) rec_t[rows] = t1;
+  /* Block by block, every step of a block before the next one: its state, parameters and
+   * stages stay in the block arrays (and the cache) for the whole run. The rows go on
+   * while any lane of any block runs: s_end is the step after which the last lane
+   * stopped (the rows after it are dropped at the end, as if all blocks stepped together). */
+  {
+    long long s_end = 0;
     for (b = 0; b < n; b += PD_ENS_BLOCK) {
       const long long nb = n - b < PD_ENS_BLOCK ? n - b : PD_ENS_BLOCK;
-      long long live = 0;
+      long long live = 0, rows_b = 0;
       for (l = 0; l < nb; ++l) live += status[b + l] == PD_SIM_OK;
-      if (live > 0) {
-        pd_ens_gather(9, n, b, nb, p, bp);
-        pd_ens_gather(12, n, b, nb, x, bx);
-        if (s > 0) {
-          switch (integrator) {
-            case PD_SIM_EULER: pd_ens_euler(t, dt, nb, bp, bx, bxn, bxs, bk); break;
-            case PD_SIM_HEUN: pd_ens_heun(t, dt, nb, bp, bx, bxn, bxs, bk); break;
-            case PD_SIM_RK4: pd_ens_rk4(t, dt, nb, bp, bx, bxn, bxs, bk); break;
-            case PD_SIM_DOPRI5: pd_ens_dopri5(t, dt, nb, bp, bx, bxn, bxs, bk); break;
-            default: break;
-          }
-          for (l = 0; l < nb; ++l) {
-            if (status[b + l] != PD_SIM_OK) continue;
-            status[b + l] = pd_ens_check(bxn, nb, l, limits);
-            if (status[b + l] != PD_SIM_OK) { /* frozen: its offending state, its last accepted step */
-              for (i = 0; i < 12; ++i) x_final[i * n + b + l] = bxn[i * nb + l];
-              --running;
-            } else {
-              steps_done[b + l] = s;
+      pd_ens_gather(9, n, b, nb, p, bp);
+      pd_ens_gather(12, n, b, nb, x, bx);
+      for (s = 0; s <= n_steps; ++s) {
+        const double t = (double)(step0 + s - 1) * dt, t1 = (double)(step0 + s) * dt; /* the step's start, its end */
+        const int rec = (s == 0 || s % record_every == 0 || s == n_steps) && rows_b < max_rows;
+        if (s == 0 && !rec && resume) continue; /* the start point: already folded, no row */
+        if (live == 0 && (s > 0 || running == 0) && !rec) continue;
+        if (rec) rec_t[rows_b] = t1;
+        if (live > 0) {
+          if (s > 0) {
+            switch (integrator) {
+              case PD_SIM_EULER: pd_ens_euler(t, dt, nb, bp, bx, bxn, bxs, bk); break;
+              case PD_SIM_HEUN: pd_ens_heun(t, dt, nb, bp, bx, bxn, bxs, bk); break;
+              case PD_SIM_RK4: pd_ens_rk4(t, dt, nb, bp, bx, bxn, bxs, bk); break;
+              case PD_SIM_DOPRI5: pd_ens_dopri5(t, dt, nb, bp, bx, bxn, bxs, bk); break;
+              default: break;
             }
-          }
-          for (i = 0; i < 12; ++i) {
             for (l = 0; l < nb; ++l) {
-              if (status[b + l] == PD_SIM_OK) bx[i * nb + l] = x[i * n + b + l] = bxn[i * nb + l];
+              if (status[b + l] != PD_SIM_OK) continue;
+              status[b + l] = pd_ens_check(bxn, nb, l, limits);
+              if (status[b + l] != PD_SIM_OK) { /* frozen: its offending state, its last accepted step */
+                for (i = 0; i < 12; ++i) x_final[i * n + b + l] = bxn[i * nb + l];
+                --live;
+              } else {
+                steps_done[b + l] = s;
+              }
             }
+            for (i = 0; i < 12; ++i) {
+              for (l = 0; l < nb; ++l) {
+                if (status[b + l] == PD_SIM_OK) bx[i * nb + l] = bxn[i * nb + l];
+              }
+            }
+            if (live == 0 && s > s_end) s_end = s;
+          }
+          pd_ens_outputs(t1, bx, bp, bu, bf, bref, nb);
+          if (s > 0 || !resume) {
+            pd_ens_peak(nb, n, bx, bp, bu, bf, bref, status + b, peaks + b, saturated + b);
           }
         }
-        pd_ens_outputs(t1, bx, bp, bu, bf, bref, nb);
-        if (s > 0 || !resume) {
-          pd_ens_peak(nb, n, bx, bp, bu, bf, bref, status + b, peaks + b, saturated + b);
-        }
+        if (rec) pd_ens_row(rows_b, n, b, nb, bx, bu, bf, status, rec_x, rec_u, rec_f);
+        rows_b += rec;
       }
-      if (rec) pd_ens_row(rows, n, b, nb, bx, bu, bf, status, rec_x, rec_u, rec_f);
+      if (live > 0) s_end = n_steps;
+      for (i = 0; i < 12; ++i) {
+        for (l = 0; l < nb; ++l) x[i * n + b + l] = bx[i * nb + l];
+      }
     }
-    rows += rec;
+    if (running == 0) s_end = 0; /* nothing ran: the start only */
+    /* the rows of the steps 0 .. s_end, the ones the lockstep loop would have written */
+    for (s = 0; s <= s_end && s <= n_steps; ++s) {
+      if (s == 0 && resume && !(s % record_every == 0)) continue;
+      if ((s == 0 || s % record_every == 0 || s == n_steps) && rows < max_rows) ++rows;
+    }
   }
   for (l = 0; l < n; ++l) {
     if (status[l] != PD_SIM_OK) continue;

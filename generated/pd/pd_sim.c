@@ -591,8 +591,9 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
     const double* T = tab;
     long long pos = 0;
     if (!(span > 0.0)) return PD_SIM_BAD_ARGUMENT;
-    if (tab_last != NULL && o->g == o->n_out - 1 && fabs(span - ctl[4]) <= 1e-9 * ctl[4]) T = tab_last;
-    else if (!(fabs(span - ctl[5]) <= 1e-9 * ctl[5])) return PD_SIM_BAD_ARGUMENT; /* not the ladder's span */
+    if (fabs(span - ctl[5]) <= 1e-9 * ctl[5]) T = tab;
+    else if (tab_last != NULL && fabs(span - ctl[4]) <= 1e-9 * ctl[4]) T = tab_last; /* the run's shorter last span */
+    else return PD_SIM_BAD_ARGUMENT; /* not a span of the tables */
     while (pos < full) {
       const long long unit = 1LL << (n_levels - 1 - level);
       const double h = span * (double)unit / (double)full, tl = t0 + span * (double)pos / (double)full;

@@ -11,7 +11,8 @@
  * crash, no sanitizer report, a documented status code (never KERNEL_ERROR: the CasADi
  * kernels of afmgen cannot fail), an unknown integrator id answered
  * with BAD_ARGUMENT, and a non-finite start state answered with the NONFINITE status
- * whenever dt is a valid step.
+ * whenever dt is a valid step; the adaptive loop (DOPRI54) likewise, with a fuzzed
+ * tolerance and output spacing and a budget of 200 trial steps.
  */
 #include SIM_HEADER
 
@@ -66,6 +67,24 @@ int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       if (known && !finite && dt > 0.0 && isfinite(dt) && status != UP(_SIM_NONFINITE)) abort();
       if (rows < 0 || rows > max_rows || steps < 0 || steps > n) abort();
     }
+  }
+
+  {
+    /* the adaptive loop (DOPRI54; ETD3 needs its tables): fuzzed start, output times from
+     * dt, tolerance from t, a small step budget; a documented status, rows within capacity */
+    double t_out[3], ctl[8] = {0.0}, atol[UP(_SIM_NW)], peaks[UP(_SIM_NPEAKS)];
+    long long counts[3], sat[UP(_SIM_NSAT)];
+    double rtol = fabs(t) < 1.0 && fabs(t) > 0.0 ? fabs(t) : 1e-6;
+    double span = dt > 0.0 && isfinite(dt) ? dt : 1e-9;
+    for (i = 0; i < UP(_SIM_NW); ++i) atol[i] = 1e-12;
+    t_out[0] = 0.0;
+    t_out[1] = span;
+    t_out[2] = 2.0 * span;
+    status = FN(_simulate_adaptive)(w, UP(_SIM_DOPRI54), t_out, 3, t_out[2], 0, rtol, atol, 1e-8, 200, NULL, 0, NULL,
+                                    NULL, 0, p, limits, rt, rx, ru, rf, 3, &rows, xf, ctl, counts, peaks, sat);
+    if (status < UP(_SIM_OK) || status >= UP(_SIM_NSTATUS) || status == UP(_SIM_KERNEL_ERROR)) abort();
+    if (!finite && status != UP(_SIM_NONFINITE)) abort();
+    if (rows < 0 || rows > 3 || counts[0] + counts[1] > 200) abort();
   }
 
   if (FN(_eval_rhs)(t, w, p, out) != UP(_SIM_OK)) abort(); /* the kernels never fail */
