@@ -323,8 +323,8 @@ def simulate(
     r = run(simr, model, desc, integrator, x0, n_steps, dt, record_every, p_ref, u_max, limits, surface, progress,
             rtol=rtol, atol=atol, max_steps=max_steps, h_stable=h_stable, scan=scan)
     parts, status, done, points = r["parts"], r["status"], r["steps"], r["points"]
-    peak_e1, peak_u, peak_f = r["peak_e1"], r["peak_u"], r["peak_f"]
-    saturated, amp_sat, slewed = r["saturated"], r["amp_sat"], r["slewed"]
+    f = r["fold"]
+    peak_e1, peak_u, peak_f, saturated, amp_sat, slewed = f.e1, f.u, f.f, f.saturated, f.amp_sat, f.slewed
     wall = time.perf_counter() - wall0
     t = np.concatenate([p["t"] for p in parts])
     rec = {k: np.concatenate([p[k] for p in parts]) for k in ("x", "u", "f_ts")}
@@ -398,6 +398,23 @@ def simulate(
     return result
 
 
+class _Folded:
+    """The running maxima (|e_1| m, |u| V, |f_ts| N) and the counts per axis (law at its
+    bound, command beyond the amplifier's range, slew-limited) over the calls of one run."""
+
+    def __init__(self):
+        self.e1, self.u, self.f = np.zeros(3), np.zeros(3), 0.0
+        self.saturated, self.amp_sat, self.slewed = (np.zeros(3, dtype=np.int64) for _ in range(3))
+
+    def add(self, out: dict) -> None:
+        self.e1 = np.maximum(self.e1, out["peak_abs_e1"])
+        self.u = np.maximum(self.u, out["peak_abs_u"])
+        self.f = max(self.f, out["peak_abs_f_ts"])
+        self.saturated += out["saturated_steps"]
+        self.amp_sat += out["amplifier_saturated_steps"]
+        self.slewed += out["slew_limited_steps"]
+
+
 def _run_fixed(simr, model, desc, integrator, x0, n_steps, dt, record_every, p_ref, u_max, limits, surface, progress,
                **_) -> dict:
     """The fixed-step loop, in chunks of whole recording periods: rows, status, peaks and
@@ -406,8 +423,7 @@ def _run_fixed(simr, model, desc, integrator, x0, n_steps, dt, record_every, p_r
     scan = surface is not None
     chunk = max(1, CHUNK_STEPS // record_every) * record_every
     parts, done, x, status, bar = [], 0, x0, SimStatus.OK, None
-    peak_e1, peak_u, peak_f = np.zeros(3), np.zeros(3), 0.0
-    saturated, amp_sat, slewed = (np.zeros(3, dtype=np.int64) for _ in range(3))
+    fold = _Folded()
     if progress and n_steps > chunk:
         from tqdm import tqdm  # noqa: PLC0415
 
@@ -419,18 +435,13 @@ def _run_fixed(simr, model, desc, integrator, x0, n_steps, dt, record_every, p_r
         # peaks over every step of the chunk (its start point included): max of the maxima,
         # sum of the counts, less the start point of a continued chunk (the previous chunk's
         # last point, counted there already; the same u, so the same test |u| >= u_max)
-        peak_e1 = np.maximum(peak_e1, out["peak_abs_e1"])
-        peak_u = np.maximum(peak_u, out["peak_abs_u"])
-        peak_f = max(peak_f, out["peak_abs_f_ts"])
-        saturated += out["saturated_steps"]
-        amp_sat += out["amplifier_saturated_steps"]
-        slewed += out["slew_limited_steps"]
+        fold.add(out)
         if parts and len(out["u"]):
             u0 = out["u"][0]
             if observer:
-                saturated -= (np.abs(u0) >= u_max).astype(np.int64)
-            amp_sat -= (np.abs(u0) > p_ref[6:9]).astype(np.int64)
-            slewed -= _slew_limited(model, u0, out["x"][0][amp_index(desc)], p_ref[6:9]).astype(np.int64)
+                fold.saturated -= (np.abs(u0) >= u_max).astype(np.int64)
+            fold.amp_sat -= (np.abs(u0) > p_ref[6:9]).astype(np.int64)
+            fold.slewed -= _slew_limited(model, u0, out["x"][0][amp_index(desc)], p_ref[6:9]).astype(np.int64)
         parts.append({k: out[k][keep] for k in ("t", "x", "u", "f_ts")})
         done += out["steps"]
         status = out["status"]
@@ -446,8 +457,7 @@ def _run_fixed(simr, model, desc, integrator, x0, n_steps, dt, record_every, p_r
         at_start = len(out["t"]) == 0  # the state handed to the loop was already bad
         step_fault = done if at_start else done + 1
         fault = {"t": step_fault * dt, "step": step_fault, "state": out["x_final"]}
-    return dict(parts=parts, status=status, steps=done, points=done + 1, peak_e1=peak_e1, peak_u=peak_u,
-                peak_f=peak_f, saturated=saturated, amp_sat=amp_sat, slewed=slewed, fault=fault, meta={})
+    return dict(parts=parts, status=status, steps=done, points=done + 1, fold=fold, fault=fault, meta={})
 
 
 def _tolerances(sim, rtol, atol, max_steps) -> tuple[float, float, int]:
@@ -492,8 +502,7 @@ def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, 
             ctl[4] = last
         h_max = span
     parts, status, bar = [], SimStatus.OK, None
-    peak_e1, peak_u, peak_f = np.zeros(3), np.zeros(3), 0.0
-    saturated, amp_sat, slewed = (np.zeros(3, dtype=np.int64) for _ in range(3))
+    fold = _Folded()
     steps = rejected = evals = 0
     x, g = np.asarray(x0, dtype=float), 0
     if progress and len(t_out) > CHUNK_ROWS:
@@ -505,12 +514,7 @@ def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, 
         out = simr.run_adaptive(x, chunk, t_stop, integrator, rtol, atol_w, ctl, h_max=h_max,
                                 max_steps=max_steps - steps - rejected, breaks=breaks, etd=etd, etd_last=etd_last,
                                 resume=g > 0, p=p_ref, limits=limits, **({"surface": surface} if scan else {}))
-        peak_e1 = np.maximum(peak_e1, out["peak_abs_e1"])
-        peak_u = np.maximum(peak_u, out["peak_abs_u"])
-        peak_f = max(peak_f, out["peak_abs_f_ts"])
-        saturated += out["saturated_steps"]
-        amp_sat += out["amplifier_saturated_steps"]
-        slewed += out["slew_limited_steps"]
+        fold.add(out)
         parts.append({k: out[k] for k in ("t", "x", "u", "f_ts")})
         steps, rejected, evals = steps + out["steps"], rejected + out["rejected"], evals + out["evaluations"]
         status = out["status"]
@@ -528,8 +532,7 @@ def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, 
         fault = {"t": float(ctl[0]), "step": steps, "state": out["x_final"]}
     meta = {"rtol": rtol, "atol": atol, "atol_per_state": atol_w.tolist(), "h_max": float(h_max),
             "rejected_steps": rejected, "rhs_evaluations": evals, "max_steps": max_steps, "reference_breaks": len(breaks)}
-    return dict(parts=parts, status=status, steps=steps, points=max(points, 1), peak_e1=peak_e1, peak_u=peak_u,
-                peak_f=peak_f, saturated=saturated, amp_sat=amp_sat, slewed=slewed, fault=fault, meta=meta)
+    return dict(parts=parts, status=status, steps=steps, points=max(points, 1), fold=fold, fault=fault, meta=meta)
 
 
 def amp_index(desc: Description) -> slice:
