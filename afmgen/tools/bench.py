@@ -34,11 +34,12 @@ import numpy as np
 
 from afmgen.run.build import CFLAGS, compile_tree, compiler, ensure_built
 from afmgen.spec import ModelFile, load_model
-from afmgen.spec.schema import INTEGRATORS
+from afmgen.spec.facts import FIXED_STEP
 from afmgen.codegen import render as render_files
 from afmgen.design.description import describe
 from afmgen.paths import REPO_ROOT
 from afmgen.run.runtime import reference_parameters, saturation_bound, simulator, stable_step
+from afmgen.tools.bench_ensemble import bench_ensemble
 
 BENCH_DIR = REPO_ROOT / "bench"
 
@@ -73,7 +74,8 @@ class _Case:
         self.sim, self.built = simulator(model, scenario)
         self.desc = describe(model, scenario)
         opts = self.desc.scenario.options
-        self.dt, self.integrator = opts.dt, opts.integrator
+        # the per-step rows compare the fixed-step methods (the adaptive ones: afmgen.tools.work_precision)
+        self.dt, self.integrator = opts.dt, self.desc.scenario.fixed_integrator
         obs = self.desc.scenario.observer
         u_max = saturation_bound(model, "zero") if obs else (np.inf,) * 3
         self.p = reference_parameters(model, "zero", u_max)
@@ -155,7 +157,7 @@ def bench_scenario(model: ModelFile, scenario: str, quick: bool, tmp: Path) -> d
         })
 
     # 1. the generated loop, every integrator stable at dt (row 1: the scenario's default)
-    integrators = [case.integrator] + [m for m in INTEGRATORS if m != case.integrator]
+    integrators = [case.integrator] + [m for m in FIXED_STEP if m != case.integrator]
     for m in integrators:
         h, _ = stable_step(case.desc, m)
         if case.dt > h:
@@ -479,6 +481,15 @@ def render(results: dict) -> str:
                 f"{sw['dask_overhead'] * 100:+.1f} % of the local default |",
                 f"| Dask LocalCluster, 1 worker | {w['local:1']:.2f} | 1 -> 2 workers: {sw['scaling_1_to_2']:.2f}x faster |",
                 "", f"The three warm datasets are {'identical' if sw['identical'] else 'NOT identical'}.", ""]
+    en = results.get("ensemble")
+    if en is not None:
+        out += [f"## Ensemble ({en['n']} trajectories of {en['scenario']} in one call, {en['integrator']}, dt = "
+                f"{en['dt']:g} s, {en['steps']} steps, one core, best of {en['repeats']})", "",
+                "| loop | steps/s (trajectory steps) |", "|---|---|",
+                f"| single trajectory, <p>_simulate | {en['single_steps_per_s']:.3e} |",
+                f"| ensemble, <p>_simulate_many | {en['ensemble_steps_per_s']:.3e} |", "",
+                f"Speed-up {en['speedup']:.2f}x; each of the {en['checked']} trajectories checked equals its single run "
+                f"{'bit for bit' if en['bitwise'] else 'NOT bit for bit'} (final state and peaks).", ""]
     return "\n".join(out)
 
 
@@ -499,6 +510,8 @@ def main(quick: bool = False, out_dir: Path | None = None) -> dict:
         sweep_dir = Path(tmp) / "sweep"
         sweep_dir.mkdir()
         results["sweep"] = bench_sweep(model, quick, sweep_dir)
+        print("ensemble ...", file=sys.stderr, flush=True)
+        results["ensemble"] = bench_ensemble(model, quick)
     (out_dir / "results.json").write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
     text = render(results)
     (out_dir / "results.md").write_text(text + "\n")
