@@ -157,17 +157,18 @@ def tolerance_scales(rows: np.ndarray, J: np.ndarray, n_plant: int, n_obs: int) 
     their peak |w_i| over ``rows`` (a run's recorded states, (N, n_w)). Observer states
     (the n_obs after the plant's): the larger of their peak and their scale in the
     balanced loop Jacobian J (scipy's matrix_balance, no permutation) relative to x_t,
-    a_i = b_i * a_xt / b_xt, axis by axis. Other states (an amplifier): their peak."""
+    a_i = b_i * a_xt / b_xt, axis by axis. Other states (an amplifier): their peak. A
+    scale that comes out 0 is 1."""
     import scipy.linalg as sla  # noqa: PLC0415
 
-    peak = np.max(np.abs(rows), axis=0)
-    a = np.where(peak > 0, peak, 1.0).astype(float)
+    a = np.max(np.abs(rows), axis=0).astype(float)
+    a[0:n_plant] = np.where(a[0:n_plant] > 0, a[0:n_plant], 1.0)
     if n_obs:
         _, (b, _) = sla.matrix_balance(J, permute=False, separate=True)
         k = np.arange(n_plant, n_plant + n_obs)
         axis = (k - n_plant) % 3
         a[k] = np.maximum(a[k], b[k] * a[axis] / b[axis])
-    return a
+    return np.where(a > 0, a, 1.0)  # a state that never moves: scale 1 (atol 0 would ask for relative error only)
 
 
 def _median_wall(fn, repeats: int):
@@ -296,7 +297,8 @@ def reference_step(case: Case) -> float:
     """dt [s] of the reference's fixed-step dopri5: grid / N for the smallest N of
     REFERENCE_STEPS with dt <= 2.5e-10 s and dt <= half the dopri5 stability bound."""
     h_max, _ = stable_step(case.desc, "dopri5")
-    return next(case.h_grid / n for n in REFERENCE_STEPS if case.h_grid / n <= min(2.5e-10, 0.5 * h_max))
+    limit = min(2.5e-10, 0.5 * h_max) * (1 + 1e-9)  # grid / N is 2.5e-10 s up to rounding
+    return next(case.h_grid / n for n in REFERENCE_STEPS if case.h_grid / n <= limit)
 
 
 def reference(case: Case, quiet: bool = False) -> dict:
