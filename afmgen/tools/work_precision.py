@@ -615,6 +615,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help=f"horizon {QUICK_T_END:g} s, budget {QUICK_BUDGET_S:g} s, 1 run")
     ap.add_argument("--scenario", action="append", help="a scenario of the model file (repeatable; default: all)")
     ap.add_argument("--out", type=Path, default=BENCH_DIR, help="folder of the .md, .json and .png (default bench/)")
+    ap.add_argument("--budget", type=float, help=f"s per run before it is skipped (default {BUDGET_S:g}, "
+                    f"--quick {QUICK_BUDGET_S:g})")
     ap.add_argument("--core", type=int, help="the CPU core to pin to (default: the first this process may use)")
     args = ap.parse_args(argv)
     model = load_model()
@@ -624,7 +626,10 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(exc, file=sys.stderr)
         return 2
-    res = work_precision(model, args.scenario, args.quick, args.out, core=args.core)
+    if args.budget is not None and not args.budget > 0:
+        print(f"--budget: must be a number > 0 s, got {args.budget:g}", file=sys.stderr)
+        return 2
+    res = work_precision(model, args.scenario, args.quick, args.out, budget_s=args.budget, core=args.core)
     text = render_work_precision(res)
     stem = "work_precision" + "".join(f"_{s}" for s in args.scenario or ()) + ("_quick" if args.quick else "")
     (args.out / f"{stem}.md").write_text(text + "\n")
