@@ -565,7 +565,8 @@ def render_work_precision(results: dict) -> str:
 
 
 def plot(sc: dict, path: Path) -> None:
-    """Log-log error against wall s per simulated ms, one line per method."""
+    """Log-log error against wall s per simulated ms, one line per method (dashed: the
+    generated loop), and the level below which the reference does not resolve errors."""
     import matplotlib  # noqa: PLC0415
 
     matplotlib.use("Agg")
@@ -574,10 +575,13 @@ def plot(sc: dict, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 5))
     methods = list(dict.fromkeys(r["method"] for r in sc["rows"]))
     for m in methods:
-        pts = sorted((r["wall_s_per_ms"], r["error"]) for r in sc["rows"]
-                     if r["method"] == m and r["error"] is not None and r["wall_s_per_ms"] is not None)
+        pts = [(r["wall_s_per_ms"], r["error"]) for r in sc["rows"]  # in the order of tol / dt
+               if r["method"] == m and r["error"] is not None and r["wall_s_per_ms"] is not None]
         if pts:
             ax.loglog(*zip(*pts), "o-" if is_peer(m) else "s--", label=m)
+    floor = RESOLVED * resolution(sc["reference"])
+    if floor > 0:
+        ax.axhline(floor, ls=":", color="grey", label=f"{RESOLVED:g} x the reference's check difference")
     ax.set_xlabel("wall time per simulated ms [s]")
     ax.set_ylabel("max |x_t - x_t,ref| / max |x_t,ref|")
     ax.set_title(f"{sc['scenario']}: work-precision, {sc['t_end_s'] * 1e3:g} ms")
