@@ -3,8 +3,9 @@
 The convention is SciMLBenchmarks': every method solves the same closed loop from the
 same start, its error is measured against a high-accuracy reference on a fixed output
 grid, and error is plotted against cost. Run it alone with
-``python -m afmgen.tools.work_precision [--quick] [--scenario S]`` (it writes
-``bench/work_precision.md``, ``.json`` and ``bench/work_precision_<scenario>.png``).
+``python -m afmgen.tools.work_precision [--quick] [--scenario S] [--budget S] [--core N]``
+(it writes ``bench/work_precision[_<scenario>...][_quick].md`` and ``.json``, and
+``bench/work_precision_<scenario>.png`` per scenario).
 
 The run is the thesis' Table 3.2 run, ``simulate(model, scenario)`` with its defaults:
 zero reference, the default x0, t_end of the model file (5 ms; ``quick`` shortens it),
