@@ -188,11 +188,17 @@ def _median_wall(fn, repeats: int):
 
 # ---------------------------------------------------------------- the solvers
 
+ADAPTIVE_MAX_STEPS = 50_000_000
+
+
 def run_generated(case: Case, integrator: str, dt: float | None = None, tol: float | None = None):
     """x_t (N, 3) [m] on the grid and steps of the generated loop: fixed step dt, or an
     adaptive integrator at rtol = tol (atol left to the integrator)."""
     if tol is not None:
-        res = simulate(case.model, case.scenario, t_end=case.t_end, integrator=integrator, rtol=tol, atol=None)
+        # a step budget in place of the time budget (about 1 us per step): a run that cannot
+        # meet the tolerance stops with "step budget exhausted" instead of running for hours
+        res = simulate(case.model, case.scenario, t_end=case.t_end, integrator=integrator, rtol=tol, atol=None,
+                       max_steps=ADAPTIVE_MAX_STEPS)
         x_t = res.x_t
         if res.t.shape != case.grid.shape or np.max(np.abs(res.t - case.grid)) > 1e-6 * case.h_grid:
             x_t = np.column_stack([np.interp(case.grid, res.t, res.x_t[:, i]) for i in range(3)])
