@@ -40,6 +40,7 @@ from afmgen.design.description import describe
 from afmgen.paths import REPO_ROOT
 from afmgen.run.runtime import reference_parameters, saturation_bound, simulator, stable_step
 from afmgen.tools.bench_ensemble import bench_ensemble
+from afmgen.tools.work_precision import render_work_precision, work_precision
 
 BENCH_DIR = REPO_ROOT / "bench"
 
@@ -512,6 +513,9 @@ def main(quick: bool = False, out_dir: Path | None = None) -> dict:
         results["sweep"] = bench_sweep(model, quick, sweep_dir)
         print("ensemble ...", file=sys.stderr, flush=True)
         results["ensemble"] = bench_ensemble(model, quick)
+    print("work-precision ...", file=sys.stderr, flush=True)
+    wp = work_precision(model, quick=quick, out_dir=out_dir)  # writes bench/work_precision_<scenario>.png
+    (out_dir / "work_precision.md").write_text(render_work_precision(wp) + "\n")
     (out_dir / "results.json").write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
     text = render(results)
     (out_dir / "results.md").write_text(text + "\n")
