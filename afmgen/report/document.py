@@ -51,6 +51,15 @@ def _rel(path: Path, out: Path) -> str:
     return str(path.relative_to(out))
 
 
+def _roa_accuracy(roa: dict) -> str:
+    """How the region-of-attraction runs were made accurate: error control, or failures
+    repeated at smaller fixed steps."""
+    if roa.get("dt_finest") is None:
+        lin, non = roa["rtol"]
+        return f"{roa['integrator']}, error-controlled at rtol {lin:g} (linear) and {non:g} (nonlinear)"
+    return f"failures confirmed down to dt = {roa['dt_finest']:.2g} s"
+
+
 def build(model: ModelFile, out: Path, quick: bool = False) -> Path:
     missing = [s for s in ("linear", "nonlinear") if s not in model.scenarios]
     if missing:
@@ -172,7 +181,7 @@ def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig
               for c in ("linear", "nonlinear")}
     L.append("| \"when the initial conditions were raised … the system would go unstable with the linear controller\" (3.4) | "
              f"grid x_tz,0 ∈ {roa['heights_nm']} nm × x_tx,0 ∈ {roa['laterals_nm']} nm from Table 3.2 (x_tz above "
-             f"z_b = {axes_from_model(model.plant)[1].z_b * 1e9:.4g} nm; failures confirmed down to dt = {roa['dt_finest']:.2g} s): "
+             f"z_b = {axes_from_model(model.plant)[1].z_b * 1e9:.4g} nm; {_roa_accuracy(roa)}): "
              f"outcomes linear {counts['linear']}, nonlinear {counts['nonlinear']} | {verdict} |")
     rows = [r for r in sweep["table"] if r["controller"] == "nonlinear" and "J_c" in r]
     if len(rows) == 1:
