@@ -137,19 +137,39 @@ def _ladder_block(A: np.ndarray, span: float, levels: int) -> np.ndarray:
 def _tables(J: np.ndarray, span: float, levels: int) -> np.ndarray:
     n = J.shape[0]
     out = np.zeros((levels + 1, 5, n, n))
-    done: dict[bytes, np.ndarray] = {}
     for idx in axis_blocks(J):
         ix = np.ix_(idx, idx)
-        key = J[ix].tobytes()
-        if key not in done:
-            done[key] = _ladder_block(J[ix], span, levels)
-        lad = done[key]
+        lad = _cached_ladder(J[ix], span, levels)
         for lev in range(levels + 1):
             h = span * 2.0**-lev
             E, p1, p2, p3 = lad[lev]
             for m, X in enumerate((E, h * p1, h * (p1 - 3 * p2 + 4 * p3), h * (4 * p2 - 8 * p3), h * (4 * p3 - p2))):
                 out[lev, m][ix] = X
     return out
+
+
+def _cached_ladder(A: np.ndarray, span: float, levels: int) -> np.ndarray:
+    """:func:`_ladder_block` of one axis block, kept in the derived-results cache
+    (``<cache>/derived/<key>.npy``: a block, not the whole loop, so a sweep of many plants
+    stores kilobytes per plant) and for the process."""
+    A = np.ascontiguousarray(A, dtype=float)
+    key = hashlib.sha256(b"etd3-ladder-v1\0" + A.tobytes() + np.array([span, levels], dtype=float).tobytes()).hexdigest()
+    if key in _MEMO:
+        return _MEMO[key]
+    path = cache_root() / "derived" / f"{key}.npy"
+    try:
+        lad = np.load(path)
+        if lad.shape != (levels + 1, 4, *A.shape):
+            raise ValueError("stale")
+    except (OSError, ValueError):
+        lad = _ladder_block(A, span, levels)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(path, lambda fh: np.save(fh, lad))
+        except OSError:
+            pass  # a read-only cache only costs the recomputation
+    _MEMO[key] = lad
+    return lad
 
 
 def etd_pair(desc: Description, span: float, levels: int) -> np.ndarray:
@@ -163,26 +183,10 @@ def etd_tables(J: np.ndarray, span: float, levels: int) -> np.ndarray:
     """(levels + 1, 5, n, n): for h = span 2^-l the matrices e^{hJ}, h phi_1(hJ) and the
     ETD3RK weights h (phi_1 - 3 phi_2 + 4 phi_3), h (4 phi_2 - 8 phi_3), h (4 phi_3 - phi_2),
     of phi_k(z) = (e^z - sum_{j<k} z^j / j!) / z^k, per axis block of J (a block-diagonal J
-    gives block-diagonal tables), computed in 34 digits (:func:`_ladder_block`). Kept in
-    the derived-results cache (``<cache>/derived/<key>.npy``) and for the process."""
-    J = np.ascontiguousarray(J, dtype=float)
-    key = hashlib.sha256(b"etd3-tables-v1\0" + J.tobytes() + np.array([span, levels], dtype=float).tobytes()).hexdigest()
-    if key in _MEMO:
-        return _MEMO[key]
-    path = cache_root() / "derived" / f"{key}.npy"
-    try:
-        tab = np.load(path)
-        if tab.shape != (levels + 1, 5, *J.shape):
-            raise ValueError("stale")
-    except (OSError, ValueError):
-        tab = _tables(J, float(span), int(levels))
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            write_atomic(path, lambda fh: np.save(fh, tab))
-        except OSError:
-            pass  # a read-only cache only costs the recomputation
+    gives block-diagonal tables), computed in 34 digits (:func:`_ladder_block`), each block's
+    ladder cached (:func:`_cached_ladder`)."""
+    tab = _tables(np.ascontiguousarray(J, dtype=float), float(span), int(levels))
     tab.setflags(write=False)
-    _MEMO[key] = tab
     return tab
 
 
