@@ -613,8 +613,8 @@ static int cascaded_ehgo_modes(cascaded_ehgo_work* wk, double t, const double* w
  * CASCADED_EHGO_ETD_M matrices of n_w x n_w, row-major; then L's, the same. ctl[3] holds the level
  * between calls. */
 static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, double* x, double* ctl, long long* counts,
-                            double rtol, const double* atol, const double* tab, const double* tab_last,
-                            int n_levels, int level_min, const double* p, const double* limits) {
+                            double rtol, const double* atol, long long max_steps, const double* tab,
+                            const double* tab_last, int n_levels, int level_min, const double* p, const double* limits) {
   double nn[30], na[30], nb[30], a[30], bb[30], ex[30], d[30];
   double tmp[30], u3[30], ev[30];
   const long long full = 1LL << (n_levels - 1); /* an output span in units of the finest step */
@@ -638,7 +638,7 @@ static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, 
       const double* M = T + (size_t)level * CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN;
       const double* Mh = M + CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN; /* the half step: level + 1 */
       double err;
-      if (counts[0] + counts[1] >= (long long)ctl[6]) return CASCADED_EHGO_SIM_STEP_BUDGET;
+      if (counts[0] + counts[1] >= max_steps) return CASCADED_EHGO_SIM_STEP_BUDGET;
       if (!have_nn) {
         if (cascaded_ehgo_modes(wk, tl, x, p, mode) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
         if (cascaded_ehgo_remainder(wk, tl, x, p, mode, nn) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
@@ -753,8 +753,8 @@ int cascaded_ehgo_simulate_adaptive(const double* x0, int integrator, const doub
       status = cascaded_ehgo_run_dopri54(&wk, &o, x, ctl, counts, t_stop, rtol, atol, h_max, max_steps, breaks, n_breaks, p,
                                    limits);
     } else {
-      ctl[6] = (double)max_steps;
-      status = cascaded_ehgo_run_etd3(&wk, &o, x, ctl, counts, rtol, atol, etd, etd_last, n_levels, (int)ctl[7], p, limits);
+      status = cascaded_ehgo_run_etd3(&wk, &o, x, ctl, counts, rtol, atol, max_steps, etd, etd_last, n_levels, (int)ctl[7], p,
+                                limits);
     }
   }
   for (i = 0; i < 30; ++i) x_final[i] = x[i];

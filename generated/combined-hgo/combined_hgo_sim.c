@@ -607,8 +607,8 @@ static int combined_hgo_modes(combined_hgo_work* wk, double t, const double* w, 
  * COMBINED_HGO_ETD_M matrices of n_w x n_w, row-major; then L's, the same. ctl[3] holds the level
  * between calls. */
 static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, double* x, double* ctl, long long* counts,
-                            double rtol, const double* atol, const double* tab, const double* tab_last,
-                            int n_levels, int level_min, const double* p, const double* limits) {
+                            double rtol, const double* atol, long long max_steps, const double* tab,
+                            const double* tab_last, int n_levels, int level_min, const double* p, const double* limits) {
   double nn[27], na[27], nb[27], a[27], bb[27], ex[27], d[27];
   double tmp[27], u3[27], ev[27];
   const long long full = 1LL << (n_levels - 1); /* an output span in units of the finest step */
@@ -632,7 +632,7 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
       const double* M = T + (size_t)level * COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN;
       const double* Mh = M + COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN; /* the half step: level + 1 */
       double err;
-      if (counts[0] + counts[1] >= (long long)ctl[6]) return COMBINED_HGO_SIM_STEP_BUDGET;
+      if (counts[0] + counts[1] >= max_steps) return COMBINED_HGO_SIM_STEP_BUDGET;
       if (!have_nn) {
         if (combined_hgo_modes(wk, tl, x, p, mode) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
         if (combined_hgo_remainder(wk, tl, x, p, mode, nn) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
@@ -747,8 +747,8 @@ int combined_hgo_simulate_adaptive(const double* x0, int integrator, const doubl
       status = combined_hgo_run_dopri54(&wk, &o, x, ctl, counts, t_stop, rtol, atol, h_max, max_steps, breaks, n_breaks, p,
                                    limits);
     } else {
-      ctl[6] = (double)max_steps;
-      status = combined_hgo_run_etd3(&wk, &o, x, ctl, counts, rtol, atol, etd, etd_last, n_levels, (int)ctl[7], p, limits);
+      status = combined_hgo_run_etd3(&wk, &o, x, ctl, counts, rtol, atol, max_steps, etd, etd_last, n_levels, (int)ctl[7], p,
+                                limits);
     }
   }
   for (i = 0; i < 27; ++i) x_final[i] = x[i];

@@ -575,8 +575,8 @@ static int linear_modes(linear_work* wk, double t, const double* w, const double
  * LINEAR_ETD_M matrices of n_w x n_w, row-major; then L's, the same. ctl[3] holds the level
  * between calls. */
 static int linear_run_etd3(linear_work* wk, linear_out* o, double* x, double* ctl, long long* counts,
-                            double rtol, const double* atol, const double* tab, const double* tab_last,
-                            int n_levels, int level_min, const double* p, const double* limits) {
+                            double rtol, const double* atol, long long max_steps, const double* tab,
+                            const double* tab_last, int n_levels, int level_min, const double* p, const double* limits) {
   double nn[12], na[12], nb[12], a[12], bb[12], ex[12], d[12];
   double tmp[12], u3[12], ev[12];
   const long long full = 1LL << (n_levels - 1); /* an output span in units of the finest step */
@@ -600,7 +600,7 @@ static int linear_run_etd3(linear_work* wk, linear_out* o, double* x, double* ct
       const double* M = T + (size_t)level * LINEAR_ETD_M * LINEAR_ETD_NN;
       const double* Mh = M + LINEAR_ETD_M * LINEAR_ETD_NN; /* the half step: level + 1 */
       double err;
-      if (counts[0] + counts[1] >= (long long)ctl[6]) return LINEAR_SIM_STEP_BUDGET;
+      if (counts[0] + counts[1] >= max_steps) return LINEAR_SIM_STEP_BUDGET;
       if (!have_nn) {
         if (linear_modes(wk, tl, x, p, mode) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
         if (linear_remainder(wk, tl, x, p, mode, nn) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
@@ -715,8 +715,8 @@ int linear_simulate_adaptive(const double* x0, int integrator, const double* t_o
       status = linear_run_dopri54(&wk, &o, x, ctl, counts, t_stop, rtol, atol, h_max, max_steps, breaks, n_breaks, p,
                                    limits);
     } else {
-      ctl[6] = (double)max_steps;
-      status = linear_run_etd3(&wk, &o, x, ctl, counts, rtol, atol, etd, etd_last, n_levels, (int)ctl[7], p, limits);
+      status = linear_run_etd3(&wk, &o, x, ctl, counts, rtol, atol, max_steps, etd, etd_last, n_levels, (int)ctl[7], p,
+                                limits);
     }
   }
   for (i = 0; i < 12; ++i) x_final[i] = x[i];

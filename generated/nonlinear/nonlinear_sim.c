@@ -575,8 +575,8 @@ static int nonlinear_modes(nonlinear_work* wk, double t, const double* w, const 
  * NONLINEAR_ETD_M matrices of n_w x n_w, row-major; then L's, the same. ctl[3] holds the level
  * between calls. */
 static int nonlinear_run_etd3(nonlinear_work* wk, nonlinear_out* o, double* x, double* ctl, long long* counts,
-                            double rtol, const double* atol, const double* tab, const double* tab_last,
-                            int n_levels, int level_min, const double* p, const double* limits) {
+                            double rtol, const double* atol, long long max_steps, const double* tab,
+                            const double* tab_last, int n_levels, int level_min, const double* p, const double* limits) {
   double nn[12], na[12], nb[12], a[12], bb[12], ex[12], d[12];
   double tmp[12], u3[12], ev[12];
   const long long full = 1LL << (n_levels - 1); /* an output span in units of the finest step */
@@ -600,7 +600,7 @@ static int nonlinear_run_etd3(nonlinear_work* wk, nonlinear_out* o, double* x, d
       const double* M = T + (size_t)level * NONLINEAR_ETD_M * NONLINEAR_ETD_NN;
       const double* Mh = M + NONLINEAR_ETD_M * NONLINEAR_ETD_NN; /* the half step: level + 1 */
       double err;
-      if (counts[0] + counts[1] >= (long long)ctl[6]) return NONLINEAR_SIM_STEP_BUDGET;
+      if (counts[0] + counts[1] >= max_steps) return NONLINEAR_SIM_STEP_BUDGET;
       if (!have_nn) {
         if (nonlinear_modes(wk, tl, x, p, mode) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
         if (nonlinear_remainder(wk, tl, x, p, mode, nn) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
@@ -715,8 +715,8 @@ int nonlinear_simulate_adaptive(const double* x0, int integrator, const double* 
       status = nonlinear_run_dopri54(&wk, &o, x, ctl, counts, t_stop, rtol, atol, h_max, max_steps, breaks, n_breaks, p,
                                    limits);
     } else {
-      ctl[6] = (double)max_steps;
-      status = nonlinear_run_etd3(&wk, &o, x, ctl, counts, rtol, atol, etd, etd_last, n_levels, (int)ctl[7], p, limits);
+      status = nonlinear_run_etd3(&wk, &o, x, ctl, counts, rtol, atol, max_steps, etd, etd_last, n_levels, (int)ctl[7], p,
+                                limits);
     }
   }
   for (i = 0; i < 12; ++i) x_final[i] = x[i];

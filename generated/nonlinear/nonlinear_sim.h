@@ -133,7 +133,7 @@ int nonlinear_simulate(const double* x0, long long step0, double dt, long long n
  * H = ctl[4] of the last output interval when it is shorter (or NULL).
  * ctl[8] in/out: [0] t (s), [1] DOPRI54's next step (s; 0: start at h_max), [2] its previous
  * error norm (0: none), [3] ETD3's level, [4] and [5] the spans of etd_last and etd (s),
- * [6] scratch, [7] ETD3's smallest level (the largest step H 2^-ctl[7]).
+ * [6] unused, [7] ETD3's smallest level (the largest step H 2^-ctl[7]).
  * counts[3] out: accepted steps, rejected steps, right-hand-side evaluations.
  * Rows, peaks and saturated[] as for nonlinear_simulate, except that saturated[] counts the output
  * points only (equally spaced in time, so its fractions are fractions of time) while the
