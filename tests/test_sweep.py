@@ -99,9 +99,12 @@ values = [-1.2e-9, 1e-9, 3e-9]
             assert list(ds["settling_time"].values[at]) == [settling_time(res.t, res.e1[:, k]) for k in range(3)]
             assert float(ds["J_c"].values[at]) == composite_cost(variant, res)[0]
             assert np.array_equal(res.x[0, :12], initial_state(variant))
-    # one batch per build variant: the two A_H values, each with both heights
+    # one batch per build variant: the two A_H values, each with both heights. The runs
+    # are short, so the workers compiled the variants unoptimised, and the direct runs
+    # above (optimised builds, made after the sweep) equal them bit for bit.
     batches = plan(sweep, range(6), workers=2)
     assert sorted(len(b.runs) for b in batches) == [3, 3] and len({b.build for b in batches}) == 2
+    assert all(b.quick_build for b in batches)
 
 
 def test_interrupted_then_resumed_equals_uninterrupted(reference_400, tmp_path, capsys):

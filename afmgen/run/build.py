@@ -17,11 +17,15 @@ built (InputError) unless ``force``; the numbers of that check live in the deriv
 cache, so it costs a file read after the first time.
 
 Compilation is strict IEEE (no -ffast-math, -ffp-contract=off) so results do not depend
-on the optimiser. The ensemble loop (``<p>_ensemble.c``) is compiled on its own with
-ENSEMBLE_CFLAGS added (-O3 and -march=native, for the vector units of this machine, and
-512-bit vectors where the compiler takes the flag; still
--ffp-contract=off, so each lane computes what the scalar loop computes, docs/ensembles.md);
-what -march=native means here is part of the cache key.
+on the optimiser. The ensemble loop (``<p>_ensemble.c``) is a library of its own (target
+"ensemble", built on the first ``simulate_many``) compiled with ENSEMBLE_CFLAGS (-O3 and
+-march=native, for the vector units of this machine, and 512-bit vectors where the
+compiler takes the flag; still -ffp-contract=off, so each lane computes what the scalar
+loop computes, docs/ensembles.md); what -march=native means here is part of the cache
+key. A build for a run of milliseconds (a sweep's variant, built for one or a few short
+runs) can be compiled unoptimised (``quick``, QUICK_CFLAGS): about 0.2 s instead of 0.6 s
+to build, a few times slower to run, and bit for bit the same results, because the
+arithmetic is the same IEEE operations in the same order at every optimisation level.
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ from afmgen.paths import PACKAGE_DIR, TEMPLATE_DIR
 from afmgen.run.derived import cache_root, cached
 
 CFLAGS = ["-O2", "-std=c99", "-fPIC", "-ffp-contract=off"]
+QUICK_CFLAGS = ["-O0", "-std=c99", "-fPIC", "-ffp-contract=off"]
 ENSEMBLE_CFLAGS = [*CFLAGS, "-O3", "-march=native"]  # the later -O3 wins
 # used when the compiler takes it (x86: GCC's default for AVX-512 CPUs is 256-bit vectors)
 ENSEMBLE_WIDE = ["-mprefer-vector-width=512"]
@@ -108,19 +113,25 @@ _IDENTITY: dict[str, str] = {}
 
 
 # What a build holds: "sim", the closed-loop simulation library (<p>_sim.c and its kernels);
+# "ensemble", the ensemble loop <p>_ensemble.c (self-contained, vectorised flags);
 # "sampled", the firmware controller library <p>_ctrl*.c with the sampled-data driver
 # <p>*_sampled.c and the kernels (afmgen simulate --sampled).
-TARGETS = ("sim", "sampled")
+TARGETS = ("sim", "ensemble", "sampled")
 
 
-def cache_key(desc: Description, target: str = "sim") -> str:
+def flags(target: str = "sim", quick: bool = False) -> list[str]:
+    """The compiler flags of a target's library (``quick``: unoptimised, see the module doc)."""
+    if target == "ensemble":
+        return ensemble_flags()
+    return QUICK_CFLAGS if quick else CFLAGS
+
+
+def cache_key(desc: Description, target: str = "sim", quick: bool = False) -> str:
     """The build cache key of a scenario: (description, target, printer, compiler, flags)."""
     cc = compiler()
     if cc not in _IDENTITY:
         _IDENTITY[cc] = _compiler_identity(cc)
-    parts = [desc.sha256, _printer_fingerprint(), _IDENTITY[cc], " ".join(CFLAGS), " ".join(ensemble_flags())]
-    if target != "sim":  # the simulation library keeps the keys it always had
-        parts.append(target)
+    parts = [desc.sha256, _printer_fingerprint(), _IDENTITY[cc], target, " ".join(flags(target, quick))]
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
 
 
@@ -157,28 +168,19 @@ def _valid(entry: Path) -> Built | None:
 def _compiled(files: dict[str, str], target: str) -> list[str]:
     """The C files of ``files`` that the library of ``target`` is compiled from."""
     c = sorted(n for n in files if n.endswith(".c") and not n.startswith("main_"))
+    if target == "ensemble":
+        return [n for n in c if n.endswith(ENSEMBLE_SUFFIX)]
     if target == "sim":  # the loop and its kernels
-        return [n for n in c if not n.endswith(("_ctrl.c", "_ctrl_f32.c", "_sampled.c"))]
+        return [n for n in c if not n.endswith(("_ctrl.c", "_ctrl_f32.c", "_sampled.c", ENSEMBLE_SUFFIX))]
     return [n for n in c if n.endswith(("_kernels.c", "_ctrl.c", "_ctrl_f32.c", "_sampled.c"))]
 
 
-def compile_tree(src: Path, files: dict[str, str], out: Path, log: Path, target: str = "sim") -> list[str]:
-    """Compile the scenario's C sources in ``src`` into ``out``; returns the command (the
-    ensemble loop's object command first, joined by "&&", when there is one).
-
-    On failure the compiler's output is kept in ``log`` and the first error line is
-    raised as BuildError."""
-    sources = _compiled(files, target)
-    objects, cmds = [], []
-    for name in [n for n in sources if n.endswith(ENSEMBLE_SUFFIX)]:  # the ensemble loop, vectorised
-        obj = name[:-2] + ".o"
-        cmds += [*run_compiler(ensemble_flags(), src, [name], src / obj, "build", log, mode=["-c"]), "&&"]
-        sources = [obj if n == name else n for n in sources]
-        objects.append(obj)
-    cmds += run_compiler(CFLAGS, src, sources, out, "build", log)
-    for obj in objects:
-        (src / obj).unlink()
-    return cmds
+def compile_tree(src: Path, files: dict[str, str], out: Path, log: Path, target: str = "sim",
+                 quick: bool = False) -> list[str]:
+    """Compile the C sources of ``target`` in ``src`` into the library ``out``; returns the
+    compiler command. On failure the compiler's output is kept in ``log`` and the first
+    error line is raised as BuildError."""
+    return run_compiler(flags(target, quick), src, _compiled(files, target), out, "build", log)
 
 
 def run_compiler(flags: list[str], folder: Path, sources: list[str], out: Path, what: str,
@@ -211,8 +213,9 @@ def checked(desc: Description, firmware: bool = True) -> safety.Verdict:
     return safety.check(desc, cached, firmware=firmware)
 
 
-def ensure_built(desc: Description, force: bool = False, target: str = "sim") -> Built:
-    """Return the compiled scenario, generating and compiling it only on a cache miss.
+def ensure_built(desc: Description, force: bool = False, target: str = "sim", quick: bool = False) -> Built:
+    """Return the compiled scenario, generating and compiling it only on a cache miss
+    (``quick``: unoptimised, for short runs; see the module doc).
 
     A design whose continuous loop is unstable (``checked``) raises InputError unless
     ``force``; forced, its files carry the warning in their banners. The "sim" library
@@ -222,7 +225,11 @@ def ensure_built(desc: Description, force: bool = False, target: str = "sim") ->
     warning = safety.refuse(checked(desc, firmware=target == "sampled"), "build", force)
     root = cache_root()
     root.mkdir(parents=True, exist_ok=True)
-    key = cache_key(desc, target)
+    if quick:  # an optimised build of the same code, when there is one, is as exact and faster
+        hit = _valid(root / cache_key(desc, target))
+        if hit is not None:
+            return hit
+    key = cache_key(desc, target, quick)
     entry = root / key
     hit = _valid(entry)
     if hit is not None:
@@ -242,7 +249,7 @@ def ensure_built(desc: Description, force: bool = False, target: str = "sim") ->
         try:
             for name, text in files.items():
                 (tmp / name).write_text(text)
-            cmd = compile_tree(tmp, files, tmp / "lib.so", root / f"{key}.compile.log", target)
+            cmd = compile_tree(tmp, files, tmp / "lib.so", root / f"{key}.compile.log", target, quick)
             wrapper = next(n for n in files if n.endswith("_wrapper.py"))
             info = {
                 "command": cmd,

@@ -169,7 +169,7 @@ def simulate_many(
         x0s = np.tile(desc.x0, (N, 1))
 
     wall0 = time.perf_counter()
-    built = ensure_built(desc, force=force)
+    built = ensure_built(desc, force=force, target="ensemble")
     h_stable, _ = stable_step(desc, integrator)
     if dt > h_stable and not force:
         raise InputError(f"dt: {dt:g} s is beyond the stability bound of {integrator} on this closed loop "

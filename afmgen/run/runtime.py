@@ -242,6 +242,7 @@ def simulate(
     rtol: float | None = None,
     atol: float | None = None,
     max_steps: int | None = None,
+    quick_build: bool = False,
 ) -> Result:
     """Simulate the physical plant (2.2) in closed loop with the scenario's controller
     (and observer, for output feedback; observer states start at 0 as in the thesis).
@@ -262,6 +263,10 @@ def simulate(
     from it, :func:`afmgen.run.adaptive.atol_vector`); ``dt`` and ``record_every`` then
     only place the rows (every record_every dt, the fixed-step rows' times), and
     ``max_steps`` bounds the trial steps. Defaults: the scenario's ``rtol``/``atol``.
+
+    ``quick_build``: a loop not yet in the build cache is compiled unoptimised (about 0.4 s
+    less to build, a few times slower to run, the same results bit for bit), for a design
+    that runs once for milliseconds, e.g. each variant of a sweep (afmgen.run.build).
     """
     sc = model.scenario(scenario)
     sim = sc.options
@@ -304,7 +309,8 @@ def simulate(
     limits = np.array([sim.contact_gap, sim.state_bound])
 
     wall0 = time.perf_counter()
-    built = ensure_built(desc, force=force)  # refuses an unstable loop unless force (afmgen.design.safety)
+    # refuses an unstable loop unless force (afmgen.design.safety)
+    built = ensure_built(desc, force=force, quick=quick_build)
     simr = _load_wrapper(built)
     h_stable, _ = stable_step(desc, integrator)
     if not adaptive and dt > h_stable and not force:

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from afmgen.errors import InputError
+from afmgen.spec.facts import INTEGRATOR
 from afmgen.sweep import store
 from afmgen.sweep.spec import Sweep, variant_label
 from afmgen.sweep.worker import STATUS_NAMES, Batch, run_batch
@@ -39,7 +40,13 @@ from afmgen.sweep.worker import STATUS_NAMES, Batch, run_batch
 MIN_BATCH_S = 0.1  # s: the shortest task worth its scheduling overhead
 MAX_BATCH_S = 5.0  # s: the longest, so that an interruption loses little and the load spreads
 STEP_COST_S = 1.7e-7  # s: estimated cost of one loop step (nonlinear, RK4: 0.17 s per 1e6 steps here)
+ADAPTIVE_COST = 20.0  # s of wall time per s simulated by an adaptive method (etd3: 6 nonlinear, 30 combined-hgo)
+RUN_OVERHEAD_S = 5e-3  # s: the cost of a run besides its steps (arguments, tables, rows, metrics)
 BUILD_COST_S = 1.0  # s: estimated cost of describing and compiling a variant, once per worker
+# A variant whose runs together are estimated to cost less than QUICK_RUN_S is compiled
+# unoptimised (afmgen.run.build, quick): that saves about 0.4 s of compiling and costs a
+# few times the (short) run time, with the same results bit for bit.
+QUICK_RUN_S = 0.1
 CONNECT_TIMEOUT_S = 5  # s: waiting for a scheduler before --scheduler is reported unreachable
 LOCAL_RESTARTS = 3  # times the local pool is restarted after losing a worker
 
@@ -54,17 +61,27 @@ def plan(sweep: Sweep, todo, workers: int) -> list[Batch]:
         build, initial = sweep.changes(vals)
         key = (scenario, tuple(sorted(build.items())))
         groups.setdefault(key, []).append((int(flat), tuple(sorted(initial.items()))))
-    cost = {s: sweep.run_steps(s) * STEP_COST_S for s in sweep.scenarios}
+    cost = {s: run_cost(sweep, s) for s in sweep.scenarios}
     total = sum(cost[s] * len(runs) for (s, _), runs in groups.items()) + BUILD_COST_S * len(groups)
     target = min(max(total / (4 * max(workers, 1)), MIN_BATCH_S), MAX_BATCH_S)
     batches = []
     for (scenario, build), runs in groups.items():
         per = max(1, math.ceil(target / cost[scenario]))
+        quick = cost[scenario] * len(runs) < QUICK_RUN_S
         for i in range(0, len(runs), per):
             batches.append(Batch(sweep.model, scenario, build, variant_label(dict(build)), tuple(runs[i:i + per]),
                                  sweep.reference, sweep.t_end, sweep.dt, sweep.integrator,
-                                 sweep.record_every_for(scenario), sweep.metrics))
+                                 sweep.record_every_for(scenario), sweep.metrics, quick))
     return batches
+
+
+def run_cost(sweep: Sweep, scenario: str) -> float:
+    """Estimated wall time of one run of ``scenario`` [s]: by its steps for a fixed-step
+    method, by its simulated time for an adaptive one."""
+    integrator = sweep.integrator or sweep.model.scenario(scenario).options.integrator
+    if INTEGRATOR[integrator].adaptive:
+        return RUN_OVERHEAD_S + sweep.t_end * ADAPTIVE_COST
+    return RUN_OVERHEAD_S + sweep.run_steps(scenario) * STEP_COST_S
 
 
 class LocalPool:

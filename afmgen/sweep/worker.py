@@ -53,6 +53,7 @@ class Batch:
     integrator: str | None
     record_every: int
     metrics: tuple[str, ...]
+    quick_build: bool = False  # compile the variant unoptimised: its runs are short (afmgen.run.build)
 
 
 _VARIANTS: dict[tuple, ModelFile] = {}
@@ -116,7 +117,7 @@ def run_one(batch: Batch, variant: ModelFile | None, initial: tuple) -> tuple[di
     try:
         x0 = initial_vector(variant, batch.scenario, initial)
         res = simulate(variant, batch.scenario, reference=batch.reference, t_end=batch.t_end, dt=batch.dt,
-                       integrator=batch.integrator, record_every=batch.record_every, x0=x0)
+                       integrator=batch.integrator, record_every=batch.record_every, x0=x0, quick_build=batch.quick_build)
         return metrics_of(variant, res, int(SimStatus.OK), float("nan"), batch.metrics), ""
     except SimulationFault as fault:
         res = fault.result
