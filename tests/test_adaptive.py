@@ -149,16 +149,31 @@ def test_dopri54_meets_its_tolerance(model, references, scenario):
 
 @pytest.mark.parametrize("integrator", ["dopri54", "etd3"])
 def test_chunks_do_not_change_the_result(model, monkeypatch, integrator):
-    """A run cut into calls of 7 rows (the C loop hands its state on in ctl) gives the
-    same rows, peaks and counts as one call, bit for bit; the raster's corners included."""
-    kw = dict(reference="raster", t_end=4e-4, record_every=2000, integrator=integrator)
-    one = simulate(model, "nonlinear", **kw)
-    monkeypatch.setattr(runtime, "CHUNK_ROWS", 7)
-    many = simulate(model, "nonlinear", **kw)
-    assert np.array_equal(one.x, many.x) and np.array_equal(one.t, many.t)
-    for key in ("peak_abs_e1", "peak_abs_u", "steps", "rejected_steps", "saturated_steps"):
-        assert one.meta[key] == many.meta[key], key
-    assert one.meta["reference_breaks"] == 1  # the raster's first reversal at T/4 (line period 1 ms)
+    """A run cut into calls of 64 intervals (the C loop hands its state on in ctl; a multiple
+    of etd3's longest step, 2^ETD_UP intervals) gives the same rows, peaks and counts as one
+    call, bit for bit; the raster's corners included."""
+    assert 64 % 2**ad.ETD_UP == 0
+    runs = [dict(reference="raster", t_end=4e-4, record_every=2000, integrator=integrator),
+            dict(t_end=2e-3, record_every=500, integrator=integrator)]  # settled: etd3's steps over 64 rows
+    ones = [simulate(model, "nonlinear", **kw) for kw in runs]
+    monkeypatch.setattr(runtime, "CHUNK_ROWS", 64)
+    for kw, one in zip(runs, ones):
+        many = simulate(model, "nonlinear", **kw)
+        assert np.array_equal(one.x, many.x) and np.array_equal(one.t, many.t)
+        for key in ("peak_abs_e1", "peak_abs_u", "steps", "rejected_steps", "saturated_steps"):
+            assert one.meta[key] == many.meta[key], key
+    assert ones[0].meta["reference_breaks"] == 1  # the raster's first reversal at T/4 (line period 1 ms)
+
+
+def test_etd3_long_steps_keep_the_rows_accurate(model):
+    """Once the loop settles, etd3 steps over 2^ETD_UP output intervals and writes the rows
+    inside from its dense output: pd, 3 ms at rtol 1e-7 against dopri54 at 1e-11, every
+    row within rtol of the peak, and the last 2 ms (4000 rows) in at most 4 x 4000 / 64 steps."""
+    ref = simulate(model, "pd", integrator="dopri54", rtol=1e-11, t_end=3e-3, record_every=500)
+    res = simulate(model, "pd", integrator="etd3", rtol=1e-7, t_end=3e-3, record_every=500)
+    first = simulate(model, "pd", integrator="etd3", rtol=1e-7, t_end=1e-3, record_every=500)
+    assert np.abs(res.x_t - ref.x_t).max() <= 1e-7 * np.abs(ref.x_t).max()
+    assert res.meta["steps"] - first.meta["steps"] <= 4 * 4000 // 2**ad.ETD_UP
 
 
 def test_rows_are_the_fixed_step_rows(model):

@@ -28,6 +28,9 @@ from afmgen.spec import facts
 LENGTH_SCALE = 1e-9  # m: the tip's scale in the thesis runs; the default atol is rtol times it
 RTOL_MIN = facts.RTOL_MIN
 H_FINEST = 1e-16  # s: the exponential method's smallest step is the first H 2^-l below it
+# The exponential method's largest step spans 2^ETD_UP output intervals (its rows inside
+# from the step's dense output); imaging frames keep the pixel time as the largest step.
+ETD_UP = 6
 
 
 def state_units(desc: Description) -> list[str]:
@@ -185,9 +188,19 @@ def etd_tables(J: np.ndarray, span: float, levels: int) -> np.ndarray:
     of phi_k(z) = (e^z - sum_{j<k} z^j / j!) / z^k, per axis block of J (a block-diagonal J
     gives block-diagonal tables), computed in 34 digits (:func:`_ladder_block`), each block's
     ladder cached (:func:`_cached_ladder`)."""
-    tab = _tables(np.ascontiguousarray(J, dtype=float), float(span), int(levels))
-    tab.setflags(write=False)
-    return tab
+    J = np.ascontiguousarray(J, dtype=float)
+    key = hashlib.sha256(b"etd3-tables\0" + J.tobytes() + np.array([span, levels], dtype=float).tobytes()).hexdigest()
+    if key not in _TABLES:  # assembling them costs as much as a short run: kept for the process
+        if len(_TABLES) >= _TABLES_KEPT:
+            _TABLES.pop(next(iter(_TABLES)))
+        tab = _tables(J, float(span), int(levels))
+        tab.setflags(write=False)
+        _TABLES[key] = tab
+    return _TABLES[key]
+
+
+_TABLES: dict[str, np.ndarray] = {}
+_TABLES_KEPT = 16  # loops' tables kept (a few MB each at most)
 
 
 _MEMO: dict[str, np.ndarray] = {}

@@ -35,7 +35,8 @@ from afmgen.spec.types import ModelFile
 
 REFERENCES = ("zero", "raster")
 CHUNK_STEPS = 10_000_000
-CHUNK_ROWS = 100_000  # output times per call of the adaptive loop (progress; the result does not depend on it)
+CHUNK_ROWS = 2**17  # output intervals per call of the adaptive loop (progress; the result does not depend on it
+# as long as it is a multiple of 2**adaptive.ETD_UP: the exponential method's long steps never cross a call)
 MAX_STEPS = 10**9  # default budget of trial steps of an adaptive run
 H_MAX_SAFETY = 0.9  # DOPRI54's largest step: this fraction of its stability bound on the linearised loop
 TURNAROUND = 0.05  # fraction of the line period left out on each side of a raster event (summary)
@@ -498,15 +499,19 @@ def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, 
     ctl = np.zeros(8)
     etd = etd_last = None
     h_max = H_MAX_SAFETY * h_stable if np.isfinite(h_stable) else np.inf
+    up = 0
     if integrator == "etd3":
         span = record_every * dt
-        etd = ad.etd_pair(desc, span, ad.n_levels(span))
+        levels = ad.n_levels(span)
+        up = 0 if scan else min(ad.ETD_UP, 60 - levels)  # steps of up to 2^up spans
+        etd = ad.etd_pair(desc, span * 2.0**up, levels + up)
         ctl[5] = span
+        ctl[7] = -up
         if len(t_out) > 1 and abs(t_out[-1] - t_out[-2] - span) > 1e-9 * span:  # a shorter last span
             last = float(t_out[-1] - t_out[-2])
-            etd_last = ad.etd_pair(desc, last, etd.shape[1] - 1)
+            etd_last = ad.etd_pair(desc, last * 2.0**up, levels + up)
             ctl[4] = last
-        h_max = span
+        h_max = span * 2.0**up
     parts, status, bar = [], SimStatus.OK, None
     fold = _Folded()
     steps = rejected = evals = 0
@@ -516,7 +521,7 @@ def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, 
 
         bar = tqdm(total=t_stop, unit="s", unit_scale=True, file=sys.stderr, leave=False)
     while g < len(t_out):
-        chunk = t_out[g:g + CHUNK_ROWS]
+        chunk = t_out[g:g + CHUNK_ROWS + (g == 0)]  # CHUNK_ROWS intervals per call
         out = simr.run_adaptive(x, chunk, t_stop, integrator, rtol, atol_w, ctl, h_max=h_max,
                                 max_steps=max_steps - steps - rejected, breaks=breaks, etd=etd, etd_last=etd_last,
                                 resume=g > 0, p=p_ref, limits=limits, **({"surface": surface} if scan else {}))

@@ -123,7 +123,8 @@ int cascaded_ehgo_simulate(const double* x0, long long step0, double dt, long lo
  * integrator: CASCADED_EHGO_SIM_DOPRI54 (Dormand-Prince 5(4), PI step control, rows by its 4th-order
  * continuous extension) or CASCADED_EHGO_SIM_ETD3 (exponential ETD3RK: the loop's Jacobian J at the
  * equilibrium integrated exactly through the tables etd, the remainder f - J w explicitly; its
- * steps are H 2^-l with H the span between two output times, so every row is a step end).
+ * steps are H 2^-l with H the span between two output times; with ctl[7] < 0 also up to
+ * 2^-ctl[7] spans, the rows inside such a step from its exponential dense output).
  * The local error estimate e of a step from x to y is accepted when
  * max_i |e_i| / (atol[i] + rtol max(|x_i|, |y_i|)) <= 1 (atol[i] in the unit of w[i]).
  *
@@ -133,14 +134,18 @@ int cascaded_ehgo_simulate(const double* x0, long long step0, double dt, long lo
  * call's x_final at t = ctl[0] with its ctl (the rows then start at t_out[0] > ctl[0]).
  * h_max (s): largest step of DOPRI54. max_steps: trial steps (accepted + rejected) this
  * call may take. breaks[n_breaks] (s, increasing, may be NULL when 0): times where the
- * reference has a corner or a step; DOPRI54 ends a step there and evaluates f anew.
+ * reference has a corner or a step; DOPRI54 ends a step there and evaluates f anew, and an
+ * ETD3 step over several spans does not contain one.
  * etd (ETD3; NULL otherwise): n_levels + 1 levels l = 0 .. n_levels of 5 matrices n_w x n_w
- * row-major, for the step h = H 2^-l: e^{hJ}, h phi_1(hJ), h (phi_1 - 3 phi_2 + 4 phi_3)(hJ),
- * h (4 phi_2 - 8 phi_3)(hJ), h (4 phi_3 - phi_2)(hJ), H = ctl[5]; etd_last the same for the span
- * H = ctl[4] of the last output interval when it is shorter (or NULL).
+ * row-major, for the step h = H 2^(up - l): e^{hJ}, h phi_1(hJ), h (phi_1 - 3 phi_2 + 4 phi_3)(hJ),
+ * h (4 phi_2 - 8 phi_3)(hJ), h (4 phi_3 - phi_2)(hJ), H = ctl[5], up = -ctl[7] when ctl[7] < 0
+ * (else 0); then the same n_levels + 1 levels of L (J with the input held); etd_last the same
+ * for the span H = ctl[4] of the last output interval when it is shorter (or NULL).
  * ctl[8] in/out: [0] t (s), [1] DOPRI54's next step (s; 0: start at h_max), [2] its previous
  * error norm (0: none), [3] ETD3's level, [4] and [5] the spans of etd_last and etd (s),
- * [6] unused, [7] ETD3's smallest level (the largest step H 2^-ctl[7]).
+ * [6] the output intervals done since the run's start (0 for a fresh run; a step over 2^k
+ * spans starts where it is a multiple of 2^k), [7] ETD3's smallest level (the largest step
+ * H 2^-ctl[7]).
  * counts[3] out: accepted steps, rejected steps, right-hand-side evaluations.
  * Rows, peaks and saturated[] as for cascaded_ehgo_simulate, except that saturated[] counts the output
  * points only (equally spaced in time, so its fractions are fractions of time) while the

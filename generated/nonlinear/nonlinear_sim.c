@@ -570,36 +570,181 @@ static int nonlinear_modes(nonlinear_work* wk, double t, const double* w, const 
 
 /* ETD3RK (Cox and Matthews 2002) with the exponential midpoint rule as its embedded
  * 2nd-order solution, on a dyadic ladder: the step of level l is H 2^-l, H the span
- * between two output times, so every output time is a step end. tab: J's tables, the
- * levels 0 .. n_levels (the last one only for the half step of level n_levels - 1), each
- * NONLINEAR_ETD_M matrices of n_w x n_w, row-major; then L's, the same. ctl[3] holds the level
- * between calls. */
+ * between two output times. tab: J's tables, the levels 0 .. n_levels (the last one only
+ * for the half step of level n_levels - 1), each NONLINEAR_ETD_M matrices of n_w x n_w,
+ * row-major; then L's, the same. Level 0 of the tables is H 2^up, up = -level_min when
+ * level_min < 0 (else 0): then a step may span 2^-l output intervals (l < 0), and the rows
+ * inside it come from the step's dense output (nonlinear_etd3_rows). Such a step starts on
+ * an output time whose index (ctl[6], the intervals done since the run's start) is a
+ * multiple of its length, ends within this call's output times, and has no reference
+ * corner (breaks) inside. ctl[3] holds the level between calls. */
+
+/* The rows inside an accepted step of R output intervals of H each, from its state x and
+ * its stages' remainders nn (at 0), na (at h/2), nb (at h), h = R H: the exact solution of
+ * w' = A w + q(s) with q the quadratic through the three, row after row:
+ * w(s + H) = e^{HA} w(s) + H phi_1 q(s) + H^2 phi_2 q'(s) + H^3 phi_3 q''(s), where the
+ * tables S of H give H phi_2 = B2 / 2 + B3 and H phi_3 = (B2 + 4 B3) / 8. At s = h it is
+ * the step's own result, so the step's error estimate covers it to the method's order. */
+static int nonlinear_etd3_rows(nonlinear_work* wk, nonlinear_out* o, const double* S, size_t kind, const int* mode,
+                             const double* x, const double* nn, const double* na, const double* nb, long long R,
+                             double H, double* ctl, const double* p, const double* limits, double* w) {
+  double c1[12], c2[12], g[12], a2[12], a3[12], tmp[12], w2[12];
+  const double h = H * (double)R;
+  long long k;
+  int i, status;
+  for (i = 0; i < 12; ++i) {
+    c1[i] = (-3.0 * nn[i] + 4.0 * na[i] - nb[i]) / h;
+    c2[i] = 4.0 * (nn[i] - 2.0 * na[i] + nb[i]) / (h * h);
+    w[i] = x[i];
+  }
+  for (k = 1; k < R; ++k) {
+    const double s = H * (double)(k - 1);
+    for (i = 0; i < 12; ++i) {
+      const double g1 = H * (c1[i] + c2[i] * s), g2 = H * H * c2[i];
+      g[i] = nn[i] + s * (c1[i] + 0.5 * s * c2[i]);
+      a2[i] = 0.5 * g1 + 0.125 * g2;
+      a3[i] = g1 + 0.5 * g2;
+    }
+    nonlinear_mv(S, kind, mode, w, w2);
+    nonlinear_mv(S + NONLINEAR_ETD_NN, kind, mode, g, tmp);
+    for (i = 0; i < 12; ++i) w2[i] += tmp[i];
+    nonlinear_mv(S + 3 * NONLINEAR_ETD_NN, kind, mode, a2, tmp);
+    for (i = 0; i < 12; ++i) w2[i] += tmp[i];
+    nonlinear_mv(S + 4 * NONLINEAR_ETD_NN, kind, mode, a3, tmp);
+    for (i = 0; i < 12; ++i) w[i] = w2[i] + tmp[i];
+    ctl[0] = o->t_out[o->g];
+    status = nonlinear_check(w, limits);
+    if (status != NONLINEAR_SIM_OK) return status;
+    status = nonlinear_emit(wk, o, o->t_out[o->g], w, p);
+    if (status != NONLINEAR_SIM_OK) return status;
+    ctl[6] += 1.0;
+  }
+  return NONLINEAR_SIM_OK;
+}
+
+/* One trial step of ETD3RK from (t, x) with the tables M (its level) and Mh (the half
+ * step): the result u3, the stages' remainders na, nb (nn given), and its error norm. */
+static int nonlinear_etd3_trial(nonlinear_work* wk, const double* M, const double* Mh, size_t kind, const int* mode,
+                              double t, double h, const double* x, const double* nn, const double* p, double rtol,
+                              const double* atol, double* na, double* nb, double* u3, double* err) {
+  double a[12], bb[12], ex[12], d[12], tmp[12], ev[12];
+  int i;
+  /* a = e^{hJ/2} x + (h/2) phi_1(hJ/2) N(t, x) */
+  nonlinear_mv(Mh, kind, mode, x, a);
+  nonlinear_mv(Mh + NONLINEAR_ETD_NN, kind, mode, nn, tmp);
+  for (i = 0; i < 12; ++i) a[i] += tmp[i];
+  if (nonlinear_remainder(wk, t + 0.5 * h, a, p, mode, na) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
+  /* b = e^{hJ} x + h phi_1(hJ) (2 N(a) - N(x)) */
+  nonlinear_mv(M, kind, mode, x, ex);
+  for (i = 0; i < 12; ++i) tmp[i] = 2.0 * na[i] - nn[i];
+  nonlinear_mv(M + NONLINEAR_ETD_NN, kind, mode, tmp, bb);
+  for (i = 0; i < 12; ++i) bb[i] += ex[i];
+  if (nonlinear_remainder(wk, t + h, bb, p, mode, nb) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
+  /* u3 = e^{hJ} x + B1 N(x) + B2 N(a) + B3 N(b); the midpoint rule e^{hJ} x + h phi_1 N(a) */
+  nonlinear_mv(M + 2 * NONLINEAR_ETD_NN, kind, mode, nn, d);
+  nonlinear_mv(M + 3 * NONLINEAR_ETD_NN, kind, mode, na, tmp);
+  for (i = 0; i < 12; ++i) d[i] += tmp[i];
+  nonlinear_mv(M + 4 * NONLINEAR_ETD_NN, kind, mode, nb, tmp);
+  for (i = 0; i < 12; ++i) d[i] += tmp[i];
+  nonlinear_mv(M + NONLINEAR_ETD_NN, kind, mode, na, tmp);
+  for (i = 0; i < 12; ++i) {
+    u3[i] = ex[i] + d[i];
+    ev[i] = d[i] - tmp[i];
+  }
+  *err = nonlinear_err_norm(ev, x, u3, rtol, atol);
+  return NONLINEAR_SIM_OK;
+}
+
+/* The levels a rejected step goes down by: as many as the estimate asks, at least one. */
+static int nonlinear_etd3_down(double err) {
+  int down = 1;
+  double fac = err < HUGE_VAL ? 0.9 * cbrt(1.0 / err) : 0.0;
+  while (down < 8 && fac < 1.0 / (double)(1 << down)) ++down;
+  return down;
+}
+
 static int nonlinear_run_etd3(nonlinear_work* wk, nonlinear_out* o, double* x, double* ctl, long long* counts,
                             double rtol, const double* atol, long long max_steps, const double* tab,
-                            const double* tab_last, int n_levels, int level_min, const double* p, const double* limits) {
-  double nn[12], na[12], nb[12], a[12], bb[12], ex[12], d[12];
-  double tmp[12], u3[12], ev[12];
-  const long long full = 1LL << (n_levels - 1); /* an output span in units of the finest step */
+                            const double* tab_last, int n_levels, int level_min, const double* breaks,
+                            long long n_breaks, const double* p, const double* limits) {
+  double nn[12], na[12], nb[12], u3[12], w[12];
+  const int up = level_min < 0 ? -level_min : 0; /* table levels above the output span */
+  const int finest = n_levels - 1 - up;          /* the finest level, relative to the span */
+  const long long full = 1LL << finest;          /* an output span in units of the finest step */
   const size_t kind = (size_t)(n_levels + 1) * NONLINEAR_ETD_M * NONLINEAR_ETD_NN; /* J's tables, then L's */
   int mode[3] = {0, 0, 0};
   double t = ctl[0];
+  long long kb = 0;
   int level = (int)ctl[3], have_nn = 0, i, status;
+  if (finest < 1) return NONLINEAR_SIM_BAD_ARGUMENT;
   if (level < level_min) level = level_min;
-  if (level > n_levels - 1) level = n_levels - 1;
+  if (level > finest) level = finest;
   while (o->g < o->n_out) {
     const double t0 = t, span = o->t_out[o->g] - t0;
     const double* T = tab;
     long long pos = 0;
+    double err;
     if (!(span > 0.0)) return NONLINEAR_SIM_BAD_ARGUMENT;
     if (fabs(span - ctl[5]) <= 1e-9 * ctl[5]) T = tab;
     else if (tab_last != NULL && fabs(span - ctl[4]) <= 1e-9 * ctl[4]) T = tab_last; /* the run's shorter last span */
     else return NONLINEAR_SIM_BAD_ARGUMENT; /* not a span of the tables */
+    if (level < 0 && T == tab) { /* a step over several output spans: the longest that may start here */
+      int lv = level;
+      long long R = 1LL << -lv;
+      while (kb < n_breaks && breaks[kb] <= t0) ++kb;
+      while (lv < 0) {
+        const long long last = o->g + R - 1;
+        if ((long long)ctl[6] % R == 0 && last < o->n_out &&
+            fabs(o->t_out[last] - t0 - span * (double)R) <= 1e-9 * span * (double)R &&
+            !(kb < n_breaks && breaks[kb] < o->t_out[last])) break;
+        ++lv;
+        R >>= 1;
+      }
+      if (lv < 0) {
+        const double h = span * (double)R;
+        const double* M = T + (size_t)(lv + up) * NONLINEAR_ETD_M * NONLINEAR_ETD_NN;
+        if (counts[0] + counts[1] >= max_steps) return NONLINEAR_SIM_STEP_BUDGET;
+        if (!have_nn) {
+          if (nonlinear_modes(wk, t0, x, p, mode) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
+          if (nonlinear_remainder(wk, t0, x, p, mode, nn) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
+          ++counts[2];
+          have_nn = 1;
+        }
+        status = nonlinear_etd3_trial(wk, M, M + NONLINEAR_ETD_M * NONLINEAR_ETD_NN, kind, mode, t0, h, x, nn, p, rtol, atol,
+                                    na, nb, u3, &err);
+        if (status != NONLINEAR_SIM_OK) return status;
+        counts[2] += 2;
+        if (!(err <= 1.0)) {
+          ++counts[1];
+          level = lv + nonlinear_etd3_down(err);
+          continue; /* the same start, a shorter step (a level >= 0: within the span) */
+        }
+        ++counts[0];
+        status = nonlinear_etd3_rows(wk, o, T + (size_t)up * NONLINEAR_ETD_M * NONLINEAR_ETD_NN, kind, mode, x, nn, na, nb,
+                                   R, span, ctl, p, limits, w);
+        if (status != NONLINEAR_SIM_OK) {
+          for (i = 0; i < 12; ++i) x[i] = w[i];
+          return status;
+        }
+        for (i = 0; i < 12; ++i) x[i] = u3[i];
+        have_nn = 0;
+        t = o->t_out[o->g];
+        ctl[0] = t;
+        status = nonlinear_check(x, limits);
+        if (status != NONLINEAR_SIM_OK) return status;
+        status = nonlinear_emit(wk, o, t, x, p);
+        if (status != NONLINEAR_SIM_OK) return status;
+        ctl[6] += 1.0;
+        level = lv;
+        if (err <= 0.091125 && level > level_min) --level; /* twice the step next (it starts where it may) */
+        continue;
+      }
+    }
+    if (level < 0) level = 0;
     while (pos < full) {
-      const long long unit = 1LL << (n_levels - 1 - level);
+      const long long unit = 1LL << (finest - level);
       const double h = span * (double)unit / (double)full, tl = t0 + span * (double)pos / (double)full;
-      const double* M = T + (size_t)level * NONLINEAR_ETD_M * NONLINEAR_ETD_NN;
-      const double* Mh = M + NONLINEAR_ETD_M * NONLINEAR_ETD_NN; /* the half step: level + 1 */
-      double err;
+      const double* M = T + (size_t)(level + up) * NONLINEAR_ETD_M * NONLINEAR_ETD_NN;
       if (counts[0] + counts[1] >= max_steps) return NONLINEAR_SIM_STEP_BUDGET;
       if (!have_nn) {
         if (nonlinear_modes(wk, tl, x, p, mode) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
@@ -607,37 +752,14 @@ static int nonlinear_run_etd3(nonlinear_work* wk, nonlinear_out* o, double* x, d
         ++counts[2];
         have_nn = 1;
       }
-      /* a = e^{hJ/2} x + (h/2) phi_1(hJ/2) N(t, x) */
-      nonlinear_mv(Mh, kind, mode, x, a);
-      nonlinear_mv(Mh + NONLINEAR_ETD_NN, kind, mode, nn, tmp);
-      for (i = 0; i < 12; ++i) a[i] += tmp[i];
-      if (nonlinear_remainder(wk, tl + 0.5 * h, a, p, mode, na) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
-      /* b = e^{hJ} x + h phi_1(hJ) (2 N(a) - N(x)) */
-      nonlinear_mv(M, kind, mode, x, ex);
-      for (i = 0; i < 12; ++i) tmp[i] = 2.0 * na[i] - nn[i];
-      nonlinear_mv(M + NONLINEAR_ETD_NN, kind, mode, tmp, bb);
-      for (i = 0; i < 12; ++i) bb[i] += ex[i];
-      if (nonlinear_remainder(wk, tl + h, bb, p, mode, nb) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
+      status = nonlinear_etd3_trial(wk, M, M + NONLINEAR_ETD_M * NONLINEAR_ETD_NN, kind, mode, tl, h, x, nn, p, rtol, atol,
+                                  na, nb, u3, &err);
+      if (status != NONLINEAR_SIM_OK) return status;
       counts[2] += 2;
-      /* u3 = e^{hJ} x + B1 N(x) + B2 N(a) + B3 N(b); the midpoint rule e^{hJ} x + h phi_1 N(a) */
-      nonlinear_mv(M + 2 * NONLINEAR_ETD_NN, kind, mode, nn, d);
-      nonlinear_mv(M + 3 * NONLINEAR_ETD_NN, kind, mode, na, tmp);
-      for (i = 0; i < 12; ++i) d[i] += tmp[i];
-      nonlinear_mv(M + 4 * NONLINEAR_ETD_NN, kind, mode, nb, tmp);
-      for (i = 0; i < 12; ++i) d[i] += tmp[i];
-      nonlinear_mv(M + NONLINEAR_ETD_NN, kind, mode, na, tmp);
-      for (i = 0; i < 12; ++i) {
-        u3[i] = ex[i] + d[i];
-        ev[i] = d[i] - tmp[i];
-      }
-      err = nonlinear_err_norm(ev, x, u3, rtol, atol);
       if (!(err <= 1.0)) { /* rejected: down as many levels as the estimate asks, at least one */
-        int down = 1;
-        double fac = err < HUGE_VAL ? 0.9 * cbrt(1.0 / err) : 0.0;
-        while (down < 8 && fac < 1.0 / (double)(1 << down)) ++down;
         ++counts[1];
-        level += down;
-        if (level > n_levels - 1) return NONLINEAR_SIM_STEP_UNDERFLOW;
+        level += nonlinear_etd3_down(err);
+        if (level > finest) return NONLINEAR_SIM_STEP_UNDERFLOW;
         continue;
       }
       ++counts[0];
@@ -653,11 +775,12 @@ static int nonlinear_run_etd3(nonlinear_work* wk, nonlinear_out* o, double* x, d
         if (status != NONLINEAR_SIM_OK) return status;
       }
       /* up one level when the estimate allows twice the step (0.9 (1/err)^(1/3) >= 2) and
-       * the position is a step end of that level */
-      if (err <= 0.091125 && level > level_min && pos % (2 * unit) == 0) --level;
+       * the position is a step end of that level (the span's end is one of every level) */
+      if (err <= 0.091125 && level > level_min && (pos % (2 * unit) == 0 || pos == full)) --level;
     }
     status = nonlinear_emit(wk, o, t, x, p);
     if (status != NONLINEAR_SIM_OK) return status;
+    ctl[6] += 1.0;
   }
   ctl[3] = (double)level;
   return NONLINEAR_SIM_OK;
@@ -691,7 +814,10 @@ int nonlinear_simulate_adaptive(const double* x0, int integrator, const double* 
   for (i = 0; i < 12; ++i) {
     if (!(atol[i] >= 0.0) || !(atol[i] + rtol > 0.0)) return NONLINEAR_SIM_BAD_ARGUMENT;
   }
-  if (integrator == NONLINEAR_SIM_ETD3 && (etd == NULL || n_levels < 2 || n_levels > 60)) return NONLINEAR_SIM_BAD_ARGUMENT;
+  if (integrator == NONLINEAR_SIM_ETD3 && (etd == NULL || n_levels < 2 || n_levels > 60 || !(fabs(ctl[3]) <= 64.0) ||
+                                       !(ctl[6] >= 0.0 && ctl[6] < 4e18) || !(ctl[7] >= 2.0 - n_levels && ctl[7] <= 64.0))) {
+    return NONLINEAR_SIM_BAD_ARGUMENT; /* the level, the interval count and the smallest level as ints */
+  }
   if (integrator != NONLINEAR_SIM_DOPRI54 && integrator != NONLINEAR_SIM_ETD3) return NONLINEAR_SIM_BAD_ARGUMENT;
   o.t_out = t_out;
   o.n_out = n_out;
@@ -715,8 +841,8 @@ int nonlinear_simulate_adaptive(const double* x0, int integrator, const double* 
       status = nonlinear_run_dopri54(&wk, &o, x, ctl, counts, t_stop, rtol, atol, h_max, max_steps, breaks, n_breaks, p,
                                    limits);
     } else {
-      status = nonlinear_run_etd3(&wk, &o, x, ctl, counts, rtol, atol, max_steps, etd, etd_last, n_levels, (int)ctl[7], p,
-                                limits);
+      status = nonlinear_run_etd3(&wk, &o, x, ctl, counts, rtol, atol, max_steps, etd, etd_last, n_levels, (int)ctl[7],
+                                breaks, n_breaks, p, limits);
     }
   }
   for (i = 0; i < 12; ++i) x_final[i] = x[i];
