@@ -178,8 +178,16 @@ def _cached_ladder(A: np.ndarray, span: float, levels: int) -> np.ndarray:
 def etd_pair(desc: Description, span: float, levels: int) -> np.ndarray:
     """(2, levels + 1, 5, n, n): the tables of J, then of L (the loop's Jacobian with the
     input held), the two linear parts the exponential method switches between per axis
-    (the command inside its bounds, or clipped)."""
-    return np.stack([etd_tables(desc.loop.J, span, levels), etd_tables(desc.loop.L, span, levels)])
+    (the command inside its bounds, or clipped); kept for the process like etd_tables."""
+    J, L = (np.ascontiguousarray(m, dtype=float) for m in (desc.loop.J, desc.loop.L))
+    key = hashlib.sha256(b"etd3-pair\0" + J.tobytes() + L.tobytes() + np.array([span, levels], dtype=float).tobytes()).hexdigest()
+    if key not in _TABLES:
+        pair = np.stack([etd_tables(J, span, levels), etd_tables(L, span, levels)])
+        pair.setflags(write=False)
+        if len(_TABLES) >= _TABLES_KEPT:
+            _TABLES.pop(next(iter(_TABLES)))
+        _TABLES[key] = pair
+    return _TABLES[key]
 
 
 def etd_tables(J: np.ndarray, span: float, levels: int) -> np.ndarray:
