@@ -1,11 +1,14 @@
 """Design numbers: Appendix B blocks, residuals, gains checked by second methods."""
 
+import mpmath as mp
 import numpy as np
 import pytest
 import scipy.linalg as sla
 
 from afmgen.design import laws as D
+from afmgen.design import linalg
 from afmgen.design.linalg import lyap
+from afmgen.errors import InputError
 from afmgen.physics.model import axes_from_model, stacked_blocks
 
 
@@ -67,8 +70,76 @@ def test_lyapunov_Ps_against_scipy(model):
 def _lin_cost(A, B, K, Q, R, x0):
     """x0' W x0 with (A+BK)'W + W(A+BK) + Q + K'RK = 0 (a second method: no Riccati)."""
     Ac = A + B @ K
-    W = lyap(Ac, Q + K.T @ R @ K)  # exact (Kronecker form, extended precision)
+    W = lyap(Ac, Q + K.T @ R @ K)  # to the last digit (extended precision)
     return float(x0 @ W @ x0)
+
+
+def _kronecker_lyap(Ac: np.ndarray, C: np.ndarray) -> mp.matrix:
+    """X with Ac' X + X Ac + C = 0 through the n^2 x n^2 Kronecker form, LU in mpmath
+    (exact up to the working precision; a second method, no refinement in double)."""
+    n = Ac.shape[0]
+    M = mp.zeros(n * n, n * n)
+    for i in range(n):
+        for j in range(n):
+            for k in range(n):
+                M[i * n + j, k * n + j] += Ac[k, i]
+                M[i * n + j, i * n + k] += Ac[k, j]
+    x = mp.lu_solve(M, mp.matrix([-C[i, j] for i in range(n) for j in range(n)]))
+    return mp.matrix([[(x[i * n + j] + x[j * n + i]) / 2 for j in range(n)] for i in range(n)])
+
+
+def _design_lyapunov_equations(model):
+    """(Ac, C) of design Lyapunov equations: (4.9), and the last Newton step of (4.16)
+    and of one axis' PD tuning (a dense 4x4 block)."""
+    n = D.design(model, "nonlinear").matrices
+    b = stacked_blocks(axes_from_model(model.plant)[0])
+    A2, B2 = b["A22"], b["B2"]
+    K = -np.linalg.solve(n["R"], B2.T @ n["P_f"])
+    eqs = {"(4.9)": (n["A0"], n["Q_e"]), "(4.16)": (A2 + B2 @ K, n["Q_z"] + K.T @ n["R"] @ K)}
+    pd = D.design(model, "pd").matrices
+    sec = model.weights[model.pd_weights]
+    A, B = D.linearised_axis(axes_from_model(model.plant)[0][0])
+    R = np.array([[sec.r[0]]])
+    K = -np.linalg.solve(R, B.T @ pd["P_x"])
+    eqs["PD x"] = (A + B @ K, np.diag([sec.q_e1, sec.q_e2, sec.q_z1, sec.q_z2]) + K.T @ R @ K)
+    return eqs
+
+
+def test_lyapunov_refinement_against_exact_kronecker_solve(model, monkeypatch):
+    """linalg's Lyapunov solve (iterative refinement with double corrections, per axis
+    block) on design equations whose entries span 9 to 17 decades: every entry within 1e-40 of
+    the exact Kronecker solve in mpmath, the zeros between the axes exact, and so the
+    same doubles. The refinement must be the path taken, not the exact fallback."""
+
+    def no_fallback(Ac, C):
+        raise AssertionError("the refinement fell back to the exact solve")
+
+    monkeypatch.setattr(linalg, "_lyap_kron", no_fallback)
+    for name, (Ac, C) in _design_lyapunov_equations(model).items():
+        with mp.workdps(linalg._DPS):
+            X = linalg._lyap_mp(mp.matrix(Ac.tolist()), mp.matrix(C.tolist()))
+            ref = _kronecker_lyap(Ac, C)
+            n = Ac.shape[0]
+            for i in range(n):
+                for j in range(n):
+                    if ref[i, j] == 0:
+                        assert X[i, j] == 0, (name, i, j)
+                    else:
+                        assert abs(X[i, j] - ref[i, j]) <= mp.mpf(10) ** -40 * abs(ref[i, j]), (name, i, j)
+            assert np.array_equal(linalg._to_np(X), linalg._to_np(ref)), name
+
+
+def test_lyapunov_fallback_is_the_same_solution_and_reports_singular(model, monkeypatch):
+    """Without enough refinement steps the exact solve takes over and returns the same
+    doubles; an undamped axis (eigenvalues +-i w) still gets the singular-equation error."""
+    eqs = _design_lyapunov_equations(model)
+    fast = {name: lyap(Ac, C) for name, (Ac, C) in eqs.items()}
+    monkeypatch.setattr(linalg, "_REFINE_STEPS", 1)
+    for name, (Ac, C) in eqs.items():
+        assert np.array_equal(lyap(Ac, C), fast[name]), name
+    monkeypatch.undo()
+    with pytest.raises(InputError, match="Lyapunov equation is singular"):
+        lyap(np.array([[0.0, 1.0], [-1.6e9, 0.0]]), np.diag([1e15, 1e6]))
 
 
 def test_pd_gains_are_optimal_for_their_cost(model):
