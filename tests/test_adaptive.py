@@ -117,6 +117,56 @@ def test_etd_tables_match_the_matrix_exponential(model):
                 assert np.abs(got - want).max() <= 1e-13 * np.abs(want).max(), lev
 
 
+def _ladder_in_mpmath_matrices(A, span, levels):
+    """The ladder as mpmath's matrices compute it: all the Taylor terms, every operation
+    rounded by mpmath (the reference of ad._ladder_block's integer matrices)."""
+    import math
+
+    import scipy.linalg as sla
+
+    n = A.shape[0]
+    out = np.zeros((levels + 1, 4, n, n))
+    As, (sc, _) = sla.matrix_balance(A, permute=False, separate=True)
+    back = sc[:, None] / sc[None, :]
+    h_f = span / 2.0**levels
+    norm = float(np.abs(As).sum(axis=0).max()) * h_f
+    extra = max(0, math.ceil(math.log2(norm / 0.05))) if norm > 0.05 else 0
+    with mp.workdps(ad._DPS):
+        I = mp.eye(n)
+        Z = mp.matrix(As.tolist()) * (mp.mpf(h_f) / mp.mpf(2) ** extra)
+        powers = [I]
+        for _ in range(ad._TAYLOR_TERMS):
+            powers.append(powers[-1] * Z)
+        phi = [sum((powers[j] / mp.factorial(j + k) for j in range(ad._TAYLOR_TERMS)), mp.zeros(n, n)) for k in (1, 2, 3)]
+        E = I + Z * phi[0]
+        for lev in range(levels + extra, -1, -1):
+            if lev <= levels:
+                for m, X in enumerate((E, *phi)):
+                    out[lev, m] = np.array(X.tolist(), dtype=float) * back
+            p1, p2, p3 = phi
+            phi = [p1 * (E + I) / 2, p2 / 2 + p1 * p1 / 4, p3 / 4 + p2 * (p1 + I) / 8]
+            E = E * E
+    return out
+
+
+@pytest.mark.parametrize(("scenario", "which", "axis", "levels"), [
+    ("nonlinear", "J", 0, None),  # a plant block
+    ("nonlinear", "J", 0, 3),  # 7 doublings below the finest level: ||Z|| near 0.05, most Taylor terms count
+    ("combined-hgo", "L", 2, None),  # stiff: its top levels go on in mpmath's raw numbers
+])
+def test_ladder_is_mpmaths_arithmetic(model, scenario, which, axis, levels):
+    """The ladder on integer matrices gives mpmath's matrices' tables bit for bit (5e-7 s)."""
+    from afmgen.design.stability import axis_blocks
+
+    M = getattr(describe(model, scenario).loop, which)
+    idx = axis_blocks(M)[axis]
+    A = np.ascontiguousarray(M[np.ix_(idx, idx)])
+    levels = ad.n_levels(5e-7) if levels is None else levels
+    got = ad._ladder_block(A, 5e-7, levels)
+    want = _ladder_in_mpmath_matrices(A, 5e-7, levels)
+    assert np.array_equal(got.view(np.int64), want.view(np.int64))
+
+
 @pytest.fixture(scope="module")
 def references(model):
     """Table 3.2 runs, 1 ms: dopri54 at rtol 1e-11 against etd3 at 1e-11 (two methods);
