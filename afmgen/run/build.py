@@ -150,8 +150,29 @@ def _file_sha(p: Path) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()
 
 
+_CHECKED: dict[Path, tuple[os.stat_result, Built]] = {}  # entries validated by this process
+
+
 def _valid(entry: Path) -> Built | None:
-    """The entry if every file matches its recorded sha256, else None (rebuild)."""
+    """The entry if every file matches its recorded sha256, else None (rebuild). An entry
+    this process has validated is taken again while its lib.so is the same file (inode,
+    size, modification time): hashing every file costs half a millisecond per run."""
+    try:
+        st = (entry / "lib.so").stat()
+        known = _CHECKED.get(entry)
+        if known is not None and (known[0].st_ino, known[0].st_size, known[0].st_mtime_ns) == (
+                st.st_ino, st.st_size, st.st_mtime_ns):
+            return known[1]
+        built = _hashed(entry)
+        if built is not None:
+            _CHECKED[entry] = (st, built)
+        return built
+    except OSError:
+        return None
+
+
+def _hashed(entry: Path) -> Built | None:
+    """The entry if every file matches its recorded sha256, else None."""
     try:
         info = json.loads((entry / "build.json").read_text())
         lib = entry / "lib.so"

@@ -617,46 +617,53 @@ static int cascaded_ehgo_modes(cascaded_ehgo_work* wk, double t, const double* w
  * multiple of its length, ends within this call's output times, and has no reference
  * corner (breaks) inside. ctl[3] holds the level between calls. */
 
-/* The rows inside an accepted step of R output intervals of H each, from its state x and
- * its stages' remainders nn (at 0), na (at h/2), nb (at h), h = R H: the exact solution of
+#define CASCADED_EHGO_ETD_RMAX 64 /* the most output intervals one step may span (afmgen.run.adaptive.ETD_UP = 6) */
+
+/* The rows inside a step of R output intervals of H each, from its state x and its
+ * stages' remainders nn (at 0), na (at h/2), nb (at h), h = R H: the exact solution of
  * w' = A w + q(s) with q the quadratic through the three, row after row:
  * w(s + H) = e^{HA} w(s) + H phi_1 q(s) + H^2 phi_2 q'(s) + H^3 phi_3 q''(s), where the
- * tables S of H give H phi_2 = B2 / 2 + B3 and H phi_3 = (B2 + 4 B3) / 8. At s = h it is
- * the step's own result, so the step's error estimate covers it to the method's order. */
-static int cascaded_ehgo_etd3_rows(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, const double* S, size_t kind, const int* mode,
-                             const double* x, const double* nn, const double* na, const double* nb, long long R,
-                             double H, double* ctl, const double* p, const double* limits, double* w) {
-  double c1[30], c2[30], g[30], a2[30], a3[30], tmp[30], w2[30];
-  const double h = H * (double)R;
+ * tables S of H give H phi_2 = B2 / 2 + B3 and H phi_3 = (B2 + 4 B3) / 8; rows k = 1 .. R-1
+ * into w[(k - 1) n_w ...]. At s = h it is the step's own result. The step's estimate
+ * measures its end, not the rows inside, where q only interpolates N: so N is evaluated
+ * at the middle row, and (h/2) phi_1(hA/2) (N - q) there, Sh + ETD_NN being that
+ * matrix, is the rows' error estimate (*err, the norm of the step's). */
+static int cascaded_ehgo_etd3_rows(cascaded_ehgo_work* wk, const double* S, const double* Sh, size_t kind, const int* mode,
+                             double t0, const double* x, const double* nn, const double* na, const double* nb,
+                             long long R, double H, const double* p, double rtol, const double* atol, double* w,
+                             double* err) {
+  double c1[30], c2[30], g[30], a2[30], a3[30], tmp[30];
+  const double h = H * (double)R, sm = H * (double)(R / 2);
+  const double* prev = x;
+  double* wm = w + (size_t)(R / 2 - 1) * 30;
   long long k;
-  int i, status;
+  int i;
   for (i = 0; i < 30; ++i) {
     c1[i] = (-3.0 * nn[i] + 4.0 * na[i] - nb[i]) / h;
     c2[i] = 4.0 * (nn[i] - 2.0 * na[i] + nb[i]) / (h * h);
-    w[i] = x[i];
   }
   for (k = 1; k < R; ++k) {
     const double s = H * (double)(k - 1);
+    double* wk1 = w + (size_t)(k - 1) * 30;
     for (i = 0; i < 30; ++i) {
       const double g1 = H * (c1[i] + c2[i] * s), g2 = H * H * c2[i];
       g[i] = nn[i] + s * (c1[i] + 0.5 * s * c2[i]);
       a2[i] = 0.5 * g1 + 0.125 * g2;
       a3[i] = g1 + 0.5 * g2;
     }
-    cascaded_ehgo_mv(S, kind, mode, w, w2);
+    cascaded_ehgo_mv(S, kind, mode, prev, wk1);
     cascaded_ehgo_mv(S + CASCADED_EHGO_ETD_NN, kind, mode, g, tmp);
-    for (i = 0; i < 30; ++i) w2[i] += tmp[i];
+    for (i = 0; i < 30; ++i) wk1[i] += tmp[i];
     cascaded_ehgo_mv(S + 3 * CASCADED_EHGO_ETD_NN, kind, mode, a2, tmp);
-    for (i = 0; i < 30; ++i) w2[i] += tmp[i];
+    for (i = 0; i < 30; ++i) wk1[i] += tmp[i];
     cascaded_ehgo_mv(S + 4 * CASCADED_EHGO_ETD_NN, kind, mode, a3, tmp);
-    for (i = 0; i < 30; ++i) w[i] = w2[i] + tmp[i];
-    ctl[0] = o->t_out[o->g];
-    status = cascaded_ehgo_check(w, limits);
-    if (status != CASCADED_EHGO_SIM_OK) return status;
-    status = cascaded_ehgo_emit(wk, o, o->t_out[o->g], w, p);
-    if (status != CASCADED_EHGO_SIM_OK) return status;
-    ctl[6] += 1.0;
+    for (i = 0; i < 30; ++i) wk1[i] += tmp[i];
+    prev = wk1;
   }
+  if (cascaded_ehgo_remainder(wk, t0 + sm, wm, p, mode, g) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
+  for (i = 0; i < 30; ++i) a2[i] = g[i] - (nn[i] + sm * (c1[i] + 0.5 * sm * c2[i]));
+  cascaded_ehgo_mv(Sh + CASCADED_EHGO_ETD_NN, kind, mode, a2, tmp);
+  *err = cascaded_ehgo_err_norm(tmp, x, wm, rtol, atol);
   return CASCADED_EHGO_SIM_OK;
 }
 
@@ -705,16 +712,19 @@ static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, 
                             double rtol, const double* atol, long long max_steps, const double* tab,
                             const double* tab_last, int n_levels, int level_min, const double* breaks,
                             long long n_breaks, const double* p, const double* limits) {
-  double nn[30], na[30], nb[30], u3[30], w[30];
+  double nn[30], na[30], nb[30], u3[30], err_in;
+  double rows[(CASCADED_EHGO_ETD_RMAX - 1) * 30]; /* the rows inside a step over several spans */
+  long long k;
   const int up = level_min < 0 ? -level_min : 0; /* table levels above the output span */
   const int finest = n_levels - 1 - up;          /* the finest level, relative to the span */
   const long long full = 1LL << finest;          /* an output span in units of the finest step */
   const size_t kind = (size_t)(n_levels + 1) * CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN; /* J's tables, then L's */
+  const double up_err = 0.091125; /* (0.9 / 2)^3: the estimate allows twice the step */
   int mode[3] = {0, 0, 0};
   double t = ctl[0];
   long long kb = 0;
   int level = (int)ctl[3], have_nn = 0, i, status;
-  if (finest < 1) return CASCADED_EHGO_SIM_BAD_ARGUMENT;
+  if (finest < 1 || up > 6) return CASCADED_EHGO_SIM_BAD_ARGUMENT; /* up <= 6: R <= ETD_RMAX */
   if (level < level_min) level = level_min;
   if (level > finest) level = finest;
   while (o->g < o->n_out) {
@@ -757,12 +767,27 @@ static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, 
           level = lv + cascaded_ehgo_etd3_down(err);
           continue; /* the same start, a shorter step (a level >= 0: within the span) */
         }
+        status = cascaded_ehgo_etd3_rows(wk, T + (size_t)up * CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN,
+                                   M + CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN, kind, mode, t0, x, nn, na, nb, R, span, p, rtol,
+                                   atol, rows, &err_in);
+        if (status != CASCADED_EHGO_SIM_OK) return status;
+        ++counts[2];
+        if (!(err_in <= 1.0)) { /* the rows inside are not accurate enough: half the step */
+          ++counts[1];
+          level = lv + 1;
+          continue;
+        }
         ++counts[0];
-        status = cascaded_ehgo_etd3_rows(wk, o, T + (size_t)up * CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN, kind, mode, x, nn, na, nb,
-                                   R, span, ctl, p, limits, w);
-        if (status != CASCADED_EHGO_SIM_OK) {
-          for (i = 0; i < 30; ++i) x[i] = w[i];
-          return status;
+        for (k = 1; k < R; ++k) {
+          const double* wr = rows + (size_t)(k - 1) * 30;
+          ctl[0] = o->t_out[o->g];
+          status = cascaded_ehgo_check(wr, limits);
+          if (status == CASCADED_EHGO_SIM_OK) status = cascaded_ehgo_emit(wk, o, o->t_out[o->g], wr, p);
+          if (status != CASCADED_EHGO_SIM_OK) {
+            for (i = 0; i < 30; ++i) x[i] = wr[i];
+            return status;
+          }
+          ctl[6] += 1.0;
         }
         for (i = 0; i < 30; ++i) x[i] = u3[i];
         have_nn = 0;
@@ -774,7 +799,8 @@ static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, 
         if (status != CASCADED_EHGO_SIM_OK) return status;
         ctl[6] += 1.0;
         level = lv;
-        if (err <= 0.091125 && level > level_min) --level; /* twice the step next (it starts where it may) */
+        /* twice the step next (it starts where it may) when both estimates allow it */
+        if (err <= up_err && err_in <= up_err && level > level_min) --level;
         continue;
       }
     }
@@ -814,7 +840,7 @@ static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, 
       }
       /* up one level when the estimate allows twice the step (0.9 (1/err)^(1/3) >= 2) and
        * the position is a step end of that level (the span's end is one of every level) */
-      if (err <= 0.091125 && level > level_min && (pos % (2 * unit) == 0 || pos == full)) --level;
+      if (err <= up_err && level > level_min && (pos % (2 * unit) == 0 || pos == full)) --level;
     }
     status = cascaded_ehgo_emit(wk, o, t, x, p);
     if (status != CASCADED_EHGO_SIM_OK) return status;
@@ -853,7 +879,7 @@ int cascaded_ehgo_simulate_adaptive(const double* x0, int integrator, const doub
     if (!(atol[i] >= 0.0) || !(atol[i] + rtol > 0.0)) return CASCADED_EHGO_SIM_BAD_ARGUMENT;
   }
   if (integrator == CASCADED_EHGO_SIM_ETD3 && (etd == NULL || n_levels < 2 || n_levels > 60 || !(fabs(ctl[3]) <= 64.0) ||
-                                       !(ctl[6] >= 0.0 && ctl[6] < 4e18) || !(ctl[7] >= 2.0 - n_levels && ctl[7] <= 64.0))) {
+                                       !(ctl[6] >= 0.0 && ctl[6] < 4e18) || !(ctl[7] >= -6.0 && ctl[7] >= 2.0 - n_levels && ctl[7] <= 64.0))) {
     return CASCADED_EHGO_SIM_BAD_ARGUMENT; /* the level, the interval count and the smallest level as ints */
   }
   if (integrator != CASCADED_EHGO_SIM_DOPRI54 && integrator != CASCADED_EHGO_SIM_ETD3) return CASCADED_EHGO_SIM_BAD_ARGUMENT;

@@ -579,46 +579,53 @@ static int linear_modes(linear_work* wk, double t, const double* w, const double
  * multiple of its length, ends within this call's output times, and has no reference
  * corner (breaks) inside. ctl[3] holds the level between calls. */
 
-/* The rows inside an accepted step of R output intervals of H each, from its state x and
- * its stages' remainders nn (at 0), na (at h/2), nb (at h), h = R H: the exact solution of
+#define LINEAR_ETD_RMAX 64 /* the most output intervals one step may span (afmgen.run.adaptive.ETD_UP = 6) */
+
+/* The rows inside a step of R output intervals of H each, from its state x and its
+ * stages' remainders nn (at 0), na (at h/2), nb (at h), h = R H: the exact solution of
  * w' = A w + q(s) with q the quadratic through the three, row after row:
  * w(s + H) = e^{HA} w(s) + H phi_1 q(s) + H^2 phi_2 q'(s) + H^3 phi_3 q''(s), where the
- * tables S of H give H phi_2 = B2 / 2 + B3 and H phi_3 = (B2 + 4 B3) / 8. At s = h it is
- * the step's own result, so the step's error estimate covers it to the method's order. */
-static int linear_etd3_rows(linear_work* wk, linear_out* o, const double* S, size_t kind, const int* mode,
-                             const double* x, const double* nn, const double* na, const double* nb, long long R,
-                             double H, double* ctl, const double* p, const double* limits, double* w) {
-  double c1[12], c2[12], g[12], a2[12], a3[12], tmp[12], w2[12];
-  const double h = H * (double)R;
+ * tables S of H give H phi_2 = B2 / 2 + B3 and H phi_3 = (B2 + 4 B3) / 8; rows k = 1 .. R-1
+ * into w[(k - 1) n_w ...]. At s = h it is the step's own result. The step's estimate
+ * measures its end, not the rows inside, where q only interpolates N: so N is evaluated
+ * at the middle row, and (h/2) phi_1(hA/2) (N - q) there, Sh + ETD_NN being that
+ * matrix, is the rows' error estimate (*err, the norm of the step's). */
+static int linear_etd3_rows(linear_work* wk, const double* S, const double* Sh, size_t kind, const int* mode,
+                             double t0, const double* x, const double* nn, const double* na, const double* nb,
+                             long long R, double H, const double* p, double rtol, const double* atol, double* w,
+                             double* err) {
+  double c1[12], c2[12], g[12], a2[12], a3[12], tmp[12];
+  const double h = H * (double)R, sm = H * (double)(R / 2);
+  const double* prev = x;
+  double* wm = w + (size_t)(R / 2 - 1) * 12;
   long long k;
-  int i, status;
+  int i;
   for (i = 0; i < 12; ++i) {
     c1[i] = (-3.0 * nn[i] + 4.0 * na[i] - nb[i]) / h;
     c2[i] = 4.0 * (nn[i] - 2.0 * na[i] + nb[i]) / (h * h);
-    w[i] = x[i];
   }
   for (k = 1; k < R; ++k) {
     const double s = H * (double)(k - 1);
+    double* wk1 = w + (size_t)(k - 1) * 12;
     for (i = 0; i < 12; ++i) {
       const double g1 = H * (c1[i] + c2[i] * s), g2 = H * H * c2[i];
       g[i] = nn[i] + s * (c1[i] + 0.5 * s * c2[i]);
       a2[i] = 0.5 * g1 + 0.125 * g2;
       a3[i] = g1 + 0.5 * g2;
     }
-    linear_mv(S, kind, mode, w, w2);
+    linear_mv(S, kind, mode, prev, wk1);
     linear_mv(S + LINEAR_ETD_NN, kind, mode, g, tmp);
-    for (i = 0; i < 12; ++i) w2[i] += tmp[i];
+    for (i = 0; i < 12; ++i) wk1[i] += tmp[i];
     linear_mv(S + 3 * LINEAR_ETD_NN, kind, mode, a2, tmp);
-    for (i = 0; i < 12; ++i) w2[i] += tmp[i];
+    for (i = 0; i < 12; ++i) wk1[i] += tmp[i];
     linear_mv(S + 4 * LINEAR_ETD_NN, kind, mode, a3, tmp);
-    for (i = 0; i < 12; ++i) w[i] = w2[i] + tmp[i];
-    ctl[0] = o->t_out[o->g];
-    status = linear_check(w, limits);
-    if (status != LINEAR_SIM_OK) return status;
-    status = linear_emit(wk, o, o->t_out[o->g], w, p);
-    if (status != LINEAR_SIM_OK) return status;
-    ctl[6] += 1.0;
+    for (i = 0; i < 12; ++i) wk1[i] += tmp[i];
+    prev = wk1;
   }
+  if (linear_remainder(wk, t0 + sm, wm, p, mode, g) != LINEAR_SIM_OK) return LINEAR_SIM_KERNEL_ERROR;
+  for (i = 0; i < 12; ++i) a2[i] = g[i] - (nn[i] + sm * (c1[i] + 0.5 * sm * c2[i]));
+  linear_mv(Sh + LINEAR_ETD_NN, kind, mode, a2, tmp);
+  *err = linear_err_norm(tmp, x, wm, rtol, atol);
   return LINEAR_SIM_OK;
 }
 
@@ -667,16 +674,19 @@ static int linear_run_etd3(linear_work* wk, linear_out* o, double* x, double* ct
                             double rtol, const double* atol, long long max_steps, const double* tab,
                             const double* tab_last, int n_levels, int level_min, const double* breaks,
                             long long n_breaks, const double* p, const double* limits) {
-  double nn[12], na[12], nb[12], u3[12], w[12];
+  double nn[12], na[12], nb[12], u3[12], err_in;
+  double rows[(LINEAR_ETD_RMAX - 1) * 12]; /* the rows inside a step over several spans */
+  long long k;
   const int up = level_min < 0 ? -level_min : 0; /* table levels above the output span */
   const int finest = n_levels - 1 - up;          /* the finest level, relative to the span */
   const long long full = 1LL << finest;          /* an output span in units of the finest step */
   const size_t kind = (size_t)(n_levels + 1) * LINEAR_ETD_M * LINEAR_ETD_NN; /* J's tables, then L's */
+  const double up_err = 0.091125; /* (0.9 / 2)^3: the estimate allows twice the step */
   int mode[3] = {0, 0, 0};
   double t = ctl[0];
   long long kb = 0;
   int level = (int)ctl[3], have_nn = 0, i, status;
-  if (finest < 1) return LINEAR_SIM_BAD_ARGUMENT;
+  if (finest < 1 || up > 6) return LINEAR_SIM_BAD_ARGUMENT; /* up <= 6: R <= ETD_RMAX */
   if (level < level_min) level = level_min;
   if (level > finest) level = finest;
   while (o->g < o->n_out) {
@@ -719,12 +729,27 @@ static int linear_run_etd3(linear_work* wk, linear_out* o, double* x, double* ct
           level = lv + linear_etd3_down(err);
           continue; /* the same start, a shorter step (a level >= 0: within the span) */
         }
+        status = linear_etd3_rows(wk, T + (size_t)up * LINEAR_ETD_M * LINEAR_ETD_NN,
+                                   M + LINEAR_ETD_M * LINEAR_ETD_NN, kind, mode, t0, x, nn, na, nb, R, span, p, rtol,
+                                   atol, rows, &err_in);
+        if (status != LINEAR_SIM_OK) return status;
+        ++counts[2];
+        if (!(err_in <= 1.0)) { /* the rows inside are not accurate enough: half the step */
+          ++counts[1];
+          level = lv + 1;
+          continue;
+        }
         ++counts[0];
-        status = linear_etd3_rows(wk, o, T + (size_t)up * LINEAR_ETD_M * LINEAR_ETD_NN, kind, mode, x, nn, na, nb,
-                                   R, span, ctl, p, limits, w);
-        if (status != LINEAR_SIM_OK) {
-          for (i = 0; i < 12; ++i) x[i] = w[i];
-          return status;
+        for (k = 1; k < R; ++k) {
+          const double* wr = rows + (size_t)(k - 1) * 12;
+          ctl[0] = o->t_out[o->g];
+          status = linear_check(wr, limits);
+          if (status == LINEAR_SIM_OK) status = linear_emit(wk, o, o->t_out[o->g], wr, p);
+          if (status != LINEAR_SIM_OK) {
+            for (i = 0; i < 12; ++i) x[i] = wr[i];
+            return status;
+          }
+          ctl[6] += 1.0;
         }
         for (i = 0; i < 12; ++i) x[i] = u3[i];
         have_nn = 0;
@@ -736,7 +761,8 @@ static int linear_run_etd3(linear_work* wk, linear_out* o, double* x, double* ct
         if (status != LINEAR_SIM_OK) return status;
         ctl[6] += 1.0;
         level = lv;
-        if (err <= 0.091125 && level > level_min) --level; /* twice the step next (it starts where it may) */
+        /* twice the step next (it starts where it may) when both estimates allow it */
+        if (err <= up_err && err_in <= up_err && level > level_min) --level;
         continue;
       }
     }
@@ -776,7 +802,7 @@ static int linear_run_etd3(linear_work* wk, linear_out* o, double* x, double* ct
       }
       /* up one level when the estimate allows twice the step (0.9 (1/err)^(1/3) >= 2) and
        * the position is a step end of that level (the span's end is one of every level) */
-      if (err <= 0.091125 && level > level_min && (pos % (2 * unit) == 0 || pos == full)) --level;
+      if (err <= up_err && level > level_min && (pos % (2 * unit) == 0 || pos == full)) --level;
     }
     status = linear_emit(wk, o, t, x, p);
     if (status != LINEAR_SIM_OK) return status;
@@ -815,7 +841,7 @@ int linear_simulate_adaptive(const double* x0, int integrator, const double* t_o
     if (!(atol[i] >= 0.0) || !(atol[i] + rtol > 0.0)) return LINEAR_SIM_BAD_ARGUMENT;
   }
   if (integrator == LINEAR_SIM_ETD3 && (etd == NULL || n_levels < 2 || n_levels > 60 || !(fabs(ctl[3]) <= 64.0) ||
-                                       !(ctl[6] >= 0.0 && ctl[6] < 4e18) || !(ctl[7] >= 2.0 - n_levels && ctl[7] <= 64.0))) {
+                                       !(ctl[6] >= 0.0 && ctl[6] < 4e18) || !(ctl[7] >= -6.0 && ctl[7] >= 2.0 - n_levels && ctl[7] <= 64.0))) {
     return LINEAR_SIM_BAD_ARGUMENT; /* the level, the interval count and the smallest level as ints */
   }
   if (integrator != LINEAR_SIM_DOPRI54 && integrator != LINEAR_SIM_ETD3) return LINEAR_SIM_BAD_ARGUMENT;
