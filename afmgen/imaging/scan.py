@@ -125,10 +125,11 @@ def plan(model: ModelFile, scenario: str, sample: Sample, size, pixels, line_rat
 
 
 def scan(model: ModelFile, scenario: str, sample: Sample, size, pixels, line_rate: float, mode: str = "gap",
-         dt: float | None = None, progress: bool = False, force: bool = False) -> Frame:
+         dt: float | None = None, progress: bool = False, force: bool = False, integrator: str | None = None) -> Frame:
     """One frame of ``scenario`` over ``sample``: ``size`` (X, Y) [m], ``pixels`` (N, M),
     ``line_rate`` [Hz] (lines of trace and retrace per second), ``mode`` "gap" or
-    "force", ``dt`` the largest step [s] (default: the scenario's)."""
+    "force", ``dt`` the step of a fixed-step method, the largest step of an adaptive one [s]
+    (default: the scenario's), ``integrator`` the method (default: the scenario's)."""
     pl = plan(model, scenario, sample, size, pixels, line_rate, mode, dt)
     sc = model.scenario(scenario)
     h_dil = dilate(sample.height, sample.dx, sample.dy, model.plant.r_t)
@@ -137,7 +138,7 @@ def scan(model: ModelFile, scenario: str, sample: Sample, size, pixels, line_rat
     u_max = saturation_bound(model, "zero") if sc.observer else np.full(3, np.inf)
     p = np.array([pl["X"] / 2, pl["T"], pl["Y"] / pl["M"], *u_max, *model.amplifier.u_max, pl["settle"]])
     res = simulate(model, scenario, t_end=pl["rows"] * pl["k"] * pl["dt"], dt=pl["dt"], record_every=pl["k"],
-                   progress=progress, force=force, scan=(mode, grid, geometry, p))
+                   progress=progress, force=force, scan=(mode, grid, geometry, p), integrator=integrator)
     if len(res.t) != pl["rows"] + 1:
         raise InputError(f"scan: the loop recorded {len(res.t)} rows for {pl['rows'] + 1} pixel times")
     under = surface_at(grid, geometry, res.x[:, 0], res.x[:, 1])  # the surface under the tip at every row

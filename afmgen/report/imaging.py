@@ -7,6 +7,8 @@ force, withstand a change of the Hamaker constants better than the laws that ass
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from afmgen.errors import AfmgenError
@@ -16,7 +18,7 @@ from afmgen.physics.model import axes_from_model
 from afmgen.spec.types import ModelFile
 
 RMS_LIMIT = 1e-11  # m: the line-rate search keeps the RMS height error below it
-SF_DT = 1e-8  # s: the state-feedback frames' step (their rk4 is stable to 3.3e-8 s); observers keep their own
+SF_DT = 1e-8  # s: the state-feedback frames' rk4 step (stable to 3.3e-8 s); observers keep their default (etd3)
 
 
 def _samples(quick: bool) -> dict:
@@ -30,8 +32,9 @@ def _samples(quick: bool) -> dict:
 
 
 def _frame(model, scenario, sample, size, pixels, rate, mode):
-    dt = SF_DT if model.scenarios[scenario].observer is None else None
-    return scan(model, scenario, sample, size, pixels, rate, mode, dt=dt)
+    if model.scenarios[scenario].observer is None:  # rk4 at SF_DT: 2-3 times faster than etd3 on these frames
+        return scan(model, scenario, sample, size, pixels, rate, mode, dt=SF_DT, integrator="rk4")
+    return scan(model, scenario, sample, size, pixels, rate, mode)
 
 
 def max_line_rate(model: ModelFile, scenario: str, sample, size, pixels, mode: str, lo: float = 10.0,
@@ -56,6 +59,26 @@ def max_line_rate(model: ModelFile, scenario: str, sample, size, pixels, mode: s
     return lo
 
 
+def _frame_job(job):
+    """(key, Frame or None, error message): one frame of the section, in a worker process."""
+    model, sc, name, sample, size, pixels, rate, mode = job
+    try:
+        return (sc, name, mode), _frame(model, sc, sample, size, pixels, rate, mode), ""
+    except AfmgenError as exc:
+        return (sc, name, mode), None, str(exc)
+
+
+def _rate_job(job):
+    model, sc, sample, size, pixels, mode = job
+    return (sc, mode), max_line_rate(model, sc, sample, size, pixels, mode)
+
+
+def _in_parallel(fn, jobs: list) -> list:
+    """fn over jobs on every core (independent runs; results in the jobs' order)."""
+    with ProcessPoolExecutor(max_workers=min(len(jobs), os.cpu_count() or 1) or 1) as pool:
+        return list(pool.map(fn, jobs))
+
+
 def section(model: ModelFile, out: Path, quick: bool = False) -> str:
     """The Markdown section, with its images written into ``out``/figures."""
     if model.scan is None:
@@ -64,28 +87,29 @@ def section(model: ModelFile, out: Path, quick: bool = False) -> str:
     scenarios = [s for s in (("nonlinear", "combined-hgo") if quick else tuple(model.scenarios)) if s in model.scenarios]
     samples = _samples(quick)
     pixels, rate = ((16, 2), 50.0) if quick else ((32, 4), 50.0)
-    rows, frames = [], {}
+    rows, frames, jobs = [], {}, []
     for sc in scenarios:
         observer = model.scenarios[sc].observer is not None
         for name, (sample, size) in samples.items():
             if (quick or observer) and name == "lattice":
                 continue
-            for mode in ("gap", "force"):
-                try:  # the observer loops run at their 1 ns step: smaller frames
-                    f = _frame(model, sc, sample, size, (16, 2) if observer else pixels, rate, mode)
-                    frames[(sc, name, mode)] = f
-                    rows.append((sc, name, mode, f.metrics, ""))
-                except AfmgenError as exc:
-                    rows.append((sc, name, mode, {}, str(exc)))
+            for mode in ("gap", "force"):  # the observer loops cost more per pixel: smaller frames
+                jobs.append((model, sc, name, sample, size, (16, 2) if observer else pixels, rate, mode))
+    for (sc, name, mode), f, err in _in_parallel(_frame_job, jobs):
+        if f is None:
+            rows.append((sc, name, mode, {}, err))
+        else:
+            frames[(sc, name, mode)] = f
+            rows.append((sc, name, mode, f.metrics, ""))
     tip = axes_from_model(model.plant)[1]
     dz = (tip.R_H / (30 * 1.5 * tip.A_H)) ** (1 / 6) - tip.z_b
     L = ["", "## Imaging", "",
          f"Frames of {pixels[0]} x {pixels[1]} pixels at {rate:g} lines/s over a 0.335 nm step (60 x 20 nm), a 5 nm "
          "square lattice of 100 pm (40 x 20 nm) and a flat sample whose right half has 1.5 x A_H (40 x 20 nm), in gap "
          f"mode (z follows the surface, an ideal gap sensor) and force mode (a PI loop on the measured or estimated "
-         f"force, `[scan]`). Step: {SF_DT:g} s for state feedback; the observer loops keep their own step and scan "
-         "16 x 2 pixels, without the lattice. The image is the z reference; the z-piezo position is in the crosstalk "
-         "column too (docs/imaging.md).", "",
+         f"force, `[scan]`). State feedback steps with rk4 at {SF_DT:g} s; the observer loops run their default "
+         "(etd3, error-controlled, its largest step the pixel time) and scan 16 x 2 pixels, without the lattice. "
+         "The image is the z reference; the z-piezo position is in the crosstalk column too (docs/imaging.md).", "",
          "| scenario | sample | mode | RMS height error [pm] | trace-retrace RMS [pm] | step height [nm] | "
          "crosstalk image / z-piezo [pm] | note |", "|---|---|---|---|---|---|---|---|"]
     for sc, name, mode, m, note in rows:
@@ -120,20 +144,23 @@ def section(model: ModelFile, out: Path, quick: bool = False) -> str:
                   f"smallest z-piezo response of the observer loops is {best_of * 1e12:.3g} pm against "
                   f"{best_sf * 1e12:.3g} pm for the laws that assume (2.4). In force mode every loop images the "
                   "change of the equilibrium itself, as an instrument must; it is the physics, not a control error."]
-    # fastest line rate, state feedback (each observer frame takes tens of seconds at its 1 ns step)
+    # fastest line rate, state feedback (an observer frame costs several seconds)
     if not quick:
         step_sample, size = samples["step"]
         L += ["", f"Fastest line rate keeping the RMS height error under {RMS_LIMIT * 1e12:g} pm on the step "
               f"({pixels[0]} x 2 px, bisection in log rate between 10 Hz and 20 kHz, five halvings: a factor of 1.27; – : not even at 10 Hz):", "",
               "| scenario | gap mode [Hz] | force mode [Hz] |", "|---|---|---|"]
+        searched = [sc for sc in scenarios if model.scenarios[sc].observer is None]
+        rates = dict(_in_parallel(_rate_job, [(model, sc, step_sample, size, pixels, m)
+                                              for sc in searched for m in ("gap", "force")])) if searched else {}
         for sc in scenarios:
-            if model.scenarios[sc].observer is not None:
+            if sc not in searched:
                 L.append(f"| {sc} | not searched | not searched |")
                 continue
-            r = [max_line_rate(model, sc, step_sample, size, pixels, m) for m in ("gap", "force")]
+            r = [rates[(sc, m)] for m in ("gap", "force")]
             L.append(f"| {sc} | {'–' if r[0] is None else f'{r[0]:.3g}'} | {'–' if r[1] is None else f'{r[1]:.3g}'} |")
-        L += ["", "The observer loops were not searched: each of their frames runs at the observers' 1 ns step "
-              "(tens of seconds each)."]
+        L += ["", "The observer loops were not searched: each of their frames costs several seconds, and the "
+              "search runs seven."]
     imgs = []
     for key in (("nonlinear", "step", "gap"), ("nonlinear", "step", "force"), ("nonlinear", "domains", "force"),
                 ("combined-hgo", "domains", "gap"), ("nonlinear", "lattice", "gap")):
