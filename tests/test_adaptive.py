@@ -255,3 +255,19 @@ def test_bad_tolerances_are_refused(model):
                        (dict(max_steps=0), "--max-steps"), (dict(integrator="rk4", rtol=1e-6), "only with an adaptive")):
         with pytest.raises(InputError, match=needle):
             simulate(model, "nonlinear", t_end=1e-6, **kw)
+
+
+def test_rejected_long_steps_end_in_step_underflow(model):
+    """A ladder of few levels (the C API allows it) and a tolerance it cannot meet: the
+    long steps are rejected down the ladder to its finest level and the loop reports the
+    step underflow (it used to read past the tables)."""
+    desc = describe(model, "pd")
+    simr, _ = simulator(model, "pd")
+    span, up, levels = 5e-7, 6, 8  # levels 0 .. 8: steps of 64 spans down to span / 2
+    etd = ad.etd_pair(desc, span * 2**up, levels)
+    t_out = span * np.arange(0, 129)
+    ctl = np.zeros(8)
+    ctl[5], ctl[7], ctl[3] = span, -up, -up
+    out = simr.run_adaptive(desc.x0, t_out, t_out[-1], "etd3", 1e-12, ad.atol_vector(desc, 1e-21, observer=False), ctl,
+                            etd=etd, p=reference_parameters(model, "zero"))
+    assert out["status"] == SimStatus.STEP_UNDERFLOW and out["steps"] == 0 and out["rejected"] >= 1

@@ -14,12 +14,16 @@ import pytest
 
 from conftest import run_cli
 
+from afmgen.design.description import describe
 from afmgen.physics.model import initial_state
+from afmgen.run.build import cache_key
+from afmgen.run.derived import cache_root
 from afmgen.run.metrics import composite_cost, settling_time
 from afmgen.run.runtime import simulate
 from afmgen.spec.schema import with_changes
 from afmgen.sweep import load, parse_sweep, run_sweep
 from afmgen.sweep.engine import plan
+from afmgen.sweep.worker import _variant
 
 # 20 x 20 initial tip positions (height above z_b x lateral offset): run-time parameters,
 # one library; the lowest height faults.
@@ -105,6 +109,10 @@ values = [-1.2e-9, 1e-9, 3e-9]
     batches = plan(sweep, range(6), workers=2)
     assert sorted(len(b.runs) for b in batches) == [3, 3] and len({b.build for b in batches}) == 2
     assert all(b.quick_build for b in batches)
+    for b in batches:  # and the workers' libraries are the unoptimised ones
+        desc = describe(_variant(sweep.model, b.build, b.label), b.scenario)
+        assert (cache_root() / cache_key(desc, quick=True) / "lib.so").is_file()
+        assert "-O0" in (cache_root() / cache_key(desc, quick=True) / "build.json").read_text()
 
 
 def test_interrupted_then_resumed_equals_uninterrupted(reference_400, tmp_path, capsys):

@@ -108,7 +108,7 @@ def section(model: ModelFile, out: Path, quick: bool = False) -> str:
          "square lattice of 100 pm (40 x 20 nm) and a flat sample whose right half has 1.5 x A_H (40 x 20 nm), in gap "
          f"mode (z follows the surface, an ideal gap sensor) and force mode (a PI loop on the measured or estimated "
          f"force, `[scan]`). State feedback steps with rk4 at {SF_DT:g} s; the observer loops run their default "
-         "(etd3, error-controlled, its largest step the pixel time) and scan 16 x 2 pixels, without the lattice. "
+         "(etd3, error-controlled, its largest step half a pixel) and scan 16 x 2 pixels, without the lattice. "
          "The image is the z reference; the z-piezo position is in the crosstalk column too (docs/imaging.md).", "",
          "| scenario | sample | mode | RMS height error [pm] | trace-retrace RMS [pm] | step height [nm] | "
          "crosstalk image / z-piezo [pm] | note |", "|---|---|---|---|---|---|---|---|"]

@@ -30,7 +30,7 @@ LENGTH_SCALE = 1e-9  # m: the tip's scale in the thesis runs; the default atol i
 RTOL_MIN = facts.RTOL_MIN
 H_FINEST = 1e-16  # s: the exponential method's smallest step is the first H 2^-l below it
 # The exponential method's largest step spans 2^ETD_UP output intervals (its rows inside
-# from the step's dense output); imaging frames keep the pixel time as the largest step.
+# from the step's dense output); imaging frames keep the row spacing as the largest step.
 ETD_UP = 6
 
 

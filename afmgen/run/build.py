@@ -150,22 +150,28 @@ def _file_sha(p: Path) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()
 
 
-_CHECKED: dict[Path, tuple[os.stat_result, Built]] = {}  # entries validated by this process
+_CHECKED: dict[Path, tuple[tuple, Built]] = {}  # entries validated by this process
+
+
+def _stamp(entry: Path) -> tuple:
+    """Identity of every file of an entry (inode, size, modification and change times):
+    any write, copy or rename changes the change time at least."""
+    return tuple((f.name, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+                 for f in sorted(entry.iterdir()) for st in (f.stat(),))
 
 
 def _valid(entry: Path) -> Built | None:
     """The entry if every file matches its recorded sha256, else None (rebuild). An entry
-    this process has validated is taken again while its lib.so is the same file (inode,
-    size, modification time): hashing every file costs half a millisecond per run."""
+    this process has validated is taken again while none of its files changed (_stamp):
+    hashing every file costs half a millisecond per run."""
     try:
-        st = (entry / "lib.so").stat()
+        stamp = _stamp(entry)
         known = _CHECKED.get(entry)
-        if known is not None and (known[0].st_ino, known[0].st_size, known[0].st_mtime_ns) == (
-                st.st_ino, st.st_size, st.st_mtime_ns):
+        if known is not None and known[0] == stamp:
             return known[1]
         built = _hashed(entry)
         if built is not None:
-            _CHECKED[entry] = (st, built)
+            _CHECKED[entry] = (stamp, built)
         return built
     except OSError:
         return None

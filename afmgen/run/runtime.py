@@ -190,18 +190,19 @@ def amplifier_flags(model: ModelFile, saturated: np.ndarray, slewed: np.ndarray,
     return flags
 
 
-def saturation_bound(model: ModelFile, reference: str) -> np.ndarray:
+def saturation_bound(model: ModelFile, reference: str, quick_build: bool = False) -> np.ndarray:
     """u_max [V] per axis for output feedback (5.10)/(5.13): saturation_margin times the
     peak |u| of the state-feedback run of ``output_feedback.saturation_source`` (the thesis
     reads it off Fig. 4.9), same reference, the model file's default horizon and step.
     The peak is over every step of that run (the C loop's running maxima, meta
     ``peak_abs_u``), not only its recorded rows, so it does not depend on record_every.
-    It is kept in the derived-results cache, keyed by the source's description."""
+    It is kept in the derived-results cache, keyed by the source's description
+    (``quick_build``: as for :func:`simulate`, for the source's build)."""
     sec = model.output_feedback
     src = describe(model, sec.saturation_source)
 
     def peak():
-        return simulate(model, src.name, reference=reference).meta["peak_abs_u"]
+        return simulate(model, src.name, reference=reference, quick_build=quick_build).meta["peak_abs_u"]
 
     return sec.saturation_margin * np.array(cached([cache_key(src), "peak_u_every_step", reference], peak), dtype=float)
 
@@ -320,7 +321,7 @@ def simulate(
             f"(largest stable step {h_stable:.4g} s); use a smaller --dt, another --integrator, or --force"
         )
     if scan is None:
-        u_max = saturation_bound(model, reference) if observer else np.full(3, np.inf)
+        u_max = saturation_bound(model, reference, quick_build) if observer else np.full(3, np.inf)
         p_ref = reference_parameters(model, reference, u_max)
     else:
         p_ref = np.asarray(scan[3], dtype=float)

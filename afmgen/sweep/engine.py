@@ -40,7 +40,11 @@ from afmgen.sweep.worker import STATUS_NAMES, Batch, run_batch
 MIN_BATCH_S = 0.1  # s: the shortest task worth its scheduling overhead
 MAX_BATCH_S = 5.0  # s: the longest, so that an interruption loses little and the load spreads
 STEP_COST_S = 1.7e-7  # s: estimated cost of one loop step (nonlinear, RK4: 0.17 s per 1e6 steps here)
-ADAPTIVE_COST = 20.0  # s of wall time per s simulated by an adaptive method (etd3: 6 nonlinear, 30 combined-hgo)
+# s of wall time per s simulated by an adaptive method, by (method, the loop has an observer),
+# about twice what the thesis runs of 1 ms measure, transient included (etd3: nonlinear 7,
+# combined-hgo 44; dopri54: nonlinear 21, and an observer loop ~1e4, its step held at the
+# observer's stability bound)
+ADAPTIVE_COST = {("etd3", False): 20.0, ("etd3", True): 100.0, ("dopri54", False): 50.0, ("dopri54", True): 2e4}
 RUN_OVERHEAD_S = 5e-3  # s: the cost of a run besides its steps (arguments, tables, rows, metrics)
 BUILD_COST_S = 1.0  # s: estimated cost of describing and compiling a variant, once per worker
 # A variant whose runs together are estimated to cost less than QUICK_RUN_S is compiled
@@ -78,9 +82,10 @@ def plan(sweep: Sweep, todo, workers: int) -> list[Batch]:
 def run_cost(sweep: Sweep, scenario: str) -> float:
     """Estimated wall time of one run of ``scenario`` [s]: by its steps for a fixed-step
     method, by its simulated time for an adaptive one."""
-    integrator = sweep.integrator or sweep.model.scenario(scenario).options.integrator
+    sc = sweep.model.scenario(scenario)
+    integrator = sweep.integrator or sc.options.integrator
     if INTEGRATOR[integrator].adaptive:
-        return RUN_OVERHEAD_S + sweep.t_end * ADAPTIVE_COST
+        return RUN_OVERHEAD_S + sweep.t_end * ADAPTIVE_COST[(integrator, sc.observer is not None)]
     return RUN_OVERHEAD_S + sweep.run_steps(scenario) * STEP_COST_S
 
 

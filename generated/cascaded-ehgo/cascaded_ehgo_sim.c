@@ -765,6 +765,7 @@ static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, 
         if (!(err <= 1.0)) {
           ++counts[1];
           level = lv + cascaded_ehgo_etd3_down(err);
+          if (level > finest) return CASCADED_EHGO_SIM_STEP_UNDERFLOW;
           continue; /* the same start, a shorter step (a level >= 0: within the span) */
         }
         status = cascaded_ehgo_etd3_rows(wk, T + (size_t)up * CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN,
@@ -772,9 +773,10 @@ static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, 
                                    atol, rows, &err_in);
         if (status != CASCADED_EHGO_SIM_OK) return status;
         ++counts[2];
-        if (!(err_in <= 1.0)) { /* the rows inside are not accurate enough: half the step */
+        if (!(err_in <= 1.0)) { /* the rows inside are not accurate enough: a shorter step */
           ++counts[1];
-          level = lv + 1;
+          level = lv + cascaded_ehgo_etd3_down(err_in);
+          if (level > finest) return CASCADED_EHGO_SIM_STEP_UNDERFLOW;
           continue;
         }
         ++counts[0];
@@ -898,6 +900,7 @@ int cascaded_ehgo_simulate_adaptive(const double* x0, int integrator, const doub
   status = cascaded_ehgo_check(x, limits);
   if (status == CASCADED_EHGO_SIM_OK && !resume) {
     if (t_out[0] != ctl[0]) return CASCADED_EHGO_SIM_BAD_ARGUMENT; /* a fresh run's first output is its start */
+    ctl[6] = 0.0;
     status = cascaded_ehgo_emit(&wk, &o, ctl[0], x, p);
   }
   if (status == CASCADED_EHGO_SIM_OK && o.g < o.n_out) {

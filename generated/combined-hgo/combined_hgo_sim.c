@@ -759,6 +759,7 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
         if (!(err <= 1.0)) {
           ++counts[1];
           level = lv + combined_hgo_etd3_down(err);
+          if (level > finest) return COMBINED_HGO_SIM_STEP_UNDERFLOW;
           continue; /* the same start, a shorter step (a level >= 0: within the span) */
         }
         status = combined_hgo_etd3_rows(wk, T + (size_t)up * COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN,
@@ -766,9 +767,10 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
                                    atol, rows, &err_in);
         if (status != COMBINED_HGO_SIM_OK) return status;
         ++counts[2];
-        if (!(err_in <= 1.0)) { /* the rows inside are not accurate enough: half the step */
+        if (!(err_in <= 1.0)) { /* the rows inside are not accurate enough: a shorter step */
           ++counts[1];
-          level = lv + 1;
+          level = lv + combined_hgo_etd3_down(err_in);
+          if (level > finest) return COMBINED_HGO_SIM_STEP_UNDERFLOW;
           continue;
         }
         ++counts[0];
@@ -892,6 +894,7 @@ int combined_hgo_simulate_adaptive(const double* x0, int integrator, const doubl
   status = combined_hgo_check(x, limits);
   if (status == COMBINED_HGO_SIM_OK && !resume) {
     if (t_out[0] != ctl[0]) return COMBINED_HGO_SIM_BAD_ARGUMENT; /* a fresh run's first output is its start */
+    ctl[6] = 0.0;
     status = combined_hgo_emit(&wk, &o, ctl[0], x, p);
   }
   if (status == COMBINED_HGO_SIM_OK && o.g < o.n_out) {

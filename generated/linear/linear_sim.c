@@ -727,6 +727,7 @@ static int linear_run_etd3(linear_work* wk, linear_out* o, double* x, double* ct
         if (!(err <= 1.0)) {
           ++counts[1];
           level = lv + linear_etd3_down(err);
+          if (level > finest) return LINEAR_SIM_STEP_UNDERFLOW;
           continue; /* the same start, a shorter step (a level >= 0: within the span) */
         }
         status = linear_etd3_rows(wk, T + (size_t)up * LINEAR_ETD_M * LINEAR_ETD_NN,
@@ -734,9 +735,10 @@ static int linear_run_etd3(linear_work* wk, linear_out* o, double* x, double* ct
                                    atol, rows, &err_in);
         if (status != LINEAR_SIM_OK) return status;
         ++counts[2];
-        if (!(err_in <= 1.0)) { /* the rows inside are not accurate enough: half the step */
+        if (!(err_in <= 1.0)) { /* the rows inside are not accurate enough: a shorter step */
           ++counts[1];
-          level = lv + 1;
+          level = lv + linear_etd3_down(err_in);
+          if (level > finest) return LINEAR_SIM_STEP_UNDERFLOW;
           continue;
         }
         ++counts[0];
@@ -860,6 +862,7 @@ int linear_simulate_adaptive(const double* x0, int integrator, const double* t_o
   status = linear_check(x, limits);
   if (status == LINEAR_SIM_OK && !resume) {
     if (t_out[0] != ctl[0]) return LINEAR_SIM_BAD_ARGUMENT; /* a fresh run's first output is its start */
+    ctl[6] = 0.0;
     status = linear_emit(&wk, &o, ctl[0], x, p);
   }
   if (status == LINEAR_SIM_OK && o.g < o.n_out) {

@@ -136,7 +136,7 @@ int linear_simulate(const double* x0, long long step0, double dt, long long n_st
  * for the span H = ctl[4] of the last output interval when it is shorter (or NULL).
  * ctl[8] in/out: [0] t (s), [1] DOPRI54's next step (s; 0: start at h_max), [2] its previous
  * error norm (0: none), [3] ETD3's level, [4] and [5] the spans of etd_last and etd (s),
- * [6] the output intervals done since the run's start (0 for a fresh run; a step over 2^k
+ * [6] the output intervals done since the run's start (set to 0 for a fresh run; a step over 2^k
  * spans starts where it is a multiple of 2^k), [7] ETD3's smallest level (the largest step
  * H 2^-ctl[7]).
  * counts[3] out: accepted steps, rejected steps, right-hand-side evaluations.

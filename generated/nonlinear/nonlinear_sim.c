@@ -727,6 +727,7 @@ static int nonlinear_run_etd3(nonlinear_work* wk, nonlinear_out* o, double* x, d
         if (!(err <= 1.0)) {
           ++counts[1];
           level = lv + nonlinear_etd3_down(err);
+          if (level > finest) return NONLINEAR_SIM_STEP_UNDERFLOW;
           continue; /* the same start, a shorter step (a level >= 0: within the span) */
         }
         status = nonlinear_etd3_rows(wk, T + (size_t)up * NONLINEAR_ETD_M * NONLINEAR_ETD_NN,
@@ -734,9 +735,10 @@ static int nonlinear_run_etd3(nonlinear_work* wk, nonlinear_out* o, double* x, d
                                    atol, rows, &err_in);
         if (status != NONLINEAR_SIM_OK) return status;
         ++counts[2];
-        if (!(err_in <= 1.0)) { /* the rows inside are not accurate enough: half the step */
+        if (!(err_in <= 1.0)) { /* the rows inside are not accurate enough: a shorter step */
           ++counts[1];
-          level = lv + 1;
+          level = lv + nonlinear_etd3_down(err_in);
+          if (level > finest) return NONLINEAR_SIM_STEP_UNDERFLOW;
           continue;
         }
         ++counts[0];
@@ -860,6 +862,7 @@ int nonlinear_simulate_adaptive(const double* x0, int integrator, const double* 
   status = nonlinear_check(x, limits);
   if (status == NONLINEAR_SIM_OK && !resume) {
     if (t_out[0] != ctl[0]) return NONLINEAR_SIM_BAD_ARGUMENT; /* a fresh run's first output is its start */
+    ctl[6] = 0.0;
     status = nonlinear_emit(&wk, &o, ctl[0], x, p);
   }
   if (status == NONLINEAR_SIM_OK && o.g < o.n_out) {

@@ -727,6 +727,7 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
         if (!(err <= 1.0)) {
           ++counts[1];
           level = lv + pd_etd3_down(err);
+          if (level > finest) return PD_SIM_STEP_UNDERFLOW;
           continue; /* the same start, a shorter step (a level >= 0: within the span) */
         }
         status = pd_etd3_rows(wk, T + (size_t)up * PD_ETD_M * PD_ETD_NN,
@@ -734,9 +735,10 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
                                    atol, rows, &err_in);
         if (status != PD_SIM_OK) return status;
         ++counts[2];
-        if (!(err_in <= 1.0)) { /* the rows inside are not accurate enough: half the step */
+        if (!(err_in <= 1.0)) { /* the rows inside are not accurate enough: a shorter step */
           ++counts[1];
-          level = lv + 1;
+          level = lv + pd_etd3_down(err_in);
+          if (level > finest) return PD_SIM_STEP_UNDERFLOW;
           continue;
         }
         ++counts[0];
@@ -860,6 +862,7 @@ int pd_simulate_adaptive(const double* x0, int integrator, const double* t_out, 
   status = pd_check(x, limits);
   if (status == PD_SIM_OK && !resume) {
     if (t_out[0] != ctl[0]) return PD_SIM_BAD_ARGUMENT; /* a fresh run's first output is its start */
+    ctl[6] = 0.0;
     status = pd_emit(&wk, &o, ctl[0], x, p);
   }
   if (status == PD_SIM_OK && o.g < o.n_out) {
