@@ -384,14 +384,8 @@ def etd_pair(desc: Description, span: float, levels: int) -> np.ndarray:
     input held), the two linear parts the exponential method switches between per axis
     (the command inside its bounds, or clipped); kept for the process like etd_tables."""
     J, L = (np.ascontiguousarray(m, dtype=float) for m in (desc.loop.J, desc.loop.L))
-    key = hashlib.sha256(b"etd3-pair\0" + J.tobytes() + L.tobytes() + np.array([span, levels], dtype=float).tobytes()).hexdigest()
-    if key not in _TABLES:
-        pair = np.stack([etd_tables(J, span, levels), etd_tables(L, span, levels)])
-        pair.setflags(write=False)
-        if len(_TABLES) >= _TABLES_KEPT:
-            _TABLES.pop(next(iter(_TABLES)))
-        _TABLES[key] = pair
-    return _TABLES[key]
+    return _kept(b"etd3-pair", (J, L, span, levels),
+                 lambda: np.stack([etd_tables(J, span, levels), etd_tables(L, span, levels)]))
 
 
 def etd_tables(J: np.ndarray, span: float, levels: int) -> np.ndarray:
@@ -401,18 +395,27 @@ def etd_tables(J: np.ndarray, span: float, levels: int) -> np.ndarray:
     gives block-diagonal tables), computed in 34 digits (:func:`_ladder_block`), each block's
     ladder cached (:func:`_cached_ladder`)."""
     J = np.ascontiguousarray(J, dtype=float)
-    key = hashlib.sha256(b"etd3-tables\0" + J.tobytes() + np.array([span, levels], dtype=float).tobytes()).hexdigest()
-    if key not in _TABLES:  # assembling them costs as much as a short run: kept for the process
-        if len(_TABLES) >= _TABLES_KEPT:
-            _TABLES.pop(next(iter(_TABLES)))
-        tab = _tables(J, float(span), int(levels))
-        tab.setflags(write=False)
-        _TABLES[key] = tab
-    return _TABLES[key]
+    return _kept(b"etd3-tables", (J, span, levels), lambda: _tables(J, float(span), int(levels)))
 
 
 _TABLES: dict[str, np.ndarray] = {}
 _TABLES_KEPT = 16  # loops' tables kept (a few MB each at most)
+
+
+def _kept(kind: bytes, parts: tuple, make) -> np.ndarray:
+    """make(), read-only, kept for the process under (kind, parts: arrays and numbers):
+    assembling the tables costs as much as a short run. The oldest entry goes first."""
+    h = hashlib.sha256(kind + b"\0")
+    for x in parts:
+        h.update(np.ascontiguousarray(x, dtype=float).tobytes())
+    key = h.hexdigest()
+    if key not in _TABLES:
+        tab = make()
+        tab.setflags(write=False)
+        if len(_TABLES) >= _TABLES_KEPT:
+            _TABLES.pop(next(iter(_TABLES)))
+        _TABLES[key] = tab
+    return _TABLES[key]
 
 
 _MEMO: dict[str, np.ndarray] = {}
