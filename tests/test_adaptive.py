@@ -22,9 +22,9 @@ def _run(model, scenario, integrator, t_out, rtol, atol_m, ctl=None, x0=None, li
     simr, _ = simulator(model, scenario)
     p = reference_parameters(model, "zero")
     span = float(t_out[1] - t_out[0])
-    ctl = np.zeros(8) if ctl is None else ctl
-    etd = None
-    if integrator == "etd3":
+    ctl = np.zeros(11) if ctl is None else ctl
+    etd = kw.pop("etd", None)
+    if integrator == "etd3" and etd is None:
         etd = ad.etd_pair(desc, span, ad.n_levels(span))
         ctl[5] = span
     out = simr.run_adaptive(desc.x0 if x0 is None else x0, t_out, t_out[-1], integrator, rtol,
@@ -48,7 +48,7 @@ def test_etd3_order_three_at_fixed_steps(model):
 
 
 def _level(lev):
-    ctl = np.zeros(8)
+    ctl = np.zeros(11)
     ctl[3] = ctl[7] = lev
     return ctl
 
@@ -197,7 +197,44 @@ def test_dopri54_meets_its_tolerance(model, references, scenario):
     assert np.abs(res.x_t - ref).max() <= 1e-6 * peak
 
 
-@pytest.mark.parametrize("integrator", ["dopri54", "etd3"])
+@pytest.mark.parametrize("scenario,rtol", [("linear", 1e-6), ("linear", 1e-8), ("nonlinear", 1e-6), ("pd", 1e-6),
+                                           ("pd", 1e-8)])
+def test_auto_meets_its_tolerance(model, references, scenario, rtol):
+    """auto (etd3, with dopri54 taking the stretches where its stability-bounded step is the
+    longer) keeps the tip within rtol of the peak, and on pd it does hand over: the first
+    microseconds, where etd3's steps are a few ns, go to dopri54, and the run takes fewer
+    steps than etd3 alone."""
+    ref, peak = references[scenario]
+    res = simulate(model, scenario, integrator="auto", rtol=rtol, t_end=1e-3)
+    assert np.abs(res.x_t - ref).max() <= rtol * peak
+    if scenario == "pd":
+        alone = simulate(model, scenario, integrator="etd3", rtol=rtol, t_end=1e-3)
+        assert res.meta["steps"] < alone.meta["steps"] / 2
+
+
+def test_auto_hands_over_and_back(model):
+    """pd at rtol 1e-7: the C loop's turn state after a run that started in etd3's turn. Its
+    first 10 us go to dopri54 at its largest step h_max (0.9 x its stability bound), and the
+    run ends in etd3's turn once the loop settles (1 ms)."""
+    desc = describe(model, "pd")
+    h_max = runtime.H_MAX_SAFETY * runtime.stable_step(desc, "dopri54")[0]
+    t_out = np.linspace(0.0, 1e-5, 21)
+    span = float(t_out[1])
+    ctl = np.zeros(11)
+    ctl[5] = span
+    out = _run(model, "pd", "auto", t_out, 1e-7, 1e-16, ctl=ctl, h_max=h_max, etd=ad.etd_pair(desc, span, ad.n_levels(span)))
+    assert out["status"] == SimStatus.OK and ctl[8] == 1.0  # dopri54's turn
+    assert out["steps"] <= 1e-5 / h_max + 2 * 20 * span / h_max  # about dopri54's fewest, not etd3's thousands
+    res = simulate(model, "pd", integrator="auto", rtol=1e-7, t_end=1e-3)
+    assert res.meta["steps"] < 4000
+
+
+def test_auto_refuses_observer_loops(model):
+    with pytest.raises(InputError, match="--integrator: auto is for state-feedback loops"):
+        simulate(model, "combined-hgo", integrator="auto", rtol=1e-6, t_end=1e-5)
+
+
+@pytest.mark.parametrize("integrator", ["dopri54", "etd3", "auto"])
 def test_chunks_do_not_change_the_result(model, monkeypatch, integrator):
     """A run cut into calls of 64 intervals (the C loop hands its state on in ctl; a multiple
     of etd3's longest step, 2^ETD_UP intervals) gives the same rows, peaks and counts as one
@@ -266,7 +303,7 @@ def test_rejected_long_steps_end_in_step_underflow(model):
     span, up, levels = 5e-7, 6, 8  # levels 0 .. 8: steps of 64 spans down to span / 2
     etd = ad.etd_pair(desc, span * 2**up, levels)
     t_out = span * np.arange(0, 129)
-    ctl = np.zeros(8)
+    ctl = np.zeros(11)
     ctl[5], ctl[7], ctl[3] = span, -up, -up
     out = simr.run_adaptive(desc.x0, t_out, t_out[-1], "etd3", 1e-12, ad.atol_vector(desc, 1e-21, observer=False), ctl,
                             etd=etd, p=reference_parameters(model, "zero"))

@@ -29,15 +29,18 @@ BAD = [
     (_with("epsilon = 0.1 ", "epsilon = 1.5 "), "bad.toml: plant.epsilon: must be a number in (0, 1) [1], got 1.5"),
     (_with("c_p = 150.0 ", "c_p = -150.0 "), "bad.toml: plant.c_p: must be a finite number >= 0 [N s/m], got -150.0"),
     (_with("r_t = 150e-9 ", ""), "bad.toml: plant.r_t: missing key"),
-    (_with('integrator = "etd3"', 'integrator = "rk45"'), "bad.toml: simulation.integrator: must be one of 'euler', 'heun', 'rk4', 'dopri5', 'imex', 'dopri54', 'etd3', got 'rk45'"),
+    (_with('integrator = "etd3"', 'integrator = "rk45"'), "bad.toml: simulation.integrator: must be one of 'euler', 'heun', 'rk4', 'dopri5', 'imex', 'dopri54', 'etd3', 'auto', got 'rk45'"),
     (_with("rtol = 3e-8 ", "rtol = 1e-20 "), "bad.toml: simulation.rtol: must be in [1e-13, 1) (below it the error estimate is double-precision round-off), got 1e-20"),
-    (_with('linear = { controller = "linear", rtol = 1e-7 }', 'linear = { controller = "linear", rtol = 0 }'),
+    (_with('linear = { controller = "linear", integrator = "auto", rtol = 3e-7 }', 'linear = { controller = "linear", integrator = "auto", rtol = 0 }'),
      "bad.toml: scenarios.linear.rtol: must be in [1e-13, 1) (below it the error estimate is double-precision round-off), got 0.0"),
+    (_with('observer = "combined" }', 'observer = "combined", integrator = "auto" }'),
+     "bad.toml: scenarios.combined-hgo.integrator: auto is for state-feedback loops (dopri54's stability bound on an "
+     "observer loop is far below etd3's steps); use 'etd3'"),
     (_with("record_every = 500", "record_every = 0"), "bad.toml: simulation.record_every: must be an integer >= 1, got 0"),
     (_with("dt = 1e-9 ", "dt = 1.0 "), "bad.toml: simulation.dt: must be <= simulation.t_end (0.005 s), got 1.0"),
     (_with('composite = "derived"', 'composite = "guess"'), "bad.toml: controller.linear.composite: must be one of 'derived', 'printed', got 'guess'"),
     (_with("r = 1e-4 ", "r = 0 "), "bad.toml: controller.linear.r: must be a finite number > 0 (the weight matrices must be positive definite) [V^-2], got 0"),
-    (_with('pd = { controller = "pd" }', 'pd = { controller = "pid" }'), "bad.toml: scenarios.pd.controller: must be one of 'linear', 'nonlinear', 'pd', got 'pid'"),
+    (_with('pd = { controller = "pd", integrator = "auto", rtol = 1e-6 }', 'pd = { controller = "pid" }'), "bad.toml: scenarios.pd.controller: must be one of 'linear', 'nonlinear', 'pd', got 'pid'"),
     (TEXT + "\n[extra]\nx = 1\n", "bad.toml: extra: unknown key (allowed: plant, initial, observer, output_feedback, controller, reference, simulation, firmware, amplifier, scan, verify, scenarios)"),
     ("m_t = = 2", None),
     (_with('eps_h = 1e-10 ', 'eps_h = 0.0 '),
@@ -62,11 +65,11 @@ BAD = [
      'bad.toml: scenarios.cascaded-ehgo.dt: must be a finite number > 0 [s], got -2e-09'),
     (_with('combined-hgo = { controller = "nonlinear", observer = "combined" }', 'combined-hgo = { controller = "nonlinear", observer = "kalman" }'),
      "bad.toml: scenarios.combined-hgo.observer: must be one of 'combined', 'cascaded', got 'kalman'"),
-    (_with('pd = { controller = "pd" }', 'pd = { controller = "pd", gains = 1 }'),
+    (_with('pd = { controller = "pd", integrator = "auto", rtol = 1e-6 }', 'pd = { controller = "pd", gains = 1 }'),
      'bad.toml: scenarios.pd.gains: unknown key (allowed: controller, observer, integrator, dt, Ts, rtol, atol)'),
     (_with('law = "thesis" ', 'law = "kalman" '),
      "bad.toml: firmware.law: must be one of 'thesis', 'dlqr', got 'kalman'"),
-    (_with('pd = { controller = "pd" }', 'pd = { controller = "pd", Ts = 0 }'),
+    (_with('pd = { controller = "pd", integrator = "auto", rtol = 1e-6 }', 'pd = { controller = "pd", Ts = 0 }'),
      'bad.toml: scenarios.pd.Ts: must be a finite number > 0 [s], got 0'),
     (_with('m_t = 2e-12 ', 'm_t = inf '),
      'bad.toml: plant.m_t: must be a finite number > 0 [kg], got inf'),
@@ -100,7 +103,8 @@ def test_thesis_model_loads():
     # merged options: the scenario's own integrator/dt/Ts over [simulation] and [firmware]
     assert m.scenarios["cascaded-ehgo"].options.dt == 2e-9 and m.scenarios["cascaded-ehgo"].Ts == 2e-13
     assert m.scenarios["combined-hgo"].options.integrator == "etd3" and m.scenarios["pd"].options.dt == 1e-9
-    assert m.scenarios["linear"].options.rtol == 1e-7 and m.scenarios["pd"].options.rtol == 3e-8
+    assert m.scenarios["linear"].options.rtol == 3e-7 and m.scenarios["pd"].options.rtol == 1e-6
+    assert m.scenarios["combined-hgo"].options.rtol == 3e-8 and m.scenarios["pd"].options.integrator == "auto"
     assert m.scenarios["cascaded-ehgo"].options.integrator == "rk4"
     assert m.scenarios["pd"].Ts == m.firmware.Ts == 1e-9
 

@@ -295,6 +295,9 @@ def simulate(
     if not isinstance(record_every, int) or not 1 <= record_every < 2**62:
         raise InputError(f"--record-every: must be an integer in [1, 2**62), got {record_every!r}")
     observer = sc.observer
+    if integrator == "auto" and observer:
+        raise InputError("--integrator: auto is for state-feedback loops (dopri54's stability bound on an observer "
+                         "loop is far below etd3's steps); use etd3")
     if reference not in REFERENCES:
         raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
     if reference == "raster" and scan is None:
@@ -497,11 +500,11 @@ def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, 
     atol_w = ad.atol_vector(desc, atol, observer=integrator != "etd3")
     settle = float(p_ref[P_SETTLE]) if scan else None
     breaks = ad.reference_breaks(p_ref, 0.0, t_stop, settle)
-    ctl = np.zeros(8)
+    ctl = np.zeros(11)
     etd = etd_last = None
     h_max = H_MAX_SAFETY * h_stable if np.isfinite(h_stable) else np.inf
     up = 0
-    if integrator == "etd3":
+    if integrator in ("etd3", "auto"):
         span = record_every * dt
         levels = ad.n_levels(span)
         up = 0 if scan else min(ad.ETD_UP, 60 - levels)  # steps of up to 2^up spans
@@ -512,7 +515,8 @@ def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, 
             last = float(t_out[-1] - t_out[-2])
             etd_last = ad.etd_pair(desc, last * 2.0**up, levels + up)
             ctl[4] = last
-        h_max = span * 2.0**up
+        if integrator == "etd3":  # auto: h_max stays dopri54's, for its turns
+            h_max = span * 2.0**up
     parts, status, bar = [], SimStatus.OK, None
     fold = _Folded()
     steps = rejected = evals = 0

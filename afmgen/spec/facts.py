@@ -128,6 +128,8 @@ INTEGRATORS: tuple[Integrator, ...] = tuple(
                adaptive=True, fixed="dopri5"),
     Integrator(_N_TAB + 2, "etd3", 3, None, "adaptive exponential RK (Cox-Matthews ETD3RK, embedded exponential "
                "midpoint), loop Jacobian exact, dyadic steps", adaptive=True, fixed="imex"),
+    Integrator(_N_TAB + 3, "auto", 3, None, "adaptive: etd3, and dopri54 in the stretches where dopri54's "
+               "stability-bounded step is the longer", adaptive=True, fixed="dopri5"),
 )
 INTEGRATOR_NAMES: tuple[str, ...] = tuple(m.name for m in INTEGRATORS)
 INTEGRATOR_ID: dict[str, int] = {m.name: m.id for m in INTEGRATORS}

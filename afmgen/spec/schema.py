@@ -312,6 +312,9 @@ def _check_scenarios(where: str, table: Any) -> dict[str, dict]:
         opts = {}
         if "integrator" in spec:
             opts["integrator"] = _check_value(f"{path}.integrator", Key("choice", choices=INTEGRATORS), spec["integrator"])
+            if opts["integrator"] == "auto" and obs is not None:
+                raise InputError(f"{path}.integrator: auto is for state-feedback loops (dopri54's stability bound on "
+                                 f"an observer loop is far below etd3's steps); use 'etd3'")
         for k in ("dt", "Ts"):
             if k in spec:
                 opts[k] = _check_value(f"{path}.{k}", Key("pos", "s"), spec[k])

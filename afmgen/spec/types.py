@@ -173,10 +173,10 @@ class Scenario:
     def fixed_integrator(self) -> str:
         """The fixed-step method where a fixed step is needed (the standalone main, the
         FMU, ensembles): the default integrator when it steps at a fixed dt, else the
-        fixed-step method of its kind (dopri54: dopri5; etd3: imex for output feedback,
-        whose observer is stiff, rk4 for state feedback)."""
+        fixed-step method of its kind (dopri54: dopri5; etd3 and auto: imex for output
+        feedback, whose observer is stiff, rk4 for state feedback)."""
         name = self.options.integrator
-        if name == "etd3":
+        if name in ("etd3", "auto"):
             return "imex" if self.observer else "rk4"
         return "dopri5" if name == "dopri54" else name
 

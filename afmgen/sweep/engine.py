@@ -43,8 +43,9 @@ STEP_COST_S = 1.7e-7  # s: estimated cost of one loop step (nonlinear, RK4: 0.17
 # s of wall time per s simulated by an adaptive method, by (method, the loop has an observer),
 # about twice what the thesis runs of 1 ms measure, transient included (etd3: nonlinear 7,
 # combined-hgo 44; dopri54: nonlinear 21, and an observer loop ~1e4, its step held at the
-# observer's stability bound)
-ADAPTIVE_COST = {("etd3", False): 20.0, ("etd3", True): 100.0, ("dopri54", False): 50.0, ("dopri54", True): 2e4}
+# observer's stability bound; auto: nonlinear 5, pd 2)
+ADAPTIVE_COST = {("etd3", False): 20.0, ("etd3", True): 100.0, ("dopri54", False): 50.0, ("dopri54", True): 2e4,
+                 ("auto", False): 10.0}
 RUN_OVERHEAD_S = 5e-3  # s: the cost of a run besides its steps (arguments, tables, rows, metrics)
 BUILD_COST_S = 1.0  # s: estimated cost of describing and compiling a variant, once per worker
 # A variant whose runs together are estimated to cost less than QUICK_RUN_S is compiled

@@ -72,7 +72,7 @@ int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   {
     /* the adaptive loop (DOPRI54; ETD3 needs its tables): fuzzed start, output times from
      * dt, tolerance from t, a small step budget; a documented status, rows within capacity */
-    double t_out[3], ctl[8] = {0.0}, atol[UP(_SIM_NW)], peaks[UP(_SIM_NPEAKS)];
+    double t_out[3], ctl[11] = {0.0}, atol[UP(_SIM_NW)], peaks[UP(_SIM_NPEAKS)];
     long long counts[3], sat[UP(_SIM_NSAT)];
     double rtol = fabs(t) < 1.0 && fabs(t) > 0.0 ? fabs(t) : 1e-6;
     double span = dt > 0.0 && isfinite(dt) ? dt : 1e-9;
