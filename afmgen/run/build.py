@@ -70,10 +70,16 @@ def ensemble_flags() -> list[str]:
 ENSEMBLE_SUFFIX = "_ensemble.c"
 
 
+_FOUND: set[tuple[str, str]] = set()  # (CC, PATH) pairs whose compiler this process has found
+
+
 def compiler() -> str:
     cc = os.environ.get("CC", "cc")
-    if shutil.which(cc) is None:
-        raise BuildError(f"build: C compiler {cc!r} not found (install gcc or clang, or set CC)")
+    where = (cc, os.environ.get("PATH", ""))
+    if where not in _FOUND:
+        if shutil.which(cc) is None:
+            raise BuildError(f"build: C compiler {cc!r} not found (install gcc or clang, or set CC)")
+        _FOUND.add(where)
     return cc
 
 
@@ -156,8 +162,9 @@ _CHECKED: dict[Path, tuple[tuple, Built]] = {}  # entries validated by this proc
 def _stamp(entry: Path) -> tuple:
     """Identity of every file of an entry (inode, size, modification and change times):
     any write, copy or rename changes the change time at least."""
-    return tuple((f.name, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
-                 for f in sorted(entry.iterdir()) for st in (f.stat(),))
+    with os.scandir(entry) as it:
+        files = sorted((f.name, f.stat()) for f in it)
+    return tuple((name, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns) for name, st in files)
 
 
 def _valid(entry: Path) -> Built | None:

@@ -14,22 +14,40 @@ from typing import Any, Callable
 from afmgen.files import write_atomic
 
 
+_ROOTS: dict[tuple, Path] = {}
+
+
 def cache_root() -> Path:
     """The cache of builds and derived results: ``$AFMGEN_CACHE_DIR``, else
     ``$XDG_CACHE_HOME/afmgen``, else ``~/.cache/afmgen``."""
-    if os.environ.get("AFMGEN_CACHE_DIR"):
-        return Path(os.environ["AFMGEN_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "afmgen"
+    env = tuple(os.environ.get(k) for k in ("AFMGEN_CACHE_DIR", "XDG_CACHE_HOME", "HOME"))
+    root = _ROOTS.get(env)
+    if root is None:
+        if env[0]:
+            root = Path(env[0])
+        else:
+            root = Path(env[1] or str(Path.home() / ".cache")) / "afmgen"
+        _ROOTS[env] = root
+    return root
+
+
+_READ: dict[tuple[str, str], str] = {}  # (cache folder, key) -> the JSON text this process read or wrote
 
 
 def cached(parts: list[str], compute: Callable[[], Any]) -> Any:
-    """The JSON value stored under the hash of ``parts``, computed and stored on a miss."""
+    """The JSON value stored under the hash of ``parts``, computed and stored on a miss (a
+    fresh object on every call; the text is kept per process, as the key fixes the value)."""
     key = hashlib.sha256("\0".join(parts).encode()).hexdigest()
     folder = cache_root() / "derived"
+    text = _READ.get((str(folder), key))
+    if text is not None:
+        return json.loads(text)
     path = folder / f"{key}.json"
     try:
-        return json.loads(path.read_text())
+        text = path.read_text()
+        value = json.loads(text)
+        _READ[(str(folder), key)] = text
+        return value
     except (OSError, ValueError):
         pass
     value = compute()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -134,7 +135,18 @@ class Result:
         return out
 
 
+_SIMULATORS: dict[tuple, object] = {}  # (library, inode, mtime) -> its loaded wrapper: no state of its own
+
+
 def _load_wrapper(built: Built):
+    st = os.stat(built.lib)
+    key = (str(built.lib), st.st_ino, st.st_mtime_ns)
+    if key not in _SIMULATORS:
+        _SIMULATORS[key] = _new_wrapper(built)
+    return _SIMULATORS[key]
+
+
+def _new_wrapper(built: Built):
     name = f"afmgen_wrapper_{built.path.name}"
     if name in sys.modules:
         mod = sys.modules[name]

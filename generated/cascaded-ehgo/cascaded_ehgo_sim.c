@@ -656,7 +656,8 @@ static int cascaded_ehgo_modes(cascaded_ehgo_work* wk, double t, const double* w
  * w' = A w + q(s) with q the quadratic through the three, row after row:
  * w(s + H) = e^{HA} w(s) + H phi_1 q(s) + H^2 phi_2 q'(s) + H^3 phi_3 q''(s), where the
  * tables S of H give H phi_2 = B2 / 2 + B3 and H phi_3 = (B2 + 4 B3) / 8; rows k = 1 .. R-1
- * into w[(k - 1) n_w ...]. At s = h it is the step's own result. The step's estimate
+ * into w[(k - 1) n_w ...]. The forcing terms are a quadratic in s, whose three vectors take
+ * seven matrix-vector products per step; each row then takes one, e^{HA} w(s).  At s = h it is the step's own result. The step's estimate
  * measures its end, not the rows inside, where q only interpolates N: so N is evaluated
  * at the middle row, and (h/2) phi_1(hA/2) (N - q) there, Sh + ETD_NN being that
  * matrix, is the rows' error estimate (*err, the norm of the step's). */
@@ -664,7 +665,8 @@ static int cascaded_ehgo_etd3_rows(cascaded_ehgo_work* wk, const double* S, cons
                              double t0, const double* x, const double* nn, const double* na, const double* nb,
                              long long R, double H, const double* p, double rtol, const double* atol, double* w,
                              double* err) {
-  double c1[30], c2[30], g[30], a2[30], a3[30], tmp[30];
+  double c1[30], c2[30], g[30], a2[30], tmp[30];
+  double v0[30], v1[30], v2[30];
   const double h = H * (double)R, sm = H * (double)(R / 2);
   const double* prev = x;
   double* wm = w + (size_t)(R / 2 - 1) * 30;
@@ -674,22 +676,28 @@ static int cascaded_ehgo_etd3_rows(cascaded_ehgo_work* wk, const double* S, cons
     c1[i] = (-3.0 * nn[i] + 4.0 * na[i] - nb[i]) / h;
     c2[i] = 4.0 * (nn[i] - 2.0 * na[i] + nb[i]) / (h * h);
   }
+  /* the forcing of a row from s, as a polynomial in s: with q(s) = nn + s c1 + s^2 c2 / 2,
+   * H phi_1 q + B2 (H q' / 2 + H^2 q'' / 8) + B3 (H q' + H^2 q'' / 2) = v0 + s v1 + s^2 v2 */
+  cascaded_ehgo_mv(S + CASCADED_EHGO_ETD_NN, kind, mode, nn, v0);
+  for (i = 0; i < 30; ++i) g[i] = H * c1[i] + 0.25 * H * H * c2[i];
+  cascaded_ehgo_mv(S + 3 * CASCADED_EHGO_ETD_NN, kind, mode, g, tmp);
+  for (i = 0; i < 30; ++i) v0[i] += 0.5 * tmp[i];
+  for (i = 0; i < 30; ++i) g[i] = H * c1[i] + 0.5 * H * H * c2[i];
+  cascaded_ehgo_mv(S + 4 * CASCADED_EHGO_ETD_NN, kind, mode, g, tmp);
+  for (i = 0; i < 30; ++i) v0[i] += tmp[i];
+  cascaded_ehgo_mv(S + CASCADED_EHGO_ETD_NN, kind, mode, c1, v1);
+  for (i = 0; i < 30; ++i) g[i] = H * c2[i];
+  cascaded_ehgo_mv(S + 3 * CASCADED_EHGO_ETD_NN, kind, mode, g, tmp);
+  for (i = 0; i < 30; ++i) v1[i] += 0.5 * tmp[i];
+  cascaded_ehgo_mv(S + 4 * CASCADED_EHGO_ETD_NN, kind, mode, g, tmp);
+  for (i = 0; i < 30; ++i) v1[i] += tmp[i];
+  cascaded_ehgo_mv(S + CASCADED_EHGO_ETD_NN, kind, mode, c2, v2);
+  for (i = 0; i < 30; ++i) v2[i] *= 0.5;
   for (k = 1; k < R; ++k) {
     const double s = H * (double)(k - 1);
     double* wk1 = w + (size_t)(k - 1) * 30;
-    for (i = 0; i < 30; ++i) {
-      const double g1 = H * (c1[i] + c2[i] * s), g2 = H * H * c2[i];
-      g[i] = nn[i] + s * (c1[i] + 0.5 * s * c2[i]);
-      a2[i] = 0.5 * g1 + 0.125 * g2;
-      a3[i] = g1 + 0.5 * g2;
-    }
     cascaded_ehgo_mv(S, kind, mode, prev, wk1);
-    cascaded_ehgo_mv(S + CASCADED_EHGO_ETD_NN, kind, mode, g, tmp);
-    for (i = 0; i < 30; ++i) wk1[i] += tmp[i];
-    cascaded_ehgo_mv(S + 3 * CASCADED_EHGO_ETD_NN, kind, mode, a2, tmp);
-    for (i = 0; i < 30; ++i) wk1[i] += tmp[i];
-    cascaded_ehgo_mv(S + 4 * CASCADED_EHGO_ETD_NN, kind, mode, a3, tmp);
-    for (i = 0; i < 30; ++i) wk1[i] += tmp[i];
+    for (i = 0; i < 30; ++i) wk1[i] += v0[i] + s * (v1[i] + s * v2[i]);
     prev = wk1;
   }
   if (cascaded_ehgo_remainder(wk, t0 + sm, wm, p, mode, g) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;

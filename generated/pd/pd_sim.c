@@ -618,7 +618,8 @@ static int pd_modes(pd_work* wk, double t, const double* w, const double* p, int
  * w' = A w + q(s) with q the quadratic through the three, row after row:
  * w(s + H) = e^{HA} w(s) + H phi_1 q(s) + H^2 phi_2 q'(s) + H^3 phi_3 q''(s), where the
  * tables S of H give H phi_2 = B2 / 2 + B3 and H phi_3 = (B2 + 4 B3) / 8; rows k = 1 .. R-1
- * into w[(k - 1) n_w ...]. At s = h it is the step's own result. The step's estimate
+ * into w[(k - 1) n_w ...]. The forcing terms are a quadratic in s, whose three vectors take
+ * seven matrix-vector products per step; each row then takes one, e^{HA} w(s).  At s = h it is the step's own result. The step's estimate
  * measures its end, not the rows inside, where q only interpolates N: so N is evaluated
  * at the middle row, and (h/2) phi_1(hA/2) (N - q) there, Sh + ETD_NN being that
  * matrix, is the rows' error estimate (*err, the norm of the step's). */
@@ -626,7 +627,8 @@ static int pd_etd3_rows(pd_work* wk, const double* S, const double* Sh, size_t k
                              double t0, const double* x, const double* nn, const double* na, const double* nb,
                              long long R, double H, const double* p, double rtol, const double* atol, double* w,
                              double* err) {
-  double c1[12], c2[12], g[12], a2[12], a3[12], tmp[12];
+  double c1[12], c2[12], g[12], a2[12], tmp[12];
+  double v0[12], v1[12], v2[12];
   const double h = H * (double)R, sm = H * (double)(R / 2);
   const double* prev = x;
   double* wm = w + (size_t)(R / 2 - 1) * 12;
@@ -636,22 +638,28 @@ static int pd_etd3_rows(pd_work* wk, const double* S, const double* Sh, size_t k
     c1[i] = (-3.0 * nn[i] + 4.0 * na[i] - nb[i]) / h;
     c2[i] = 4.0 * (nn[i] - 2.0 * na[i] + nb[i]) / (h * h);
   }
+  /* the forcing of a row from s, as a polynomial in s: with q(s) = nn + s c1 + s^2 c2 / 2,
+   * H phi_1 q + B2 (H q' / 2 + H^2 q'' / 8) + B3 (H q' + H^2 q'' / 2) = v0 + s v1 + s^2 v2 */
+  pd_mv(S + PD_ETD_NN, kind, mode, nn, v0);
+  for (i = 0; i < 12; ++i) g[i] = H * c1[i] + 0.25 * H * H * c2[i];
+  pd_mv(S + 3 * PD_ETD_NN, kind, mode, g, tmp);
+  for (i = 0; i < 12; ++i) v0[i] += 0.5 * tmp[i];
+  for (i = 0; i < 12; ++i) g[i] = H * c1[i] + 0.5 * H * H * c2[i];
+  pd_mv(S + 4 * PD_ETD_NN, kind, mode, g, tmp);
+  for (i = 0; i < 12; ++i) v0[i] += tmp[i];
+  pd_mv(S + PD_ETD_NN, kind, mode, c1, v1);
+  for (i = 0; i < 12; ++i) g[i] = H * c2[i];
+  pd_mv(S + 3 * PD_ETD_NN, kind, mode, g, tmp);
+  for (i = 0; i < 12; ++i) v1[i] += 0.5 * tmp[i];
+  pd_mv(S + 4 * PD_ETD_NN, kind, mode, g, tmp);
+  for (i = 0; i < 12; ++i) v1[i] += tmp[i];
+  pd_mv(S + PD_ETD_NN, kind, mode, c2, v2);
+  for (i = 0; i < 12; ++i) v2[i] *= 0.5;
   for (k = 1; k < R; ++k) {
     const double s = H * (double)(k - 1);
     double* wk1 = w + (size_t)(k - 1) * 12;
-    for (i = 0; i < 12; ++i) {
-      const double g1 = H * (c1[i] + c2[i] * s), g2 = H * H * c2[i];
-      g[i] = nn[i] + s * (c1[i] + 0.5 * s * c2[i]);
-      a2[i] = 0.5 * g1 + 0.125 * g2;
-      a3[i] = g1 + 0.5 * g2;
-    }
     pd_mv(S, kind, mode, prev, wk1);
-    pd_mv(S + PD_ETD_NN, kind, mode, g, tmp);
-    for (i = 0; i < 12; ++i) wk1[i] += tmp[i];
-    pd_mv(S + 3 * PD_ETD_NN, kind, mode, a2, tmp);
-    for (i = 0; i < 12; ++i) wk1[i] += tmp[i];
-    pd_mv(S + 4 * PD_ETD_NN, kind, mode, a3, tmp);
-    for (i = 0; i < 12; ++i) wk1[i] += tmp[i];
+    for (i = 0; i < 12; ++i) wk1[i] += v0[i] + s * (v1[i] + s * v2[i]);
     prev = wk1;
   }
   if (pd_remainder(wk, t0 + sm, wm, p, mode, g) != PD_SIM_OK) return PD_SIM_KERNEL_ERROR;
