@@ -272,7 +272,7 @@ def simulate(
     period, line step, law bound, amplifier range, settling time; ``reference`` is then
     ignored).
 
-    An adaptive ``integrator`` (afmgen.spec.facts.ADAPTIVE: dopri54, etd3) chooses its
+    An adaptive ``integrator`` (afmgen.spec.facts.ADAPTIVE: dopri54, etd3, auto) chooses its
     steps to meet ``rtol`` (1) and ``atol`` (m, for positions; the other states' follow
     from it, :func:`afmgen.run.adaptive.atol_vector`); ``dt`` and ``record_every`` then
     only place the rows (every record_every dt, the fixed-step rows' times), and
