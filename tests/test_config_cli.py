@@ -31,7 +31,7 @@ BAD = [
     (_with("r_t = 150e-9 ", ""), "bad.toml: plant.r_t: missing key"),
     (_with('integrator = "etd3"', 'integrator = "rk45"'), "bad.toml: simulation.integrator: must be one of 'euler', 'heun', 'rk4', 'dopri5', 'imex', 'dopri54', 'etd3', 'auto', got 'rk45'"),
     (_with("rtol = 3e-8 ", "rtol = 1e-20 "), "bad.toml: simulation.rtol: must be in [1e-13, 1) (below it the error estimate is double-precision round-off), got 1e-20"),
-    (_with('linear = { controller = "linear", integrator = "auto", rtol = 3e-7 }', 'linear = { controller = "linear", integrator = "auto", rtol = 0 }'),
+    (_with('linear = { controller = "linear", rtol = 1e-7 }', 'linear = { controller = "linear", rtol = 0 }'),
      "bad.toml: scenarios.linear.rtol: must be in [1e-13, 1) (below it the error estimate is double-precision round-off), got 0.0"),
     (_with('observer = "combined" }', 'observer = "combined", integrator = "auto" }'),
      "bad.toml: scenarios.combined-hgo.integrator: auto is for state-feedback loops (dopri54's stability bound on an "
@@ -103,7 +103,8 @@ def test_thesis_model_loads():
     # merged options: the scenario's own integrator/dt/Ts over [simulation] and [firmware]
     assert m.scenarios["cascaded-ehgo"].options.dt == 2e-9 and m.scenarios["cascaded-ehgo"].Ts == 2e-13
     assert m.scenarios["combined-hgo"].options.integrator == "etd3" and m.scenarios["pd"].options.dt == 1e-9
-    assert m.scenarios["linear"].options.rtol == 3e-7 and m.scenarios["pd"].options.rtol == 1e-6
+    assert m.scenarios["linear"].options.rtol == 1e-7 and m.scenarios["pd"].options.rtol == 1e-6
+    assert m.scenarios["linear"].options.integrator == "etd3"
     assert m.scenarios["combined-hgo"].options.rtol == 3e-8 and m.scenarios["pd"].options.integrator == "auto"
     assert m.scenarios["cascaded-ehgo"].options.integrator == "rk4"
     assert m.scenarios["pd"].Ts == m.firmware.Ts == 1e-9

@@ -181,7 +181,7 @@ def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_
     boundary["nonlinear_only_fails_nm"] = sorted(fails["nonlinear"] - fails["linear"])
     return {"heights_nm": list(heights_nm), "laterals_nm": list(laterals_nm), "grid": grid, "boundary": boundary,
             "refined": refined, "dt": dt0, "dt_finest": None if adaptive else dt0 / 25,
-            "integrator": model.scenario("linear").options.integrator,
+            "integrators": [model.scenario(c).options.integrator for c in ("linear", "nonlinear")],
             "rtol": [model.scenario(c).options.rtol for c in ("linear", "nonlinear")] if adaptive else None}
 
 

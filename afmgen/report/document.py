@@ -55,8 +55,8 @@ def _roa_accuracy(roa: dict) -> str:
     """How the region-of-attraction runs were made accurate: error control, or failures
     repeated at smaller fixed steps."""
     if roa.get("dt_finest") is None:
-        lin, non = roa["rtol"]
-        return f"{roa['integrator']}, error-controlled at rtol {lin:g} (linear) and {non:g} (nonlinear)"
+        (lin, non), (m_lin, m_non) = roa["rtol"], roa["integrators"]
+        return f"error-controlled: {m_lin} at rtol {lin:g} (linear), {m_non} at rtol {non:g} (nonlinear)"
     return f"failures confirmed down to dt = {roa['dt_finest']:.2g} s"
 
 
