@@ -124,7 +124,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--t-end", type=_seconds, help="simulated time [s]")
     s.add_argument("--dt", type=_seconds, help="fixed step [s]; adaptive integrators: the unit of the rows' spacing")
     s.add_argument("--integrator", choices=list(INTEGRATORS),
-                   help="fixed-step (euler, heun, rk4, dopri5, imex) or adaptive (dopri54, etd3) method "
+                   help="fixed-step (euler, heun, rk4, dopri5, imex) or adaptive (dopri54, etd3, auto) method "
                         "(docs/integrators.md)")
     s.add_argument("--record-every", type=_positive_int, help="record one row every K steps (of --dt)")
     s.add_argument("--rtol", type=float, help="adaptive integrators: relative tolerance, in [1e-13, 1) "

@@ -27,7 +27,8 @@ def _run(model, scenario, integrator, t_out, rtol, atol_m, ctl=None, x0=None, li
     if integrator == "etd3" and etd is None:
         etd = ad.etd_pair(desc, span, ad.n_levels(span))
         ctl[5] = span
-    out = simr.run_adaptive(desc.x0 if x0 is None else x0, t_out, t_out[-1], integrator, rtol,
+    t_stop = kw.pop("t_stop", t_out[-1])  # the run's end (a run cut into calls: the last call's)
+    out = simr.run_adaptive(desc.x0 if x0 is None else x0, t_out, t_stop, integrator, rtol,
                             ad.atol_vector(desc, atol_m, observer=integrator != "etd3"), ctl, etd=etd, p=p,
                             **({"limits": limits} if limits is not None else {}), **kw)
     return out
@@ -227,6 +228,37 @@ def test_auto_hands_over_and_back(model):
     assert out["steps"] <= 1e-5 / h_max + 2 * 20 * span / h_max  # about dopri54's fewest, not etd3's thousands
     res = simulate(model, "pd", integrator="auto", rtol=1e-7, t_end=1e-3)
     assert res.meta["steps"] < 4000
+
+
+def test_auto_corners_on_its_landing_rows(model):
+    """auto's dopri54 lands every 8 rows; reference corners (breaks) one ulp after or before
+    such a row count as on it. pd's first 32 us (dopri54's turn: the transient), breaks next
+    to rows 16, 24 (after) and 32 (before): calls of 8 rows give the rows and counts of one
+    call bit for bit, and no sliver step ends the run."""
+    desc = describe(model, "pd")
+    h_max = runtime.H_MAX_SAFETY * runtime.stable_step(desc, "dopri54")[0]
+    t_out = np.arange(65) * 5e-7
+    span = float(t_out[1])
+    breaks = np.array([np.nextafter(t_out[16], 1.0), np.nextafter(t_out[24], 1.0), np.nextafter(t_out[32], 0.0)])
+    etd = ad.etd_pair(desc, span, ad.n_levels(span))
+
+    def ctl0():
+        c = np.zeros(11)
+        c[5] = span
+        return c
+
+    kw = dict(h_max=h_max, etd=etd, breaks=breaks)
+    ctl = ctl0()
+    one = _run(model, "pd", "auto", t_out, 1e-7, 1e-16, ctl=ctl, **kw)
+    assert one["status"] == SimStatus.OK and len(one["x"]) == 65
+    ctl, x, rows, steps = ctl0(), desc.x0, [], 0
+    for g in range(0, 64, 8):
+        out = _run(model, "pd", "auto", t_out[g + (g > 0):g + 9], 1e-7, 1e-16, ctl=ctl, x0=x, resume=g > 0,
+                   t_stop=t_out[-1], **kw)
+        assert out["status"] == SimStatus.OK, g
+        rows.append(out["x"])
+        x, steps = out["x_final"], steps + out["steps"]
+    assert np.array_equal(np.vstack(rows), one["x"]) and steps == one["steps"]
 
 
 def test_auto_refuses_observer_loops(model):

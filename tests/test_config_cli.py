@@ -33,6 +33,9 @@ BAD = [
     (_with("rtol = 3e-8 ", "rtol = 1e-20 "), "bad.toml: simulation.rtol: must be in [1e-13, 1) (below it the error estimate is double-precision round-off), got 1e-20"),
     (_with('linear = { controller = "linear", rtol = 1e-7 }', 'linear = { controller = "linear", rtol = 0 }'),
      "bad.toml: scenarios.linear.rtol: must be in [1e-13, 1) (below it the error estimate is double-precision round-off), got 0.0"),
+    (_with('integrator = "etd3"          #', 'integrator = "auto"          #'),
+     "bad.toml: simulation.integrator: auto is for state-feedback loops, and scenario 'combined-hgo' has an observer; "
+     "set its own integrator (e.g. 'etd3')"),
     (_with('observer = "combined" }', 'observer = "combined", integrator = "auto" }'),
      "bad.toml: scenarios.combined-hgo.integrator: auto is for state-feedback loops (dopri54's stability bound on an "
      "observer loop is far below etd3's steps); use 'etd3'"),

@@ -220,3 +220,13 @@ def test_unreachable_scheduler_exit_2_write_nothing(tmp_path, capsys):
     code, _, err = run_cli(["sweep", f, "--out", out, "--scheduler", "tcp://127.0.0.1:9"], capsys)
     assert code == 2 and err.count("\n") == 1 and "--scheduler: cannot reach a Dask scheduler at 'tcp://127.0.0.1:9'" in err
     assert not out.exists()
+
+
+def test_auto_over_an_observer_scenario_is_refused(tmp_path, capsys):
+    f = tmp_path / "bad.toml"
+    f.write_text('scenarios = ["nonlinear", "combined-hgo"]\n[run]\nt_end = 1e-5\nintegrator = "auto"\n'
+                 '[parameters.X]\nkey = "plant.A_H"\nvalues = [1e-19]\n')
+    code, stdout, err = run_cli(["sweep", f, "--out", tmp_path / "out"], capsys)
+    assert code == 2 and stdout == "" and not (tmp_path / "out").exists()
+    assert err == ("afmgen: bad.toml: run.integrator: auto is for state-feedback loops; combined-hgo has an observer "
+                   "(use etd3)\n"), err

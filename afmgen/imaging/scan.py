@@ -128,9 +128,9 @@ def scan(model: ModelFile, scenario: str, sample: Sample, size, pixels, line_rat
          dt: float | None = None, progress: bool = False, force: bool = False, integrator: str | None = None) -> Frame:
     """One frame of ``scenario`` over ``sample``: ``size`` (X, Y) [m], ``pixels`` (N, M),
     ``line_rate`` [Hz] (lines of trace and retrace per second), ``mode`` "gap" or
-    "force", ``dt`` [s] the step of a fixed-step method (default: the scenario's; an
-    adaptive method, etd3 by default, takes the row spacing, half a pixel, as its largest
-    step), ``integrator`` the method (default: the scenario's)."""
+    "force", ``dt`` [s] the step of a fixed-step method (default: the scenario's; the
+    adaptive etd3 and auto take the row spacing, half a pixel, as etd3's largest step),
+    ``integrator`` the method (default: the scenario's)."""
     pl = plan(model, scenario, sample, size, pixels, line_rate, mode, dt)
     sc = model.scenario(scenario)
     h_dil = dilate(sample.height, sample.dx, sample.dy, model.plant.r_t)

@@ -51,9 +51,11 @@ def cached(parts: list[str], compute: Callable[[], Any]) -> Any:
     except (OSError, ValueError):
         pass
     value = compute()
+    text = json.dumps(value, sort_keys=True)
+    _READ[(str(folder), key)] = text
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        write_atomic(path, lambda fh: fh.write(json.dumps(value, sort_keys=True).encode()))
+        write_atomic(path, lambda fh: fh.write(text.encode()))
     except OSError:
-        pass  # a read-only cache only costs the recomputation
-    return value
+        pass  # a read-only cache costs the recomputation in the next process
+    return json.loads(text)

@@ -368,6 +368,10 @@ def parse_model(text: str, name: str = "<string>") -> ModelFile:
                 f"({', '.join(n for n, e in scenarios.items() if e['observer'] is None)}), got {src!r}"
             )
         _check_consistency(values)
+        for sc_name, entry in scenarios.items():  # auto inherited from [simulation]
+            if entry["observer"] is not None and entry.get("integrator", values["simulation"]["integrator"]) == "auto":
+                raise InputError(f"simulation.integrator: auto is for state-feedback loops, and scenario {sc_name!r} "
+                                 f"has an observer; set its own integrator (e.g. 'etd3')")
     except InputError as exc:
         raise InputError(f"{name}: {exc}") from None
     digest = hashlib.sha256(text.encode()).hexdigest()

@@ -336,6 +336,10 @@ def _parse(data: dict, text: str, name: str, folder: Path | None, model: ModelFi
     integrator = run.get("integrator")
     if integrator is not None and integrator not in INTEGRATORS:
         raise _err("run.integrator", f"must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
+    observed = [s for s in scen if model.scenarios[s].observer is not None]
+    if integrator == "auto" and observed:
+        raise _err("run.integrator", f"auto is for state-feedback loops; {', '.join(observed)} has an observer "
+                                     f"(use etd3)")
     rec = run.get("record_every")
     if rec is not None and (isinstance(rec, bool) or not isinstance(rec, int) or rec < 1):
         raise _err("run.record_every", f"must be an integer >= 1, got {rec!r}")

@@ -424,13 +424,16 @@ static const double combined_hgo_dp_d[7] = {-12715105075.0 / 11282082432.0, 0.0,
 #define COMBINED_HGO_DP_KI (0.7 / 5.0)
 #define COMBINED_HGO_DP_KP (0.4 / 5.0)
 
-/* auto's hand-over (afmgen.run.adaptive): dopri54 lands on every output time whose
- * interval index (ctl[6]) is a multiple of AUTO_BLOCK and hands back to etd3 there once the
- * index reaches ctl[9]; etd3 hands over to dopri54 after an output interval that took more
- * trial steps than dopri54's fewest there (span / h_max). ctl[10]: the back-off, a hand-back
- * that etd3 gives up within AUTO_BLOCK intervals doubles the next wait. A call's outputs
- * that cover a multiple of AUTO_BLOCK intervals give the same run whatever the chunks. */
+/* auto's hand-over (docs/integrators.md): etd3 hands over to dopri54 after an output
+ * interval that took more trial steps than dopri54's fewest there (span / h_max, at least
+ * one). dopri54 lands on every output time whose interval index (ctl[6]) is a multiple of
+ * AUTO_BLOCK, and hands back to etd3 there once the index reaches ctl[9]: 2^ctl[10] blocks
+ * after the block of the hand-over, ctl[10] counting the etd3 turns in a row that lasted at
+ * most AUTO_BLOCK intervals (a run's first turn included; a longer one resets it). A reference
+ * corner within round-off (ROUND_T relative) of such a row is taken as on it. Calls whose
+ * outputs cover multiples of max(AUTO_BLOCK, 2^-ctl[7]) intervals give the same run as one. */
 #define COMBINED_HGO_AUTO_BLOCK 8
+#define COMBINED_HGO_ROUND_T (64.0 * 2.220446049250313e-16)
 #define COMBINED_HGO_AUTO_SWITCH 1000 /* internal: the other method goes on from (ctl[0], x) */
 
 static int combined_hgo_run_dopri54(combined_hgo_work* wk, combined_hgo_out* o, double* x, double* ctl, long long* counts,
@@ -438,34 +441,34 @@ static int combined_hgo_run_dopri54(combined_hgo_work* wk, combined_hgo_out* o, 
                                const double* breaks, long long n_breaks, const double* p, const double* limits,
                                int hand_back) {
   double k[COMBINED_HGO_DP_S][27], y[27], xs[27], e[27];
-  double t = ctl[0], h = ctl[1], err_prev = ctl[2];
+  double t = ctl[0], h = ctl[1], err_prev = ctl[2], t_f;
   long long b = 0;
   int i, j, s, status, rejected = 0;
   if (!(h > 0.0)) h = h_max; /* the controller brings it down on the first trials */
-  while (b < n_breaks && !(breaks[b] > t)) ++b;
-  if (combined_hgo_call(combined_hgo_rhs, wk, t, x, p, k[0]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
+  /* corners passed, or (auto) within round-off after t: f from their far side */
+  while (b < n_breaks && !(breaks[b] > t + (hand_back ? COMBINED_HGO_ROUND_T * fabs(t) : 0.0))) ++b;
+  t_f = b > 0 && breaks[b - 1] > t ? breaks[b - 1] : t;
+  if (combined_hgo_call(combined_hgo_rhs, wk, t_f, x, p, k[0]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   ++counts[2];
   while (o->g < o->n_out) {
-    double stop = (b < n_breaks && breaks[b] < t_stop) ? breaks[b] : t_stop, err, fac;
-    int last = 0, at_break;
-    if (hand_back) { /* the next decision point: the output of the next interval index that is a multiple of the block */
+    double stop = (b < n_breaks && breaks[b] < t_stop) ? breaks[b] : t_stop, err, fac, h_free;
+    int last = 0, at_break = b < n_breaks && stop == breaks[b];
+    if (hand_back) { /* the next decision point: the output of the next interval index on the block grid */
       const long long done = (long long)ctl[6], next = (done / COMBINED_HGO_AUTO_BLOCK + 1) * COMBINED_HGO_AUTO_BLOCK;
-      const long long j = o->g + (next - done - 1);
-      at_break = b < n_breaks && stop == breaks[b];
-      if (j < o->n_out) {
-        const double tj = o->t_out[j];
-        if (at_break && fabs(tj - stop) <= 64.0 * 2.220446049250313e-16 * fabs(stop)) {
+      const long long jb = o->g + (next - done - 1);
+      if (jb < o->n_out && o->t_out[jb] > t) { /* (a call cut off the block grid may have passed it) */
+        const double tj = o->t_out[jb];
+        if (at_break && fabs(tj - stop) <= COMBINED_HGO_ROUND_T * fabs(stop)) {
           stop = tj; /* a corner on this row (to round-off): land on the row, and it counts as the corner */
         } else if (tj < stop) {
           stop = tj;
           at_break = 0;
         }
       }
-    } else {
-      at_break = b < n_breaks && stop == breaks[b];
     }
     if (!(t < stop)) return COMBINED_HGO_SIM_BAD_ARGUMENT; /* an output time beyond t_stop */
     if (h > h_max) h = h_max;
+    h_free = h; /* the controller's step, before it is cut short to land */
     if (t + 1.01 * h >= stop) { /* land on the stop, never a sliver before it */
       h = stop - t;
       last = 1;
@@ -526,14 +529,15 @@ static int combined_hgo_run_dopri54(combined_hgo_work* wk, combined_hgo_out* o, 
     if (status != COMBINED_HGO_SIM_OK) return status;
     if (last && stop >= t_stop) break;
     if (last && hand_back && (long long)ctl[6] % COMBINED_HGO_AUTO_BLOCK == 0 && ctl[6] >= ctl[9]) {
-      ctl[1] = h; /* back to etd3 at this output time; the step proposal is kept for the next turn */
+      ctl[1] = h_free; /* back to etd3 at this output time; dopri54's next turn starts from its own step */
       ctl[2] = err;
       ctl[9] = ctl[6]; /* where etd3's turn starts */
       return COMBINED_HGO_AUTO_SWITCH;
     }
-    if (last && at_break) { /* a corner of the reference: its slope jumps, so f(t, x) anew */
+    if (last && at_break) { /* a corner of the reference: its slope jumps, so f anew, from its far side */
+      const double tc = breaks[b] > t ? breaks[b] : t;
       ++b;
-      if (combined_hgo_call(combined_hgo_rhs, wk, t, x, p, k[0]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
+      if (combined_hgo_call(combined_hgo_rhs, wk, tc, x, p, k[0]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
       ++counts[2];
     }
     {
@@ -542,7 +546,9 @@ static int combined_hgo_run_dopri54(combined_hgo_work* wk, combined_hgo_out* o, 
       if (fac > 5.0) fac = 5.0;
       if (fac < 0.2) fac = 0.2;
       if (rejected && fac > 1.0) fac = 1.0;
-      if (!last || fac < 1.0) h *= fac; /* a step cut short by a stop keeps its proposal */
+      if (!last) h *= fac;
+      else if (fac < 1.0) h *= fac;
+      else h = h_free; /* a step cut short by a stop: the controller's own step goes on */
       err_prev = err;
       rejected = 0;
     }
@@ -651,8 +657,8 @@ static int combined_hgo_modes(combined_hgo_work* wk, double t, const double* w, 
  * w(s + H) = e^{HA} w(s) + H phi_1 q(s) + H^2 phi_2 q'(s) + H^3 phi_3 q''(s), where the
  * tables S of H give H phi_2 = B2 / 2 + B3 and H phi_3 = (B2 + 4 B3) / 8; rows k = 1 .. R-1
  * into w[(k - 1) n_w ...]. The forcing terms are a quadratic in s, whose three vectors take
- * seven matrix-vector products per step; each row then takes one, e^{HA} w(s).  At s = h it is the step's own result. The step's estimate
- * measures its end, not the rows inside, where q only interpolates N: so N is evaluated
+ * seven matrix-vector products per step; each row then takes one, e^{HA} w(s). At s = h it
+ * is the step's own result. The step's estimate measures its end, not the rows inside, where q only interpolates N: so N is evaluated
  * at the middle row, and (h/2) phi_1(hA/2) (N - q) there, Sh + ETD_NN being that
  * matrix, is the rows' error estimate (*err, the norm of the step's). */
 static int combined_hgo_etd3_rows(combined_hgo_work* wk, const double* S, const double* Sh, size_t kind, const int* mode,
@@ -901,7 +907,7 @@ static int combined_hgo_run_auto(combined_hgo_work* wk, combined_hgo_out* o, dou
                             long long n_breaks, const double* p, const double* limits) {
   /* dopri54's fewest steps in one output interval: more trials than these and it takes over */
   const double span = ctl[5], fewest = ceil(span / h_max);
-  const long long hand = fewest < 1e15 ? (long long)fewest : (long long)1e15;
+  const long long hand = fewest < 1.0 ? 1 : fewest < 1e15 ? (long long)fewest : (long long)1e15;
   while (o->g < o->n_out) {
     int status;
     if (ctl[8] == 0.0) {
@@ -949,9 +955,11 @@ int combined_hgo_simulate_adaptive(const double* x0, int integrator, const doubl
                                        !(ctl[6] >= 0.0 && ctl[6] < 4e18) || !(ctl[7] >= -6.0 && ctl[7] >= 2.0 - n_levels && ctl[7] <= 64.0))) {
     return COMBINED_HGO_SIM_BAD_ARGUMENT; /* the level, the interval count and the smallest level as ints */
   }
-  if (integrator == COMBINED_HGO_SIM_AUTO && (!(ctl[5] > 0.0) || !(ctl[8] == 0.0 || ctl[8] == 1.0) ||
-                                       !(ctl[9] >= 0.0 && ctl[9] < 4e18) || !(ctl[10] >= 0.0 && ctl[10] <= 16.0))) {
-    return COMBINED_HGO_SIM_BAD_ARGUMENT; /* auto: the span, and the turn's state as ints */
+  if (integrator == COMBINED_HGO_SIM_AUTO &&
+      (!(ctl[5] > 0.0) || (resume && (!(ctl[8] == 0.0 || ctl[8] == 1.0) || !(ctl[9] >= 0.0 && ctl[9] < 4e18) ||
+                                      ctl[9] != floor(ctl[9]) || !(ctl[10] >= 0.0 && ctl[10] <= 16.0) ||
+                                      ctl[10] != floor(ctl[10]))))) {
+    return COMBINED_HGO_SIM_BAD_ARGUMENT; /* auto: the span, and on resume the turn's state as whole numbers */
   }
   if (integrator != COMBINED_HGO_SIM_DOPRI54 && integrator != COMBINED_HGO_SIM_ETD3 && integrator != COMBINED_HGO_SIM_AUTO) {
     return COMBINED_HGO_SIM_BAD_ARGUMENT;

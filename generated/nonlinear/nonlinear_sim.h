@@ -122,7 +122,7 @@ int nonlinear_simulate(const double* x0, long long step0, double dt, long long n
  * NONLINEAR_SIM_AUTO (ETD3 and DOPRI54 in turns: ETD3 hands over after an output interval that took
  * more trial steps than DOPRI54's fewest, span / h_max, there; DOPRI54 hands back at an output
  * time whose interval index is a multiple of 8, after a wait that doubles each time ETD3 gives
- * the stretch back within 8 intervals). ETD3's estimate is of its 2nd-order embedded solution
+ * the stretch back within 8 intervals; docs/integrators.md). ETD3's estimate is of its 2nd-order embedded solution
  * (the exponential midpoint rule), and is the larger one where the remainder changes fast.
  * The local error estimate e of a step from x to y is accepted when
  * max_i |e_i| / (atol[i] + rtol max(|x_i|, |y_i|)) <= 1 (atol[i] in the unit of w[i]).
@@ -133,8 +133,9 @@ int nonlinear_simulate(const double* x0, long long step0, double dt, long long n
  * call's x_final at t = ctl[0] with its ctl (the rows then start at t_out[0] > ctl[0]).
  * h_max (s): largest step of DOPRI54. max_steps: trial steps (accepted + rejected) this
  * call may take. breaks[n_breaks] (s, increasing, may be NULL when 0): times where the
- * reference has a corner or a step; DOPRI54 ends a step there and evaluates f anew, and an
- * ETD3 step over several spans does not contain one.
+ * reference has a corner or a step; DOPRI54 ends a step there and evaluates f anew (in AUTO,
+ * a corner within 64 eps of one of its landing rows counts as on the row), and an ETD3 step
+ * over several spans does not contain one.
  * etd (ETD3 and AUTO; NULL otherwise): n_levels + 1 levels l = 0 .. n_levels of 5 matrices n_w x n_w
  * row-major, for the step h = H 2^(up - l): e^{hJ}, h phi_1(hJ), h (phi_1 - 3 phi_2 + 4 phi_3)(hJ),
  * h (4 phi_2 - 8 phi_3)(hJ), h (4 phi_3 - phi_2)(hJ), H = ctl[5], up = -ctl[7] when ctl[7] < 0
@@ -146,8 +147,8 @@ int nonlinear_simulate(const double* x0, long long step0, double dt, long long n
  * spans starts where it is a multiple of 2^k), [7] ETD3's smallest level (the largest step
  * H 2^-ctl[7]); AUTO only (set to 0 for a fresh run): [8] the method of the turn (0 ETD3,
  * 1 DOPRI54), [9] the interval index where ETD3's turn started or where DOPRI54 hands back,
- * [10] the wait's doubling count. A run split into calls whose outputs cover multiples of 8
- * intervals is the same as one call.
+ * [10] the wait's doubling count. A run split into calls whose outputs cover multiples of
+ * max(8, 2^-ctl[7]) intervals is the same as one call (ETD3: 2^-ctl[7]).
  * counts[3] out: accepted steps, rejected steps, right-hand-side evaluations.
  * Rows, peaks and saturated[] as for nonlinear_simulate, except that saturated[] counts the output
  * points only (equally spaced in time, so its fractions are fractions of time) while the
