@@ -626,9 +626,10 @@ static int pd_modes(pd_work* wk, double t, const double* w, const double* p, int
  * tables S of H give H phi_2 = B2 / 2 + B3 and H phi_3 = (B2 + 4 B3) / 8; rows k = 1 .. R-1
  * into w[(k - 1) n_w ...]. The forcing terms are a quadratic in s, whose three vectors take
  * seven matrix-vector products per step; each row then takes one, e^{HA} w(s). At s = h it
- * is the step's own result. The step's estimate measures its end, not the rows inside, where q only interpolates N: so N is evaluated
- * at the middle row, and (h/2) phi_1(hA/2) (N - q) there, Sh + ETD_NN being that
- * matrix, is the rows' error estimate (*err, the norm of the step's). */
+ * is the step's own result. The step's estimate measures its end, not the rows inside,
+ * where q only interpolates N: so N is evaluated at the middle row, and
+ * (h/2) phi_1(hA/2) (N - q) there, Sh + ETD_NN being that matrix, is the rows' error
+ * estimate (*err, the norm of the step's). */
 static int pd_etd3_rows(pd_work* wk, const double* S, const double* Sh, size_t kind, const int* mode,
                              double t0, const double* x, const double* nn, const double* na, const double* nb,
                              long long R, double H, const double* p, double rtol, const double* atol, double* w,
