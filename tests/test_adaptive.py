@@ -213,6 +213,13 @@ def test_auto_meets_its_tolerance(model, references, scenario, rtol):
         assert res.meta["steps"] < alone.meta["steps"] / 2
 
 
+def _auto_ctl(span):
+    """A fresh auto run's ctl: the row span, the rest 0."""
+    ctl = np.zeros(11)
+    ctl[5] = span
+    return ctl
+
+
 def test_auto_hands_over_and_back(model):
     """pd at rtol 1e-7: the C loop's turn state after a run that started in etd3's turn. Its
     first 10 us go to dopri54 at its largest step h_max (0.9 x its stability bound), and the
@@ -221,8 +228,7 @@ def test_auto_hands_over_and_back(model):
     h_max = runtime.H_MAX_SAFETY * runtime.stable_step(desc, "dopri54")[0]
     t_out = np.linspace(0.0, 1e-5, 21)
     span = float(t_out[1])
-    ctl = np.zeros(11)
-    ctl[5] = span
+    ctl = _auto_ctl(span)
     out = _run(model, "pd", "auto", t_out, 1e-7, 1e-16, ctl=ctl, h_max=h_max, etd=ad.etd_pair(desc, span, ad.n_levels(span)))
     assert out["status"] == SimStatus.OK and ctl[8] == 1.0  # dopri54's turn
     assert out["steps"] <= 1e-5 / h_max + 2 * 20 * span / h_max  # about dopri54's fewest, not etd3's thousands
@@ -241,17 +247,11 @@ def test_auto_corners_on_its_landing_rows(model):
     span = float(t_out[1])
     breaks = np.array([np.nextafter(t_out[16], 1.0), np.nextafter(t_out[24], 1.0), np.nextafter(t_out[32], 0.0)])
     etd = ad.etd_pair(desc, span, ad.n_levels(span))
-
-    def ctl0():
-        c = np.zeros(11)
-        c[5] = span
-        return c
-
     kw = dict(h_max=h_max, etd=etd, breaks=breaks)
-    ctl = ctl0()
+    ctl = _auto_ctl(span)
     one = _run(model, "pd", "auto", t_out, 1e-7, 1e-16, ctl=ctl, **kw)
     assert one["status"] == SimStatus.OK and len(one["x"]) == 65
-    ctl, x, rows, steps = ctl0(), desc.x0, [], 0
+    ctl, x, rows, steps = _auto_ctl(span), desc.x0, [], 0
     for g in range(0, 64, 8):
         out = _run(model, "pd", "auto", t_out[g + (g > 0):g + 9], 1e-7, 1e-16, ctl=ctl, x0=x, resume=g > 0,
                    t_stop=t_out[-1], **kw)

@@ -307,9 +307,8 @@ def simulate(
     if not isinstance(record_every, int) or not 1 <= record_every < 2**62:
         raise InputError(f"--record-every: must be an integer in [1, 2**62), got {record_every!r}")
     observer = sc.observer
-    if integrator == "auto" and observer:
-        raise InputError("--integrator: auto is for state-feedback loops (dopri54's stability bound on an observer "
-                         "loop is far below etd3's steps); use etd3")
+    if observer and not facts.INTEGRATOR[integrator].observers:
+        raise InputError(f"--integrator: {integrator} {facts.STATE_FEEDBACK_ONLY}; use etd3")
     if reference not in REFERENCES:
         raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
     if reference == "raster" and scan is None:

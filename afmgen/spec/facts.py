@@ -112,6 +112,7 @@ class Integrator:
     comment: str
     adaptive: bool = False
     fixed: str = ""
+    observers: bool = True  # it integrates output-feedback loops too (auto: state feedback only)
 
     @property
     def explicit(self) -> bool:
@@ -129,8 +130,11 @@ INTEGRATORS: tuple[Integrator, ...] = tuple(
     Integrator(_N_TAB + 2, "etd3", 3, None, "adaptive exponential RK (Cox-Matthews ETD3RK, embedded exponential "
                "midpoint), loop Jacobian exact, dyadic steps", adaptive=True, fixed="imex"),
     Integrator(_N_TAB + 3, "auto", 3, None, "adaptive: etd3, and dopri54 in the stretches where dopri54's "
-               "stability-bounded step is the longer", adaptive=True, fixed="dopri5"),
+               "stability-bounded step is the longer", adaptive=True, fixed="dopri5", observers=False),
 )
+# Why a method without ``observers`` refuses an observer loop (docs/integrators.md)
+STATE_FEEDBACK_ONLY = ("is for state-feedback loops (dopri54's stability bound on an observer loop is far below "
+                       "etd3's steps)")
 INTEGRATOR_NAMES: tuple[str, ...] = tuple(m.name for m in INTEGRATORS)
 INTEGRATOR_ID: dict[str, int] = {m.name: m.id for m in INTEGRATORS}
 INTEGRATOR: dict[str, Integrator] = {m.name: m for m in INTEGRATORS}

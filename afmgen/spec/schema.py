@@ -24,7 +24,7 @@ from typing import Any
 
 from afmgen.errors import InputError
 from afmgen.paths import DEFAULT_MODEL
-from afmgen.spec.facts import INTEGRATOR_NAMES, RTOL_MIN
+from afmgen.spec.facts import INTEGRATOR, INTEGRATOR_NAMES, RTOL_MIN, STATE_FEEDBACK_ONLY
 from afmgen.spec.types import ModelFile, typed
 
 AXES = ("x", "y", "z")
@@ -312,9 +312,6 @@ def _check_scenarios(where: str, table: Any) -> dict[str, dict]:
         opts = {}
         if "integrator" in spec:
             opts["integrator"] = _check_value(f"{path}.integrator", Key("choice", choices=INTEGRATORS), spec["integrator"])
-            if opts["integrator"] == "auto" and obs is not None:
-                raise InputError(f"{path}.integrator: auto is for state-feedback loops (dopri54's stability bound on "
-                                 f"an observer loop is far below etd3's steps); use 'etd3'")
         for k in ("dt", "Ts"):
             if k in spec:
                 opts[k] = _check_value(f"{path}.{k}", Key("pos", "s"), spec[k])
@@ -368,10 +365,13 @@ def parse_model(text: str, name: str = "<string>") -> ModelFile:
                 f"({', '.join(n for n, e in scenarios.items() if e['observer'] is None)}), got {src!r}"
             )
         _check_consistency(values)
-        for sc_name, entry in scenarios.items():  # auto inherited from [simulation]
-            if entry["observer"] is not None and entry.get("integrator", values["simulation"]["integrator"]) == "auto":
-                raise InputError(f"simulation.integrator: auto is for state-feedback loops, and scenario {sc_name!r} "
-                                 f"has an observer; set its own integrator (e.g. 'etd3')")
+        for sc_name, entry in scenarios.items():  # a method for state feedback only, on an observer loop
+            integ = entry.get("integrator", values["simulation"]["integrator"])
+            if entry["observer"] is not None and not INTEGRATOR[integ].observers:
+                if "integrator" in entry:
+                    raise InputError(f"scenarios.{sc_name}.integrator: {integ} {STATE_FEEDBACK_ONLY}; use 'etd3'")
+                raise InputError(f"simulation.integrator: {integ} is for state-feedback loops, and scenario "
+                                 f"{sc_name!r} has an observer; set its own integrator (e.g. 'etd3')")
     except InputError as exc:
         raise InputError(f"{name}: {exc}") from None
     digest = hashlib.sha256(text.encode()).hexdigest()

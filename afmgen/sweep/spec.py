@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from afmgen.errors import InputError
+from afmgen.spec.facts import INTEGRATOR
 from afmgen.spec.schema import INTEGRATORS, load_model, schema_key, with_changes
 from afmgen.spec.types import ModelFile
 
@@ -337,9 +338,9 @@ def _parse(data: dict, text: str, name: str, folder: Path | None, model: ModelFi
     if integrator is not None and integrator not in INTEGRATORS:
         raise _err("run.integrator", f"must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
     observed = [s for s in scen if model.scenarios[s].observer is not None]
-    if integrator == "auto" and observed:
-        raise _err("run.integrator", f"auto is for state-feedback loops; {', '.join(observed)} has an observer "
-                                     f"(use etd3)")
+    if integrator is not None and observed and not INTEGRATOR[integrator].observers:
+        raise _err("run.integrator", f"{integrator} is for state-feedback loops; {', '.join(observed)} has an "
+                                     f"observer (use etd3)")
     rec = run.get("record_every")
     if rec is not None and (isinstance(rec, bool) or not isinstance(rec, int) or rec < 1):
         raise _err("run.record_every", f"must be an integer >= 1, got {rec!r}")

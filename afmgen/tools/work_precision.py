@@ -409,8 +409,8 @@ def bench_scenario(model: ModelFile, scenario: str, quick: bool = False, budget_
             rows.append(_row(case, f"generated {integ}", None if same else err(x), wall, steps, dt=dt,
                              note="the reference run itself" if same else ""))
     for name in adaptive_methods():
-        if name == "auto" and case.observer is not None:
-            continue  # auto is for state-feedback loops (docs/integrators.md)
+        if case.observer is not None and not facts.INTEGRATOR[name].observers:
+            continue  # a method for state-feedback loops only (auto)
         for tol in tolerances:
             _log(quiet, f"  generated {name}, tol {tol:g}")
             try:
