@@ -19,9 +19,8 @@ from typing import Any, Callable
 
 import casadi as cs
 import numpy as np
-import scipy.linalg as sla
 
-from afmgen import __version__
+from afmgen import __version__, exact
 from afmgen.design.laws import Design, design
 from afmgen.design.loop import N_P, N_P_SCAN, N_U, N_X, SCAN_MODES, SURFACE, Loop, assemble, collapsed_law, law_matrix
 from afmgen.design.sampled import FirmwareDesign, firmware_design
@@ -77,7 +76,7 @@ class Description:
         K = self.law_gains
         gains = {} if K is None else {"law_gains": {"K_e": K[:, 0:6].tolist(), "K_z": K[:, 6:12].tolist(),
                                                      "K_F": K[:, 12:15].tolist()}}
-        Ls, (scale, _) = sla.matrix_balance(lp.L, permute=False, separate=True)
+        Ls, scale = exact.balance(lp.L)
         params = self.model.parameters()
         params.pop("scenarios")
         it, fm = fw.internal, fw.maps

@@ -7,8 +7,11 @@ SX for code generation, numpy for reference integration). Every composite law is
 from its definitions, u = u_s(e) + u_f(z - z_s(e)); the thesis' printed closed forms are
 available as ``composite = "printed"`` (see docs/design.md for the differences).
 
-Gains entering generated code are rounded to ``GAIN_DIGITS`` significant digits so that
-``generated/`` does not depend on the last bits a particular LAPACK build returns.
+Every derived quantity (products, inverses, solves, the Riccati and Lyapunov solutions)
+is formed in mpmath from the refined solutions (``afmgen.exact``) and rounded to double
+once; the gains entering the law are rounded to ``GAIN_DIGITS`` significant digits from
+that high-precision value. So the design is the same double on every machine, whatever
+its BLAS, kernel or libm (docs/design.md).
 """
 
 from __future__ import annotations
@@ -18,23 +21,19 @@ from typing import Any, Callable
 
 import numpy as np
 
+from afmgen import exact
 from afmgen.errors import InputError
-from afmgen.design.linalg import care as _care, care_residual, lyap, lyap_residual
+from afmgen.design.linalg import care_mp, care_residual, lyap_mp, lyap_residual
 from afmgen.physics.model import Axis, Tip, axes_from_model, blocks, stacked_axis, stacked_blocks, to_sp_coordinates
 from afmgen.spec.types import ModelFile, Weights
 
 GAIN_DIGITS = 12
 
 
-def round_sig(a: np.ndarray, digits: int = GAIN_DIGITS) -> np.ndarray:
-    """Round every entry to ``digits`` significant digits (zeros stay zero)."""
-    a = np.asarray(a, dtype=float)
-    out = np.zeros_like(a)
-    nz = a != 0
-    mag = np.floor(np.log10(np.abs(a[nz])))
-    scale = 10.0 ** (digits - 1 - mag)
-    out[nz] = np.round(a[nz] * scale) / scale
-    return out
+def round_sig(a, digits: int = GAIN_DIGITS) -> np.ndarray:
+    """Every entry rounded to ``digits`` significant digits from its exact value (an mpmath
+    matrix, or doubles), then to double (zeros stay zero): see afmgen.exact.round_sig."""
+    return exact.round_sig(a, digits)
 
 
 @dataclass(frozen=True)
@@ -66,6 +65,17 @@ class Ops:
 NUMPY_OPS = Ops(mat=np.asarray, vec=np.array, vcat=lambda xs: np.concatenate([np.atleast_1d(x) for x in xs]))
 
 
+def _mp_vcat(xs):
+    mp = exact.mpmath()
+    cols = [x if isinstance(x, mp.matrix) else mp.matrix([[x]]) for x in xs]
+    return mp.matrix([[c[i, 0]] for c in cols for i in range(c.rows)])
+
+
+def mp_ops() -> Ops:
+    """The law's operations in mpmath (the exact linear map of a law, afmgen.design.loop)."""
+    return Ops(mat=exact.to_mp, vec=exact.to_mp, vcat=_mp_vcat)
+
+
 def _weights(w: Weights):
     return [w.q_e1, w.q_e2, w.q_z1, w.q_z2], np.diag(w.r)
 
@@ -75,14 +85,34 @@ def cost_weights(model: ModelFile, name: str) -> tuple[list[float], np.ndarray]:
     (4.19), and R, from the weights of controller ``name``: the linear design's are
     output weights (y = M e, (3.4)-(3.5)), so the cost holds their squares."""
     q, R = _weights(model.weights[name])
-    return ([w**2 for w in q] if name == "linear" else q), R
+    return ([w * w for w in q] if name == "linear" else q), R
 
 
-def slow_matrices(b: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def _mp_blocks(axes: list[Axis]) -> dict:
+    """The stacked blocks of (2.11) as exact mpmath matrices."""
+    return {k: exact.to_mp(v) for k, v in stacked_blocks(axes).items()}
+
+
+def _diag(values) -> Any:
+    mp = exact.mpmath()
+    return mp.diag([mp.mpf(float(v)) for v in values])
+
+
+def slow_matrices(b: dict) -> tuple:
     """A_0, B_0 of the slow subsystem (3.10)/(4.4): eps = 0 in (2.11) and z_s eliminated
-    with A_2s, from the stacked blocks ``b``; F_ts left out (a_0's nonlinear part)."""
-    iA22s = np.linalg.inv(b["A22s"])
-    return b["A11"] - b["A12"] @ iA22s @ b["A21"], b["B1"] - b["A12"] @ iA22s @ b["B2"]
+    with A_2s, from the stacked blocks ``b`` (mpmath matrices, or numpy: then the result is
+    rounded to double once); F_ts left out (a_0's nonlinear part)."""
+    mp = exact.mpmath()
+    as_mp = not isinstance(b["A11"], mp.matrix)
+    m = {k: exact.to_mp(v) for k, v in b.items()} if as_mp else b
+    with mp.workdps(exact.DPS):
+        iA22s = exact.inverse(m["A22s"])
+        A0, B0 = m["A11"] - m["A12"] * iA22s * m["A21"], m["B1"] - m["A12"] * iA22s * m["B2"]
+    return (exact.to_float(A0), exact.to_float(B0)) if as_mp else (A0, B0)
+
+
+def _floats(mats: dict) -> dict[str, np.ndarray]:
+    return {k: exact.to_float(v) for k, v in mats.items()}
 
 
 def linear_design(model: ModelFile) -> Design:
@@ -92,34 +122,41 @@ def linear_design(model: ModelFile) -> Design:
     composite (3.26). ``M_1``, ``M_2`` are the 12x6 output maps of (3.4) (the thesis prints
     them 4x4-blocked; y has 12 entries), so the weights enter the cost squared.
     """
+    mp = exact.mpmath()
     sec = model.weights["linear"]
     axes, _ = axes_from_model(model.plant)
-    b = stacked_blocks(axes)
-    (qe1, qe2, qz1, qz2), R = _weights(sec)
-    I3, Z3 = np.eye(3), np.zeros((3, 3))
-    M1 = np.block([[qe1 * I3, Z3], [Z3, qe2 * I3], [Z3, Z3], [Z3, Z3]])
-    M2 = np.block([[Z3, Z3], [Z3, Z3], [qz1 * I3, Z3], [Z3, qz2 * I3]])
-    A21, A22, A22s, B2 = (b[k] for k in ("A21", "A22", "A22s", "B2"))
-    iA22s = np.linalg.inv(A22s)
-    A0, B0 = slow_matrices(b)  # (3.10)
-    M0 = M1 - M2 @ iA22s @ A21
-    N0 = -M2 @ iA22s @ B2
-    R0 = R + N0.T @ N0  # (3.12)
-    Q_s, S_s = M0.T @ M0, M0.T @ N0
-    P_s = _care(A0, B0, Q_s, R0, S_s)  # (3.18)
-    G0 = -np.linalg.solve(R0, N0.T @ M0 + B0.T @ P_s)  # (3.17)
-    Q_f = M2.T @ M2
-    P_f = _care(A22, B2, Q_f, R)  # (3.25)
-    G2 = -np.linalg.solve(R, B2.T @ P_f)  # (3.24)
-    G1_derived = G0 + G2 @ iA22s @ (A21 + B2 @ G0)  # u_s + u_f(z - z_s), z_s from (3.9)
-    G1_printed = (np.eye(3) - G2 @ np.linalg.inv(A22) @ B2) @ G0 + G2 @ np.linalg.inv(A22) @ A21  # (3.26) as printed
-    residuals = {"P_s (3.18)": care_residual(P_s, A0, B0, Q_s, R0, S_s), "P_f (3.25)": care_residual(P_f, A22, B2, Q_f, R)}
+    (qe1, qe2, qz1, qz2), R_np = _weights(sec)
+    with mp.workdps(exact.DPS):
+        b = _mp_blocks(axes)
+        R = exact.to_mp(R_np)
+        I3, Z3 = np.eye(3), np.zeros((3, 3))
+        M1 = exact.to_mp(np.block([[qe1 * I3, Z3], [Z3, qe2 * I3], [Z3, Z3], [Z3, Z3]]))
+        M2 = exact.to_mp(np.block([[Z3, Z3], [Z3, Z3], [qz1 * I3, Z3], [Z3, qz2 * I3]]))
+        A21, A22, A22s, B2 = (b[k] for k in ("A21", "A22", "A22s", "B2"))
+        iA22s, iA22 = exact.inverse(A22s), exact.inverse(A22)
+        A0, B0 = slow_matrices(b)  # (3.10)
+        M0 = M1 - M2 * iA22s * A21
+        N0 = -(M2 * iA22s * B2)
+        R0 = R + N0.T * N0  # (3.12)
+        Q_s, S_s = M0.T * M0, M0.T * N0
+        P_s = care_mp(A0, B0, Q_s, R0, S_s)  # (3.18)
+        G0 = -exact.solve(R0, N0.T * M0 + B0.T * P_s)  # (3.17)
+        Q_f = M2.T * M2
+        P_f = care_mp(A22, B2, Q_f, R)  # (3.25)
+        G2 = -exact.solve(R, B2.T * P_f)  # (3.24)
+        G1_derived = G0 + G2 * iA22s * (A21 + B2 * G0)  # u_s + u_f(z - z_s), z_s from (3.9)
+        G1_printed = (mp.eye(3) - G2 * iA22 * B2) * G0 + G2 * iA22 * A21  # (3.26) as printed
+        G0r, G2r = round_sig(G0), round_sig(G2)
+        Ar = round_sig(iA22s * A21)
+        Br = round_sig(iA22s * B2)
+        G1pr = round_sig(G1_printed)
+        mats = _floats(dict(A0=A0, B0=B0, M0=M0, N0=N0, R0=R0, P_s=P_s, G0=G0, P_f=P_f, G2=G2, G1_derived=G1_derived,
+                            G1_printed=G1_printed))
+        Q_sd, S_sd, Q_fd = (exact.to_float(m) for m in (Q_s, S_s, Q_f))
+    residuals = {"P_s (3.18)": care_residual(mats["P_s"], mats["A0"], mats["B0"], Q_sd, mats["R0"], S_sd),
+                 "P_f (3.25)": care_residual(mats["P_f"], exact.to_float(A22), exact.to_float(B2), Q_fd, R_np)}
 
     form = sec.composite
-    G0r, G2r = round_sig(G0), round_sig(G2)
-    Ar = round_sig(iA22s @ A21)
-    Br = round_sig(iA22s @ B2)
-    G1pr = round_sig(G1_printed)
 
     def law(ops: Ops, e, z, F):
         if form == "printed":
@@ -128,7 +165,6 @@ def linear_design(model: ModelFile) -> Design:
         z_s = -(ops.mat(Ar) @ e + ops.mat(Br) @ u_s)  # (3.9)
         return u_s + ops.mat(G2r) @ (z - z_s)  # (3.24), (3.26)
 
-    mats = dict(A0=A0, B0=B0, M0=M0, N0=N0, R0=R0, P_s=P_s, G0=G0, P_f=P_f, G2=G2, G1_derived=G1_derived, G1_printed=G1_printed)
     return Design("linear", mats, residuals, law, notes={"composite": form})
 
 
@@ -138,30 +174,33 @@ def nonlinear_design(model: ModelFile) -> Design:
     P_s from the Lyapunov equation (4.9), u_s (4.10) with s_0 (4.5), z_s (4.3),
     P_f from the Riccati equation (4.16), u_f (4.15), composite (4.18).
     """
+    mp = exact.mpmath()
     sec = model.weights["nonlinear"]
     axes, _ = axes_from_model(model.plant)
-    b = stacked_blocks(axes)
-    (qe1, qe2, qz1, qz2), R = _weights(sec)
-    Q_e = np.diag([qe1] * 3 + [qe2] * 3)
-    Q_z = np.diag([qz1] * 3 + [qz2] * 3)
-    A21, A2, A2s, B2 = (b[k] for k in ("A21", "A22", "A22s", "B2"))
-    f2 = b["f2"]
-    iA2s = np.linalg.inv(A2s)
-    A0, B0 = slow_matrices(b)  # (4.4); A0 is the linear part of a_0
-    P_s = lyap(A0, Q_e)  # (4.9)
-    S0 = B2.T @ iA2s.T @ Q_z @ iA2s  # s_0(e) = S0 a_2(e) (4.5), s = 0
-    R0 = R + S0 @ B2  # (4.5)
-    P_f = _care(A2, B2, Q_z, R)  # (4.16)
-    K_f = -np.linalg.solve(R, B2.T @ P_f)  # (4.15)
-    residuals = {"P_s (4.9)": lyap_residual(P_s, A0, Q_e), "P_f (4.16)": care_residual(P_f, A2, B2, Q_z, R)}
-
+    (qe1, qe2, qz1, qz2), R_np = _weights(sec)
     form = sec.composite
-    iA = iA2s if form == "derived" else np.linalg.inv(A2)  # (4.18) prints A_2^-1
-    A21r, f2r = round_sig(A21), round_sig(f2)
-    S0r = round_sig(S0)
-    Hs = round_sig(np.linalg.solve(R0, 0.5 * B0.T @ P_s))
-    iR0 = round_sig(np.linalg.inv(R0))
-    iAr, B2r, K_fr = round_sig(iA), round_sig(B2), round_sig(K_f)
+    with mp.workdps(exact.DPS):
+        b = _mp_blocks(axes)
+        R = exact.to_mp(R_np)
+        Q_e = _diag([qe1] * 3 + [qe2] * 3)
+        Q_z = _diag([qz1] * 3 + [qz2] * 3)
+        A21, A2, A2s, B2 = (b[k] for k in ("A21", "A22", "A22s", "B2"))
+        iA2s = exact.inverse(A2s)
+        A0, B0 = slow_matrices(b)  # (4.4); A0 is the linear part of a_0
+        P_s = lyap_mp(A0, Q_e)  # (4.9)
+        S0 = B2.T * iA2s.T * Q_z * iA2s  # s_0(e) = S0 a_2(e) (4.5), s = 0
+        R0 = R + S0 * B2  # (4.5)
+        P_f = care_mp(A2, B2, Q_z, R)  # (4.16)
+        K_f = -exact.solve(R, B2.T * P_f)  # (4.15)
+        iA = iA2s if form == "derived" else exact.inverse(A2)  # (4.18) prints A_2^-1
+        A21r, f2r = round_sig(A21), round_sig(b["f2"])
+        S0r = round_sig(S0)
+        Hs = round_sig(exact.solve(R0, B0.T * P_s / 2))
+        iR0 = round_sig(exact.inverse(R0))
+        iAr, B2r, K_fr = round_sig(iA), round_sig(B2), round_sig(K_f)
+        mats = _floats(dict(A0=A0, B0=B0, Q_e=Q_e, Q_z=Q_z, R=R, R0=R0, S0=S0, P_s=P_s, P_f=P_f, K_f=K_f))
+    residuals = {"P_s (4.9)": lyap_residual(mats["P_s"], mats["A0"], mats["Q_e"]),
+                 "P_f (4.16)": care_residual(mats["P_f"], exact.to_float(A2), exact.to_float(B2), mats["Q_z"], R_np)}
 
     def law(ops: Ops, e, z, F):
         a_2 = ops.mat(A21r) @ e + ops.mat(f2r) @ F  # a_2(e) (2.11)
@@ -169,7 +208,6 @@ def nonlinear_design(model: ModelFile) -> Design:
         z_s = -(ops.mat(iAr) @ (a_2 + ops.mat(B2r) @ u_s))  # (4.3)
         return u_s + ops.mat(K_fr) @ (z - z_s)  # (4.15), (4.18)
 
-    mats = dict(A0=A0, B0=B0, Q_e=Q_e, Q_z=Q_z, R=R, R0=R0, S0=S0, P_s=P_s, P_f=P_f, K_f=K_f)
     return Design("nonlinear", mats, residuals, law, notes={"composite": form})
 
 
@@ -177,21 +215,25 @@ def linearised_axis(ax: Axis, k_F: float = 0.0) -> tuple[np.ndarray, np.ndarray]
     """(A, B) of one axis of (2.11) linearised at the origin, in x = [e_1, e_2, z_1, z_2].
 
     ``k_F`` is the slope of the interaction force seen by the linearisation [N/m]
-    (f_ts'(0) on the z axis; 0 where the force is left out).
+    (f_ts'(0) on the z axis; 0 where the force is left out). Element-wise operations only
+    (one IEEE operation per entry: the same double on every machine).
     """
     bl = {k: np.asarray(v, dtype=float) for k, v in blocks(ax).items()}
-    C1 = np.array([[1.0, 0.0]])
-    top = np.hstack([bl["A11"] + k_F * bl["f1"] @ C1, bl["A12"]])
-    bot = np.hstack([bl["A21"] + k_F * bl["f2"] @ C1, bl["A22"]]) / ax.eps
+    C1 = np.array([1.0, 0.0])
+    top = np.hstack([bl["A11"] + np.outer(k_F * bl["f1"][:, 0], C1), bl["A12"]])
+    bot = np.hstack([bl["A21"] + np.outer(k_F * bl["f2"][:, 0], C1), bl["A22"]]) / ax.eps
     A = np.vstack([top, bot])
     B = np.vstack([bl["B1"], bl["B2"] / ax.eps])
     return A, B
 
 
 def fts_slope(tip: Tip) -> float:
-    """d f_ts / d x_1z at x_1z = 0 [N/m], in closed form from (2.4)."""
-    zb = tip.z_b
-    return -8 * tip.R_H * tip.r_t / (180 * zb**9) + 2 * tip.A_H * tip.r_t / (6 * zb**3)
+    """d f_ts / d x_1z at x_1z = 0 [N/m], in closed form from (2.4), evaluated in mpmath
+    and rounded once."""
+    mp = exact.mpmath()
+    with mp.workdps(exact.DPS):
+        zb, R_H, A_H, r_t = (mp.mpf(float(v)) for v in (tip.z_b, tip.R_H, tip.A_H, tip.r_t))
+        return float(-8 * R_H * r_t / (180 * zb**9) + 2 * A_H * r_t / (6 * zb**3))
 
 
 def pd_design(model: ModelFile) -> Design:
@@ -206,20 +248,24 @@ def pd_design(model: ModelFile) -> Design:
     real force does not provide 3 nm away, and the loop diverges from Table 3.2. The
     weights are those of the section named by ``controller.pd.weights``. See docs/design.md.
     """
+    mp = exact.mpmath()
     src = model.pd_weights
     (qe1, qe2, qz1, qz2), R = cost_weights(model, src)
     axes, _ = axes_from_model(model.plant)
     Q = np.diag([qe1, qe2, qz1, qz2])
     gains, residuals, Ps = [], {}, []
-    for i, ax in enumerate(axes):
-        A, B = linearised_axis(ax)
-        Ri = R[i : i + 1, i : i + 1]
-        P = _care(A, B, Q, Ri)
-        residuals[f"P_{'xyz'[i]} (PD tuning)"] = care_residual(P, A, B, Q, Ri)
-        gains.append((-np.linalg.solve(Ri, B.T @ P)).ravel())
-        Ps.append(P)
-    g = np.array(gains)  # rows: axes; columns: K_pe, K_de, K_pz, K_dz
-    K_pe, K_de, K_pz, K_dz = (np.diag(round_sig(g[:, j])) for j in range(4))
+    with mp.workdps(exact.DPS):
+        for i, ax in enumerate(axes):
+            A, B = linearised_axis(ax)
+            Ri = R[i : i + 1, i : i + 1]
+            Pm = care_mp(exact.to_mp(A), exact.to_mp(B), exact.to_mp(Q), exact.to_mp(Ri))
+            P = exact.to_float(Pm)
+            residuals[f"P_{'xyz'[i]} (PD tuning)"] = care_residual(P, A, B, Q, Ri)
+            gains.append(-exact.solve(exact.to_mp(Ri), exact.to_mp(B).T * Pm))
+            Ps.append(P)
+        # rows: axes; columns: K_pe, K_de, K_pz, K_dz, each rounded from its exact value
+        g = np.vstack([round_sig(k) for k in gains])
+    K_pe, K_de, K_pz, K_dz = (np.diag(g[:, j]) for j in range(4))
 
     def law(ops: Ops, e, z, F):
         u_s = ops.mat(K_pe) @ e[0:3] + ops.mat(K_de) @ e[3:6]  # (4.21)

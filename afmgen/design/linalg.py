@@ -168,22 +168,37 @@ def _lyap_mp(Ac: mp.matrix, C: mp.matrix) -> mp.matrix:
     return X
 
 
+def _as_mp(a) -> mp.matrix:
+    return a if isinstance(a, mp.matrix) else _mp(a)
+
+
+def lyap_mp(A, Q) -> mp.matrix:
+    """Symmetric P with P A + A' P + Q = 0, e.g. (4.9) with Q = Q_e, as an mpmath matrix
+    (``_DPS`` digits); A, Q as mpmath matrices or doubles (taken exactly)."""
+    with mp.workdps(_DPS):
+        return _lyap_mp(_as_mp(A), _as_mp(Q))
+
+
 def lyap(A: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """Symmetric P with P A + A' P + Q = 0, e.g. (4.9) with Q = Q_e."""
+    """:func:`lyap_mp` rounded to double once."""
     with mp.workdps(_DPS):
-        return _to_np(_lyap_mp(_mp(A), _mp(Q)))
+        return _to_np(lyap_mp(A, Q))
 
 
-def care(A, B, Q, R, S=None, iterations: int = 12) -> np.ndarray:
-    """Stabilising P of A'P + PA - (PB + S) R^-1 (B'P + S') + Q = 0."""
-    A, B, Q, R = (np.asarray(m, dtype=float) for m in (A, B, Q, R))
-    S = np.zeros_like(B) if S is None else np.asarray(S, dtype=float)
-    try:
-        P0 = sla.solve_continuous_are(A, B, Q, R, s=S)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise InputError(f"design: Riccati equation has no stabilising solution ({exc})") from None
+def care_mp(A, B, Q, R, S=None, iterations: int = 12) -> mp.matrix:
+    """Stabilising P of A'P + PA - (PB + S) R^-1 (B'P + S') + Q = 0 as an mpmath matrix
+    (``_DPS`` digits); the data as mpmath matrices or doubles (taken exactly).
+
+    scipy's Schur solution (on the data rounded to double) is only the start of the
+    Newton-Kleinman iteration, which converges to the exact solution whatever the start,
+    so the result does not depend on the LAPACK that found the start."""
     with mp.workdps(_DPS):
-        Am, Bm, Qm, Rm, Sm = (_mp(m) for m in (A, B, Q, R, S))
+        Am, Bm, Qm, Rm = (_as_mp(m) for m in (A, B, Q, R))
+        Sm = mp.zeros(Bm.rows, Bm.cols) if S is None else _as_mp(S)
+        try:
+            P0 = sla.solve_continuous_are(*(_to_np(m) for m in (Am, Bm, Qm, Rm)), s=_to_np(Sm))
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise InputError(f"design: Riccati equation has no stabilising solution ({exc})") from None
         Ri = mp.inverse(Rm)
         At = Am - Bm * Ri * Sm.T  # remove the cross term
         Qt = Qm - Sm * Ri * Sm.T
@@ -196,7 +211,13 @@ def care(A, B, Q, R, S=None, iterations: int = 12) -> np.ndarray:
             P = P_new
             if delta < mp.mpf(10) ** (-30):
                 break
-        return _to_np(P)
+        return P
+
+
+def care(A, B, Q, R, S=None, iterations: int = 12) -> np.ndarray:
+    """:func:`care_mp` rounded to double once."""
+    with mp.workdps(_DPS):
+        return _to_np(care_mp(A, B, Q, R, S, iterations))
 
 
 def care_residual(P, A, B, Q, R, S=None) -> float:

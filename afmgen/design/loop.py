@@ -23,7 +23,8 @@ from dataclasses import dataclass
 import casadi as cs
 import numpy as np
 
-from afmgen.design.laws import Design, Ops, controller
+from afmgen import exact
+from afmgen.design.laws import Design, Ops, controller, mp_ops
 from afmgen.errors import InputError
 from afmgen.physics.model import Axis, Tip, f_ts, f_ts_local, plant_vector, raster_reference, scan_reference, stacked_axis
 from afmgen.physics.observers import Observer, estimates, observer_rhs
@@ -56,16 +57,26 @@ CASADI_OPS = Ops(
 def law_matrix(d: Design) -> np.ndarray | None:
     """K with u = K [e; z; F_ts] for the design's law, or None when the law is not linear.
 
-    K is the exact CasADi Jacobian of the law built from its definitions. Linearity is
-    checked, not assumed: the Jacobian must not depend on its arguments and the law must
-    vanish at the origin.
+    Linearity is checked, not assumed, on the law's CasADi expression: its Jacobian must
+    not depend on its arguments and the law must vanish at the origin. The numbers of K
+    are the law evaluated exactly (mpmath, afmgen.exact) on each unit vector, rounded to
+    double once: the same on every machine, and within an ulp of the Jacobian CasADi
+    forms in double (tests/test_codegen.py compares the two).
     """
     w = cs.SX.sym("w", 15)
     u = d.law(CASADI_OPS, w[0:6], w[6:12], w[12:15])
     K = cs.jacobian(u, w)
     if cs.depends_on(K, w) or np.any(np.array(cs.evalf(cs.substitute(u, w, cs.DM.zeros(15)))) != 0):
         return None
-    return np.array(cs.evalf(K))
+    mp = exact.mpmath()
+    ops = mp_ops()
+    cols = []
+    with mp.workdps(exact.DPS):
+        for j in range(15):
+            unit = np.zeros(15)
+            unit[j] = 1.0
+            cols.append(exact.to_float(d.law(ops, ops.vec(unit[0:6]), ops.vec(unit[6:12]), ops.vec(unit[12:15]))))
+    return np.hstack(cols)
 
 
 def collapsed_law(d: Design, K: np.ndarray | None):

@@ -34,6 +34,7 @@ import mpmath as mp
 import numpy as np
 import scipy.linalg as sla
 
+from afmgen import exact
 from afmgen.design.laws import controller, cost_weights, fts_slope
 from afmgen.design.loop import CASADI_OPS, constant_jacobian
 from afmgen.design.loop import plant_linear as loop_plant_linear
@@ -171,30 +172,80 @@ def sampled_law(desc: Described):
     A, B = plant_linear(desc, force=False)
     q, R_all = cost_weights(desc.model, desc.model.firmware.dlqr_weights)
     r = np.diag(R_all)
-    S = np.diag([UNITS[u][1] for u in ("m", "m/s", "m", "m/s")])
     Ke, Kz = np.zeros((3, 6)), np.zeros((3, 6))
-    for a, ax in enumerate(axes):
-        ix = axis_index(12, a)
-        k_t, eps = ax.k_t, ax.eps
-        T = np.array([[1, 0, 0, 0], [0, 1, 0, 0], [-k_t, 0, k_t, 0], [0, -eps * k_t, 0, eps * k_t]])  # x -> (e, z)
-        M = np.zeros((5, 5))
-        M[:4, :4], M[:4, 4] = A[np.ix_(ix, ix)], B[ix, a]
-        E = sla.expm(M * Ts)
-        Ad, Bd = np.linalg.solve(S, E[:4, :4] @ S), np.linalg.solve(S, E[:4, 4:])
-        Q, R = S @ T.T @ np.diag(q) @ T @ S, np.array([[r[a]]])
-        P = sla.solve_discrete_are(Ad, Bd, Q, R)
-        G = R + Bd.T @ P @ Bd
-        K = -np.linalg.solve(G, Bd.T @ P @ Ad)
-        res = Ad.T @ P @ Ad - P - Ad.T @ P @ Bd @ np.linalg.solve(G, Bd.T @ P @ Ad) + Q
-        if not np.linalg.norm(res) <= 1e-8 * np.linalg.norm(P) or max(abs(np.linalg.eigvals(Ad + Bd @ K))) >= 1:
-            raise InputError(f"firmware.law: the discrete-time LQR at Ts = {Ts:g} s has no stabilising solution on axis {'xyz'[a]}")
-        K_ez = (K @ np.linalg.inv(S)) @ np.linalg.inv(T)  # V per (e_1 m, e_2 m/s, z_1 N, z_2 N/s)
-        Ke[a, a], Ke[a, 3 + a], Kz[a, a], Kz[a, 3 + a] = K_ez[0]
+    with mp.workdps(_DPS):
+        S = mp.diag([mp.mpf(UNITS[u][1]) for u in ("m", "m/s", "m", "m/s")])
+        iS = mp.diag([1 / mp.mpf(UNITS[u][1]) for u in ("m", "m/s", "m", "m/s")])
+        for a, ax in enumerate(axes):
+            ix = axis_index(12, a)
+            k_t, eps = ax.k_t, ax.eps
+            T = exact.to_mp(np.array([[1, 0, 0, 0], [0, 1, 0, 0], [-k_t, 0, k_t, 0], [0, -eps * k_t, 0, eps * k_t]]))  # x -> (e, z)
+            M = np.zeros((5, 5))
+            M[:4, :4], M[:4, 4] = A[np.ix_(ix, ix)], B[ix, a]
+            E = _expm_top(M, Ts, 5)
+            Ad, Bd = iS * E[0:4, 0:4] * S, iS * E[0:4, 4:5]
+            Q, R = S * T.T * mp.diag([mp.mpf(v) for v in q]) * T * S, mp.matrix([[mp.mpf(float(r[a]))]])
+            K = _dlqr_mp(Ad, Bd, Q, R)
+            if K is None:
+                raise InputError(f"firmware.law: the discrete-time LQR at Ts = {Ts:g} s has no stabilising solution on axis {'xyz'[a]}")
+            K_ez = exact.to_float(K * iS * exact.inverse(T))  # V per (e_1 m, e_2 m/s, z_1 N, z_2 N/s)
+            Ke[a, a], Ke[a, 3 + a], Kz[a, a], Kz[a, 3 + a] = K_ez[0]
 
     def law(ops, e, z, F):
         return ops.mat(Ke) @ e + ops.mat(Kz) @ z
 
     return law
+
+
+def _dlqr_mp(Ad, Bd, Q, R, steps: int = 40):
+    """The gain K of u = K x of the discrete-time LQR (x_{k+1} = Ad x_k + Bd u_k, cost
+    sum x'Qx + u'Ru) in mpmath, or None when there is no stabilising solution.
+
+    scipy's solution of the Riccati equation (in double) is only the start of Hewer's
+    iteration: each step solves the discrete Lyapunov equation of the closed loop exactly
+    (Kronecker form) and updates K; it converges to the exact solution whatever the start,
+    so K does not depend on the LAPACK that found the start. The residual of the Riccati
+    equation and the closed loop's spectral radius are checked in mpmath."""
+    n = Ad.rows
+    try:
+        P0 = sla.solve_discrete_are(*(exact.to_float(m) for m in (Ad, Bd, Q, R)))
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    if not np.all(np.isfinite(P0)):
+        return None
+    P = exact.to_mp((P0 + P0.T) / 2)
+
+    def gain(P):
+        return -exact.solve(R + Bd.T * P * Bd, Bd.T * P * Ad)
+
+    K = gain(P)
+    for _ in range(steps):
+        Acl = Ad + Bd * K
+        C = Q + K.T * R * K
+        M = mp.eye(n * n)
+        for i in range(n):
+            for j in range(n):
+                for k in range(n):
+                    for l in range(n):
+                        M[i * n + j, k * n + l] -= Acl[k, i] * Acl[l, j]
+        try:
+            x = mp.lu_solve(M, mp.matrix([C[i, j] for i in range(n) for j in range(n)]))
+        except ZeroDivisionError:
+            return None
+        P_new = mp.matrix(n, n)
+        for i in range(n):
+            for j in range(n):
+                P_new[i, j] = (x[i * n + j] + x[j * n + i]) / 2
+        delta = mp.mnorm(P_new - P, 1) / mp.mnorm(P_new, 1)
+        P, K = P_new, gain(P_new)
+        if delta < mp.mpf(10) ** (-30):
+            break
+    G = R + Bd.T * P * Bd
+    res = Ad.T * P * Ad - P - Ad.T * P * Bd * exact.solve(G, Bd.T * P * Ad) + Q
+    radius = max(abs(e) for e in mp.eig(Ad + Bd * K, left=False, right=False))
+    if not mp.mnorm(res, "f") <= mp.mpf("1e-8") * mp.mnorm(P, "f") or radius >= 1:
+        return None
+    return K
 
 
 # ---------------------------------------------------------------------------------------
@@ -384,8 +435,9 @@ def internal(fm: Maps, desc: Described, Ts: float) -> Internal:
     tip = desc.tip
     sy, sr = _scale(fm.y_units), _scale(REF_UNITS)
     s_m, s_f = UNITS["m"][1], UNITS["N"][1]
-    c8 = tip.R_H * tip.r_t / 180 / (s_f * s_m**8)  # (2.4): N m^8 -> nN nm^8
-    c2 = tip.A_H * tip.r_t / 6 / (s_f * s_m**2)  # N m^2 -> nN nm^2
+    with mp.workdps(_DPS):  # exact, rounded once (libm's pow differs between platforms)
+        c8 = float(mp.mpf(tip.R_H) * mp.mpf(tip.r_t) / 180 / (mp.mpf(s_f) * mp.mpf(s_m) ** 8))  # (2.4): N m^8 -> nN nm^8
+        c2 = float(mp.mpf(tip.A_H) * mp.mpf(tip.r_t) / 6 / (mp.mpf(s_f) * mp.mpf(s_m) ** 2))  # N m^2 -> nN nm^2
     if not fm.observer:
         law = np.hstack([fm.K_y * sy, fm.K_r * sr, fm.k_F[:, None] * s_f])
         return Internal(sy, sr, np.zeros(0), law, None, tip.z_b / s_m, c8, c2)

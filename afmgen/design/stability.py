@@ -120,7 +120,9 @@ def largest_stable_step(J: np.ndarray, L: np.ndarray, method: str, h_min: float 
 def largest_stable(stable, h_min: float, h_max: float, rel: float = 1.001, n_grid: int = 25) -> float:
     """Largest h with ``stable`` true on a log grid of n_grid points from h_min up to h,
     refined by bisection to the ratio ``rel``; 0 if h_min is unstable, h_max if all are stable."""
-    grid = np.logspace(np.log10(h_min), np.log10(h_max), n_grid)
+    with mp.workdps(_DPS):  # the grid rounded once from mpmath (numpy's vectorised power differs between CPUs)
+        ratio = mp.mpf(h_max) / mp.mpf(h_min)
+        grid = [float(mp.mpf(h_min) * ratio ** (mp.mpf(k) / (n_grid - 1))) for k in range(n_grid)]
     if not stable(grid[0]):
         return 0.0
     lo, hi = grid[0], None

@@ -1,6 +1,6 @@
 """The AFM model of chapter 2, written once and evaluated on any arithmetic.
 
-Every function here uses only ``+ - * / **`` on its arguments, so the same code builds
+Every function here uses only ``+ - * /`` and powers on its arguments, so the same code builds
 CasADi SX expressions (for code generation), sympy expressions (for proofs and LaTeX)
 and numpy/float values (for design and for the reference integrators). All matrices of
 the thesis are diagonal per axis (M_t, M_p, K_t, K_p, D_t, D_p, T), so the model is
@@ -21,7 +21,12 @@ from typing import Any
 
 import numpy as np
 
+from afmgen.exact import power, sixth_root_ratio
 from afmgen.spec.types import ModelFile, Plant
+
+
+def _numbers(*vs) -> bool:
+    return all(isinstance(v, (int, float, np.floating)) for v in vs)
 
 
 @dataclass(frozen=True)
@@ -40,7 +45,7 @@ class Axis:
     @property
     def k_t(self):
         """Cantilever stiffness K_t = K_t*/eps^2 (2.10) [N/m]."""
-        return self.k_t_star / self.eps**2
+        return self.k_t_star / power(self.eps, 2)
 
     # Coefficients of (2.11), below it in the thesis.
     @property
@@ -70,8 +75,9 @@ class Tip:
 
     @property
     def z_b(self):
-        """Force equilibrium z_b [m]: f_ts = 0 at the gap z_b, i.e. z_b^6 = R_H/(30 A_H)."""
-        return (self.R_H / (30 * self.A_H)) ** (1 / 6)
+        """Force equilibrium z_b [m]: f_ts = 0 at the gap z_b, i.e. z_b^6 = R_H/(30 A_H)
+        (for numbers: the sixth root of the exact quotient, rounded to double once)."""
+        return sixth_root_ratio(self.R_H, self.A_H, 30) if _numbers(self.R_H, self.A_H) else (self.R_H / (30 * self.A_H)) ** (1 / 6)
 
 
 def f_ts(x1z, tip: Tip, z_b=None):
@@ -149,7 +155,7 @@ def blocks(ax: Axis) -> dict[str, list[list[Any]]]:
     A1 = A12, A2 = A22 (with eps), A2s = A22s (eps = 0), B1 = 0, B2 = [0; M_p^-1 K_t* T].
     """
     eps = ax.eps
-    s_z1 = (ax.k_t_star * ax.m_p / ax.m_t + ax.k_t_star + eps**2 * ax.k_p) / ax.m_p
+    s_z1 = (ax.k_t_star * ax.m_p / ax.m_t + ax.k_t_star + power(eps, 2) * ax.k_p) / ax.m_p
     s_z1s = (ax.k_t_star * ax.m_p / ax.m_t + ax.k_t_star) / ax.m_p
     s_z2 = eps * ax.c_p / ax.m_p
     return {

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from afmgen.exact import power
 from afmgen.physics.model import Axis
 from afmgen.spec.types import ModelFile
 
@@ -62,10 +63,10 @@ def combined_rhs(ax: Axis, ob: Observer, xh, y_t, y_p, u):
     et, ep = y_t - x1t, y_p - x1p
     return (
         x2t + b1 / eh * et,
-        (-ax.c_t * x2t - k_t * x1t + k_t * x1p) * (1 / ax.m_t) + s + b2 / eh**2 * et,
-        b3 / eh**3 * et,
+        (-ax.c_t * x2t - k_t * x1t + k_t * x1p) * (1 / ax.m_t) + s + b2 / power(eh, 2) * et,
+        b3 / power(eh, 3) * et,
         x2p + a1 / eh * ep,
-        (-ax.c_p * x2p - ax.k_p * x1p + k_t * x1t - k_t * x1p + ax.T * u) * (1 / ax.m_p) + a2 / eh**2 * ep,
+        (-ax.c_p * x2p - ax.k_p * x1p + k_t * x1t - k_t * x1p + ax.T * u) * (1 / ax.m_p) + a2 / power(eh, 2) * ep,
     )
 
 
@@ -74,7 +75,7 @@ def cascaded_rhs(ax: Axis, ob: Observer, xh, y_p, u):
     x1p, x2p, s1, x1t, x2t, s2 = xh
     a1, a2, a3 = ob.alpha
     b1, b2, b3 = ob.beta
-    eh, er = ob.eps_h, ob.eps_h**ob.rho
+    eh, er = ob.eps_h, power(ob.eps_h, ob.rho)
     k_t = ax.k_t
     ep = y_p - x1p
     if ob.literal:
@@ -83,11 +84,11 @@ def cascaded_rhs(ax: Axis, ob: Observer, xh, y_p, u):
         nu = ax.m_p / k_t * s1 - x1t  # unit-consistent: a position [m]
     return (
         x2p + a1 / er * ep,
-        (-ax.c_p * x2p - ax.k_p * x1p - k_t * x1p + ax.T * u) * (1 / ax.m_p) + s1 + a2 / er**2 * ep,
-        k_t * (1 / ax.m_p) * x2t + a3 / er**3 * ep,
+        (-ax.c_p * x2p - ax.k_p * x1p - k_t * x1p + ax.T * u) * (1 / ax.m_p) + s1 + a2 / power(er, 2) * ep,
+        k_t * (1 / ax.m_p) * x2t + a3 / power(er, 3) * ep,
         x2t + b1 / eh * nu,
-        (-ax.c_t * x2t - k_t * x1t + k_t * x1p) * (1 / ax.m_t) + s2 + b2 / eh**2 * nu,
-        b3 / eh**3 * nu,
+        (-ax.c_t * x2t - k_t * x1t + k_t * x1p) * (1 / ax.m_t) + s2 + b2 / power(eh, 2) * nu,
+        b3 / power(eh, 3) * nu,
     )
 
 

@@ -17,9 +17,9 @@ import math
 
 import mpmath as mp
 import numpy as np
-import scipy.linalg as sla
 from mpmath.libmp import fone, fzero, mpf_add, mpf_mul, mpf_shift, mpf_sum, round_nearest, to_float
 
+from afmgen import exact
 from afmgen.design.description import Description
 from afmgen.design.stability import axis_blocks
 from afmgen.files import write_atomic
@@ -287,10 +287,10 @@ def _ladder_block(A: np.ndarray, span: float, levels: int) -> np.ndarray:
     does not."""
     n = A.shape[0]
     out = np.zeros((levels + 1, 4, n, n))
-    As, (sc, _) = sla.matrix_balance(A, permute=False, separate=True)  # S^-1 A S, S = diag(sc): powers of two
+    As, sc = exact.balance(A)  # S^-1 A S, S = diag(sc): powers of two (the same on every machine)
     back = sc[:, None] / sc[None, :]  # X -> S X S^-1, entrywise (exact)
     h_f = span / 2.0**levels
-    norm = float(np.abs(As).sum(axis=0).max()) * h_f
+    norm = max(math.fsum(abs(v) for v in col) for col in As.T.tolist()) * h_f
     extra = max(0, math.ceil(math.log2(norm / 0.05))) if norm > 0.05 else 0  # doublings below the finest level
     I = (np.array([[int(i == j) for j in range(n)] for i in range(n)], dtype=object), 0, 1)
     Am, Ae, _ = _exact(As)
