@@ -6,8 +6,8 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "cascaded_ehgo_ctrl.h"
 
-#if !defined(CASCADED_EHGO_CTRL_BUILD) || CASCADED_EHGO_CTRL_BUILD != 0x023ecacb896897c2ULL
-#error "cascaded_ehgo_ctrl.h is not the header of this cascaded_ehgo_ctrl.c: the header and source come from different builds (the source is build 0x023ecacb896897c2); use the two files of one afmgen generate"
+#if !defined(CASCADED_EHGO_CTRL_BUILD) || CASCADED_EHGO_CTRL_BUILD != 0x5aeed7f9925a896aULL
+#error "cascaded_ehgo_ctrl.h is not the header of this cascaded_ehgo_ctrl.c: the header and source come from different builds (the source is build 0x5aeed7f9925a896a); use the two files of one afmgen generate"
 #endif
 
 void cascaded_ehgo_init(cascaded_ehgo_ctx* ctx, const cascaded_ehgo_real* x0_hat) {
@@ -120,14 +120,14 @@ int cascaded_ehgo_step(cascaded_ehgo_ctx* ctx, const cascaded_ehgo_real* y, cons
   ctx->y_prev[1] = yi[1];
   ctx->y_prev[2] = yi[2];
   /* law (5.9)-(5.10)/(5.13) on the estimates, as one linear map */
-  v[0] = -2.4999294124599998 * xn[0] + -31.637411788999998 * xn[3] + 2.0592661722793006 * xn[9] + 9.591301234576859 * xn[12] + 0.440663240180699 * ri[0] + 22.04611055442314 * ri[3];
-  v[1] = -2.4999294124599998 * xn[1] + -31.637411788999998 * xn[4] + 2.0592661722793006 * xn[10] + 9.591301234576859 * xn[13] + 0.440663240180699 * ri[1] + 22.04611055442314 * ri[4];
-  v[2] = -2.4999294124599998 * xn[2] + -31.637411788999998 * xn[5] + 2.0592661722793006 * xn[11] + 9.591301234576859 * xn[14] + 0.044118746115585236 * xn[17] + 0.440663240180699 * ri[2] + 22.04611055442314 * ri[5];
+  v[0] = -2.4999294124599998 * xn[0] + -31.637411788999998 * xn[3] + 2.0592661722793006 * xn[9] + 9.591301234576862 * xn[12] + 0.440663240180699 * ri[0] + 22.046110554423137 * ri[3];
+  v[1] = -2.4999294124599998 * xn[1] + -31.637411788999998 * xn[4] + 2.0592661722793006 * xn[10] + 9.591301234576862 * xn[13] + 0.440663240180699 * ri[1] + 22.046110554423137 * ri[4];
+  v[2] = -2.4999294124599998 * xn[2] + -31.637411788999998 * xn[5] + 2.0592661722793006 * xn[11] + 9.591301234576862 * xn[14] + 0.04411874611558526 * xn[17] + 0.440663240180699 * ri[2] + 22.046110554423137 * ri[5];
   for (i = 0; i < 18; ++i) {
     if (!cascaded_ehgo_finite(xn[i])) status = CASCADED_EHGO_CTRL_OUT_OF_RANGE;
   }
   /* range of the state the law used */
-  if (!(1.7019044643598933 + xn[11] > 0.19999999999999998)) status = CASCADED_EHGO_CTRL_OUT_OF_RANGE;
+  if (!(1.701904464359891 + xn[11] > 0.19999999999999998)) status = CASCADED_EHGO_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
     if (!(xn[9 + i] <= 1000000.0 && xn[9 + i] >= -1000000.0)) status = CASCADED_EHGO_CTRL_OUT_OF_RANGE;
     if (!(xn[0 + i] <= 1000000.0 && xn[0 + i] >= -1000000.0)) status = CASCADED_EHGO_CTRL_OUT_OF_RANGE;

@@ -141,7 +141,7 @@ static void cascaded_ehgo_rhs_lanes(const double* const* arg, double* const* res
     a01 = (-a01);
     out0_4[l] = a01;
     a01 = 1.1330000000000000e-79;
-    a09 = 1.7019044643598933e-09;
+    a09 = 1.7019044643598913e-09;
     a10 = in1_2[l];
     a09 = (a09+a10);
     a09 = lane_sq(a09);
@@ -188,7 +188,7 @@ static void cascaded_ehgo_rhs_lanes(const double* const* arg, double* const* res
     a16 = (a15*a16);
     a16 = (a14-a16);
     a16 = (a13*a16);
-    a17 = -2.2046110554423140e+04;
+    a17 = -2.2046110554423136e+04;
     a21 = in1_24[l];
     a22 = -4.;
     a22 = (a22*a15);
@@ -272,7 +272,7 @@ static void cascaded_ehgo_rhs_lanes(const double* const* arg, double* const* res
     a15 = (a15*a26);
     a22 = (a22+a15);
     a13 = (a13+a22);
-    a22 = 4.4118746115585236e-05;
+    a22 = 4.4118746115585256e-05;
     a15 = in1_29[l];
     a22 = (a22*a15);
     a13 = (a13+a22);
@@ -468,7 +468,7 @@ static void cascaded_ehgo_control_lanes(const double* const* arg, double* const*
     a3 = (a2*a3);
     a3 = (a1-a3);
     a3 = (a0*a3);
-    a4 = -2.2046110554423140e+04;
+    a4 = -2.2046110554423136e+04;
     a8 = in1_24[l];
     a9 = -4.;
     a9 = (a9*a2);
@@ -528,7 +528,7 @@ static void cascaded_ehgo_control_lanes(const double* const* arg, double* const*
     a1 = (a1*a4);
     a9 = (a9+a1);
     a0 = (a0+a9);
-    a9 = 4.4118746115585236e-05;
+    a9 = 4.4118746115585256e-05;
     a1 = in1_29[l];
     a9 = (a9*a1);
     a0 = (a0+a9);
@@ -550,7 +550,7 @@ static void cascaded_ehgo_f_ts_lanes(const double* const* arg, double* const* re
   for (l = 0; l < nl; ++l) {
     double a0, a1, a2;
     a0 = 1.1330000000000000e-79;
-    a1 = 1.7019044643598933e-09;
+    a1 = 1.7019044643598913e-09;
     a2 = in0_0[l];
     a1 = (a1+a2);
     a1 = lane_sq(a1);

@@ -118,7 +118,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real a0, a1, a2;
   (void)iw; (void)w; (void)mem;
   a0=1.1330000000000000e-79;
-  a1=1.7019044643598933e-09;
+  a1=1.7019044643598913e-09;
   a2=arg[0]? arg[0][0] : 0;
   a1=(a1+a2);
   a1=casadi_sq(a1);
@@ -350,7 +350,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a01=(-a01);
   if (res[0]!=0) res[0][4]=a01;
   a01=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a10=arg[0]? arg[0][2] : 0;
   a09=(a09+a10);
   a09=casadi_sq(a09);
@@ -507,7 +507,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a3=(a2*a3);
   a3=(a1-a3);
   a3=(a0*a3);
-  a4=-2.2046110554423140e+04;
+  a4=-2.2046110554423136e+04;
   a8=arg[1]? arg[1][24] : 0;
   a9=-4.;
   a9=(a9*a2);
@@ -567,7 +567,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a1=(a1*a4);
   a9=(a9+a1);
   a0=(a0+a9);
-  a9=4.4118746115585236e-05;
+  a9=4.4118746115585256e-05;
   a1=arg[1]? arg[1][29] : 0;
   a9=(a9*a1);
   a0=(a0+a9);
@@ -689,7 +689,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a01=(-a01);
   if (res[0]!=0) res[0][4]=a01;
   a01=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a10=arg[1]? arg[1][2] : 0;
   a09=(a09+a10);
   a09=casadi_sq(a09);
@@ -736,7 +736,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a16=(a15*a16);
   a16=(a14-a16);
   a16=(a13*a16);
-  a17=-2.2046110554423140e+04;
+  a17=-2.2046110554423136e+04;
   a21=arg[1]? arg[1][24] : 0;
   a22=-4.;
   a22=(a22*a15);
@@ -820,7 +820,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a15=(a15*a26);
   a22=(a22+a15);
   a13=(a13+a22);
-  a22=4.4118746115585236e-05;
+  a22=4.4118746115585256e-05;
   a15=arg[1]? arg[1][29] : 0;
   a22=(a22*a15);
   a13=(a13+a22);
@@ -1090,7 +1090,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a10=(-a10);
   if (res[0]!=0) res[0][4]=a10;
   a10=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a04=arg[1]? arg[1][2] : 0;
   a09=(a09+a04);
   a09=casadi_sq(a09);
@@ -1109,7 +1109,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a05=(a05*a09);
   a10=(a10-a05);
   a01=(a01*a10);
-  a10=-5.2837491485522250e+13;
+  a10=-5.2837491485522289e+13;
   a10=(a10*a04);
   a11=(a11*a15);
   a10=(a10+a11);
@@ -1142,7 +1142,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a09=(a15*a09);
   a09=(a11-a09);
   a09=(a03*a09);
-  a16=-2.2046110554423140e+04;
+  a16=-2.2046110554423136e+04;
   a20=arg[1]? arg[1][24] : 0;
   a21=-4.;
   a21=(a21*a15);
@@ -1243,7 +1243,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a11=(a11*a16);
   a21=(a21+a11);
   a03=(a03+a21);
-  a21=4.4118746115585236e-05;
+  a21=4.4118746115585256e-05;
   a11=arg[1]? arg[1][29] : 0;
   a21=(a21*a11);
   a03=(a03+a21);
@@ -1404,7 +1404,7 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a01=(-a01);
   if (res[0]!=0) res[0][4]=a01;
   a01=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a10=arg[0]? arg[0][2] : 0;
   a09=(a09+a10);
   a09=casadi_sq(a09);

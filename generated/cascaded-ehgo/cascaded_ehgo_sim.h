@@ -4,7 +4,7 @@
 /* Closed-loop simulation of scenario 'cascaded-ehgo' (controller: nonlinear).
  *
  * State w[30] (SI): the plant x_t[3] m, v_t[3] m/s, x_p[3] m, v_p[3] m/s, each
- * ordered (x, y, z); x_tz is the tip height above the force equilibrium z_b = 1.7019044643598933e-09 m.
+ * ordered (x, y, z); x_tz is the tip height above the force equilibrium z_b = 1.7019044643598913e-09 m.
  * Then the cascaded observer's estimates, component-major like the plant:
  *   w[12..14] xhat_1p (m)
  *   w[15..17] xhat_2p (m/s)
@@ -33,7 +33,7 @@ extern "C" {
 #define CASCADED_EHGO_SIM_NW 30 /* simulated states: plant, observer, amplifier */
 #define CASCADED_EHGO_SIM_NU 3
 #define CASCADED_EHGO_SIM_NP 9
-#define CASCADED_EHGO_SIM_Z_B 1.7019044643598933e-09 /* m */
+#define CASCADED_EHGO_SIM_Z_B 1.7019044643598913e-09 /* m */
 
 /* Integrators, selected by id at run time: 0 .. CASCADED_EHGO_SIM_NINTEGRATORS - 1 (the adaptive ones with
  * cascaded_ehgo_simulate_adaptive, the others with cascaded_ehgo_simulate). */

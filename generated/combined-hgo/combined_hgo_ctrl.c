@@ -6,8 +6,8 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "combined_hgo_ctrl.h"
 
-#if !defined(COMBINED_HGO_CTRL_BUILD) || COMBINED_HGO_CTRL_BUILD != 0xf0ad0281cf0ff589ULL
-#error "combined_hgo_ctrl.h is not the header of this combined_hgo_ctrl.c: the header and source come from different builds (the source is build 0xf0ad0281cf0ff589); use the two files of one afmgen generate"
+#if !defined(COMBINED_HGO_CTRL_BUILD) || COMBINED_HGO_CTRL_BUILD != 0x3555346cbc72cf54ULL
+#error "combined_hgo_ctrl.h is not the header of this combined_hgo_ctrl.c: the header and source come from different builds (the source is build 0x3555346cbc72cf54); use the two files of one afmgen generate"
 #endif
 
 void combined_hgo_init(combined_hgo_ctx* ctx, const combined_hgo_real* x0_hat) {
@@ -126,14 +126,14 @@ int combined_hgo_step(combined_hgo_ctx* ctx, const combined_hgo_real* y, const c
   ctx->y_prev[4] = yi[4];
   ctx->y_prev[5] = yi[5];
   /* law (5.9)-(5.10)/(5.13) on the estimates, as one linear map */
-  v[0] = 2.0592661722793006 * xn[0] + 9.591301234576859 * xn[3] + -2.4999294124599998 * xn[9] + -31.637411788999998 * xn[12] + 0.440663240180699 * ri[0] + 22.04611055442314 * ri[3];
-  v[1] = 2.0592661722793006 * xn[1] + 9.591301234576859 * xn[4] + -2.4999294124599998 * xn[10] + -31.637411788999998 * xn[13] + 0.440663240180699 * ri[1] + 22.04611055442314 * ri[4];
-  v[2] = 2.0592661722793006 * xn[2] + 9.591301234576859 * xn[5] + 0.044118746115585236 * xn[8] + -2.4999294124599998 * xn[11] + -31.637411788999998 * xn[14] + 0.440663240180699 * ri[2] + 22.04611055442314 * ri[5];
+  v[0] = 2.0592661722793006 * xn[0] + 9.591301234576862 * xn[3] + -2.4999294124599998 * xn[9] + -31.637411788999998 * xn[12] + 0.440663240180699 * ri[0] + 22.046110554423137 * ri[3];
+  v[1] = 2.0592661722793006 * xn[1] + 9.591301234576862 * xn[4] + -2.4999294124599998 * xn[10] + -31.637411788999998 * xn[13] + 0.440663240180699 * ri[1] + 22.046110554423137 * ri[4];
+  v[2] = 2.0592661722793006 * xn[2] + 9.591301234576862 * xn[5] + 0.04411874611558526 * xn[8] + -2.4999294124599998 * xn[11] + -31.637411788999998 * xn[14] + 0.440663240180699 * ri[2] + 22.046110554423137 * ri[5];
   for (i = 0; i < 15; ++i) {
     if (!combined_hgo_finite(xn[i])) status = COMBINED_HGO_CTRL_OUT_OF_RANGE;
   }
   /* range of the state the law used */
-  if (!(1.7019044643598933 + xn[2] > 0.19999999999999998)) status = COMBINED_HGO_CTRL_OUT_OF_RANGE;
+  if (!(1.701904464359891 + xn[2] > 0.19999999999999998)) status = COMBINED_HGO_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
     if (!(xn[0 + i] <= 1000000.0 && xn[0 + i] >= -1000000.0)) status = COMBINED_HGO_CTRL_OUT_OF_RANGE;
     if (!(xn[9 + i] <= 1000000.0 && xn[9 + i] >= -1000000.0)) status = COMBINED_HGO_CTRL_OUT_OF_RANGE;

@@ -135,7 +135,7 @@ static void combined_hgo_rhs_lanes(const double* const* arg, double* const* res,
     a01 = (-a01);
     out0_4[l] = a01;
     a01 = 1.1330000000000000e-79;
-    a11 = 1.7019044643598933e-09;
+    a11 = 1.7019044643598913e-09;
     a12 = in1_2[l];
     a11 = (a11+a12);
     a11 = lane_sq(a11);
@@ -182,7 +182,7 @@ static void combined_hgo_rhs_lanes(const double* const* arg, double* const* res,
     a19 = (a18*a19);
     a19 = (a17-a19);
     a19 = (a16*a19);
-    a20 = -2.2046110554423140e+04;
+    a20 = -2.2046110554423136e+04;
     a24 = in1_15[l];
     a25 = -4.;
     a25 = (a25*a18);
@@ -266,7 +266,7 @@ static void combined_hgo_rhs_lanes(const double* const* arg, double* const* res,
     a18 = (a18*a29);
     a25 = (a25+a18);
     a16 = (a16+a25);
-    a25 = 4.4118746115585236e-05;
+    a25 = 4.4118746115585256e-05;
     a18 = in1_20[l];
     a25 = (a25*a18);
     a16 = (a16+a25);
@@ -441,7 +441,7 @@ static void combined_hgo_control_lanes(const double* const* arg, double* const* 
     a3 = (a2*a3);
     a3 = (a1-a3);
     a3 = (a0*a3);
-    a4 = -2.2046110554423140e+04;
+    a4 = -2.2046110554423136e+04;
     a8 = in1_15[l];
     a9 = -4.;
     a9 = (a9*a2);
@@ -501,7 +501,7 @@ static void combined_hgo_control_lanes(const double* const* arg, double* const* 
     a1 = (a1*a4);
     a9 = (a9+a1);
     a0 = (a0+a9);
-    a9 = 4.4118746115585236e-05;
+    a9 = 4.4118746115585256e-05;
     a1 = in1_20[l];
     a9 = (a9*a1);
     a0 = (a0+a9);
@@ -523,7 +523,7 @@ static void combined_hgo_f_ts_lanes(const double* const* arg, double* const* res
   for (l = 0; l < nl; ++l) {
     double a0, a1, a2;
     a0 = 1.1330000000000000e-79;
-    a1 = 1.7019044643598933e-09;
+    a1 = 1.7019044643598913e-09;
     a2 = in0_0[l];
     a1 = (a1+a2);
     a1 = lane_sq(a1);

@@ -118,7 +118,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real a0, a1, a2;
   (void)iw; (void)w; (void)mem;
   a0=1.1330000000000000e-79;
-  a1=1.7019044643598933e-09;
+  a1=1.7019044643598913e-09;
   a2=arg[0]? arg[0][0] : 0;
   a1=(a1+a2);
   a1=casadi_sq(a1);
@@ -350,7 +350,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a01=(-a01);
   if (res[0]!=0) res[0][4]=a01;
   a01=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a10=arg[0]? arg[0][2] : 0;
   a09=(a09+a10);
   a09=casadi_sq(a09);
@@ -507,7 +507,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a3=(a2*a3);
   a3=(a1-a3);
   a3=(a0*a3);
-  a4=-2.2046110554423140e+04;
+  a4=-2.2046110554423136e+04;
   a8=arg[1]? arg[1][15] : 0;
   a9=-4.;
   a9=(a9*a2);
@@ -567,7 +567,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a1=(a1*a4);
   a9=(a9+a1);
   a0=(a0+a9);
-  a9=4.4118746115585236e-05;
+  a9=4.4118746115585256e-05;
   a1=arg[1]? arg[1][20] : 0;
   a9=(a9*a1);
   a0=(a0+a9);
@@ -689,7 +689,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a01=(-a01);
   if (res[0]!=0) res[0][4]=a01;
   a01=1.1330000000000000e-79;
-  a11=1.7019044643598933e-09;
+  a11=1.7019044643598913e-09;
   a12=arg[1]? arg[1][2] : 0;
   a11=(a11+a12);
   a11=casadi_sq(a11);
@@ -736,7 +736,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a19=(a18*a19);
   a19=(a17-a19);
   a19=(a16*a19);
-  a20=-2.2046110554423140e+04;
+  a20=-2.2046110554423136e+04;
   a24=arg[1]? arg[1][15] : 0;
   a25=-4.;
   a25=(a25*a18);
@@ -820,7 +820,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a18=(a18*a29);
   a25=(a25+a18);
   a16=(a16+a25);
-  a25=4.4118746115585236e-05;
+  a25=4.4118746115585256e-05;
   a18=arg[1]? arg[1][20] : 0;
   a25=(a25*a18);
   a16=(a16+a25);
@@ -1069,7 +1069,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a10=(-a10);
   if (res[0]!=0) res[0][4]=a10;
   a10=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a04=arg[1]? arg[1][2] : 0;
   a09=(a09+a04);
   a09=casadi_sq(a09);
@@ -1088,7 +1088,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a05=(a05*a09);
   a10=(a10-a05);
   a01=(a01*a10);
-  a10=-5.2837491485522250e+13;
+  a10=-5.2837491485522289e+13;
   a10=(a10*a04);
   a11=(a11*a15);
   a10=(a10+a11);
@@ -1121,7 +1121,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a09=(a15*a09);
   a09=(a11-a09);
   a09=(a03*a09);
-  a16=-2.2046110554423140e+04;
+  a16=-2.2046110554423136e+04;
   a20=arg[1]? arg[1][15] : 0;
   a21=-4.;
   a21=(a21*a15);
@@ -1222,7 +1222,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a11=(a11*a16);
   a21=(a21+a11);
   a03=(a03+a21);
-  a21=4.4118746115585236e-05;
+  a21=4.4118746115585256e-05;
   a11=arg[1]? arg[1][20] : 0;
   a21=(a21*a11);
   a03=(a03+a21);
@@ -1380,7 +1380,7 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a01=(-a01);
   if (res[0]!=0) res[0][4]=a01;
   a01=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a10=arg[0]? arg[0][2] : 0;
   a09=(a09+a10);
   a09=casadi_sq(a09);

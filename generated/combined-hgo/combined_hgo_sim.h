@@ -4,7 +4,7 @@
 /* Closed-loop simulation of scenario 'combined-hgo' (controller: nonlinear).
  *
  * State w[27] (SI): the plant x_t[3] m, v_t[3] m/s, x_p[3] m, v_p[3] m/s, each
- * ordered (x, y, z); x_tz is the tip height above the force equilibrium z_b = 1.7019044643598933e-09 m.
+ * ordered (x, y, z); x_tz is the tip height above the force equilibrium z_b = 1.7019044643598913e-09 m.
  * Then the combined observer's estimates, component-major like the plant:
  *   w[12..14] xhat_1t (m)
  *   w[15..17] xhat_2t (m/s)
@@ -32,7 +32,7 @@ extern "C" {
 #define COMBINED_HGO_SIM_NW 27 /* simulated states: plant, observer, amplifier */
 #define COMBINED_HGO_SIM_NU 3
 #define COMBINED_HGO_SIM_NP 9
-#define COMBINED_HGO_SIM_Z_B 1.7019044643598933e-09 /* m */
+#define COMBINED_HGO_SIM_Z_B 1.7019044643598913e-09 /* m */
 
 /* Integrators, selected by id at run time: 0 .. COMBINED_HGO_SIM_NINTEGRATORS - 1 (the adaptive ones with
  * combined_hgo_simulate_adaptive, the others with combined_hgo_simulate). */

@@ -6,8 +6,8 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "linear_ctrl.h"
 
-#if !defined(LINEAR_CTRL_BUILD) || LINEAR_CTRL_BUILD != 0x2d801ae10d373c5cULL
-#error "linear_ctrl.h is not the header of this linear_ctrl.c: the header and source come from different builds (the source is build 0x2d801ae10d373c5c); use the two files of one afmgen generate"
+#if !defined(LINEAR_CTRL_BUILD) || LINEAR_CTRL_BUILD != 0xa84b4ae4fe7bd7d3ULL
+#error "linear_ctrl.h is not the header of this linear_ctrl.c: the header and source come from different builds (the source is build 0xa84b4ae4fe7bd7d3); use the two files of one afmgen generate"
 #endif
 
 void linear_init(linear_ctx* ctx, const linear_real* x0_hat) {
@@ -58,11 +58,11 @@ int linear_step(linear_ctx* ctx, const linear_real* y, const linear_real* ref, l
   ri[4] = ref[4] * 1000.0;
   ri[5] = ref[5] * 1000.0;
   /* law (3.26) as one linear map of (y, ref) */
-  v[0] = -0.4994003333342756 * yi[0] + 72.49318787328232 * yi[3] + -2.6665813327499994e-08 * yi[6] + -99.98500112510001 * yi[9] + 0.4994003600000889 * ri[0] + 27.491813251817685 * ri[3];
-  v[1] = -0.4994003333342756 * yi[1] + 72.49318787328232 * yi[4] + -2.6665813327499994e-08 * yi[7] + -99.98500112510001 * yi[10] + 0.4994003600000889 * ri[1] + 27.491813251817685 * ri[4];
-  v[2] = -0.4994003333342756 * yi[2] + 72.49318787328232 * yi[5] + -2.6665813327499994e-08 * yi[8] + -99.98500112510001 * yi[11] + 0.4994003600000889 * ri[2] + 27.491813251817685 * ri[5];
+  v[0] = -0.4994003333342755 * yi[0] + 72.49318787328232 * yi[3] + -2.6665813327499994e-08 * yi[6] + -99.98500112510001 * yi[9] + 0.49940036000008886 * ri[0] + 27.491813251817682 * ri[3];
+  v[1] = -0.4994003333342755 * yi[1] + 72.49318787328232 * yi[4] + -2.6665813327499994e-08 * yi[7] + -99.98500112510001 * yi[10] + 0.49940036000008886 * ri[1] + 27.491813251817682 * ri[4];
+  v[2] = -0.4994003333342755 * yi[2] + 72.49318787328232 * yi[5] + -2.6665813327499994e-08 * yi[8] + -99.98500112510001 * yi[11] + 0.49940036000008886 * ri[2] + 27.491813251817682 * ri[5];
   /* range of the state the law used */
-  if (!(1.7019044643598933 + yi[2] > 0.19999999999999998)) status = LINEAR_CTRL_OUT_OF_RANGE;
+  if (!(1.701904464359891 + yi[2] > 0.19999999999999998)) status = LINEAR_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
     if (!(yi[0 + i] <= 1000000.0 && yi[0 + i] >= -1000000.0)) status = LINEAR_CTRL_OUT_OF_RANGE;
     if (!(yi[6 + i] <= 1000000.0 && yi[6 + i] >= -1000000.0)) status = LINEAR_CTRL_OUT_OF_RANGE;

@@ -102,7 +102,7 @@ static void linear_rhs_lanes(const double* const* arg, double* const* res, long 
     a05 = (-a05);
     out0_4[l] = a05;
     a05 = 1.1330000000000000e-79;
-    a13 = 1.7019044643598933e-09;
+    a13 = 1.7019044643598913e-09;
     a14 = in1_2[l];
     a13 = (a13+a14);
     a13 = lane_sq(a13);
@@ -129,7 +129,7 @@ static void linear_rhs_lanes(const double* const* arg, double* const* res, long 
     out0_8[l] = a15;
     a13 = 2.6666666666666669e+02;
     a16 = 10.;
-    a17 = -4.9940036000008887e+08;
+    a17 = -4.9940036000008881e+08;
     a18 = in2_0[l];
     a19 = 1.;
     a20 = 4.;
@@ -148,7 +148,7 @@ static void linear_rhs_lanes(const double* const* arg, double* const* res, long 
     a19 = (a18*a19);
     a19 = (a07-a19);
     a19 = (a17*a19);
-    a20 = -2.7491813251817686e+04;
+    a20 = -2.7491813251817683e+04;
     a24 = -4.;
     a24 = (a24*a18);
     a24 = (a24/a22);
@@ -254,7 +254,7 @@ static void linear_control_lanes(const double* const* arg, double* const* res, l
   LINEAR_LANES
   for (l = 0; l < nl; ++l) {
     double a0, a1, a2, a3, a4, a5, a6, a7, a8, a9;
-    a0 = -4.9940036000008887e+08;
+    a0 = -4.9940036000008881e+08;
     a1 = in1_0[l];
     a2 = in2_0[l];
     a3 = 1.;
@@ -274,7 +274,7 @@ static void linear_control_lanes(const double* const* arg, double* const* res, l
     a3 = (a2*a3);
     a3 = (a1-a3);
     a3 = (a0*a3);
-    a4 = -2.7491813251817686e+04;
+    a4 = -2.7491813251817683e+04;
     a8 = in1_3[l];
     a9 = -4.;
     a9 = (a9*a2);
@@ -340,7 +340,7 @@ static void linear_f_ts_lanes(const double* const* arg, double* const* res, long
   for (l = 0; l < nl; ++l) {
     double a0, a1, a2;
     a0 = 1.1330000000000000e-79;
-    a1 = 1.7019044643598933e-09;
+    a1 = 1.7019044643598913e-09;
     a2 = in0_0[l];
     a1 = (a1+a2);
     a1 = lane_sq(a1);

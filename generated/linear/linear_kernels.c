@@ -116,7 +116,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real a0, a1, a2;
   (void)iw; (void)w; (void)mem;
   a0=1.1330000000000000e-79;
-  a1=1.7019044643598933e-09;
+  a1=1.7019044643598913e-09;
   a2=arg[0]? arg[0][0] : 0;
   a1=(a1+a2);
   a1=casadi_sq(a1);
@@ -348,7 +348,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a01=(-a01);
   if (res[0]!=0) res[0][4]=a01;
   a01=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a10=arg[0]? arg[0][2] : 0;
   a09=(a09+a10);
   a09=casadi_sq(a09);
@@ -485,7 +485,7 @@ CASADI_SYMBOL_EXPORT int linear_plant_work_bytes(casadi_int *sz_arg, casadi_int*
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9;
   (void)iw; (void)w; (void)mem;
-  a0=-4.9940036000008887e+08;
+  a0=-4.9940036000008881e+08;
   a1=arg[1]? arg[1][0] : 0;
   a2=arg[2]? arg[2][0] : 0;
   a3=1.;
@@ -505,7 +505,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a3=(a2*a3);
   a3=(a1-a3);
   a3=(a0*a3);
-  a4=-2.7491813251817686e+04;
+  a4=-2.7491813251817683e+04;
   a8=arg[1]? arg[1][3] : 0;
   a9=-4.;
   a9=(a9*a2);
@@ -671,7 +671,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a05=(-a05);
   if (res[0]!=0) res[0][4]=a05;
   a05=1.1330000000000000e-79;
-  a13=1.7019044643598933e-09;
+  a13=1.7019044643598913e-09;
   a14=arg[1]? arg[1][2] : 0;
   a13=(a13+a14);
   a13=casadi_sq(a13);
@@ -698,7 +698,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[0]!=0) res[0][8]=a15;
   a13=2.6666666666666669e+02;
   a16=10.;
-  a17=-4.9940036000008887e+08;
+  a17=-4.9940036000008881e+08;
   a18=arg[2]? arg[2][0] : 0;
   a19=1.;
   a20=4.;
@@ -717,7 +717,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a19=(a18*a19);
   a19=(a07-a19);
   a19=(a17*a19);
-  a20=-2.7491813251817686e+04;
+  a20=-2.7491813251817683e+04;
   a24=-4.;
   a24=(a24*a18);
   a24=(a24/a22);
@@ -921,7 +921,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a10=(-a10);
   if (res[0]!=0) res[0][4]=a10;
   a10=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a16=arg[1]? arg[1][2] : 0;
   a09=(a09+a16);
   a09=casadi_sq(a09);
@@ -940,7 +940,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a05=(a05*a09);
   a10=(a10-a05);
   a01=(a01*a10);
-  a10=-5.2837491485522250e+13;
+  a10=-5.2837491485522289e+13;
   a10=(a10*a16);
   a11=(a11*a17);
   a10=(a10+a11);
@@ -953,7 +953,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[0]!=0) res[0][8]=a00;
   a00=2.6666666666666669e+02;
   a01=10.;
-  a10=-4.9940036000008887e+08;
+  a10=-4.9940036000008881e+08;
   a12=arg[2]? arg[2][0] : 0;
   a11=1.;
   a09=4.;
@@ -972,7 +972,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a11=(a12*a11);
   a11=(a06-a11);
   a11=(a10*a11);
-  a09=-2.7491813251817686e+04;
+  a09=-2.7491813251817683e+04;
   a21=-4.;
   a21=(a21*a12);
   a21=(a21/a19);
@@ -1185,7 +1185,7 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a01=(-a01);
   if (res[0]!=0) res[0][4]=a01;
   a01=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a10=arg[0]? arg[0][2] : 0;
   a09=(a09+a10);
   a09=casadi_sq(a09);

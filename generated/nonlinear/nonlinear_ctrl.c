@@ -6,8 +6,8 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "nonlinear_ctrl.h"
 
-#if !defined(NONLINEAR_CTRL_BUILD) || NONLINEAR_CTRL_BUILD != 0xbfc812d5efcb325aULL
-#error "nonlinear_ctrl.h is not the header of this nonlinear_ctrl.c: the header and source come from different builds (the source is build 0xbfc812d5efcb325a); use the two files of one afmgen generate"
+#if !defined(NONLINEAR_CTRL_BUILD) || NONLINEAR_CTRL_BUILD != 0xb650b694d6b403daULL
+#error "nonlinear_ctrl.h is not the header of this nonlinear_ctrl.c: the header and source come from different builds (the source is build 0xb650b694d6b403da); use the two files of one afmgen generate"
 #endif
 
 void nonlinear_init(nonlinear_ctx* ctx, const nonlinear_real* x0_hat) {
@@ -59,16 +59,16 @@ int nonlinear_step(nonlinear_ctx* ctx, const nonlinear_real* y, const nonlinear_
   ri[4] = ref[4] * 1000.0;
   ri[5] = ref[5] * 1000.0;
   /* tip-sample force (2.4) at the tip height relative to the reference, nN */
-  g = 1.7019044643598933 + (yi[2] - ri[2]);
+  g = 1.701904464359891 + (yi[2] - ri[2]);
   ig2 = 1.0 / (g * g);
   ig8 = (ig2 * ig2) * (ig2 * ig2);
-  f_ts = 113.29999999999994 * ig8 - 4.6625 * ig2;
+  f_ts = 113.29999999999993 * ig8 - 4.662499999999999 * ig2;
   /* law (4.18) as one linear map of (y, ref, f_ts) */
-  v[0] = 2.0592661722793006 * yi[0] + 9.591301234576859 * yi[3] + -2.4999294124599998 * yi[6] + -31.637411788999998 * yi[9] + 0.440663240180699 * ri[0] + 22.04611055442314 * ri[3];
-  v[1] = 2.0592661722793006 * yi[1] + 9.591301234576859 * yi[4] + -2.4999294124599998 * yi[7] + -31.637411788999998 * yi[10] + 0.440663240180699 * ri[1] + 22.04611055442314 * ri[4];
-  v[2] = 2.0592661722793006 * yi[2] + 9.591301234576859 * yi[5] + -2.4999294124599998 * yi[8] + -31.637411788999998 * yi[11] + 0.440663240180699 * ri[2] + 22.04611055442314 * ri[5] + 0.02205937305779262 * f_ts;
+  v[0] = 2.0592661722793006 * yi[0] + 9.591301234576862 * yi[3] + -2.4999294124599998 * yi[6] + -31.637411788999998 * yi[9] + 0.440663240180699 * ri[0] + 22.046110554423137 * ri[3];
+  v[1] = 2.0592661722793006 * yi[1] + 9.591301234576862 * yi[4] + -2.4999294124599998 * yi[7] + -31.637411788999998 * yi[10] + 0.440663240180699 * ri[1] + 22.046110554423137 * ri[4];
+  v[2] = 2.0592661722793006 * yi[2] + 9.591301234576862 * yi[5] + -2.4999294124599998 * yi[8] + -31.637411788999998 * yi[11] + 0.440663240180699 * ri[2] + 22.046110554423137 * ri[5] + 0.022059373057792632 * f_ts;
   /* range of the state the law used */
-  if (!(1.7019044643598933 + yi[2] > 0.19999999999999998)) status = NONLINEAR_CTRL_OUT_OF_RANGE;
+  if (!(1.701904464359891 + yi[2] > 0.19999999999999998)) status = NONLINEAR_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
     if (!(yi[0 + i] <= 1000000.0 && yi[0 + i] >= -1000000.0)) status = NONLINEAR_CTRL_OUT_OF_RANGE;
     if (!(yi[6 + i] <= 1000000.0 && yi[6 + i] >= -1000000.0)) status = NONLINEAR_CTRL_OUT_OF_RANGE;

@@ -102,7 +102,7 @@ static void nonlinear_rhs_lanes(const double* const* arg, double* const* res, lo
     a05 = (-a05);
     out0_4[l] = a05;
     a05 = 1.1330000000000000e-79;
-    a13 = 1.7019044643598933e-09;
+    a13 = 1.7019044643598913e-09;
     a14 = in1_2[l];
     a13 = (a13+a14);
     a13 = lane_sq(a13);
@@ -148,7 +148,7 @@ static void nonlinear_rhs_lanes(const double* const* arg, double* const* res, lo
     a20 = (a19*a20);
     a20 = (a07-a20);
     a20 = (a18*a20);
-    a21 = -2.2046110554423140e+04;
+    a21 = -2.2046110554423136e+04;
     a25 = -4.;
     a25 = (a25*a19);
     a25 = (a25/a23);
@@ -213,7 +213,7 @@ static void nonlinear_rhs_lanes(const double* const* arg, double* const* res, lo
     a24 = (a24*a02);
     a25 = (a25+a24);
     a18 = (a18+a25);
-    a25 = 2.2059373057792619e+07;
+    a25 = 2.2059373057792630e+07;
     a25 = (a25*a05);
     a18 = (a18+a25);
     a25 = in2_8[l];
@@ -277,7 +277,7 @@ static void nonlinear_control_lanes(const double* const* arg, double* const* res
     a3 = (a2*a3);
     a3 = (a1-a3);
     a3 = (a0*a3);
-    a4 = -2.2046110554423140e+04;
+    a4 = -2.2046110554423136e+04;
     a8 = in1_3[l];
     a9 = -4.;
     a9 = (a9*a2);
@@ -329,9 +329,9 @@ static void nonlinear_control_lanes(const double* const* arg, double* const* res
     a1 = (a1*a4);
     a9 = (a9+a1);
     a0 = (a0+a9);
-    a9 = 2.2059373057792619e+07;
+    a9 = 2.2059373057792630e+07;
     a1 = 1.1330000000000000e-79;
-    a4 = 1.7019044643598933e-09;
+    a4 = 1.7019044643598913e-09;
     a4 = (a4+a7);
     a4 = lane_sq(a4);
     a7 = (1./a4);
@@ -357,7 +357,7 @@ static void nonlinear_f_ts_lanes(const double* const* arg, double* const* res, l
   for (l = 0; l < nl; ++l) {
     double a0, a1, a2;
     a0 = 1.1330000000000000e-79;
-    a1 = 1.7019044643598933e-09;
+    a1 = 1.7019044643598913e-09;
     a2 = in0_0[l];
     a1 = (a1+a2);
     a1 = lane_sq(a1);

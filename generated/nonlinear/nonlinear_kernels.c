@@ -116,7 +116,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real a0, a1, a2;
   (void)iw; (void)w; (void)mem;
   a0=1.1330000000000000e-79;
-  a1=1.7019044643598933e-09;
+  a1=1.7019044643598913e-09;
   a2=arg[0]? arg[0][0] : 0;
   a1=(a1+a2);
   a1=casadi_sq(a1);
@@ -348,7 +348,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a01=(-a01);
   if (res[0]!=0) res[0][4]=a01;
   a01=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a10=arg[0]? arg[0][2] : 0;
   a09=(a09+a10);
   a09=casadi_sq(a09);
@@ -505,7 +505,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a3=(a2*a3);
   a3=(a1-a3);
   a3=(a0*a3);
-  a4=-2.2046110554423140e+04;
+  a4=-2.2046110554423136e+04;
   a8=arg[1]? arg[1][3] : 0;
   a9=-4.;
   a9=(a9*a2);
@@ -557,9 +557,9 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a1=(a1*a4);
   a9=(a9+a1);
   a0=(a0+a9);
-  a9=2.2059373057792619e+07;
+  a9=2.2059373057792630e+07;
   a1=1.1330000000000000e-79;
-  a4=1.7019044643598933e-09;
+  a4=1.7019044643598913e-09;
   a4=(a4+a7);
   a4=casadi_sq(a4);
   a7=(1./a4);
@@ -685,7 +685,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a05=(-a05);
   if (res[0]!=0) res[0][4]=a05;
   a05=1.1330000000000000e-79;
-  a13=1.7019044643598933e-09;
+  a13=1.7019044643598913e-09;
   a14=arg[1]? arg[1][2] : 0;
   a13=(a13+a14);
   a13=casadi_sq(a13);
@@ -731,7 +731,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a20=(a19*a20);
   a20=(a07-a20);
   a20=(a18*a20);
-  a21=-2.2046110554423140e+04;
+  a21=-2.2046110554423136e+04;
   a25=-4.;
   a25=(a25*a19);
   a25=(a25/a23);
@@ -796,7 +796,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a24=(a24*a02);
   a25=(a25+a24);
   a18=(a18+a25);
-  a25=2.2059373057792619e+07;
+  a25=2.2059373057792630e+07;
   a25=(a25*a05);
   a18=(a18+a25);
   a25=arg[2]? arg[2][8] : 0;
@@ -938,7 +938,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a10=(-a10);
   if (res[0]!=0) res[0][4]=a10;
   a10=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a16=arg[1]? arg[1][2] : 0;
   a09=(a09+a16);
   a09=casadi_sq(a09);
@@ -957,7 +957,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a05=(a05*a18);
   a02=(a02-a05);
   a01=(a01*a02);
-  a02=-5.2837491485522250e+13;
+  a02=-5.2837491485522289e+13;
   a02=(a02*a16);
   a11=(a11*a17);
   a02=(a02+a11);
@@ -989,7 +989,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a11=(a12*a11);
   a11=(a06-a11);
   a11=(a02*a11);
-  a18=-2.2046110554423140e+04;
+  a18=-2.2046110554423136e+04;
   a22=-4.;
   a22=(a22*a12);
   a22=(a22/a20);
@@ -1072,7 +1072,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a20=(a20*a17);
   a22=(a22+a20);
   a02=(a02+a22);
-  a22=2.2059373057792619e+07;
+  a22=2.2059373057792630e+07;
   a22=(a22*a10);
   a02=(a02+a22);
   a22=arg[2]? arg[2][8] : 0;
@@ -1205,7 +1205,7 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a01=(-a01);
   if (res[0]!=0) res[0][4]=a01;
   a01=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a10=arg[0]? arg[0][2] : 0;
   a09=(a09+a10);
   a09=casadi_sq(a09);

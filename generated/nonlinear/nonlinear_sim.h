@@ -4,7 +4,7 @@
 /* Closed-loop simulation of scenario 'nonlinear' (controller: nonlinear).
  *
  * State w[12] (SI): the plant x_t[3] m, v_t[3] m/s, x_p[3] m, v_p[3] m/s, each
- * ordered (x, y, z); x_tz is the tip height above the force equilibrium z_b = 1.7019044643598933e-09 m.
+ * ordered (x, y, z); x_tz is the tip height above the force equilibrium z_b = 1.7019044643598913e-09 m.
  * Input u[3]: the controller's command (V); the piezotube sees it through the
  * amplifier: the command clipped to +-p[6 + i].
  * Run-time parameters p[9]: raster amplitude_x (m), line_period (s), line_step_y (m),
@@ -26,7 +26,7 @@ extern "C" {
 #define NONLINEAR_SIM_NW 12 /* simulated states: plant, observer, amplifier */
 #define NONLINEAR_SIM_NU 3
 #define NONLINEAR_SIM_NP 9
-#define NONLINEAR_SIM_Z_B 1.7019044643598933e-09 /* m */
+#define NONLINEAR_SIM_Z_B 1.7019044643598913e-09 /* m */
 
 /* Integrators, selected by id at run time: 0 .. NONLINEAR_SIM_NINTEGRATORS - 1 (the adaptive ones with
  * nonlinear_simulate_adaptive, the others with nonlinear_simulate). */

@@ -6,8 +6,8 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "pd_ctrl.h"
 
-#if !defined(PD_CTRL_BUILD) || PD_CTRL_BUILD != 0xd9734555e855626bULL
-#error "pd_ctrl.h is not the header of this pd_ctrl.c: the header and source come from different builds (the source is build 0xd9734555e855626b); use the two files of one afmgen generate"
+#if !defined(PD_CTRL_BUILD) || PD_CTRL_BUILD != 0xb2d79aba6f00fe89ULL
+#error "pd_ctrl.h is not the header of this pd_ctrl.c: the header and source come from different builds (the source is build 0xb2d79aba6f00fe89); use the two files of one afmgen generate"
 #endif
 
 void pd_init(pd_ctx* ctx, const pd_real* x0_hat) {
@@ -62,7 +62,7 @@ int pd_step(pd_ctx* ctx, const pd_real* y, const pd_real* ref, pd_real* u) {
   v[1] = 39.1880696461268 * yi[1] + 31.176100635277 * yi[4] + -39.2220985358 * yi[7] + -32.0695258482 * yi[10] + 0.034028889673199995 * ri[1] + 0.893425212923 * ri[4];
   v[2] = 39.1880696461268 * yi[2] + 31.176100635277 * yi[5] + -39.2220985358 * yi[8] + -32.0695258482 * yi[11] + 0.034028889673199995 * ri[2] + 0.893425212923 * ri[5];
   /* range of the state the law used */
-  if (!(1.7019044643598933 + yi[2] > 0.19999999999999998)) status = PD_CTRL_OUT_OF_RANGE;
+  if (!(1.701904464359891 + yi[2] > 0.19999999999999998)) status = PD_CTRL_OUT_OF_RANGE;
   for (i = 0; i < 3; ++i) {
     if (!(yi[0 + i] <= 1000000.0 && yi[0 + i] >= -1000000.0)) status = PD_CTRL_OUT_OF_RANGE;
     if (!(yi[6 + i] <= 1000000.0 && yi[6 + i] >= -1000000.0)) status = PD_CTRL_OUT_OF_RANGE;

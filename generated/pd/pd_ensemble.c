@@ -102,7 +102,7 @@ static void pd_rhs_lanes(const double* const* arg, double* const* res, long long
     a05 = (-a05);
     out0_4[l] = a05;
     a05 = 1.1330000000000000e-79;
-    a13 = 1.7019044643598933e-09;
+    a13 = 1.7019044643598913e-09;
     a14 = in1_2[l];
     a13 = (a13+a14);
     a13 = lane_sq(a13);
@@ -340,7 +340,7 @@ static void pd_f_ts_lanes(const double* const* arg, double* const* res, long lon
   for (l = 0; l < nl; ++l) {
     double a0, a1, a2;
     a0 = 1.1330000000000000e-79;
-    a1 = 1.7019044643598933e-09;
+    a1 = 1.7019044643598913e-09;
     a2 = in0_0[l];
     a1 = (a1+a2);
     a1 = lane_sq(a1);

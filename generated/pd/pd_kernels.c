@@ -116,7 +116,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real a0, a1, a2;
   (void)iw; (void)w; (void)mem;
   a0=1.1330000000000000e-79;
-  a1=1.7019044643598933e-09;
+  a1=1.7019044643598913e-09;
   a2=arg[0]? arg[0][0] : 0;
   a1=(a1+a2);
   a1=casadi_sq(a1);
@@ -348,7 +348,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a01=(-a01);
   if (res[0]!=0) res[0][4]=a01;
   a01=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a10=arg[0]? arg[0][2] : 0;
   a09=(a09+a10);
   a09=casadi_sq(a09);
@@ -671,7 +671,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a05=(-a05);
   if (res[0]!=0) res[0][4]=a05;
   a05=1.1330000000000000e-79;
-  a13=1.7019044643598933e-09;
+  a13=1.7019044643598913e-09;
   a14=arg[1]? arg[1][2] : 0;
   a13=(a13+a14);
   a13=casadi_sq(a13);
@@ -921,7 +921,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a10=(-a10);
   if (res[0]!=0) res[0][4]=a10;
   a10=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a16=arg[1]? arg[1][2] : 0;
   a09=(a09+a16);
   a09=casadi_sq(a09);
@@ -940,7 +940,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a05=(a05*a09);
   a10=(a10-a05);
   a01=(a01*a10);
-  a10=-5.2837491485522250e+13;
+  a10=-5.2837491485522289e+13;
   a10=(a10*a16);
   a11=(a11*a17);
   a10=(a10+a11);
@@ -1185,7 +1185,7 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a01=(-a01);
   if (res[0]!=0) res[0][4]=a01;
   a01=1.1330000000000000e-79;
-  a09=1.7019044643598933e-09;
+  a09=1.7019044643598913e-09;
   a10=arg[0]? arg[0][2] : 0;
   a09=(a09+a10);
   a09=casadi_sq(a09);
