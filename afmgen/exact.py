@@ -102,25 +102,43 @@ def inverse(A):
     return mpmath().inverse(A)
 
 
+def _decimal(v):
+    """The exact decimal value of an mpf (binary, so its decimal expansion terminates)."""
+    from decimal import Decimal, localcontext  # noqa: PLC0415
+
+    sign, man, exp, _ = v._mpf_
+    with localcontext() as ctx:
+        ctx.prec = 100000  # more than any mpf of DPS digits needs: the product below is exact
+        d = Decimal(man) * (Decimal(2) ** exp if exp >= 0 else Decimal(5) ** -exp / Decimal(10) ** -exp)
+        return -d if sign else d
+
+
+def round_decimal(v, digits: int) -> float:
+    """The mpf (or double) ``v`` rounded to ``digits`` significant decimal digits, half to
+    even, from its exact value, then to the nearest double."""
+    from decimal import ROUND_HALF_EVEN, Decimal, localcontext  # noqa: PLC0415
+
+    mp = mpmath()
+    v = v if isinstance(v, mp.mpf) else mp.mpf(float(v))
+    if v == 0:
+        return 0.0
+    d = _decimal(v)
+    with localcontext() as ctx:
+        ctx.prec = 100000
+        q = d.quantize(Decimal(1).scaleb(d.adjusted() - digits + 1), rounding=ROUND_HALF_EVEN)
+    return float(q)
+
+
 def round_sig(M, digits: int) -> np.ndarray:
     """Every entry of ``M`` (an mpmath matrix, or doubles) rounded to ``digits`` significant
-    decimal digits from its exact value, then to the nearest double (zeros stay zero):
-    the decimal rounding is done on the digits, never by scaling in double."""
+    decimal digits from its exact value (:func:`round_decimal`), then to the nearest double
+    (zeros stay zero): the decimal rounding is done on the digits, never by scaling in
+    double."""
     mp = mpmath()
-    if not isinstance(M, mp.matrix):
-        arr = np.asarray(M, dtype=float)
-        shape = arr.shape
-        M = mp.matrix(arr.reshape(-1, 1).tolist()) if arr.ndim else mp.matrix([[float(arr)]])
-    else:
-        shape = (M.rows, M.cols)
-    out = np.zeros(M.rows * M.cols)
-    k = 0
-    for i in range(M.rows):
-        for j in range(M.cols):
-            v = M[i, j]
-            out[k] = 0.0 if v == 0 else float(mp.nstr(v, digits, strip_zeros=False, min_fixed=1, max_fixed=0))
-            k += 1
-    return out.reshape(shape)
+    if isinstance(M, mp.matrix):
+        return np.array([[round_decimal(M[i, j], digits) for j in range(M.cols)] for i in range(M.rows)], dtype=float)
+    arr = np.asarray(M, dtype=float)
+    return np.array([round_decimal(v, digits) for v in arr.ravel().tolist()], dtype=float).reshape(arr.shape)
 
 
 def matrix(rows: list[list[Any]]):
@@ -139,21 +157,30 @@ def balance(A) -> tuple[np.ndarray, np.ndarray]:
     import math  # noqa: PLC0415
 
     a = np.array(A, dtype=float)
+    if not np.all(np.isfinite(a)):
+        raise ValueError("balance: the matrix has a non-finite entry")
     n = a.shape[0]
     scale = np.ones(n)
     radix, factor = 2.0, 0.95
-    sfmin1 = np.finfo(float).tiny / (np.finfo(float).eps / 2)
+    sfmin1 = np.finfo(float).tiny / np.finfo(float).eps  # LAPACK's DLAMCH('S') / DLAMCH('P') = 2^-970
     sfmax1 = 1.0 / sfmin1
     sfmin2, sfmax2 = sfmin1 * radix, 1.0 / (sfmin1 * radix)
-    if not np.all(np.isfinite(a)):
-        return a, scale
+
+    def norm2(values: list[float]) -> float:
+        # scaled by a power of two first, so that no square overflows or underflows
+        top = max(abs(v) for v in values)
+        if top == 0.0:
+            return 0.0
+        k = math.frexp(top)[1]
+        scaled = [math.ldexp(v, -k) for v in values]
+        return math.ldexp(math.sqrt(math.fsum(t * t for t in scaled)), k)
+
     noconv = True
     while noconv:
         noconv = False
         for i in range(n):
             col, row = a[:, i].tolist(), a[i, :].tolist()
-            c = math.sqrt(math.fsum(v * v for v in col))
-            r = math.sqrt(math.fsum(v * v for v in row))
+            c, r = norm2(col), norm2(row)
             ca, ra = max(abs(v) for v in col), max(abs(v) for v in row)
             if c == 0.0 or r == 0.0:
                 continue

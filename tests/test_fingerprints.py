@@ -33,11 +33,11 @@ REFERENCES = ("zero", "raster")
 # magnitude, per scenario (and per array where they differ). A different compiler or libm
 # changes single roundings; how far that carries in these 100 us runs was measured when
 # the design numbers were made machine-independent (1 to 10 ulps on the gains and z_b):
-# state feedback moved by at most 1.2e-12 of a peak; combined-hgo by 3.8e-6 of x (its
+# state feedback moved by at most 1.2e-12 of a peak of x or u and 9e-12 of pd's f_ts; combined-hgo by 3.8e-6 of x (its
 # force estimate) and 1e-7 of u; cascaded-ehgo by 7e-10 of x but 0.16 of u and 0.03 of
 # f_ts, because its saturated peaking transient is not determined to better than that
-# (docs/integrators.md). The tolerances leave a factor of about 30 (3 for cascaded-ehgo's
-# u and f_ts) over those.
+# (docs/integrators.md), so its u and f_ts are checked only coarsely there. The tolerances
+# leave a factor of 10 or more over those (3 for cascaded-ehgo's u and f_ts).
 TOLERANCE = {"linear": 1e-10, "nonlinear": 1e-10, "pd": 1e-10, "combined-hgo": {"x": 1e-4, "u": 3e-6, "f_ts": 1e-9},
              "cascaded-ehgo": {"x": 2e-8, "u": 0.5, "f_ts": 0.1}}
 DEFAULT_TOLERANCE = 1e-10
@@ -105,7 +105,8 @@ def test_another_toolchain_is_compared_to_the_tolerance_and_says_so(model, monke
 def test_toolchain_record_names_what_the_results_depend_on():
     recorded = json.loads(TOOLCHAIN.read_text())
     assert set(recorded) == set(toolchain())
-    assert all(isinstance(v, str) and v for v in recorded.values())
+    assert all(isinstance(v, str) for v in recorded.values())
+    assert recorded["machine"] and recorded["cc"] and "-ffp-contract=off" in recorded["cflags"]
 
 
 def record() -> None:

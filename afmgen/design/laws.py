@@ -103,12 +103,12 @@ def slow_matrices(b: dict) -> tuple:
     with A_2s, from the stacked blocks ``b`` (mpmath matrices, or numpy: then the result is
     rounded to double once); F_ts left out (a_0's nonlinear part)."""
     mp = exact.mpmath()
-    as_mp = not isinstance(b["A11"], mp.matrix)
-    m = {k: exact.to_mp(v) for k, v in b.items()} if as_mp else b
+    given_doubles = not isinstance(b["A11"], mp.matrix)
+    m = {k: exact.to_mp(v) for k, v in b.items()} if given_doubles else b
     with mp.workdps(exact.DPS):
         iA22s = exact.inverse(m["A22s"])
         A0, B0 = m["A11"] - m["A12"] * iA22s * m["A21"], m["B1"] - m["A12"] * iA22s * m["B2"]
-    return (exact.to_float(A0), exact.to_float(B0)) if as_mp else (A0, B0)
+    return (exact.to_float(A0), exact.to_float(B0)) if given_doubles else (A0, B0)
 
 
 def _floats(mats: dict) -> dict[str, np.ndarray]:

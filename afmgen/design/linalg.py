@@ -210,8 +210,10 @@ def care_mp(A, B, Q, R, S=None, iterations: int = 12) -> mp.matrix:
             delta = mp.mnorm(P_new - P, 1) / mp.mnorm(P_new, 1)
             P = P_new
             if delta < mp.mpf(10) ** (-30):
-                break
-        return P
+                return P
+        # an unconverged iterate would still carry the start's (machine-dependent) digits
+        raise InputError(f"design: the Riccati solution did not converge in {iterations} Newton steps "
+                         f"(last relative change {float(delta):.1e}); the weights or the plant are too badly scaled")
 
 
 def care(A, B, Q, R, S=None, iterations: int = 12) -> np.ndarray:

@@ -61,7 +61,7 @@ def law_matrix(d: Design) -> np.ndarray | None:
     not depend on its arguments and the law must vanish at the origin. The numbers of K
     are the law evaluated exactly (mpmath, afmgen.exact) on each unit vector, rounded to
     double once: the same on every machine, and within an ulp of the Jacobian CasADi
-    forms in double (tests/test_codegen.py compares the two).
+    forms in double (tests/test_machine.py compares the two).
     """
     w = cs.SX.sym("w", 15)
     u = d.law(CASADI_OPS, w[0:6], w[6:12], w[12:15])

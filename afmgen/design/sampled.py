@@ -204,48 +204,54 @@ def _dlqr_mp(Ad, Bd, Q, R, steps: int = 40):
     scipy's solution of the Riccati equation (in double) is only the start of Hewer's
     iteration: each step solves the discrete Lyapunov equation of the closed loop exactly
     (Kronecker form) and updates K; it converges to the exact solution whatever the start,
-    so K does not depend on the LAPACK that found the start. The residual of the Riccati
-    equation and the closed loop's spectral radius are checked in mpmath."""
-    n = Ad.rows
-    try:
-        P0 = sla.solve_discrete_are(*(exact.to_float(m) for m in (Ad, Bd, Q, R)))
-    except (np.linalg.LinAlgError, ValueError):
-        return None
-    if not np.all(np.isfinite(P0)):
-        return None
-    P = exact.to_mp((P0 + P0.T) / 2)
-
-    def gain(P):
-        return -exact.solve(R + Bd.T * P * Bd, Bd.T * P * Ad)
-
-    K = gain(P)
-    for _ in range(steps):
-        Acl = Ad + Bd * K
-        C = Q + K.T * R * K
-        M = mp.eye(n * n)
-        for i in range(n):
-            for j in range(n):
-                for k in range(n):
-                    for l in range(n):
-                        M[i * n + j, k * n + l] -= Acl[k, i] * Acl[l, j]
+    so K does not depend on the LAPACK that found the start (an iteration that does not
+    converge is refused: its digits would). The residual of the Riccati equation and the
+    closed loop's spectral radius are checked in mpmath."""
+    with mp.workdps(_DPS):
+        n = Ad.rows
         try:
-            x = mp.lu_solve(M, mp.matrix([C[i, j] for i in range(n) for j in range(n)]))
-        except ZeroDivisionError:
+            P0 = sla.solve_discrete_are(*(exact.to_float(m) for m in (Ad, Bd, Q, R)))
+        except (np.linalg.LinAlgError, ValueError):
             return None
-        P_new = mp.matrix(n, n)
-        for i in range(n):
-            for j in range(n):
-                P_new[i, j] = (x[i * n + j] + x[j * n + i]) / 2
-        delta = mp.mnorm(P_new - P, 1) / mp.mnorm(P_new, 1)
-        P, K = P_new, gain(P_new)
-        if delta < mp.mpf(10) ** (-30):
-            break
-    G = R + Bd.T * P * Bd
-    res = Ad.T * P * Ad - P - Ad.T * P * Bd * exact.solve(G, Bd.T * P * Ad) + Q
-    radius = max(abs(e) for e in mp.eig(Ad + Bd * K, left=False, right=False))
-    if not mp.mnorm(res, "f") <= mp.mpf("1e-8") * mp.mnorm(P, "f") or radius >= 1:
-        return None
-    return K
+        if not np.all(np.isfinite(P0)):
+            return None
+        P = exact.to_mp((P0 + P0.T) / 2)
+
+        def gain(P):
+            return -exact.solve(R + Bd.T * P * Bd, Bd.T * P * Ad)
+
+        K, converged = gain(P), False
+        for _ in range(steps):
+            Acl = Ad + Bd * K
+            C = Q + K.T * R * K
+            M = mp.eye(n * n)  # (I - Acl' (x) Acl') vec P = vec C, row-major vec
+            for i in range(n):
+                for j in range(n):
+                    for k in range(n):
+                        for l in range(n):
+                            M[i * n + j, k * n + l] -= Acl[k, i] * Acl[l, j]
+            try:
+                x = mp.lu_solve(M, mp.matrix([C[i, j] for i in range(n) for j in range(n)]))
+            except ZeroDivisionError:
+                return None
+            P_new = mp.matrix(n, n)
+            for i in range(n):
+                for j in range(n):
+                    P_new[i, j] = (x[i * n + j] + x[j * n + i]) / 2
+            delta = mp.mnorm(P_new - P, 1) / mp.mnorm(P_new, 1)
+            P, K = P_new, gain(P_new)
+            if delta < mp.mpf(10) ** (-30):
+                converged = True
+                break
+        if not converged:
+            raise InputError(f"firmware.law: the discrete-time LQR did not converge in {steps} steps "
+                             f"(last relative change {float(delta):.1e}); the dlqr weights or Ts are too badly scaled")
+        G = R + Bd.T * P * Bd
+        res = Ad.T * P * Ad - P - Ad.T * P * Bd * exact.solve(G, Bd.T * P * Ad) + Q
+        radius = max(abs(e) for e in mp.eig(Ad + Bd * K, left=False, right=False))
+        if not mp.mnorm(res, "f") <= mp.mpf("1e-8") * mp.mnorm(P, "f") or radius >= 1:
+            return None
+        return K
 
 
 # ---------------------------------------------------------------------------------------

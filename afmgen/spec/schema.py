@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import Any
 
 from afmgen.errors import InputError
-from afmgen.exact import sixth_root_ratio
 from afmgen.paths import DEFAULT_MODEL
 from afmgen.spec.facts import INTEGRATOR, INTEGRATOR_NAMES, RTOL_MIN, STATE_FEEDBACK_ONLY
 from afmgen.spec.types import ModelFile, typed
@@ -470,8 +469,11 @@ def _check_ranges(values: dict[str, Any], keys: list[tuple[str, str]]) -> None:
 
 
 def z_b_of(A_H: float, R_H: float) -> float:
-    """Force equilibrium (2.4) [m]: z_b = (R_H / (30 A_H))^(1/6)."""
-    return sixth_root_ratio(R_H, A_H, 30)
+    """Force equilibrium (2.4) [m]: z_b = (R_H / (30 A_H))^(1/6), for the plausibility checks
+    and their messages only (the design's z_b is the exactly rounded one of
+    afmgen.physics.model.Tip; this one must not import mpmath, which a run on a warm cache
+    never loads)."""
+    return (R_H / (30.0 * A_H)) ** (1.0 / 6.0)
 
 
 def check_plausible(values: dict[str, Any]) -> None:
