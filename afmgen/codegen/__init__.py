@@ -23,7 +23,18 @@ from afmgen.design import safety
 from afmgen.design.description import Description, describe
 from afmgen.spec.types import ModelFile
 
-__all__ = ["c_name", "code_hash", "generate", "manifest", "render", "write_tree"]
+__all__ = ["c_name", "code_hash", "generate", "manifest", "render", "render_simulation", "write_tree"]
+
+
+def render_simulation(desc: Description, warning: str = "") -> dict[str, str]:
+    """The simulation target's files alone (kernels, loop, ensemble, main, wrapper,
+    Makefile), as a simulation build compiles them: no firmware, which is then not
+    computed. ``warning`` as for :func:`render`."""
+    files = sim.sources(desc)
+    if warning:
+        j = desc.loop_json()
+        files = {n: with_warning(t, j, warning) for n, t in files.items()}
+    return files
 
 
 def render(desc: Description, warning: str = "") -> dict[str, str]:
@@ -32,7 +43,7 @@ def render(desc: Description, warning: str = "") -> dict[str, str]:
     files = sim.sources(desc)
     files.update(ctrl.sources(desc))
     if warning:
-        j = desc.json()
+        j = desc.loop_json()
         files = {n: with_warning(t, j, warning) for n, t in files.items()}
     files["design.json"] = json.dumps(desc.json(), indent=1, sort_keys=True) + "\n"
     files["manifest.json"] = json.dumps(manifest(files), indent=1, sort_keys=True) + "\n"

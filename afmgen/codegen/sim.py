@@ -222,8 +222,9 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
 
 
 def sources(desc: Description) -> dict[str, str]:
-    """The simulation target's files of one scenario as ``{file name: text}``."""
-    j = desc.json()
+    """The simulation target's files of one scenario as ``{file name: text}`` (from the
+    description's loop part: the firmware is not needed)."""
+    j = desc.loop_json()
     fns = desc.loop.functions
     p = c_name(j["scenario"])
     files = {k: banner(j) + v for k, v in kernel_sources(fns, p).items()}

@@ -19,12 +19,12 @@ from typing import Any, Callable
 
 import casadi as cs
 import numpy as np
-import scipy.linalg as sla
 
 from afmgen import __version__
+from afmgen.design import sampled
 from afmgen.design.laws import Design, design
 from afmgen.design.loop import N_P, N_P_SCAN, N_U, N_X, SCAN_MODES, SURFACE, Loop, assemble, collapsed_law, law_matrix
-from afmgen.design.sampled import FirmwareDesign, firmware_design
+from afmgen.design.sampled import FirmwareDesign
 from afmgen.physics.model import Axis, Tip, axes_from_model, initial_state
 from afmgen.physics.observers import STATE_NAMES, Observer
 from afmgen.errors import InputError
@@ -65,22 +65,52 @@ class Description:
 
     @cached_property
     def firmware(self) -> FirmwareDesign:
-        return firmware_design(self)
+        return sampled.firmware_design(self)
 
     def json(self) -> dict[str, Any]:
-        """The description as plain JSON data (the content of ``design.json``)."""
+        """The description as plain JSON data (the content of ``design.json``): the loop's
+        part (:meth:`loop_json`) and the firmware's, which is computed on first use."""
         return self._json
+
+    def loop_json(self) -> dict[str, Any]:
+        """:meth:`json` without its ``firmware`` section: everything a continuous run, its
+        build and its derived results depend on. The firmware is made from these numbers
+        (its inputs, Ts, law, eps_h_scale, dlqr weights, are in ``parameters``), so they
+        need not compute it."""
+        return self._loop_json
 
     @cached_property
     def _json(self) -> dict[str, Any]:
-        sc, lp, fw = self.scenario, self.loop, self.firmware
+        fw = self.firmware
+        it, fm = fw.internal, fw.maps
+        return {
+            **self._loop_json,
+            "firmware": {
+                "Ts": fw.Ts,
+                "y_index": list(fm.y_index),
+                "y_units": fm.y_units,
+                "xhat_units": list(fm.xhat_units),
+                "uses_force": bool(fm.k_F is not None and np.any(fm.k_F != 0)),
+                "internal": {
+                    "y_scale": it.y_scale.tolist(), "ref_scale": it.ref_scale.tolist(),
+                    "xhat_scale": it.xhat_scale.tolist(), "law": it.law.tolist(),
+                    "obs": None if it.obs is None else it.obs.tolist(),
+                    "z_b": it.z_b, "c8": it.c8, "c2": it.c2,
+                },
+            },
+        }
+
+    @cached_property
+    def _loop_json(self) -> dict[str, Any]:
+        import scipy.linalg as sla  # noqa: PLC0415  (only where a description is built)
+
+        sc, lp = self.scenario, self.loop
         K = self.law_gains
         gains = {} if K is None else {"law_gains": {"K_e": K[:, 0:6].tolist(), "K_z": K[:, 6:12].tolist(),
                                                      "K_F": K[:, 12:15].tolist()}}
         Ls, (scale, _) = sla.matrix_balance(lp.L, permute=False, separate=True)
         params = self.model.parameters()
         params.pop("scenarios")
-        it, fm = fw.internal, fw.maps
         return {
             "afmgen_version": __version__,
             "casadi_version": cs.__version__,
@@ -106,25 +136,19 @@ class Description:
             "x0": self.x0.tolist(),
             "linearisation": {"J": lp.J.tolist(), "L": lp.L.tolist(), "imex_scaling": scale.tolist(),
                               "L_scaled": Ls.tolist()},
-            "firmware": {
-                "Ts": fw.Ts,
-                "y_index": list(fm.y_index),
-                "y_units": fm.y_units,
-                "xhat_units": list(fm.xhat_units),
-                "uses_force": bool(fm.k_F is not None and np.any(fm.k_F != 0)),
-                "internal": {
-                    "y_scale": it.y_scale.tolist(), "ref_scale": it.ref_scale.tolist(),
-                    "xhat_scale": it.xhat_scale.tolist(), "law": it.law.tolist(),
-                    "obs": None if it.obs is None else it.obs.tolist(),
-                    "z_b": it.z_b, "c8": it.c8, "c2": it.c2,
-                },
-            },
         }
 
     @cached_property
     def sha256(self) -> str:
-        """Content hash of :meth:`json` (keys the build cache)."""
+        """Content hash of :meth:`json` (keys the firmware's builds; its first digits are the
+        firmware library's build id)."""
         return hashlib.sha256(json.dumps(self.json(), sort_keys=True).encode()).hexdigest()
+
+    @cached_property
+    def loop_sha256(self) -> str:
+        """Content hash of :meth:`loop_json` (keys the simulation's builds and the results
+        derived from the loop; computing it does not compute the firmware)."""
+        return hashlib.sha256(json.dumps(self.loop_json(), sort_keys=True).encode()).hexdigest()
 
 
 def _jsonable(a):

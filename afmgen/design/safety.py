@@ -12,9 +12,12 @@ largest stable Ts (:func:`afmgen.design.sampled.largest_stable_Ts`, searched onl
 
 Each number is asked of ``store(parts, compute)``, a cache of values derived from the
 description (``afmgen.run.build.checked`` passes the derived-results cache, under the same
-keys as ``afmgen.run.runtime.stable_step``); without it they are computed here. Either way
-a verdict is kept per process by the description's hash, so a check costs nothing the
-second time.
+keys as ``afmgen.run.runtime.stable_step``); without it they are computed here. The keys
+are the loop's hash (``loop_sha256``: the firmware is made from the same numbers), so a
+check without the firmware neither computes it nor needs more of the description than
+its Jacobian ``loop.J``, which a run-time record (``afmgen.run.record``) has too. Either
+way a verdict is kept per process, so a check costs nothing the second time. The
+extended-precision modules are imported only to compute a number.
 """
 
 from __future__ import annotations
@@ -23,11 +26,9 @@ import functools
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from afmgen.design import sampled, stability
-from afmgen.design.sampled import largest_stable_Ts, spectral_radius
-from afmgen.design.stability import eigenvalues
 from afmgen.errors import InputError
 from afmgen.files import source_fingerprint
+from afmgen.paths import PACKAGE_DIR
 
 # largest_stable_Ts searches from here (the cascade's bound, 2.7e-13 s, is below the
 # function's default of 1e-11 s); docs/firmware.md uses the same range.
@@ -69,7 +70,7 @@ class Verdict:
 def stability_fingerprint() -> str:
     """Fingerprint of the code that computes the stability numbers (part of their cache
     keys, so that editing it invalidates them)."""
-    return source_fingerprint(stability.__file__, sampled.__file__)
+    return source_fingerprint(PACKAGE_DIR / "design" / "stability.py", PACKAGE_DIR / "design" / "sampled.py")
 
 
 def _direct(parts: list[str], compute: Callable[[], Any]) -> Any:
@@ -81,7 +82,21 @@ _VERDICTS: dict[tuple[str, float, bool], Verdict] = {}
 
 def abscissa(desc) -> float:
     """Largest real part of the eigenvalues of the continuous loop's Jacobian [1/s]."""
+    from afmgen.design.stability import eigenvalues  # noqa: PLC0415  (mpmath, only on a cache miss)
+
     return max(float(ev.real.max()) for ev in eigenvalues(desc.loop.J))
+
+
+def _radius(desc, Ts: float) -> float:
+    from afmgen.design.sampled import spectral_radius  # noqa: PLC0415  (the firmware's design, only on a cache miss)
+
+    return spectral_radius(desc, Ts)
+
+
+def _largest_Ts(desc) -> float:
+    from afmgen.design.sampled import largest_stable_Ts  # noqa: PLC0415  (only for an unsafe design)
+
+    return largest_stable_Ts(desc, Ts_min=TS_MIN, Ts_max=TS_MAX)
 
 
 def _bound_text(h: float) -> str:
@@ -97,21 +112,22 @@ def check(desc, store: Store | None = None, firmware: bool = True) -> Verdict:
     continuous loop and, with ``firmware``, the sampled loop of the firmware library at
     its Ts (without it, ``radius`` is None)."""
     Ts = float(desc.scenario.Ts)
-    memo = (desc.sha256, Ts, firmware)
+    key = desc.loop_sha256
+    memo = (key, Ts, firmware)
     if memo in _VERDICTS:
         return _VERDICTS[memo]
     store = store or _direct
     name = desc.scenario.name
     code = stability_fingerprint()
-    a = float(store([desc.sha256, code, "abscissa"], lambda: abscissa(desc)))
-    r = float(store([desc.sha256, code, "sampled_radius", repr(Ts)], lambda: spectral_radius(desc, Ts))) if firmware else None
+    a = float(store([key, code, "abscissa"], lambda: abscissa(desc)))
+    r = float(store([key, code, "sampled_radius", repr(Ts)], lambda: _radius(desc, Ts))) if firmware else None
     reason, h = "", None
     if not firmware:
         if not a < 0:
             reason = f"the linearised closed loop is unstable (spectral abscissa {a:.4g} 1/s)"
     elif not (a < 0 and r < 1):
-        h = float(store([desc.sha256, code, "largest_stable_Ts", repr(TS_MIN), repr(TS_MAX)],
-                        lambda: largest_stable_Ts(desc, Ts_min=TS_MIN, Ts_max=TS_MAX)))
+        h = float(store([key, code, "largest_stable_Ts", repr(TS_MIN), repr(TS_MAX)],
+                        lambda: _largest_Ts(desc)))
         if not a < 0:
             reason = (f"the linearised closed loop is unstable (spectral abscissa {a:.4g} 1/s); "
                       f"{_bound_text(h)}")

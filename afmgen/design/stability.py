@@ -20,7 +20,6 @@ from __future__ import annotations
 
 from fractions import Fraction
 
-import mpmath as mp
 import numpy as np
 
 from afmgen.spec.tableaux import IMEX_DELTA, IMEX_GAMMA, INTEGRATORS
@@ -56,6 +55,8 @@ def _unique_blocks(J, L):
 
 def eigenvalues(J: np.ndarray) -> list[np.ndarray]:
     """Eigenvalues of J per axis block (x, y, z), in extended precision, as complex128."""
+    import mpmath as mp  # noqa: PLC0415  (a run from the caches needs axis_blocks alone)
+
     out = []
     with mp.workdps(_DPS):
         for idx in axis_blocks(J):
@@ -75,7 +76,9 @@ def stability_polynomial(method: str, z: complex) -> complex:
     return 1 + z * sum(complex(Fraction(b)) * k[j] for j, b in enumerate(tab.b))
 
 
-def _imex_radius(Jb: mp.matrix, Lb: mp.matrix, h: float) -> float:
+def _imex_radius(Jb, Lb, h: float) -> float:
+    import mpmath as mp  # noqa: PLC0415
+
     I = mp.eye(Jb.rows)
     h = mp.mpf(h)
     E = Jb - Lb
@@ -89,6 +92,8 @@ def _imex_radius(Jb: mp.matrix, Lb: mp.matrix, h: float) -> float:
 
 def spectral_radius(J: np.ndarray, L: np.ndarray, method: str, h: float) -> float:
     """Largest |amplification| of one step of size h on the linearised loop."""
+    import mpmath as mp  # noqa: PLC0415
+
     if method != "imex":
         return max(abs(stability_polynomial(method, h * lam)) for ev in eigenvalues(J) for lam in ev)
     with mp.workdps(_DPS):
@@ -98,6 +103,8 @@ def spectral_radius(J: np.ndarray, L: np.ndarray, method: str, h: float) -> floa
 def largest_stable_step(J: np.ndarray, L: np.ndarray, method: str, h_min: float = 1e-13, h_max: float = 1e-5) -> float:
     """Largest h such that the steps on a log grid from h_min up to h are all stable,
     refined by bisection (relative precision ~1e-3); 0 if h_min is already unstable."""
+    import mpmath as mp  # noqa: PLC0415
+
     tol = 1e-12
     if method != "imex":
         lams = np.concatenate(eigenvalues(J))

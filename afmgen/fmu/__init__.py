@@ -91,9 +91,10 @@ def _exporter_fingerprint() -> str:
 
 
 def guid(desc: Description, kind: str, float32: bool, warning: str = "") -> str:
-    """The FMU's GUID: a UUID made of the sha256 of the description's hash, the kind, the
-    precision, the --force warning and the exporter's code (templates and modules)."""
-    parts = [desc.sha256, kind, "float" if float32 else "double", warning, _exporter_fingerprint()]
+    """The FMU's GUID: a UUID made of the sha256 of the description's hash (the loop's,
+    ``loop_sha256``, for the kinds without the firmware), the kind, the precision, the
+    --force warning and the exporter's code (templates and modules)."""
+    parts = [desc.sha256 if kind == "controller" else desc.loop_sha256, kind, "float" if float32 else "double", warning, _exporter_fingerprint()]
     return "{" + str(uuid.UUID(hex=hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32])) + "}"
 
 
@@ -133,7 +134,7 @@ def _kind_sources(desc: Description, kind: str, float32: bool, warning: str) -> 
         names = (f"{p}_kernels.c", f"{p}_kernels.h") + ((f"{p}_sim.c", f"{p}_sim.h") if kind == "closed-loop" else ())
         files = {n: t for n, t in sim.sources(desc).items() if n in names}
     if warning:
-        j = desc.json()
+        j = desc.loop_json()
         files = {n: with_warning(t, j, warning) for n, t in files.items()}
     return files
 
@@ -142,7 +143,7 @@ def render(desc: Description, kind: str, float32: bool = False, warning: str = "
     """(sources ``{file name: text}`` without the FMI headers, modelDescription.xml text,
     GUID) of the FMU."""
     check_kind(kind, float32)
-    j = desc.json()
+    j = desc.json() if kind == "controller" else desc.loop_json()  # the firmware only where it runs
     p = c_name(desc.name)
     q = p + ("_f32" if float32 else "")
     ident = model_identifier(desc.name, kind, float32)
@@ -156,7 +157,7 @@ def render(desc: Description, kind: str, float32: bool = False, warning: str = "
         banner=banner(j, "c", warning), scenario=desc.name, kind=kind, p=p, P=p.upper(), q=q, Q=q.upper(),
         real="float" if float32 else "double", ctrl_header=f"{p}_ctrl{'_f32' if float32 else ''}.h",
         guid=g, nr=len(reals), ni=len(ints), off=offsets(vs), n_w=j["n_w"] if kind == "closed-loop" else facts.N_X + desc.loop.n_a,
-        n_y=len(j["firmware"]["y_index"]), Ts=c_literal(float(desc.scenario.Ts)), Ts_text=f"{desc.scenario.Ts:g}",
+        n_y=len(j["firmware"]["y_index"]) if kind == "controller" else 0, Ts=c_literal(float(desc.scenario.Ts)), Ts_text=f"{desc.scenario.Ts:g}",
         observer=j["observer"], z_b=c_literal(j["z_b"]), rk=rk,
         r_start=[("HUGE_VAL" if v.start == float("inf") else c_literal(v.start)) if v.start is not None else "0.0"
                  for v in reals],

@@ -93,7 +93,7 @@ def _x0_parameters(desc: Description, n: int, observer: bool = True) -> list[Var
     names = [n_ for n_, _, _ in _plant_names()]
     units = [u for _, u, _ in _plant_names()]
     docs = [f"initial {d}" for _, _, d in _plant_names()]
-    j = desc.json()
+    j = desc.loop_json()
     for s in j["observer_states"] if observer else []:
         for a in AXES:
             names.append(f"{s}_{a}")
@@ -167,7 +167,7 @@ def plant_variables(desc: Description) -> list[Variable]:
 
 
 def closed_loop_variables(desc: Description) -> list[Variable]:
-    j = desc.json()
+    j = desc.loop_json()
     ras = desc.model.raster
     out = _outputs_x(desc)
     for s in j["observer_states"]:

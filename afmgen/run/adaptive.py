@@ -14,17 +14,19 @@ from __future__ import annotations
 
 import hashlib
 import math
+from typing import TYPE_CHECKING
 
-import mpmath as mp
 import numpy as np
-import scipy.linalg as sla
-from mpmath.libmp import fone, fzero, mpf_add, mpf_mul, mpf_shift, mpf_sum, round_nearest, to_float
 
-from afmgen.design.description import Description
 from afmgen.design.stability import axis_blocks
 from afmgen.files import write_atomic
 from afmgen.run.derived import cache_root
 from afmgen.spec import facts
+from afmgen.spec.facts import observer_unit
+from afmgen.physics.observers import STATE_NAMES
+
+if TYPE_CHECKING:
+    from afmgen.design.description import Description
 
 LENGTH_SCALE = 1e-9  # m: the tip's scale in the thesis runs; the default atol is rtol times it
 RTOL_MIN = facts.RTOL_MIN
@@ -37,8 +39,8 @@ ETD_UP = 6
 def state_units(desc: Description) -> list[str]:
     """SI unit of every component of the loop's state w (plant, observer, amplifier, force loop)."""
     units = list(facts.PLANT_UNITS)
-    for name in desc.json()["observer_states"]:
-        units += [facts.observer_unit(name)] * 3
+    for name in STATE_NAMES[desc.loop.observer] if desc.loop.observer else ():
+        units += [observer_unit(name)] * 3
     units += ["V"] * desc.loop.n_a + ["m"] * desc.loop.n_s
     return units
 
@@ -102,7 +104,7 @@ def n_levels(span: float) -> int:
 
 
 _DPS = 34  # decimal digits of the tables' computation (mpmath's precision), rounded to double at the end
-_PREC = mp.libmp.dps_to_prec(_DPS)  # 116 bits: the significand of mpmath's numbers at _DPS digits
+_PREC = 116  # bits: mpmath.libmp.dps_to_prec(_DPS), the significand of mpmath's numbers at _DPS digits (tested)
 _TAYLOR_TERMS = 24  # of phi_k(Z) at the finest level, where ||Z|| <= 0.05 (balanced); those that cannot count are skipped
 _WIDE = 600  # bits: a matrix whose integers are longer goes on in mpmath's raw numbers (below)
 _BIG = 1 << 62
@@ -237,6 +239,8 @@ def _negligible(BP: np.ndarray, f: int, BS: np.ndarray) -> bool:
 
 def _raw(X: tuple) -> list:
     """X as rows of raw mpf (sign, odd mantissa, exponent, bit count)."""
+    from mpmath.libmp import fzero  # noqa: PLC0415  (mpmath only where a table is computed)
+
     rows = []
     for row in X[0].tolist():
         out = []
@@ -252,23 +256,33 @@ def _raw(X: tuple) -> list:
 
 
 def _raw_mul(X: list, Y: list) -> list:
+    from mpmath.libmp import mpf_mul, mpf_sum, round_nearest  # noqa: PLC0415
+
     cols = list(zip(*Y))
     return [[mpf_sum([mpf_mul(a, b) for a, b in zip(row, col)], _PREC, round_nearest) for col in cols] for row in X]
 
 
 def _raw_add(X: list, Y: list) -> list:
+    from mpmath.libmp import mpf_add, round_nearest  # noqa: PLC0415
+
     return [[mpf_add(a, b, _PREC, round_nearest) for a, b in zip(r, s)] for r, s in zip(X, Y)]
 
 
 def _raw_half(X: list, k: int) -> list:
+    from mpmath.libmp import mpf_shift  # noqa: PLC0415
+
     return [[mpf_shift(a, -k) for a in r] for r in X]
 
 
 def _raw_plus_one(X: list) -> list:
+    from mpmath.libmp import fone, mpf_add, round_nearest  # noqa: PLC0415
+
     return [[mpf_add(a, fone, _PREC, round_nearest) if i == j else a for j, a in enumerate(r)] for i, r in enumerate(X)]
 
 
 def _raw_doubles(Xs: list) -> np.ndarray:
+    from mpmath.libmp import round_nearest, to_float  # noqa: PLC0415
+
     return np.array([[[to_float(a, rnd=round_nearest) for a in r] for r in X] for X in Xs])
 
 
@@ -285,6 +299,8 @@ def _ladder_block(A: np.ndarray, span: float, levels: int) -> np.ndarray:
     phi_3(2z) = phi_3 / 4 + phi_2 (phi_1 + 1) / 8. Scaling and squaring of the augmented
     matrix in double overflows on the stiff observer blocks (|h lambda| up to 1e6); this
     does not."""
+    import scipy.linalg as sla  # noqa: PLC0415  (only where a table is computed)
+
     n = A.shape[0]
     out = np.zeros((levels + 1, 4, n, n))
     As, (sc, _) = sla.matrix_balance(A, permute=False, separate=True)  # S^-1 A S, S = diag(sc): powers of two

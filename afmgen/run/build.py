@@ -38,15 +38,20 @@ import shutil
 import subprocess
 import tempfile
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
+from typing import TYPE_CHECKING, Union
 
 from afmgen.design import safety
-from afmgen.design.description import Description
 from afmgen.errors import BuildError
-from afmgen.files import source_fingerprint
+from afmgen.files import installed_version, source_fingerprint
 from afmgen.paths import PACKAGE_DIR, TEMPLATE_DIR
 from afmgen.run.derived import cache_root, cached
+
+if TYPE_CHECKING:
+    from afmgen.design.description import Description
+    from afmgen.run.record import RunRecord
+
+    Described = Union[Description, RunRecord]
 
 CFLAGS = ["-O2", "-std=c99", "-fPIC", "-ffp-contract=off"]
 QUICK_CFLAGS = ["-O0", "-std=c99", "-fPIC", "-ffp-contract=off"]
@@ -98,7 +103,7 @@ def _printer_fingerprint() -> str:
     if _PRINTER is None:
         files = [f for pattern in PRINTER_SOURCES for f in sorted(PACKAGE_DIR.glob(pattern))]
         files += sorted(TEMPLATE_DIR.glob("*.j2"))
-        _PRINTER = hashlib.sha256((source_fingerprint(*files) + metadata.version("casadi")).encode()).hexdigest()
+        _PRINTER = hashlib.sha256((source_fingerprint(*files) + installed_version("casadi")).encode()).hexdigest()
     return _PRINTER
 
 
@@ -132,12 +137,16 @@ def flags(target: str = "sim", quick: bool = False) -> list[str]:
     return QUICK_CFLAGS if quick else CFLAGS
 
 
-def cache_key(desc: Description, target: str = "sim", quick: bool = False) -> str:
-    """The build cache key of a scenario: (description, target, printer, compiler, flags)."""
+def cache_key(desc: Described, target: str = "sim", quick: bool = False) -> str:
+    """The build cache key of a scenario: (description, target, printer, compiler, flags).
+    The simulation's targets ("sim", "ensemble") hold no firmware, so their key is the
+    loop's hash (``loop_sha256``, which a run-time record has as well); "sampled" compiles
+    the firmware and takes the whole description's (``sha256``)."""
     cc = compiler()
     if cc not in _IDENTITY:
         _IDENTITY[cc] = _compiler_identity(cc)
-    parts = [desc.sha256, _printer_fingerprint(), _IDENTITY[cc], target, " ".join(flags(target, quick))]
+    what = desc.sha256 if target == "sampled" else desc.loop_sha256
+    parts = [what, _printer_fingerprint(), _IDENTITY[cc], target, " ".join(flags(target, quick))]
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
 
 
@@ -241,15 +250,18 @@ def run_compiler(flags: list[str], folder: Path, sources: list[str], out: Path, 
     return [cc, *flags, *mode, "-o", out.name, *sources, *libs]
 
 
-def checked(desc: Description, firmware: bool = True) -> safety.Verdict:
+def checked(desc: Described, firmware: bool = True) -> safety.Verdict:
     """``afmgen.design.safety.check`` with its numbers kept in the derived-results cache
     (the abscissa under the key ``afmgen.run.runtime.stable_step`` uses)."""
     return safety.check(desc, cached, firmware=firmware)
 
 
-def ensure_built(desc: Description, force: bool = False, target: str = "sim", quick: bool = False) -> Built:
+def ensure_built(desc: Described, force: bool = False, target: str = "sim", quick: bool = False) -> Built:
     """Return the compiled scenario, generating and compiling it only on a cache miss
-    (``quick``: unoptimised, for short runs; see the module doc).
+    (``quick``: unoptimised, for short runs; see the module doc). ``desc`` is a
+    Description, or for the simulation's targets a run-time record
+    (``afmgen.run.record``), whose description is built only on a miss. The simulation's
+    targets render the simulation's files alone (no firmware: it is not computed).
 
     A design whose continuous loop is unstable (``checked``) raises InputError unless
     ``force``; forced, its files carry the warning in their banners. The "sim" library
@@ -273,12 +285,16 @@ def ensure_built(desc: Description, force: bool = False, target: str = "sim", qu
         hit = _valid(entry)  # another process may have built it while we waited
         if hit is not None:
             return hit
-        from afmgen.codegen import code_hash, render  # noqa: PLC0415  (the printer, only on a miss)
+        from afmgen.codegen import code_hash, render, render_simulation  # noqa: PLC0415  (the printer, only on a miss)
         from afmgen.codegen.sampled import sources as sampled_sources  # noqa: PLC0415
 
-        files = render(desc, warning)
+        from afmgen.run.record import RunRecord  # noqa: PLC0415
+
+        full = desc.description() if isinstance(desc, RunRecord) else desc  # a record: its description now
         if target == "sampled":
-            files = {**files, **sampled_sources(desc)}
+            files = {**render(full, warning), **sampled_sources(full)}
+        else:
+            files = render_simulation(full, warning)
         tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=root))
         try:
             for name, text in files.items():

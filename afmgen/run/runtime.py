@@ -15,19 +15,18 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Union
 
 import numpy as np
 
-from afmgen.design.description import Description, describe
-from afmgen.design.stability import eigenvalues, largest_stable_step
 from afmgen.errors import InputError, SimulationFault
 from afmgen.files import check_out_file, write_atomic
-from afmgen.design.loop import P_SETTLE
 from afmgen.physics.model import raster_reference, raster_voltage_need, scan_reference, shortest_line_period
 from afmgen.physics.observers import STATE_NAMES
 from afmgen.design.safety import stability_fingerprint
 from afmgen.run.build import Built, cache_key, ensure_built
 from afmgen.run.derived import cached
+from afmgen.run.record import RunRecord, record
 from afmgen.run import adaptive as ad
 from afmgen.spec import facts
 from afmgen.spec.facts import SimStatus
@@ -48,6 +47,13 @@ META_UNITS = {
     "reference_parameters.line_period": "s", "reference_parameters.line_step_y": "m",
 }
 STATUS_TEXT = {int(s): s.text for s in SimStatus if s is not SimStatus.OK}  # the C loop's faults, in words
+
+if TYPE_CHECKING:
+    from afmgen.design.description import Description
+
+# What the run stage reads of a scenario: its Description, or the run-time record of it
+# (afmgen.run.record), which a run on a warm cache reads from disk instead of designing.
+Described = Union["Description", RunRecord]
 
 
 @dataclass
@@ -211,7 +217,7 @@ def saturation_bound(model: ModelFile, reference: str, quick_build: bool = False
     It is kept in the derived-results cache, keyed by the source's description
     (``quick_build``: as for :func:`simulate`, for the source's build)."""
     sec = model.output_feedback
-    src = describe(model, sec.saturation_source)
+    src = record(model, sec.saturation_source)
 
     def peak():
         return simulate(model, src.name, reference=reference, quick_build=quick_build).meta["peak_abs_u"]
@@ -219,25 +225,38 @@ def saturation_bound(model: ModelFile, reference: str, quick_build: bool = False
     return sec.saturation_margin * np.array(cached([cache_key(src), "peak_u_every_step", reference], peak), dtype=float)
 
 
-def stable_step(desc: Description, integrator: str) -> tuple[float, float]:
+def _abscissa(J: np.ndarray) -> float:
+    from afmgen.design.stability import eigenvalues  # noqa: PLC0415  (mpmath, only on a cache miss)
+
+    return max(float(ev.real.max()) for ev in eigenvalues(J))
+
+
+def _largest_stable_step(J: np.ndarray, L: np.ndarray, integrator: str) -> float:
+    from afmgen.design.stability import largest_stable_step  # noqa: PLC0415  (mpmath, only on a cache miss)
+
+    return largest_stable_step(J, L, integrator)
+
+
+def stable_step(desc: Described, integrator: str) -> tuple[float, float]:
     """(largest stable step [s] of ``integrator``, largest real part of the eigenvalues
     [1/s]) of the scenario's linearised loop (afmgen.design.stability), computed once per
-    description and kept in the derived-results cache."""
+    loop (keyed by ``loop_sha256``) and kept in the derived-results cache."""
     J, L = desc.loop.J, desc.loop.L
     code = stability_fingerprint()
+    key = desc.loop_sha256
     method = facts.INTEGRATOR[integrator]
     if method.name == "etd3":  # J itself is integrated exactly: the linearised loop is stable at every step
-        a = cached([desc.sha256, code, "abscissa"], lambda: max(float(ev.real.max()) for ev in eigenvalues(J)))
+        a = cached([key, code, "abscissa"], lambda: _abscissa(J))
         return float("inf"), float(a)
     integrator = method.fixed or integrator  # DOPRI54 steps with the dopri5 tableau
-    h = cached([desc.sha256, code, "largest_stable_step", integrator], lambda: largest_stable_step(J, L, integrator))
-    a = cached([desc.sha256, code, "abscissa"], lambda: max(float(ev.real.max()) for ev in eigenvalues(J)))
+    h = cached([key, code, "largest_stable_step", integrator], lambda: _largest_stable_step(J, L, integrator))
+    a = cached([key, code, "abscissa"], lambda: _abscissa(J))
     return float(h), float(a)
 
 
 def simulator(model: ModelFile, scenario: str):
     """The compiled closed loop of ``scenario`` (built on first use) and its build info."""
-    built = ensure_built(describe(model, scenario))
+    built = ensure_built(record(model, scenario))
     return _load_wrapper(built), built
 
 
@@ -313,7 +332,9 @@ def simulate(
         raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
     if reference == "raster" and scan is None:
         check_raster_voltage(model)
-    desc = describe(model, scenario, scan=scan[0] if scan else None)
+    # what the run reads of the description: from the disk cache when this model file and
+    # afmgen's design code were described before (afmgen.run.record), else designed now
+    desc = record(model, scenario, scan=scan[0] if scan else None)
     n_w = desc.loop.n_w
     x0 = desc.x0 if x0 is None else np.asarray(x0, dtype=float)
     if x0.shape != (n_w,):
@@ -351,6 +372,8 @@ def simulate(
     t = np.concatenate([p["t"] for p in parts])
     rec = {k: np.concatenate([p[k] for p in parts]) for k in ("x", "u", "f_ts")}
     if scan:  # the lateral reference of the frame; z* is the loop's own (the surface or the force loop)
+        from afmgen.design.loop import P_SETTLE  # noqa: PLC0415  (an imaging run: its description is built)
+
         lat = scan_reference(t, *p_ref[0:3], p_ref[P_SETTLE], np)
         ref = np.column_stack([lat[0], lat[1], 0 * t, lat[2], lat[3], 0 * t]) if len(t) else np.zeros((0, 6))
     else:
@@ -509,7 +532,11 @@ def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, 
     t_out = ad.output_times(n_steps, dt, record_every)
     t_stop = float(t_out[-1])
     atol_w = ad.atol_vector(desc, atol, observer=integrator != "etd3")
-    settle = float(p_ref[P_SETTLE]) if scan else None
+    settle = None
+    if scan:
+        from afmgen.design.loop import P_SETTLE  # noqa: PLC0415  (an imaging run: its description is built)
+
+        settle = float(p_ref[P_SETTLE])
     breaks = ad.reference_breaks(p_ref, 0.0, t_stop, settle)
     ctl = np.zeros(11)
     etd = etd_last = None
@@ -562,7 +589,7 @@ def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, 
     return dict(parts=parts, status=status, steps=steps, points=max(points, 1), fold=fold, fault=fault, meta=meta)
 
 
-def amp_index(desc: Description) -> slice:
+def amp_index(desc: Described) -> slice:
     """Where the amplifier's output u_a sits in the loop's state w (empty without a bandwidth)."""
     k = desc.loop.n_w - desc.loop.n_s - desc.loop.n_a
     return slice(k, k + desc.loop.n_a)
