@@ -67,3 +67,19 @@ def test_numpy_output_feedback_loop_equals_generated(model, scenario):
     x_c = case.run_c("rk4", dt, 500)
     scale = np.repeat(np.max(np.abs(x_c[:12].reshape(4, 3)), axis=1), 3)
     assert np.max(np.abs(x_np[:12] - x_c[:12]) / scale) < 1e-8
+
+
+def test_import_seconds_adds_the_top_level_imports():
+    report = ("import time: self [us] | cumulative | imported package\n"
+              "import time:       100 |        150 |   afmgen.errors\n"
+              "import time:       200 |       1000 | afmgen\n"
+              "import time:        50 |       2500 | numpy\n"
+              "something else on stderr\n")
+    assert bench.import_seconds(report) == pytest.approx(3500e-6)
+
+
+def test_render_first_run_lists_both_runs_and_the_goal():
+    row = {"command": "afmgen simulate x", "peer": "peer p", "ours": {"wall_s": 0.2, "import_s": 0.1},
+           "theirs": {"wall_s": 2.0, "import_s": 1.0}, "speedup": 10.0, "goal": 5.0}
+    text = "\n".join(bench.render_first_run({"rows": [row], "repeats": 3, "python_s": 0.02}))
+    assert "| `afmgen simulate x` | 0.200 | 0.100 | peer p | 2.000 | 1.000 | 10.0x (5x) |" in text

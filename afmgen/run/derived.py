@@ -34,15 +34,19 @@ def cache_root() -> Path:
 _READ: dict[tuple[str, str], str] = {}  # (cache folder, key) -> the JSON text this process read or wrote
 
 
+def entry(parts: list[str]) -> Path:
+    """The file that holds the value of ``parts``: ``<cache>/derived/<sha256 of parts>.json``."""
+    return cache_root() / "derived" / f"{hashlib.sha256(chr(0).join(parts).encode()).hexdigest()}.json"
+
+
 def cached(parts: list[str], compute: Callable[[], Any]) -> Any:
     """The JSON value stored under the hash of ``parts``, computed and stored on a miss (a
     fresh object on every call; the text is kept per process, as the key fixes the value)."""
-    key = hashlib.sha256("\0".join(parts).encode()).hexdigest()
-    folder = cache_root() / "derived"
+    path = entry(parts)
+    folder, key = path.parent, path.stem
     text = _READ.get((str(folder), key))
     if text is not None:
         return json.loads(text)
-    path = folder / f"{key}.json"
     try:
         text = path.read_text()
         value = json.loads(text)

@@ -17,10 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from afmgen.design.description import describe
 from afmgen.errors import BuildError, InputError, SimulationFault
 from afmgen.physics.model import initial_state
 from afmgen.run.metrics import composite_cost, settling_time
+from afmgen.run.record import record
 from afmgen.run.runtime import simulate
 from afmgen.spec.facts import SimStatus
 from afmgen.spec.schema import with_changes
@@ -69,11 +69,12 @@ def _variant(model: ModelFile, build: tuple, label: str) -> ModelFile:
 def initial_vector(variant: ModelFile, scenario: str, initial: tuple) -> np.ndarray | None:
     """x0 of a run whose initial state changes by ``initial`` (None: the variant's own):
     the plant part from the variant with those changes (Table 3.2's coordinates through
-    ``initial_state``), the observer and amplifier states at 0 as ``describe`` has them."""
+    ``initial_state``), the observer and amplifier states at 0 as ``describe`` has them
+    (read from the run-time record, afmgen.run.record)."""
     if not initial:
         return None
     full = with_changes(variant, dict(initial), "initial state")
-    x0 = describe(variant, scenario).x0.copy()
+    x0 = record(variant, scenario).x0.copy()
     x0[0:12] = initial_state(full)
     return x0
 

@@ -331,6 +331,82 @@ def generate_command(tmp: Path, repeats: int) -> dict:
     return {"wall_s": float(np.median(walls)), "repeats": repeats, "note": ""}
 
 
+# The first-run table: commands a user types, each in a fresh process on a warm cache
+# (its build, run-time record and derived results stored by a first call), against its
+# peer; (label, peer label, our command, the peer's command, the speed-up aimed at).
+FIRST_RUN = (
+    ("nonlinear, raster, 5 ms, auto at rtol 1e-8", "the same with --integrator rk4 --dt 1e-9",
+     ["simulate", "nonlinear", "--reference", "raster", "--t-end", "5e-3", "--rtol", "1e-8", "--quiet"],
+     ["afmgen.cli", "simulate", "nonlinear", "--reference", "raster", "--t-end", "5e-3", "--integrator", "rk4",
+      "--dt", "1e-9", "--quiet"], 5.0),
+    ("combined-hgo, zero, 2 ms, etd3 at rtol 1e-6", "a scipy solve_ivp Radau script (rtol 1e-6, CasADi RHS and Jacobian)",
+     ["simulate", "combined-hgo", "--reference", "zero", "--t-end", "2e-3", "--rtol", "1e-6", "--quiet"],
+     ["afmgen.tools.radau_peer", "--scenario", "combined-hgo", "--reference", "zero", "--t-end", "2e-3",
+      "--rtol", "1e-6"], 10.0),
+)
+
+
+def import_seconds(stderr: str) -> float:
+    """The total of ``python -X importtime``'s report: the cumulative times [s] of the
+    top-level imports (the lines whose module name is not indented)."""
+    total = 0
+    for line in stderr.splitlines():
+        if line.startswith("import time:") and line.count("|") == 2:
+            _, cumulative, name = line[len("import time:"):].split("|")
+            if cumulative.strip().isdigit() and not name.startswith("  "):
+                total += int(cumulative)
+    return total * 1e-6
+
+
+def _fresh(module_args: list[str], importtime: bool = False) -> tuple[float, str]:
+    """(wall time [s] of ``python -m MODULE ARGS`` in a fresh process, its stderr)."""
+    cmd = [sys.executable, *(["-X", "importtime"] if importtime else []), "-m", *module_args]
+    t = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=REPO_ROOT)
+    wall = time.perf_counter() - t
+    if r.returncode != 0:
+        raise RuntimeError(f"{' '.join(module_args[:3])}: exit {r.returncode}: {r.stderr.strip()[-300:]}")
+    return wall, r.stderr
+
+
+def first_run(repeats: int) -> dict:
+    """Wall time and import time (``-X importtime`` total) of a fresh process on a warm
+    cache, medians of ``repeats`` runs each (one warming call first), for each command of
+    FIRST_RUN and its peer; and of ``python -c pass``, the interpreter alone."""
+    def measure(args):
+        _fresh(args)  # fills the caches (build, record, derived results)
+        walls = [_fresh(args)[0] for _ in range(repeats)]
+        imports = [import_seconds(_fresh(args, importtime=True)[1]) for _ in range(repeats)]
+        return {"wall_s": statistics.median(walls), "import_s": statistics.median(imports)}
+
+    rows = []
+    for label, peer_label, ours, peer, goal in FIRST_RUN:
+        a, b = measure(["afmgen.cli", *ours]), measure(peer)
+        rows.append({"label": label, "peer": peer_label, "command": "afmgen " + " ".join(ours),
+                     "peer_command": "python -m " + " ".join(peer), "ours": a, "theirs": b,
+                     "speedup": b["wall_s"] / a["wall_s"], "goal": goal})
+    bare = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "pass"], check=True)
+        bare.append(time.perf_counter() - t)
+    return {"rows": rows, "repeats": repeats, "python_s": statistics.median(bare)}
+
+
+def render_first_run(fr: dict) -> list[str]:
+    out = [f"## First run: a fresh process on a warm cache (medians of {fr['repeats']})", "",
+           "Each command once to fill the caches, then timed in new processes: wall time of the whole process, and "
+           "its import time (the total of `python -X importtime`, measured in separate runs). "
+           f"`python -c pass` alone takes {fr['python_s']:.3f} s.", "",
+           "| run | wall [s] | imports [s] | peer | peer wall [s] | peer imports [s] | speed-up (goal) |",
+           "|---|---|---|---|---|---|---|"]
+    for r in fr["rows"]:
+        a, b = r["ours"], r["theirs"]
+        out.append(f"| `{r['command']}` | {a['wall_s']:.3f} | {a['import_s']:.3f} | {r['peer']} | {b['wall_s']:.3f} | "
+                   f"{b['import_s']:.3f} | {r['speedup']:.1f}x ({r['goal']:g}x) |")
+    return out + [""]
+
+
 def machine() -> dict:
     cpu = ""
     try:
@@ -437,6 +513,8 @@ def render(results: dict) -> str:
         f"{' (--quick)' if results['quick'] else ''}; see afmgen/tools/bench.py for what each row measures.",
         "",
     ]
+    if results.get("first_run") is not None:
+        out += render_first_run(results["first_run"])
     gen = results.get("generate_command")
     if gen is not None:
         out += ["`afmgen generate`, all scenarios, fresh process: "
@@ -505,6 +583,8 @@ def main(quick: bool = False, out_dir: Path | None = None) -> dict:
             d.mkdir()
             results["scenarios"].append(bench_scenario(model, scenario, quick, d))
         results["generate_command"] = generate_command(Path(tmp), results["repeats"])
+        print("first run ...", file=sys.stderr, flush=True)
+        results["first_run"] = first_run(3 if quick else 7)
         print("scan ...", file=sys.stderr, flush=True)
         results["scan"] = bench_scan(model, quick)
         print("sweep ...", file=sys.stderr, flush=True)
