@@ -164,3 +164,24 @@ def test_installed_versions_are_the_packages_own():
     assert installed_version("casadi") == casadi.__version__
     assert installed_version("numpy") == numpy.__version__
     assert installed_version("no-such-package-here") == ""
+
+
+@pytest.mark.parametrize("settle", [None, 3e-4])
+def test_reference_breaks_are_the_sorted_unique_corners(settle):
+    from afmgen.run import adaptive as ad
+
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        period = rng.uniform(1e-4, 2e-3)
+        t0, t1 = sorted(rng.uniform(0, 2e-2, 2))
+        p = np.array([1e-8, period, 1e-9])
+        if settle is None:
+            q = period / 4
+            want = np.unique(np.arange(np.floor(t0 / q), np.ceil(t1 / q) + 1) * q)
+        else:
+            q = period / 2
+            k = np.arange(max(0, np.floor((t0 - settle) / q)), np.ceil((t1 - settle) / q) + 1)
+            want = np.unique(settle + k * q)
+        want = want[(want > t0) & (want < t1)]
+        got = ad.reference_breaks(p, t0, t1, settle)
+        assert got.dtype == want.dtype and np.array_equal(got, want)

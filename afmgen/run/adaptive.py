@@ -94,7 +94,10 @@ def reference_breaks(p: np.ndarray, t0: float, t1: float, settle: float | None =
         q = period / 2.0
         k = np.arange(max(0, math.floor((t0 - settle) / q)), math.ceil((t1 - settle) / q) + 1)
         t = settle + k * q
-    return np.unique(t[(t > t0) & (t < t1)])
+    # t is sorted (k ascends, and rounding keeps the order): unique by dropping repeats,
+    # as np.unique would, without its import of numpy.ma (14 ms in a fresh process)
+    t = t[(t > t0) & (t < t1)]
+    return t[np.concatenate([[True], t[1:] != t[:-1]])] if len(t) else t
 
 
 def n_levels(span: float) -> int:

@@ -361,8 +361,9 @@ def import_seconds(stderr: str) -> float:
 def _fresh(module_args: list[str], importtime: bool = False) -> tuple[float, str]:
     """(wall time [s] of ``python -m MODULE ARGS`` in a fresh process, its stderr)."""
     cmd = [sys.executable, *(["-X", "importtime"] if importtime else []), "-m", *module_args]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}  # Python's default: bytecode cached
     t = time.perf_counter()
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=REPO_ROOT)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=REPO_ROOT, env=env)
     wall = time.perf_counter() - t
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(module_args[:3])}: exit {r.returncode}: {r.stderr.strip()[-300:]}")
@@ -386,9 +387,10 @@ def first_run(repeats: int) -> dict:
                      "peer_command": "python -m " + " ".join(peer), "ours": a, "theirs": b,
                      "speedup": b["wall_s"] / a["wall_s"], "goal": goal})
     bare = []
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     for _ in range(repeats):
         t = time.perf_counter()
-        subprocess.run([sys.executable, "-c", "pass"], check=True)
+        subprocess.run([sys.executable, "-c", "pass"], check=True, env=env)
         bare.append(time.perf_counter() - t)
     return {"rows": rows, "repeats": repeats, "python_s": statistics.median(bare)}
 
@@ -396,7 +398,8 @@ def first_run(repeats: int) -> dict:
 def render_first_run(fr: dict) -> list[str]:
     out = [f"## First run: a fresh process on a warm cache (medians of {fr['repeats']})", "",
            "Each command once to fill the caches, then timed in new processes: wall time of the whole process, and "
-           "its import time (the total of `python -X importtime`, measured in separate runs). "
+           "its import time (the total of `python -X importtime`, measured in separate runs), with Python's "
+           "bytecode cache on (as by default; PYTHONDONTWRITEBYTECODE is dropped for these processes). "
            f"`python -c pass` alone takes {fr['python_s']:.3f} s.", "",
            "| run | wall [s] | imports [s] | peer | peer wall [s] | peer imports [s] | speed-up (goal) |",
            "|---|---|---|---|---|---|---|"]
