@@ -185,3 +185,20 @@ def test_reference_breaks_are_the_sorted_unique_corners(settle):
         want = want[(want > t0) & (want < t1)]
         got = ad.reference_breaks(p, t0, t1, settle)
         assert got.dtype == want.dtype and np.array_equal(got, want)
+
+
+def test_a_closed_loop_fmu_never_designs_the_firmware(model, tmp_path, monkeypatch):
+    import afmgen.design.sampled as S
+    from afmgen.design.description import describe
+    from afmgen.fmu import export
+
+    def refuse(*_a, **_k):
+        raise AssertionError("the firmware's sampled-data design was computed")
+
+    for name in ("firmware_design", "internal", "discretise", "maps"):
+        monkeypatch.setattr(S, name, refuse)
+    monkeypatch.setenv("AFMGEN_CACHE_DIR", str(tmp_path))
+    d = describe(_variant(model, "closed-loop fmu, no firmware"), "nonlinear")
+    fmu = export(d, "closed-loop")
+    assert fmu.data[:2] == b"PK" and "nonlinear_sim.c" in fmu.sources
+    assert "firmware" not in d.__dict__ and "_json" not in d.__dict__ and "sha256" not in d.__dict__
