@@ -12,6 +12,7 @@ docs/integrators.md says why each choice is made.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 from typing import TYPE_CHECKING
@@ -19,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from afmgen.design.stability import axis_blocks
-from afmgen.files import write_atomic
+from afmgen.files import installed_version, source_fingerprint, write_atomic
 from afmgen.run.derived import cache_root
 from afmgen.spec import facts
 from afmgen.spec.facts import observer_unit
@@ -379,7 +380,8 @@ def _cached_ladder(A: np.ndarray, span: float, levels: int) -> np.ndarray:
     (``<cache>/derived/<key>.npy``: a block, not the whole loop, so a sweep of many plants
     stores kilobytes per plant) and for the process."""
     A = np.ascontiguousarray(A, dtype=float)
-    key = hashlib.sha256(b"etd3-ladder-v1\0" + A.tobytes() + np.array([span, levels], dtype=float).tobytes()).hexdigest()
+    key = hashlib.sha256(b"etd3-ladder-v1\0" + _table_code() + repr(A.shape).encode() + A.tobytes()
+                         + np.array([span, levels], dtype=float).tobytes()).hexdigest()
     if key in _MEMO:
         return _MEMO[key]
     path = cache_root() / "derived" / f"{key}.npy"
@@ -398,13 +400,45 @@ def _cached_ladder(A: np.ndarray, span: float, levels: int) -> np.ndarray:
     return lad
 
 
-def etd_pair(desc: Description, span: float, levels: int) -> np.ndarray:
+@functools.cache
+def _table_code() -> bytes:
+    """What computes the tables, for their cache keys: this module's source and the
+    versions of mpmath (its arithmetic), scipy (the balancing) and numpy."""
+    versions = " ".join(f"{n}={installed_version(n)}" for n in ("mpmath", "scipy", "numpy"))
+    return (source_fingerprint(__file__) + "\0" + versions + "\0").encode()
+
+
+def etd_pair(desc, span: float, levels: int) -> np.ndarray:
     """(2, levels + 1, 5, n, n): the tables of J, then of L (the loop's Jacobian with the
     input held), the two linear parts the exponential method switches between per axis
-    (the command inside its bounds, or clipped); kept for the process like etd_tables."""
+    (the command inside its bounds, or clipped); kept for the process like etd_tables,
+    and on disk (``<cache>/derived/<key>.npy``, keyed by J, L, span, levels and the
+    tables' code), so that a later process reads the pair instead of assembling it.
+    ``desc``: a Description or a run-time record (afmgen.run.record)."""
     J, L = (np.ascontiguousarray(m, dtype=float) for m in (desc.loop.J, desc.loop.L))
-    return _kept(b"etd3-pair", (J, L, span, levels),
-                 lambda: np.stack([etd_tables(J, span, levels), etd_tables(L, span, levels)]))
+    return _kept(b"etd3-pair", (J, L, span, levels), lambda: _stored_pair(J, L, span, levels))
+
+
+def _stored_pair(J: np.ndarray, L: np.ndarray, span: float, levels: int) -> np.ndarray:
+    h = hashlib.sha256(b"etd3-pair-v1\0" + _table_code() + repr(J.shape).encode())
+    for x in (J, L, np.array([span, levels], dtype=float)):
+        h.update(x.tobytes())
+    path = cache_root() / "derived" / f"{h.hexdigest()}.npy"
+    shape = (2, levels + 1, 5, *J.shape)
+    try:
+        pair = np.load(path)
+        if pair.shape != shape or pair.dtype != np.float64:
+            raise ValueError("stale")
+        return pair
+    except (OSError, ValueError):
+        pass
+    pair = np.stack([etd_tables(J, span, levels), etd_tables(L, span, levels)])
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(path, lambda fh: np.save(fh, pair))
+    except OSError:
+        pass  # a read-only cache only costs the assembly
+    return pair
 
 
 def etd_tables(J: np.ndarray, span: float, levels: int) -> np.ndarray:
