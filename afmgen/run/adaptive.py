@@ -12,19 +12,23 @@ docs/integrators.md says why each choice is made.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
+from typing import TYPE_CHECKING
 
-import mpmath as mp
 import numpy as np
-from mpmath.libmp import fone, fzero, mpf_add, mpf_mul, mpf_shift, mpf_sum, round_nearest, to_float
 
 from afmgen import exact
-from afmgen.design.description import Description
 from afmgen.design.stability import axis_blocks
-from afmgen.files import write_atomic
+from afmgen.files import installed_version, source_fingerprint, write_atomic
 from afmgen.run.derived import cache_root
 from afmgen.spec import facts
+from afmgen.spec.facts import observer_unit
+from afmgen.physics.observers import STATE_NAMES
+
+if TYPE_CHECKING:
+    from afmgen.design.description import Description
 
 LENGTH_SCALE = 1e-9  # m: the tip's scale in the thesis runs; the default atol is rtol times it
 RTOL_MIN = facts.RTOL_MIN
@@ -37,8 +41,8 @@ ETD_UP = 6
 def state_units(desc: Description) -> list[str]:
     """SI unit of every component of the loop's state w (plant, observer, amplifier, force loop)."""
     units = list(facts.PLANT_UNITS)
-    for name in desc.json()["observer_states"]:
-        units += [facts.observer_unit(name)] * 3
+    for name in STATE_NAMES[desc.loop.observer] if desc.loop.observer else ():
+        units += [observer_unit(name)] * 3
     units += ["V"] * desc.loop.n_a + ["m"] * desc.loop.n_s
     return units
 
@@ -92,7 +96,10 @@ def reference_breaks(p: np.ndarray, t0: float, t1: float, settle: float | None =
         q = period / 2.0
         k = np.arange(max(0, math.floor((t0 - settle) / q)), math.ceil((t1 - settle) / q) + 1)
         t = settle + k * q
-    return np.unique(t[(t > t0) & (t < t1)])
+    # t is sorted (k ascends, and rounding keeps the order): unique by dropping repeats,
+    # as np.unique would, without its import of numpy.ma (14 ms in a fresh process)
+    t = t[(t > t0) & (t < t1)]
+    return t[np.concatenate([[True], t[1:] != t[:-1]])] if len(t) else t
 
 
 def n_levels(span: float) -> int:
@@ -102,7 +109,7 @@ def n_levels(span: float) -> int:
 
 
 _DPS = 34  # decimal digits of the tables' computation (mpmath's precision), rounded to double at the end
-_PREC = mp.libmp.dps_to_prec(_DPS)  # 116 bits: the significand of mpmath's numbers at _DPS digits
+_PREC = 116  # bits: mpmath.libmp.dps_to_prec(_DPS), the significand of mpmath's numbers at _DPS digits (tested)
 _TAYLOR_TERMS = 24  # of phi_k(Z) at the finest level, where ||Z|| <= 0.05 (balanced); those that cannot count are skipped
 _WIDE = 600  # bits: a matrix whose integers are longer goes on in mpmath's raw numbers (below)
 _BIG = 1 << 62
@@ -237,6 +244,8 @@ def _negligible(BP: np.ndarray, f: int, BS: np.ndarray) -> bool:
 
 def _raw(X: tuple) -> list:
     """X as rows of raw mpf (sign, odd mantissa, exponent, bit count)."""
+    from mpmath.libmp import fzero  # noqa: PLC0415  (mpmath only where a table is computed)
+
     rows = []
     for row in X[0].tolist():
         out = []
@@ -252,23 +261,33 @@ def _raw(X: tuple) -> list:
 
 
 def _raw_mul(X: list, Y: list) -> list:
+    from mpmath.libmp import mpf_mul, mpf_sum, round_nearest  # noqa: PLC0415
+
     cols = list(zip(*Y))
     return [[mpf_sum([mpf_mul(a, b) for a, b in zip(row, col)], _PREC, round_nearest) for col in cols] for row in X]
 
 
 def _raw_add(X: list, Y: list) -> list:
+    from mpmath.libmp import mpf_add, round_nearest  # noqa: PLC0415
+
     return [[mpf_add(a, b, _PREC, round_nearest) for a, b in zip(r, s)] for r, s in zip(X, Y)]
 
 
 def _raw_half(X: list, k: int) -> list:
+    from mpmath.libmp import mpf_shift  # noqa: PLC0415
+
     return [[mpf_shift(a, -k) for a in r] for r in X]
 
 
 def _raw_plus_one(X: list) -> list:
+    from mpmath.libmp import fone, mpf_add, round_nearest  # noqa: PLC0415
+
     return [[mpf_add(a, fone, _PREC, round_nearest) if i == j else a for j, a in enumerate(r)] for i, r in enumerate(X)]
 
 
 def _raw_doubles(Xs: list) -> np.ndarray:
+    from mpmath.libmp import round_nearest, to_float  # noqa: PLC0415
+
     return np.array([[[to_float(a, rnd=round_nearest) for a in r] for r in X] for X in Xs])
 
 
@@ -360,7 +379,8 @@ def _cached_ladder(A: np.ndarray, span: float, levels: int) -> np.ndarray:
     (``<cache>/derived/<key>.npy``: a block, not the whole loop, so a sweep of many plants
     stores kilobytes per plant) and for the process."""
     A = np.ascontiguousarray(A, dtype=float)
-    key = hashlib.sha256(b"etd3-ladder-v1\0" + A.tobytes() + np.array([span, levels], dtype=float).tobytes()).hexdigest()
+    key = hashlib.sha256(b"etd3-ladder-v1\0" + _table_code() + repr(A.shape).encode() + A.tobytes()
+                         + np.array([span, levels], dtype=float).tobytes()).hexdigest()
     if key in _MEMO:
         return _MEMO[key]
     path = cache_root() / "derived" / f"{key}.npy"
@@ -379,13 +399,45 @@ def _cached_ladder(A: np.ndarray, span: float, levels: int) -> np.ndarray:
     return lad
 
 
-def etd_pair(desc: Description, span: float, levels: int) -> np.ndarray:
+@functools.cache
+def _table_code() -> bytes:
+    """What computes the tables, for their cache keys: this module's source and the
+    versions of mpmath (its arithmetic), scipy (the balancing) and numpy."""
+    versions = " ".join(f"{n}={installed_version(n)}" for n in ("mpmath", "scipy", "numpy"))
+    return (source_fingerprint(__file__) + "\0" + versions + "\0").encode()
+
+
+def etd_pair(desc, span: float, levels: int) -> np.ndarray:
     """(2, levels + 1, 5, n, n): the tables of J, then of L (the loop's Jacobian with the
     input held), the two linear parts the exponential method switches between per axis
-    (the command inside its bounds, or clipped); kept for the process like etd_tables."""
+    (the command inside its bounds, or clipped); kept for the process like etd_tables,
+    and on disk (``<cache>/derived/<key>.npy``, keyed by J, L, span, levels and the
+    tables' code), so that a later process reads the pair instead of assembling it.
+    ``desc``: a Description or a run-time record (afmgen.run.record)."""
     J, L = (np.ascontiguousarray(m, dtype=float) for m in (desc.loop.J, desc.loop.L))
-    return _kept(b"etd3-pair", (J, L, span, levels),
-                 lambda: np.stack([etd_tables(J, span, levels), etd_tables(L, span, levels)]))
+    return _kept(b"etd3-pair", (J, L, span, levels), lambda: _stored_pair(J, L, span, levels))
+
+
+def _stored_pair(J: np.ndarray, L: np.ndarray, span: float, levels: int) -> np.ndarray:
+    h = hashlib.sha256(b"etd3-pair-v1\0" + _table_code() + repr(J.shape).encode())
+    for x in (J, L, np.array([span, levels], dtype=float)):
+        h.update(x.tobytes())
+    path = cache_root() / "derived" / f"{h.hexdigest()}.npy"
+    shape = (2, levels + 1, 5, *J.shape)
+    try:
+        pair = np.load(path)
+        if pair.shape != shape or pair.dtype != np.float64:
+            raise ValueError("stale")
+        return pair
+    except (OSError, ValueError):
+        pass
+    pair = np.stack([etd_tables(J, span, levels), etd_tables(L, span, levels)])
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(path, lambda fh: np.save(fh, pair))
+    except OSError:
+        pass  # a read-only cache only costs the assembly
+    return pair
 
 
 def etd_tables(J: np.ndarray, span: float, levels: int) -> np.ndarray:
