@@ -107,7 +107,32 @@ def _printer_fingerprint() -> str:
     return _PRINTER
 
 
+def _cpu_signature() -> str | None:
+    """The first processor's model and flags (what -march=native decides on), or None where
+    the system does not say (then the compiler is asked in every process)."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            block = fh.read(65536).split("\n\n", 1)[0]
+    except OSError:
+        return None
+    keep = [line for line in block.splitlines() if line.split(":")[0].strip() in ("vendor_id", "model name", "flags", "Features", "CPU part")]
+    return "\n".join(keep) or None
+
+
 def _compiler_identity(cc: str) -> str:
+    """:func:`_ask_compiler`, kept in the derived-results cache under the compiler binary
+    (its resolved path, size, modification time and inode) and the processor, so that a
+    process on a warm cache does not start the compiler twice to learn what it is."""
+    exe, cpu = shutil.which(cc), _cpu_signature()
+    if exe is None or cpu is None:
+        return _ask_compiler(cc)
+    real = os.path.realpath(exe)
+    st = os.stat(real)
+    return cached(["compiler-identity-v1", cc, real, str(st.st_size), str(st.st_mtime_ns), str(st.st_ino), cpu],
+                  lambda: _ask_compiler(cc))
+
+
+def _ask_compiler(cc: str) -> str:
     """The compiler's version, and the target -march=native selects on this machine (the
     driver's expanded command line names the CPU)."""
     out = ""
