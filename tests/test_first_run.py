@@ -202,3 +202,21 @@ def test_a_closed_loop_fmu_never_designs_the_firmware(model, tmp_path, monkeypat
     fmu = export(d, "closed-loop")
     assert fmu.data[:2] == b"PK" and "nonlinear_sim.c" in fmu.sources
     assert "firmware" not in d.__dict__ and "_json" not in d.__dict__ and "sha256" not in d.__dict__
+
+
+def test_compiler_identity_is_asked_again_when_the_compiler_changes(tmp_path, monkeypatch):
+    """The cached compiler identity is the compiler's answer, and a changed compiler binary
+    (here a script standing in for cc, rewritten) is asked again, never read stale."""
+    import os
+
+    from afmgen.run import build
+
+    monkeypatch.setenv("AFMGEN_CACHE_DIR", str(tmp_path / "cache"))
+    cc = tmp_path / "fakecc"
+    cc.write_text("#!/bin/sh\necho fakecc 1.0\n")
+    cc.chmod(0o755)
+    first = build._compiler_identity(str(cc))
+    assert "fakecc 1.0" in first and first == build._compiler_identity(str(cc))
+    cc.write_text("#!/bin/sh\necho fakecc 2.0, upgraded\n")
+    os.utime(cc, ns=(cc.stat().st_atime_ns, cc.stat().st_mtime_ns + 10**9))
+    assert "fakecc 2.0" in build._compiler_identity(str(cc))
