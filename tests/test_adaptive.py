@@ -8,6 +8,7 @@ import mpmath as mp
 import numpy as np
 import pytest
 
+from afmgen import abi
 from afmgen.design.description import describe
 from afmgen.errors import InputError
 from afmgen.run import adaptive as ad
@@ -22,11 +23,11 @@ def _run(model, scenario, integrator, t_out, rtol, atol_m, ctl=None, x0=None, li
     simr, _ = simulator(model, scenario)
     p = reference_parameters(model, "zero")
     span = float(t_out[1] - t_out[0])
-    ctl = np.zeros(11) if ctl is None else ctl
+    ctl = np.zeros(abi.CTL.size) if ctl is None else ctl
     etd = kw.pop("etd", None)
     if integrator == "etd3" and etd is None:
         etd = ad.etd_pair(desc, span, ad.n_levels(span))
-        ctl[5] = span
+        ctl[abi.CTL.offset("span")] = span
     t_stop = kw.pop("t_stop", t_out[-1])  # the run's end (a run cut into calls: the last call's)
     out = simr.run_adaptive(desc.x0 if x0 is None else x0, t_out, t_stop, integrator, rtol,
                             ad.atol_vector(desc, atol_m, observer=integrator != "etd3"), ctl, etd=etd, p=p,
@@ -36,7 +37,7 @@ def _run(model, scenario, integrator, t_out, rtol, atol_m, ctl=None, x0=None, li
 
 def test_etd3_order_three_at_fixed_steps(model):
     """ETD3RK at a fixed level (rtol loose enough to accept every step, the smallest level
-    pinned by ctl[7]): halving the step divides the tip error by 2^3 (nonlinear, 2 us)."""
+    pinned by ctl[abi.CTL.offset("etd_top")]): halving the step divides the tip error by 2^3 (nonlinear, 2 us)."""
     t_out = np.linspace(0.0, 2e-6, 3)  # span 1 us
     ref = _run(model, "nonlinear", "etd3", t_out, 1e-3, 1e-12, ctl=_level(14))["x"][:, :3]
     errs = []
@@ -49,8 +50,8 @@ def test_etd3_order_three_at_fixed_steps(model):
 
 
 def _level(lev):
-    ctl = np.zeros(11)
-    ctl[3] = ctl[7] = lev
+    ctl = np.zeros(abi.CTL.size)
+    ctl[abi.CTL.offset("etd_level")] = ctl[abi.CTL.offset("etd_top")] = lev
     return ctl
 
 
@@ -215,8 +216,8 @@ def test_auto_meets_its_tolerance(model, references, scenario, rtol):
 
 def _auto_ctl(span):
     """A fresh auto run's ctl: the row span, the rest 0."""
-    ctl = np.zeros(11)
-    ctl[5] = span
+    ctl = np.zeros(abi.CTL.size)
+    ctl[abi.CTL.offset("span")] = span
     return ctl
 
 
@@ -230,7 +231,7 @@ def test_auto_hands_over_and_back(model):
     span = float(t_out[1])
     ctl = _auto_ctl(span)
     out = _run(model, "pd", "auto", t_out, 1e-7, 1e-16, ctl=ctl, h_max=h_max, etd=ad.etd_pair(desc, span, ad.n_levels(span)))
-    assert out["status"] == SimStatus.OK and ctl[8] == 1.0  # dopri54's turn
+    assert out["status"] == SimStatus.OK and ctl[abi.CTL.offset("auto_method")] == 1.0  # dopri54's turn
     assert out["steps"] <= 1e-5 / h_max + 2 * 20 * span / h_max  # about dopri54's fewest, not etd3's thousands
     res = simulate(model, "pd", integrator="auto", rtol=1e-7, t_end=1e-3)
     assert res.meta["steps"] < 4000
@@ -335,8 +336,8 @@ def test_rejected_long_steps_end_in_step_underflow(model):
     span, up, levels = 5e-7, 6, 8  # levels 0 .. 8: steps of 64 spans down to span / 2
     etd = ad.etd_pair(desc, span * 2**up, levels)
     t_out = span * np.arange(0, 129)
-    ctl = np.zeros(11)
-    ctl[5], ctl[7], ctl[3] = span, -up, -up
+    ctl = np.zeros(abi.CTL.size)
+    ctl[abi.CTL.offset("span")], ctl[abi.CTL.offset("etd_top")], ctl[abi.CTL.offset("etd_level")] = span, -up, -up
     out = simr.run_adaptive(desc.x0, t_out, t_out[-1], "etd3", 1e-12, ad.atol_vector(desc, 1e-21, observer=False), ctl,
                             etd=etd, p=reference_parameters(model, "zero"))
     assert out["status"] == SimStatus.STEP_UNDERFLOW and out["steps"] == 0 and out["rejected"] >= 1

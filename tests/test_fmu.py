@@ -25,7 +25,7 @@ from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.validation import validate_fmu
 
 import afmgen
-from afmgen.design.loop import N_P
+from afmgen import abi
 from afmgen.run.sampled import simulate_sampled
 from afmgen import fmu as F
 from afmgen.design.loop import plant_linear
@@ -256,7 +256,7 @@ def test_controller_and_plant_coupled_by_fmpy_track_the_continuous_loop(model, f
     res = afmgen.simulate(model, "nonlinear", t_end=(N - 1) * Ts, dt=Ts, record_every=1)
     W = np.hstack([res.x_t, res.v_t, res.x_p, res.v_p])
     fns = d.loop.functions
-    t, w, pr = cs.SX.sym("t"), cs.SX.sym("w", 12), cs.SX.sym("p", N_P)
+    t, w, pr = cs.SX.sym("t"), cs.SX.sym("w", 12), cs.SX.sym("p", abi.P.size)
     u = fns["control"](t, w, pr)
     udot = cs.Function("udot", [t, w, pr], [cs.jacobian(u, w) @ fns["rhs"](t, w, pr) + cs.jacobian(u, t)]).map(N)
     ud = np.array(udot(res.t[None, :], W.T, np.repeat(reference_parameters(model, "zero")[:, None], N, 1)))

@@ -8,12 +8,16 @@ from __future__ import annotations
 
 import math
 
+from afmgen import abi
 from afmgen.codegen.render import banner, c_literal, c_name, environment, state_rows
 from afmgen.design.description import Description
-from afmgen.design.loop import P_AMP
 from afmgen.spec import facts
 
 MAX_DELAY = 64  # samples of computation delay the driver holds
+
+
+def _layout(lay: abi.Layout) -> dict:
+    return {"size": lay.size, "rows": lay.rows(), "doc": lay.doc}
 
 
 def sources(desc: Description) -> dict[str, str]:
@@ -31,7 +35,8 @@ def sources(desc: Description) -> dict[str, str]:
         ctx = dict(
             banner=banner(j), scenario=j["scenario"], p=p, P=p.upper(), q=q, Q=q.upper(), real=real,
             ctrl_header=f"{p}_ctrl{suffix}.h", n_x=j["n_x"], n_a=j["n_a"], n_xa=j["n_x"] + j["n_a"],
-            n_y=len(j["firmware"]["y_index"]), n_p=j["n_p"], p_amp=P_AMP, max_delay=MAX_DELAY,
+            n_y=len(j["firmware"]["y_index"]), max_delay=MAX_DELAY, **abi.template_context(q, False),
+            counts_layout=_layout(abi.sampled_counts(len(facts.CtrlStatus))),
             n_ctrl_status=len(facts.CtrlStatus), slew=slew, Ts_lit=c_literal(j["firmware"]["Ts"]),
             amp_omega=[c_literal(2 * math.pi * f) for f in amp["bandwidth"]] if slew else [],
             amp_slew=[c_literal(v) for v in amp["slew_rate"]] if slew else [],

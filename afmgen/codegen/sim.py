@@ -18,7 +18,7 @@ import numpy as np
 from afmgen.codegen import lanes
 from afmgen.codegen.render import banner, c_frac, c_literal, c_name, environment, observer_state_doc, state_rows, status_rows
 from afmgen.design.description import Description
-from afmgen.design.loop import P_AMP
+from afmgen import abi
 from afmgen.design.stability import axis_blocks
 from afmgen.spec import facts
 
@@ -110,12 +110,6 @@ def csv_columns(j: dict) -> list[dict]:
     return out
 
 
-# Layout of the loop's peaks[] output (running maxima over every step): offset of each
-# quantity, 3 entries per axis quantity, 1 for the scalar f_ts.
-PEAK_INDEX = {"E1": 0, "U": 3, "F_TS": 6}
-N_PEAKS = 7
-
-
 def integrator_rows() -> list[dict]:
     """facts.INTEGRATORS for the templates: every id, and the explicit tableaux with
     their coefficients as C literals (zeros left out)."""
@@ -154,8 +148,8 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
 
     ref_raster = [ras["amplitude_x"], ras["line_period"], ras["line_step_y"]]
     ref_zero = [0.0, ras["line_period"], 0.0]
-    settle = [j["parameters"]["scan"]["settle"]] if j.get("scan") else []  # p[9] of a scan loop
-    p_values = {k: [*r, np.inf, np.inf, np.inf, *u_amp, *settle] for k, r in (("raster", ref_raster), ("zero", ref_zero))}
+    settle = j["parameters"]["scan"]["settle"] if j.get("scan") else None
+    p_values = {k: abi.p_vector(r, np.inf, u_amp, settle).tolist() for k, r in (("raster", ref_raster), ("zero", ref_zero))}
     slew = amp["slew_rate"] is not None
     return dict(
         p=p,
@@ -168,7 +162,8 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         n_w=n_w,
         n_o=n_w - j["n_x"],
         n_u=j["n_u"],
-        n_p=j["n_p"],
+        n_p=abi.p_layout(bool(j.get("scan"))).size,
+        **abi.template_context(p, bool(j.get("scan"))),
         observer=j["observer"],
         obs_states=observer_state_doc(j["observer_states"]),
         **state_rows(),
@@ -189,8 +184,8 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         integrators=integrator_rows(),
         sim_status=status_rows(facts.SimStatus),
         sim_code={s.name: int(s) for s in facts.SimStatus},
-        peak_index=PEAK_INDEX,
-        n_peaks=N_PEAKS,
+        peak_index={k: abi.PEAKS.offset(k.lower()) for k in ("E1", "U", "F_TS")},
+        n_peaks=abi.PEAKS.size,
         z_b=c_literal(j["z_b"]),
         x0=[c_literal(a) for a in j["x0"]],
         dt=c_literal(opts["dt"]),
@@ -204,7 +199,7 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         p_zero_c=[c_or_inf(v) for v in p_values["zero"]],
         p_raster_py=[py_or_inf(v) for v in p_values["raster"]],
         p_zero_py=[py_or_inf(v) for v in p_values["zero"]],
-        p_amp=P_AMP,
+        p_amp=abi.P.offset("u_amp"),
         scan=j.get("scan"),
         n_surface=len(j.get("surface", [])),
         n_a=j["n_a"],

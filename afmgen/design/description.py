@@ -20,10 +20,10 @@ from typing import Any, Callable
 import casadi as cs
 import numpy as np
 
-from afmgen import __version__, exact
+from afmgen import __version__, abi, exact
 from afmgen.design import sampled
 from afmgen.design.laws import Design, design
-from afmgen.design.loop import N_P, N_P_SCAN, N_U, N_X, SCAN_MODES, SURFACE, Loop, assemble, collapsed_law, law_matrix
+from afmgen.design.loop import N_U, N_X, SCAN_MODES, SURFACE, Loop, assemble, collapsed_law, law_matrix
 from afmgen.design.sampled import FirmwareDesign
 from afmgen.physics.model import Axis, Tip, axes_from_model, initial_state
 from afmgen.physics.observers import STATE_NAMES, Observer
@@ -112,6 +112,7 @@ class Description:
         return {
             "afmgen_version": __version__,
             "casadi_version": cs.__version__,
+            "mpmath_version": exact.mpmath().__version__,
             "model_file": self.model.name,
             "model_sha256": self.model.sha256,
             "scenario": sc.name,
@@ -126,7 +127,7 @@ class Description:
             "observer_states": list(STATE_NAMES[lp.observer]) if lp.observer else [],
             "n_x": N_X,
             "n_u": N_U,
-            "n_p": N_P_SCAN if lp.scan else N_P,
+            "n_p": abi.p_layout(bool(lp.scan)).size,
             "n_w": lp.n_w,
             "n_a": lp.n_a,
             **({"scan": lp.scan, "n_s": lp.n_s, "surface": list(SURFACE)} if lp.scan else {}),
@@ -134,6 +135,7 @@ class Description:
             "x0": self.x0.tolist(),
             "linearisation": {"J": lp.J.tolist(), "L": lp.L.tolist(), "imex_scaling": scale.tolist(),
                               "L_scaled": Ls.tolist()},
+            "abi": abi.describe_abi(bool(lp.scan)),
         }
 
     @cached_property

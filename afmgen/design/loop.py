@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import casadi as cs
 import numpy as np
 
-from afmgen import exact
+from afmgen import abi, exact
 from afmgen.design.laws import Design, Ops, controller, mp_ops
 from afmgen.errors import InputError
 from afmgen.physics.model import Axis, Tip, f_ts, f_ts_local, plant_vector, raster_reference, scan_reference, stacked_axis
@@ -33,17 +33,12 @@ from afmgen.spec.types import ModelFile, Scenario
 
 N_X = facts.N_X  # plant states: facts.PLANT_STATES, three axes each
 N_U = 3
-# run-time parameters: raster amplitude_x [m], line_period [s], line_step_y [m], the
-# output-feedback law's bound u_max (3) [V], the amplifier's output range (3) [V]
-N_P = 9
-P_AMP = 6  # offset of the amplifier's range in p
-# A scan (imaging) loop: p[0:3] are the frame's half-size x [m], line period [s] and line
-# step y [m] (afmgen.physics.model.scan_reference), then u_max and the amplifier as above,
-# and p[9] the settling time before the frame [s]. The surface under the tip enters as
+# The run-time parameter vector p is afmgen.abi.P (afmgen.abi.P_SCAN for a scan loop: the
+# frame's half-size x [m], line period [s] and line step y [m] of
+# afmgen.physics.model.scan_reference, the bounds, then the settling time before the frame
+# [s]). The surface under the tip enters a scan loop's kernels as
 # s = [h (m), dh/dx, dh/dy (1), A_H scale, R_H scale (1)] (SURFACE), read from the sample's
 # grid by the C loop at every stage.
-N_P_SCAN = 10
-P_SETTLE = 9
 SURFACE = ("h", "h_x", "h_y", "a_A", "a_R")
 SCAN_MODES = ("gap", "force")
 
@@ -178,7 +173,8 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
     n_a = N_U if model.amplifier.dynamic else 0
     n_s = 1 if scan == "force" else 0
     n_w = N_X + n_o + n_a + n_s
-    n_p = N_P_SCAN if scan else N_P
+    lay = abi.p_layout(bool(scan))
+    n_p = lay.size
 
     surf = cs.SX.sym("s", len(SURFACE)) if scan else None
     extra = [surf] if scan else []  # the kernels' extra input
@@ -193,7 +189,7 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
     t = cs.SX.sym("t")
     pr = cs.SX.sym("p", n_p)
     if scan:
-        lat = scan_reference(t, pr[0], pr[1], pr[2], pr[P_SETTLE], cs)
+        lat = scan_reference(t, pr[0], pr[1], pr[2], pr[lay.offset("settle")], cs)
         ref_lat = cs.vertcat(lat[0], lat[1], 0, lat[2], lat[3], 0)
     else:
         ref_lat = cs.vertcat(*raster_reference(t, pr[0], pr[1], pr[2], cs))
@@ -227,12 +223,12 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
         e1, e2, z1, z2, f_hat = estimates(vax, ob, xh, ref[0:3], ref[3:6])  # (5.9)
         F_hat = cs.vertcat(0, 0, f_hat[2])  # F_ts = [0, 0, f_ts]: the estimate on z
         u_raw = law(CASADI_OPS, cs.vertcat(e1, e2), cs.vertcat(z1, z2), F_hat)  # (5.10)/(5.13)
-        u_law = cs.fmin(cs.fmax(u_raw, -pr[3:6]), pr[3:6])  # sat, bound per axis
+        u_law = cs.fmin(cs.fmax(u_raw, -pr[lay.slice("u_max")]), pr[lay.slice("u_max")])  # sat, bound per axis
         f_obs = cs.vertcat(*observer_rhs(vax, ob, xh, x[0:3], x[6:9], u))  # u: the applied input
         L_o = constant_jacobian(f_obs, w, w, f"observer.{obs_kind}", "the IMEX split")
         B_u = constant_jacobian(f_obs, u, w, f"observer.{obs_kind}", "the IMEX split")
         obs_dot = cs.substitute(f_obs, u, u_law)  # the observer knows the command, not the amplifier's output
-    u_plant, amp_dot = amplifier(model, u_law, w[N_X + n_o : N_X + n_o + n_a], pr[P_AMP : P_AMP + N_U])
+    u_plant, amp_dot = amplifier(model, u_law, w[N_X + n_o : N_X + n_o + n_a], pr[lay.slice("u_amp")])
     # Implicit part of the IMEX method: the loop's Jacobian with the input held, at the
     # equilibrium (plant with f_ts'(0); observer exactly, it is linear). The input path
     # (controller gains, saturation, amplifier) and the plant's nonlinear remainder stay explicit.
@@ -256,7 +252,7 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
     fun_pa = cs.Function(f"{p}_plant_amp", [xa, u, ua], [cs.densify(xa_dot)], ["xa", "u", "u_amp"], ["xadot"], opts)
     fns = {"f_ts": fun_fts, "reference": fun_ref, "plant": fun_plant, "control": fun_ctrl, "rhs": fun_rhs,
            "rhs_explicit": fun_expl, "plant_amp": fun_pa}
-    p0 = [0.0, model.raster.line_period, 0.0, np.inf, np.inf, np.inf, *model.amplifier.u_max] + ([0.0] if scan else [])
+    p0 = abi.p_vector([0.0, model.raster.line_period, 0.0], np.inf, model.amplifier.u_max, 0.0 if scan else None).tolist()
     at, val = cs.vertcat(t, w, pr), cs.vertcat(0, cs.DM.zeros(n_w), cs.DM(p0))
     if scan:  # the flat, uniform sample of the thesis
         at, val = cs.vertcat(at, surf), cs.vertcat(val, cs.DM([0.0, 0.0, 0.0, 1.0, 1.0]))

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from afmgen import abi
 from afmgen.design.description import Description
 from afmgen.spec import facts
 
@@ -166,9 +167,28 @@ def plant_variables(desc: Description) -> list[Variable]:
     return out
 
 
+def _p_parameters(desc: Description, j: dict) -> list[Variable]:
+    """Group "p": the loop's run-time parameters, one variable per entry of afmgen.abi.P in its
+    order (a per-axis slot as <name>_x, _y, _z), so that the FMU's array is <p>_sim.h's p."""
+    ras = desc.model.raster
+    sat = "saturation bound of the output-feedback law" if j["observer"] else "unused by state feedback"
+    start = {"amplitude_x": ras.amplitude_x, "line_period": ras.line_period, "line_step_y": ras.line_step_y,
+             "u_max": desc.model.firmware.u_max, "u_amp": desc.model.amplifier.u_max}
+    doc = {"amplitude_x": "raster reference: fast-axis triangle amplitude (0 with line_step_y 0: the zero reference)",
+           "line_period": "raster reference: period of one line", "line_step_y": "raster reference: slow-axis step per line",
+           "u_max": sat + ", {a} axis", "u_amp": "amplifier output range +-u_amp, {a} axis: the command is clipped to it (INF: unbounded)"}
+    out = []
+    for slot in abi.P.slots:
+        if slot.size == 1:
+            out.append(_real(slot.name, "parameter", "fixed", "exact", start[slot.name], slot.unit, doc[slot.name], "p"))
+        else:
+            out += [_real(f"{slot.name}_{a}", "parameter", "fixed", "exact", start[slot.name][i], slot.unit,
+                          doc[slot.name].format(a=a), "p") for i, a in enumerate(AXES)]
+    return out
+
+
 def closed_loop_variables(desc: Description) -> list[Variable]:
     j = desc.loop_json()
-    ras = desc.model.raster
     out = _outputs_x(desc)
     for s in j["observer_states"]:
         unit = facts.observer_unit(s)
@@ -179,18 +199,7 @@ def closed_loop_variables(desc: Description) -> list[Variable]:
                   f"the controller's command, {a} axis (the amplifier applies it to the piezotube)", "u") for a in AXES]
     out.append(_real("f_ts", "output", "continuous", "calculated", None, "N",
                      "tip-sample force (2.4) on the z axis, positive = repulsive", "f_ts"))
-    out += [
-        _real("amplitude_x", "parameter", "fixed", "exact", ras.amplitude_x, "m",
-              "raster reference: fast-axis triangle amplitude (0 with line_step_y 0: the zero reference)", "p"),
-        _real("line_period", "parameter", "fixed", "exact", ras.line_period, "s", "raster reference: period of one line", "p"),
-        _real("line_step_y", "parameter", "fixed", "exact", ras.line_step_y, "m", "raster reference: slow-axis step per line",
-              "p"),
-    ]
-    # group "p": the loop's run-time parameters p[9] of <p>_sim.h, in its order
-    sat = "saturation bound of the output-feedback law" if j["observer"] else "unused by state feedback"
-    out += [_real(f"u_max_{a}", "parameter", "fixed", "exact", desc.model.firmware.u_max[i], "V", f"{sat}, {a} axis",
-                  "p") for i, a in enumerate(AXES)]
-    out += _amp_range(desc, "p")
+    out += _p_parameters(desc, j)
     out += _x0_parameters(desc, j["n_w"])
     out.append(_real("dt", "parameter", "fixed", "exact", desc.scenario.options.dt, "s",
                      "integrator step; a communication step must be a whole number of dt", "dt"))

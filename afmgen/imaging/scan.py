@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from afmgen import abi
 from afmgen.design.loop import SCAN_MODES
 from afmgen.errors import InputError
 from afmgen.imaging.dilation import dilate, footprint_radius
@@ -137,7 +138,7 @@ def scan(model: ModelFile, scenario: str, sample: Sample, size, pixels, line_rat
     grid = np.stack([h_dil, sample.a_A, sample.a_R])
     geometry = (sample.x0, sample.y0 + pl["y_mid"], sample.dx, sample.dy)  # in the loop's coordinates
     u_max = saturation_bound(model, "zero") if sc.observer else np.full(3, np.inf)
-    p = np.array([pl["X"] / 2, pl["T"], pl["Y"] / pl["M"], *u_max, *model.amplifier.u_max, pl["settle"]])
+    p = abi.p_vector([pl["X"] / 2, pl["T"], pl["Y"] / pl["M"]], u_max, model.amplifier.u_max, settle=pl["settle"])
     res = simulate(model, scenario, t_end=pl["rows"] * pl["k"] * pl["dt"], dt=pl["dt"], record_every=pl["k"],
                    progress=progress, force=force, scan=(mode, grid, geometry, p), integrator=integrator)
     if len(res.t) != pl["rows"] + 1:

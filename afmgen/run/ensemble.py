@@ -17,11 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from afmgen import abi
 from afmgen.codegen.lanes import BLOCK
 from afmgen.codegen.render import c_name
-from afmgen.codegen.sim import N_PEAKS, PEAK_INDEX
 from afmgen.design.description import describe
-from afmgen.design.loop import N_P, N_U
+from afmgen.design.loop import N_U
 from afmgen.errors import InputError
 from afmgen.run.build import ensure_built
 from afmgen.run.runtime import (CHUNK_STEPS, REFERENCES, check_raster_voltage, reference_parameters,
@@ -30,7 +30,6 @@ from afmgen.spec.facts import INTEGRATOR_ID, INTEGRATORS, SimStatus
 from afmgen.spec.types import ModelFile
 
 EXPLICIT = tuple(m.name for m in INTEGRATORS if m.explicit)
-N_SAT = 9  # saturated[] of the C loop: law, amplifier range, slew, 3 axes each
 _D = ctypes.POINTER(ctypes.c_double)
 _L = ctypes.POINTER(ctypes.c_longlong)
 _I = ctypes.POINTER(ctypes.c_int)
@@ -73,11 +72,7 @@ class Ensemble:
 
 
 def _bind(lib, p: str):
-    f = getattr(lib, f"{p}_simulate_many")
-    f.restype = ctypes.c_int
-    f.argtypes = [ctypes.c_longlong, _D, _D, ctypes.c_longlong, ctypes.c_double, ctypes.c_longlong, ctypes.c_int,
-                  ctypes.c_longlong, _D, ctypes.c_int, _D, _D, _D, _D, ctypes.c_longlong, _L, _D, _L, _I, _D, _L, _D]
-    return f
+    return abi.bind_all(lib, p, "ensemble")["simulate_many"]
 
 
 def _ptr(a, kind=_D):
@@ -137,7 +132,7 @@ def simulate_many(
     if not t_end / dt < 2**62:
         raise InputError(f"t_end/dt: the number of steps must be below 2**62, got {t_end / dt:.3g}")
     desc = describe(model, scenario)
-    n_w, n_p, n_u = desc.loop.n_w, N_P, N_U
+    n_w, n_p, n_u = desc.loop.n_w, abi.P.size, N_U
     x0s = _per_lane(x0s, "x0s", n_w, "x_t, v_t, x_p, v_p, observer states, amplifier")
     reference = "zero" if params is None else params
     if isinstance(reference, str):
@@ -176,14 +171,14 @@ def simulate_many(
                          f"(largest stable step {h_stable:.4g} s); use a smaller dt, another integrator, or force")
     run = _bind(ctypes.CDLL(str(built.lib)), c_name(scenario))
     n_steps = int(round(t_end / dt))
-    limits = np.array([opts.contact_gap, opts.state_bound])
+    limits = abi.LIMITS.vector(contact_gap=opts.contact_gap, state_bound=opts.state_bound)
     stages = max(len(m.tableau.c) for m in INTEGRATORS if m.explicit)
     work = np.empty(n_w * N + ((3 + stages) * n_w + n_p + n_u + 7) * BLOCK)
     x = np.ascontiguousarray(x0s.T)  # (n_w, N): the C layout, entry k of lane l at k * N + l
     p_soa = np.ascontiguousarray(params.T)
     status = np.zeros(N, dtype=np.intc)
-    peaks = np.zeros((N_PEAKS, N))
-    saturated = np.zeros((N_SAT, N), dtype=np.int64)
+    peaks = np.zeros((abi.PEAKS.size, N))
+    saturated = np.zeros((abi.SATURATED.size, N), dtype=np.int64)
     steps = np.zeros(N, dtype=np.int64)
     fault_step = np.full(N, -1, dtype=np.int64)
     rec = record_every is not None
@@ -201,10 +196,14 @@ def simulate_many(
         rows = m // every + 2 if rec else 0
         rt, rx, ru, rf = (np.empty(rows), np.empty((rows, n_w, N)), np.empty((rows, n_u, N)),
                           np.empty((rows, N))) if rec else (None,) * 4
-        xf, sd, n_rows = np.empty((n_w, N)), np.zeros(N, dtype=np.int64), ctypes.c_longlong(0)
-        code = run(N, _ptr(x), _ptr(p_soa), done, float(dt), m, INTEGRATOR_ID[integrator], every, _ptr(limits),
-                   int(k > 0), _ptr(rt), _ptr(rx), _ptr(ru), _ptr(rf), rows, ctypes.byref(n_rows), _ptr(xf),
-                   _ptr(sd, _L), _ptr(status, _I), _ptr(peaks), _ptr(saturated, _L), _ptr(work))
+        xf, sd = np.empty((n_w, N)), np.zeros(N, dtype=np.int64)
+        lanes = abi.fill(abi.LANES, False, n_lanes=N, x0=_ptr(x), p=_ptr(p_soa), limits=_ptr(limits), resume=int(k > 0))
+        opt = abi.fill(abi.FIXED, False, step0=done, dt=float(dt), n_steps=m, integrator=INTEGRATOR_ID[integrator],
+                       record_every=every)
+        out_rows = abi.fill(abi.LANE_ROWS, False, rec_t=_ptr(rt), rec_x=_ptr(rx), rec_u=_ptr(ru), rec_f=_ptr(rf),
+                            max_rows=rows, n_rows=0, x_final=_ptr(xf), steps_done=_ptr(sd, _L), status=_ptr(status, _I),
+                            peaks=_ptr(peaks), saturated=_ptr(saturated, _L))
+        code = run(ctypes.byref(lanes), ctypes.byref(opt), ctypes.byref(out_rows), _ptr(work))
         if code != SimStatus.OK:
             raise InputError(f"simulate_many: the C loop refused its arguments ({SimStatus(code).short})")
         new = (before == SimStatus.OK) & (status != SimStatus.OK)
@@ -212,7 +211,7 @@ def simulate_many(
         steps[before == SimStatus.OK] += sd[before == SimStatus.OK]
         x = np.where((before == SimStatus.OK)[None, :], xf, x)
         if rec:
-            r = n_rows.value
+            r = out_rows.n_rows
             keep = slice(0 if k == 0 else 1, r)  # a continued call's first row repeats the last one
             parts.append((rt[keep], rx[keep], ru[keep], rf[keep]))
         done += m
@@ -226,10 +225,10 @@ def simulate_many(
     out = Ensemble(
         status=[SimStatus(int(s)) for s in status], steps=steps, fault_step=fault_step, x_final=x.T.copy(),
         x0=np.array(x0s, dtype=float), params=np.array(params, dtype=float),
-        peak_abs_e1=peaks[PEAK_INDEX["E1"]:PEAK_INDEX["E1"] + 3].T.copy(),
-        peak_abs_u=peaks[PEAK_INDEX["U"]:PEAK_INDEX["U"] + 3].T.copy(), peak_abs_f_ts=peaks[PEAK_INDEX["F_TS"]].copy(),
-        saturated_steps=saturated[0:3].T.copy(), amplifier_saturated_steps=saturated[3:6].T.copy(),
-        slew_limited_steps=saturated[6:9].T.copy(), wall_s=wall)
+        peak_abs_e1=peaks[abi.PEAKS.slice("e1")].T.copy(), peak_abs_u=peaks[abi.PEAKS.slice("u")].T.copy(),
+        peak_abs_f_ts=peaks[abi.PEAKS.offset("f_ts")].copy(), saturated_steps=saturated[abi.SATURATED.slice("law")].T.copy(),
+        amplifier_saturated_steps=saturated[abi.SATURATED.slice("amp")].T.copy(),
+        slew_limited_steps=saturated[abi.SATURATED.slice("slew")].T.copy(), wall_s=wall)
     if rec:
         t = np.concatenate([q[0] for q in parts])
         out.t = t

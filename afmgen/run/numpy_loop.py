@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from afmgen import abi
 from afmgen.design.description import describe
 from afmgen.design.laws import NUMPY_OPS, controller
 from afmgen.physics.model import f_ts, plant_rhs, raster_reference, stacked_axis
@@ -27,14 +28,14 @@ def closed_loop(model: ModelFile, scenario: str, p_ref: np.ndarray):
     z_b = tip.z_b
     vec = stacked_axis(list(desc.axes))
     law = controller(NUMPY_OPS, d, list(desc.axes), lambda h: f_ts(h, tip, z_b))
-    u_max = np.asarray(p_ref[3:6], dtype=float)
-    u_amp = np.asarray(p_ref[6:9], dtype=float)  # the amplifier's range
+    u_max = np.asarray(p_ref[abi.P.slice("u_max")], dtype=float)
+    u_amp = np.asarray(p_ref[abi.P.slice("u_amp")], dtype=float)  # the amplifier's range
     amp = model.amplifier
     n_o = 3 * ob.n if ob is not None else 0
 
     def f(t, w):
         x = w[0:12]
-        ref = np.array([float(r) for r in raster_reference(t, *p_ref[0:3], np)])
+        ref = np.array([float(r) for r in raster_reference(t, *abi.reference(p_ref), np)])
         if ob is None:
             u = law(x, ref)
         else:

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Union
 
 import numpy as np
 
+from afmgen import abi
 from afmgen.errors import InputError, SimulationFault
 from afmgen.files import check_out_file, write_atomic
 from afmgen.physics.model import raster_reference, raster_voltage_need, scan_reference, shortest_line_period
@@ -165,9 +166,9 @@ def _new_wrapper(built: Built):
 
 
 def reference_parameters(model: ModelFile, reference: str, u_max=(np.inf,) * 3) -> np.ndarray:
-    """Run-time parameters p = [amplitude_x m, line_period s, line_step_y m, u_max (3) V,
-    u_amp (3) V] of a named reference, a saturation bound of the output-feedback law
-    (default: none) and the amplifier's output range (``[amplifier] u_max``)."""
+    """Run-time parameters p (``afmgen.abi.P``: amplitude_x m, line_period s, line_step_y m,
+    u_max (3) V, u_amp (3) V) of a named reference, a saturation bound of the output-feedback
+    law (default: none) and the amplifier's output range (``[amplifier] u_max``)."""
     ras = model.raster
     if reference == "raster":
         ref = [ras.amplitude_x, ras.line_period, ras.line_step_y]
@@ -175,7 +176,7 @@ def reference_parameters(model: ModelFile, reference: str, u_max=(np.inf,) * 3) 
         ref = [0.0, ras.line_period, 0.0]
     else:
         raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
-    return np.array([*ref, *u_max, *model.amplifier.u_max], dtype=float)
+    return abi.p_vector(ref, u_max, model.amplifier.u_max)
 
 
 def check_raster_voltage(model: ModelFile) -> None:
@@ -343,7 +344,7 @@ def simulate(
     if not t_end / dt < 2**62:
         raise InputError(f"--t-end/--dt: the number of steps must be below 2**62, got {t_end / dt:.3g}")
     n_steps = int(round(t_end / dt))
-    limits = np.array([sim.contact_gap, sim.state_bound])
+    limits = abi.LIMITS.vector(contact_gap=sim.contact_gap, state_bound=sim.state_bound)
 
     wall0 = time.perf_counter()
     # refuses an unstable loop unless force (afmgen.design.safety)
@@ -360,7 +361,7 @@ def simulate(
         p_ref = reference_parameters(model, reference, u_max)
     else:
         p_ref = np.asarray(scan[3], dtype=float)
-        u_max = p_ref[3:6]
+        u_max = p_ref[abi.P_SCAN.slice("u_max")]
     surface = (scan[1], scan[2]) if scan else None
     run = _run_adaptive if adaptive else _run_fixed
     r = run(simr, model, desc, integrator, x0, n_steps, dt, record_every, p_ref, u_max, limits, surface, progress,
@@ -372,12 +373,10 @@ def simulate(
     t = np.concatenate([p["t"] for p in parts])
     rec = {k: np.concatenate([p[k] for p in parts]) for k in ("x", "u", "f_ts")}
     if scan:  # the lateral reference of the frame; z* is the loop's own (the surface or the force loop)
-        from afmgen.design.loop import P_SETTLE  # noqa: PLC0415  (an imaging run: its description is built)
-
-        lat = scan_reference(t, *p_ref[0:3], p_ref[P_SETTLE], np)
+        lat = scan_reference(t, *abi.reference(p_ref), p_ref[abi.P_SCAN.offset("settle")], np)
         ref = np.column_stack([lat[0], lat[1], 0 * t, lat[2], lat[3], 0 * t]) if len(t) else np.zeros((0, 6))
     else:
-        ref = np.column_stack(raster_reference(t, *p_ref[0:3], np)) if len(t) else np.zeros((0, 6))
+        ref = np.column_stack(raster_reference(t, *abi.reference(p_ref), np)) if len(t) else np.zeros((0, 6))
     meta = {
         "scenario": scenario,
         "controller": sc.controller,
@@ -387,8 +386,7 @@ def simulate(
         "observer": observer,
         "reference": reference if scan is None else f"scan ({scan[0]} mode)",
         "u_max": u_max.tolist() if observer else None,
-        "reference_parameters": {"amplitude_x": float(p_ref[0]), "line_period": float(p_ref[1]),
-                                 "line_step_y": float(p_ref[2])},
+        "reference_parameters": dict(zip(("amplitude_x", "line_period", "line_step_y"), abi.reference(p_ref).tolist())),
         "largest_stable_step": h_stable,
         "z_b": desc.z_b,
         "K_t": [float(ax.k_t) for ax in desc.axes],
@@ -485,8 +483,9 @@ def _run_fixed(simr, model, desc, integrator, x0, n_steps, dt, record_every, p_r
             u0 = out["u"][0]
             if observer:
                 fold.saturated -= (np.abs(u0) >= u_max).astype(np.int64)
-            fold.amp_sat -= (np.abs(u0) > p_ref[6:9]).astype(np.int64)
-            fold.slewed -= _slew_limited(model, u0, out["x"][0][amp_index(desc)], p_ref[6:9]).astype(np.int64)
+            u_amp = p_ref[abi.P.slice("u_amp")]
+            fold.amp_sat -= (np.abs(u0) > u_amp).astype(np.int64)
+            fold.slewed -= _slew_limited(model, u0, out["x"][0][amp_index(desc)], u_amp).astype(np.int64)
         parts.append({k: out[k][keep] for k in ("t", "x", "u", "f_ts")})
         done += out["steps"]
         status = out["status"]
@@ -534,11 +533,9 @@ def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, 
     atol_w = ad.atol_vector(desc, atol, observer=integrator != "etd3")
     settle = None
     if scan:
-        from afmgen.design.loop import P_SETTLE  # noqa: PLC0415  (an imaging run: its description is built)
-
-        settle = float(p_ref[P_SETTLE])
+        settle = float(p_ref[abi.P_SCAN.offset("settle")])
     breaks = ad.reference_breaks(p_ref, 0.0, t_stop, settle)
-    ctl = np.zeros(11)
+    ctl = np.zeros(abi.CTL.size)
     etd = etd_last = None
     h_max = H_MAX_SAFETY * h_stable if np.isfinite(h_stable) else np.inf
     up = 0
@@ -547,12 +544,12 @@ def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, 
         levels = ad.n_levels(span)
         up = 0 if scan else min(ad.ETD_UP, 60 - levels)  # steps of up to 2^up spans
         etd = ad.etd_pair(desc, span * 2.0**up, levels + up)
-        ctl[5] = span
-        ctl[7] = -up
+        ctl[abi.CTL.offset("span")] = span
+        ctl[abi.CTL.offset("etd_top")] = -up
         if len(t_out) > 1 and abs(t_out[-1] - t_out[-2] - span) > 1e-9 * span:  # a shorter last span
             last = float(t_out[-1] - t_out[-2])
             etd_last = ad.etd_pair(desc, last * 2.0**up, levels + up)
-            ctl[4] = last
+            ctl[abi.CTL.offset("span_last")] = last
         if integrator == "etd3":  # auto: h_max stays dopri54's, for its turns
             h_max = span * 2.0**up
     parts, status, bar = [], SimStatus.OK, None
@@ -573,7 +570,7 @@ def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, 
         steps, rejected, evals = steps + out["steps"], rejected + out["rejected"], evals + out["evaluations"]
         status = out["status"]
         if bar is not None:
-            bar.update(float(ctl[0]) - bar.n)
+            bar.update(float(ctl[abi.CTL.offset("t")]) - bar.n)
         if status != SimStatus.OK:
             break
         g += len(chunk)
@@ -583,7 +580,7 @@ def _run_adaptive(simr, model, desc, integrator, x0, n_steps, dt, record_every, 
     points = sum(len(p["t"]) for p in parts)
     fault = None
     if status != SimStatus.OK:
-        fault = {"t": float(ctl[0]), "step": steps, "state": out["x_final"]}
+        fault = {"t": float(ctl[abi.CTL.offset("t")]), "step": steps, "state": out["x_final"]}
     meta = {"rtol": rtol, "atol": atol, "atol_per_state": atol_w.tolist(), "h_max": float(h_max),
             "rejected_steps": rejected, "rhs_evaluations": evals, "max_steps": max_steps, "reference_breaks": len(breaks)}
     return dict(parts=parts, status=status, steps=steps, points=max(points, 1), fold=fold, fault=fault, meta=meta)

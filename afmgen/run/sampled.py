@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from afmgen import abi
 from afmgen.codegen.sampled import MAX_DELAY
 from afmgen.design.description import describe
 from afmgen.errors import InputError, SimulationFault
@@ -81,24 +82,13 @@ def _check_adc(adc: Adc | None) -> None:
 
 
 class _Lib:
-    """ctypes view of one precision's driver in a sampled build."""
+    """ctypes view of one precision's driver in a sampled build (argument types from afmgen.abi)."""
 
     def __init__(self, path, q: str):
         lib = ctypes.CDLL(str(path))
-        D, L, I = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_longlong), ctypes.POINTER(ctypes.c_int)
-        self.size = getattr(lib, f"{q}_sampled_size")
-        self.size.restype = ctypes.c_size_t
-        self.init = getattr(lib, f"{q}_sampled_init")
-        self.init.restype = ctypes.c_int
-        self.init.argtypes = [ctypes.c_void_p, D, D, D, D, D, ctypes.c_ulonglong, ctypes.c_int, D, ctypes.c_int,
-                              ctypes.c_longlong]
-        self.run = getattr(lib, f"{q}_sampled_run")
-        self.run.restype = ctypes.c_int
-        self.run.argtypes = [ctypes.c_void_p, ctypes.c_longlong, ctypes.c_longlong, D, D, D, D, D, I,
-                             ctypes.c_longlong, L, L]
-        self.state = getattr(lib, f"{q}_sampled_state")
-        self.state.restype = None
-        self.state.argtypes = [ctypes.c_void_p, L, D, D, D, D, D, I, D, L]
+        fns = abi.bind_all(lib, q, "sampled")
+        self.size, self.init, self.run, self.state = (fns[k] for k in ("sampled_size", "sampled_init", "sampled_run",
+                                                                         "sampled_state"))
         self.lib = lib
 
 
@@ -197,12 +187,14 @@ def simulate_sampled(
     lib = _LIBS[key]
     u_max = saturation_bound(model, reference) if sc.observer else np.array(model.firmware.u_max, dtype=float)
     p = reference_parameters(model, reference)
-    limits = np.array([sim.contact_gap, sim.state_bound])
+    limits = abi.LIMITS.vector(contact_gap=sim.contact_gap, state_bound=sim.state_bound)
     run = ctypes.create_string_buffer(lib.size() + 16)
     handle = ctypes.addressof(run) + (-ctypes.addressof(run)) % 16  # aligned for doubles
     xa0 = np.concatenate([desc.x0[: facts.N_X], np.zeros(desc.loop.n_a)])
-    status = lib.init(handle, _ptr(xa0), _ptr(p), _ptr(limits), _ptr(u_max), _ptr(sigma), seed,
-                      adc.bits if adc else 0, _ptr(adc_range), delay, substeps)
+    setup = abi.fill(abi.SAMPLED_SETUP, False, xa0=_ptr(xa0), p=_ptr(p), limits=_ptr(limits), u_max=_ptr(u_max),
+                     noise_std=_ptr(sigma), seed=seed, adc_bits=adc.bits if adc else 0, adc_range=_ptr(adc_range),
+                     delay=delay, substeps=substeps)
+    status = lib.init(handle, ctypes.byref(setup))
     if status == SimStatus.BAD_ARGUMENT:
         raise InputError("--sampled: the driver refused its arguments (noise, ADC, delay or u_max out of range)")
     rows = {"t": [], "x": [], "u": [], "y": [], "f": [], "s": []}
@@ -216,38 +208,37 @@ def simulate_sampled(
         cap = n // record_every + 2
         t, x, u = np.empty(cap), np.empty((cap, n_xa)), np.empty((cap, 6))
         y, f, s = np.empty((cap, n_y)), np.empty(cap), np.empty(cap, dtype=np.intc)
-        n_rows, k = ctypes.c_longlong(0), ctypes.c_longlong(0)
-        status = lib.run(handle, n, record_every, _ptr(t), _ptr(x), _ptr(u), _ptr(y), _ptr(f),
-                         s.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), cap, ctypes.byref(n_rows), ctypes.byref(k))
-        m = n_rows.value
+        out = abi.fill(abi.SAMPLED_ROWS, False, rec_t=_ptr(t), rec_x=_ptr(x), rec_u=_ptr(u), rec_y=_ptr(y), rec_f=_ptr(f),
+                       rec_status=s.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), max_rows=cap, n_rows=0, samples_done=0)
+        status = lib.run(handle, n, record_every, ctypes.byref(out))
+        m = out.n_rows
         for name, a in (("t", t), ("x", x), ("u", u), ("y", y), ("f", f), ("s", s)):
             rows[name].append(a[:m])
-        done += k.value
+        done += out.samples_done
         if bar is not None:
-            bar.update(k.value)
+            bar.update(out.samples_done)
     if bar is not None:
         bar.close()
     # the sample the run stands at (t_end), the last row: the driver writes a row before a period
-    k_now, t_now, f_now, s_now = ctypes.c_longlong(0), ctypes.c_double(0), ctypes.c_double(0), ctypes.c_int(0)
     x_now, u_now, y_now = np.empty(n_xa), np.empty(6), np.empty(n_y)
-    peaks, counts = np.empty(7), np.zeros(len(CtrlStatus) + 6, dtype=np.int64)
-    lib.state(handle, ctypes.byref(k_now), ctypes.byref(t_now), _ptr(x_now), _ptr(u_now), _ptr(y_now),
-              ctypes.byref(f_now), ctypes.byref(s_now), _ptr(peaks), counts.ctypes.data_as(ctypes.POINTER(ctypes.c_longlong)))
+    counts_layout = abi.sampled_counts(len(CtrlStatus))
+    peaks, counts = np.empty(abi.PEAKS.size), np.zeros(counts_layout.size, dtype=np.int64)
+    now = abi.fill(abi.SAMPLED_POINT, False, k=0, t=0.0, xa=_ptr(x_now), u=_ptr(u_now), y=_ptr(y_now), f=0.0, status=0,
+                   peaks=_ptr(peaks), counts=counts.ctypes.data_as(ctypes.POINTER(ctypes.c_longlong)))
+    lib.state(handle, ctypes.byref(now))
     if status == SimStatus.OK:
-        for name, a in (("t", [t_now.value]), ("x", [x_now]), ("u", [u_now]), ("y", [y_now]), ("f", [f_now.value]),
-                        ("s", [s_now.value])):
+        for name, a in (("t", [now.t]), ("x", [x_now]), ("u", [u_now]), ("y", [y_now]), ("f", [now.f]), ("s", [now.status])):
             rows[name].append(np.asarray(a))
     wall = time.perf_counter() - wall0
     cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in rows.items()}
     t = cat["t"]
-    ref = np.column_stack(raster_reference(t, *p[0:3], np)) if len(t) else np.zeros((0, 6))
-    n_ctrl = len(CtrlStatus)
+    ref = np.column_stack(raster_reference(t, *abi.reference(p), np)) if len(t) else np.zeros((0, 6))
     substep_points = max(done * substeps, 1)
-    amp_sat, slewed = counts[n_ctrl : n_ctrl + 3], counts[n_ctrl + 3 : n_ctrl + 6]
+    amp_sat, slewed = counts[counts_layout.slice("amp")], counts[counts_layout.slice("slew")]
     meta = {
         "scenario": scenario, "controller": sc.controller, "model_file": model.name, "model_sha256": model.sha256,
         "code_sha256": built.code_sha256, "observer": sc.observer, "reference": reference,
-        "reference_parameters": {"amplitude_x": float(p[0]), "line_period": float(p[1]), "line_step_y": float(p[2])},
+        "reference_parameters": dict(zip(("amplitude_x", "line_period", "line_step_y"), abi.reference(p).tolist())),
         "sampled": {"Ts": Ts, "precision": "float" if float32 else "double", "law": model.firmware.law,
                     "delay_samples": delay, "noise_std": dict(noise or {}), "seed": seed,
                     "adc": {"bits": adc.bits, "range": adc.range_m, "lsb": adc.lsb_m} if adc else None,
@@ -261,7 +252,8 @@ def simulate_sampled(
         "largest_stable_step": float("nan"), "steps": done, "truncated": status != SimStatus.OK,
         "status": STATUS_TEXT.get(status, "ok"),
         # peaks over every plant substep (e_1, f_ts) and every command (u)
-        "peak_abs_e1": peaks[0:3].tolist(), "peak_abs_u": peaks[3:6].tolist(), "peak_abs_f_ts": float(peaks[6]),
+        "peak_abs_e1": peaks[abi.PEAKS.slice("e1")].tolist(), "peak_abs_u": peaks[abi.PEAKS.slice("u")].tolist(),
+        "peak_abs_f_ts": float(peaks[abi.PEAKS.offset("f_ts")]),
         "saturated_steps": [int(counts[CtrlStatus.SATURATED])] * 3 if sc.observer else [0, 0, 0],
         "saturated_fraction": [counts[CtrlStatus.SATURATED] / max(done + 1, 1)] * 3 if sc.observer else [0.0] * 3,
         "amplifier": {"u_max": [float(v) for v in model.amplifier.u_max],
@@ -275,7 +267,7 @@ def simulate_sampled(
         "slew_limited_fraction": (slewed / substep_points).tolist(),
         "flags": amplifier_flags(model, amp_sat, slewed, substep_points),
     }
-    meta["flags"] += _regulation_flags(model, verdict, counts[CtrlStatus.SATURATED], done + 1, peaks[0:3],
+    meta["flags"] += _regulation_flags(model, verdict, counts[CtrlStatus.SATURATED], done + 1, peaks[abi.PEAKS.slice("e1")],
                                        np.abs(cat["x"][0, 0:3] - ref[0, 0:3]) if len(t) else np.zeros(3))
     extra = {"u_held": cat["u"][:, 3:6] if len(t) else np.zeros((0, 3)), "y": cat["y"],
              "ctrl_status": cat["s"].astype(np.int32)}
@@ -283,9 +275,9 @@ def simulate_sampled(
                     meta=meta, wall_s=wall, steps=done, extra=extra)
     if status != SimStatus.OK:
         bad = x_now
-        msg = (f"sampled simulation: {STATUS_TEXT.get(status, 'fault')} at t = {t_now.value:.6g} s (sample "
-               f"{k_now.value}); x_t = [{', '.join(f'{v:.4g}' for v in bad[0:3])}] m, gap z_b + x_tz = "
+        msg = (f"sampled simulation: {STATUS_TEXT.get(status, 'fault')} at t = {now.t:.6g} s (sample "
+               f"{now.k}); x_t = [{', '.join(f'{v:.4g}' for v in bad[0:3])}] m, gap z_b + x_tz = "
                f"{desc.z_b + bad[2]:.4g} m, x_p = [{', '.join(f'{v:.4g}' for v in bad[6:9])}] m")
-        meta["fault"] = {"t": t_now.value, "sample": k_now.value, "state": bad.tolist()}
+        meta["fault"] = {"t": now.t, "sample": now.k, "state": bad.tolist()}
         raise SimulationFault(msg, result)
     return result

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from afmgen import abi
 from afmgen.run.ensemble import simulate_many
 from afmgen.run.runtime import reference_parameters, simulator
 from afmgen.spec.types import ModelFile
@@ -29,7 +30,7 @@ def bench_ensemble(model: ModelFile, quick: bool = False, scenario: str = "nonli
     repeats = 2 if quick else 5
     sim, _ = simulator(model, scenario)
     opts = model.scenario(scenario).options
-    limits = np.array([opts.contact_gap, opts.state_bound])
+    limits = abi.LIMITS.vector(contact_gap=opts.contact_gap, state_bound=opts.state_bound)
     rng = np.random.default_rng(0)
     x0s = np.tile(sim.x0, (n, 1))
     x0s[:, 0:3] += rng.uniform(-1e-9, 1e-9, (n, 3))

@@ -6,8 +6,8 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "cascaded_ehgo_ctrl_f32.h"
 
-#if !defined(CASCADED_EHGO_F32_CTRL_BUILD) || CASCADED_EHGO_F32_CTRL_BUILD != 0x5aeed7f9925a896aULL
-#error "cascaded_ehgo_ctrl_f32.h is not the header of this cascaded_ehgo_ctrl_f32.c: the header and source come from different builds (the source is build 0x5aeed7f9925a896a); use the two files of one afmgen generate"
+#if !defined(CASCADED_EHGO_F32_CTRL_BUILD) || CASCADED_EHGO_F32_CTRL_BUILD != 0x44564ad6a64478a3ULL
+#error "cascaded_ehgo_ctrl_f32.h is not the header of this cascaded_ehgo_ctrl_f32.c: the header and source come from different builds (the source is build 0x44564ad6a64478a3); use the two files of one afmgen generate"
 #endif
 
 void cascaded_ehgo_f32_init(cascaded_ehgo_f32_ctx* ctx, const cascaded_ehgo_f32_real* x0_hat) {

@@ -34,7 +34,7 @@ typedef float cascaded_ehgo_f32_real;
 #define CASCADED_EHGO_F32_CTRL_Z_B 1.7019045e-09f /* m, force equilibrium z_b (2.4): tip heights are measured from it */
 /* Build identity: the first 16 hex digits of the sha256 of the description this library was
  * generated from (design.json). cascaded_ehgo_ctrl_f32.c does not compile against a header of another build. */
-#define CASCADED_EHGO_F32_CTRL_BUILD 0x5aeed7f9925a896aULL
+#define CASCADED_EHGO_F32_CTRL_BUILD 0x44564ad6a64478a3ULL
 #define CASCADED_EHGO_F32_CTRL_NY 3     /* measurements y */
 #define CASCADED_EHGO_F32_CTRL_NREF 6
 #define CASCADED_EHGO_F32_CTRL_NU 3

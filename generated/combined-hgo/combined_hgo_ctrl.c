@@ -6,8 +6,8 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "combined_hgo_ctrl.h"
 
-#if !defined(COMBINED_HGO_CTRL_BUILD) || COMBINED_HGO_CTRL_BUILD != 0x3555346cbc72cf54ULL
-#error "combined_hgo_ctrl.h is not the header of this combined_hgo_ctrl.c: the header and source come from different builds (the source is build 0x3555346cbc72cf54); use the two files of one afmgen generate"
+#if !defined(COMBINED_HGO_CTRL_BUILD) || COMBINED_HGO_CTRL_BUILD != 0x76b63e5d388a9a81ULL
+#error "combined_hgo_ctrl.h is not the header of this combined_hgo_ctrl.c: the header and source come from different builds (the source is build 0x76b63e5d388a9a81); use the two files of one afmgen generate"
 #endif
 
 void combined_hgo_init(combined_hgo_ctx* ctx, const combined_hgo_real* x0_hat) {

@@ -34,7 +34,7 @@ typedef double combined_hgo_real;
 #define COMBINED_HGO_CTRL_Z_B 1.7019044643598913e-09 /* m, force equilibrium z_b (2.4): tip heights are measured from it */
 /* Build identity: the first 16 hex digits of the sha256 of the description this library was
  * generated from (design.json). combined_hgo_ctrl.c does not compile against a header of another build. */
-#define COMBINED_HGO_CTRL_BUILD 0x3555346cbc72cf54ULL
+#define COMBINED_HGO_CTRL_BUILD 0x76b63e5d388a9a81ULL
 #define COMBINED_HGO_CTRL_NY 6     /* measurements y */
 #define COMBINED_HGO_CTRL_NREF 6
 #define COMBINED_HGO_CTRL_NU 3

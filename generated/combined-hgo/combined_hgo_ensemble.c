@@ -665,9 +665,9 @@ static int combined_hgo_ens_check(const double* x, long long n, long long l, con
   for (i = 0; i < 27; ++i) {
     if (!(x[i * n + l] - x[i * n + l] == 0.0)) return COMBINED_HGO_SIM_NONFINITE;
   }
-  if (COMBINED_HGO_SIM_Z_B + x[2 * n + l] <= limits[0]) return COMBINED_HGO_SIM_CONTACT;
+  if (COMBINED_HGO_SIM_Z_B + x[2 * n + l] <= limits[COMBINED_HGO_SIM_LIMIT_CONTACT_GAP]) return COMBINED_HGO_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i * n + l]) > limits[1] || fabs(x[(6 + i) * n + l]) > limits[1]) return COMBINED_HGO_SIM_DIVERGED;
+    if (fabs(x[i * n + l]) > limits[COMBINED_HGO_SIM_LIMIT_STATE_BOUND] || fabs(x[(6 + i) * n + l]) > limits[COMBINED_HGO_SIM_LIMIT_STATE_BOUND]) return COMBINED_HGO_SIM_DIVERGED;
   }
   return COMBINED_HGO_SIM_OK;
 }
@@ -705,8 +705,8 @@ static void combined_hgo_ens_peak(long long nb, long long ld, const double* x, c
       if (status[l] != COMBINED_HGO_SIM_OK) continue;
       if (e > peaks[(COMBINED_HGO_SIM_PEAK_E1 + i) * ld + l]) peaks[(COMBINED_HGO_SIM_PEAK_E1 + i) * ld + l] = e;
       if (a > peaks[(COMBINED_HGO_SIM_PEAK_U + i) * ld + l]) peaks[(COMBINED_HGO_SIM_PEAK_U + i) * ld + l] = a;
-      if (a >= p[(3 + i) * nb + l]) ++saturated[(COMBINED_HGO_SIM_SAT_LAW + i) * ld + l];
-      if (a > p[(6 + i) * nb + l]) ++saturated[(COMBINED_HGO_SIM_SAT_AMP + i) * ld + l];
+      if (a >= p[(COMBINED_HGO_SIM_P_U_MAX + i) * nb + l]) ++saturated[(COMBINED_HGO_SIM_SAT_LAW + i) * ld + l];
+      if (a > p[(COMBINED_HGO_SIM_P_U_AMP + i) * nb + l]) ++saturated[(COMBINED_HGO_SIM_SAT_AMP + i) * ld + l];
     }
   }
   for (l = 0; l < nb; ++l) {
@@ -740,16 +740,19 @@ static void combined_hgo_ens_gather(long long k, long long n, long long b, long 
  * first-level cache. */
 #define COMBINED_HGO_ENS_BLOCK 32
 
-int combined_hgo_simulate_many(long long n_lanes, const double* x0, const double* p, long long step0, double dt,
-                          long long n_steps, int integrator, long long record_every, const double* limits, int resume,
-                          double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
-                          long long* n_rows, double* x_final, long long* steps_done, int* status,
-                          double* peaks, long long* saturated, double* work) {
-  const long long n = n_lanes;
+int combined_hgo_simulate_many(const combined_hgo_lanes* in, const combined_hgo_fixed* opt, combined_hgo_lane_rows* out, double* work) {
+  const long long n = in->n_lanes, step0 = opt->step0, n_steps = opt->n_steps, record_every = opt->record_every;
+  const double *x0 = in->x0, *p = in->p, *limits = in->limits, dt = opt->dt;
+  const int integrator = opt->integrator, resume = in->resume;
+  double *rec_t = out->rec_t, *rec_x = out->rec_x, *rec_u = out->rec_u, *rec_f = out->rec_f, *x_final = out->x_final;
+  double* peaks = out->peaks;
+  long long *steps_done = out->steps_done, *saturated = out->saturated, *n_rows = &out->n_rows;
+  const long long max_rows = out->max_rows;
+  int* status = out->status;
   double *x, *bx, *bxn, *bxs, *bk, *bp, *bu, *bf, *bref;
   long long i, l, b, s, rows = 0, running = 0;
 
-  if (n < 1 || x0 == NULL || p == NULL || limits == NULL || n_rows == NULL || x_final == NULL ||
+  if (n < 1 || x0 == NULL || p == NULL || limits == NULL || x_final == NULL ||
       steps_done == NULL || status == NULL || peaks == NULL || saturated == NULL || work == NULL ||
       (max_rows > 0 && (rec_t == NULL || rec_x == NULL || rec_u == NULL || rec_f == NULL)) ||
       !(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) {

@@ -231,17 +231,17 @@ static int combined_hgo_check(const double* x, const double* limits) {
   for (i = 0; i < 27; ++i) {
     if (!(x[i] - x[i] == 0.0)) return COMBINED_HGO_SIM_NONFINITE;
   }
-  if (COMBINED_HGO_SIM_Z_B + x[2] <= limits[0]) return COMBINED_HGO_SIM_CONTACT;
+  if (COMBINED_HGO_SIM_Z_B + x[2] <= limits[COMBINED_HGO_SIM_LIMIT_CONTACT_GAP]) return COMBINED_HGO_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i]) > limits[1] || fabs(x[6 + i]) > limits[1]) return COMBINED_HGO_SIM_DIVERGED;
+    if (fabs(x[i]) > limits[COMBINED_HGO_SIM_LIMIT_STATE_BOUND] || fabs(x[6 + i]) > limits[COMBINED_HGO_SIM_LIMIT_STATE_BOUND]) return COMBINED_HGO_SIM_DIVERGED;
   }
   return COMBINED_HGO_SIM_OK;
 }
 
 /* Fold the point (t, x) with the command u and force f into peaks[COMBINED_HGO_SIM_NPEAKS] (running
  * maxima of |e_1| = |x_t - x_1*(t)|, |u|, |f_ts|) and saturated[COMBINED_HGO_SIM_NSAT] (see combined_hgo_sim.h):
- * the law at its bound p[3 + i] (the raw law at or beyond it, clipped),
- * the command beyond the amplifier's range p[6 + i]; COMBINED_HGO_SIM_OK, or COMBINED_HGO_SIM_KERNEL_ERROR from the reference kernel. */
+ * the law at its bound p[COMBINED_HGO_SIM_P_U_MAX + i] (the raw law at or beyond it, clipped),
+ * the command beyond the amplifier's range p[COMBINED_HGO_SIM_P_U_AMP + i]; COMBINED_HGO_SIM_OK, or COMBINED_HGO_SIM_KERNEL_ERROR from the reference kernel. */
 static int combined_hgo_peak(combined_hgo_work* wk, double t, const double* x, const double* p, const double* u, double f,
                         double* peaks, long long* saturated) {
   double ref[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0}; /* written by the reference kernel */
@@ -254,8 +254,8 @@ static int combined_hgo_peak(combined_hgo_work* wk, double t, const double* x, c
     double e = fabs(x[i] - ref[i]), a = fabs(u[i]);
     if (e > peaks[COMBINED_HGO_SIM_PEAK_E1 + i]) peaks[COMBINED_HGO_SIM_PEAK_E1 + i] = e;
     if (a > peaks[COMBINED_HGO_SIM_PEAK_U + i]) peaks[COMBINED_HGO_SIM_PEAK_U + i] = a;
-    if (a >= p[3 + i]) ++saturated[COMBINED_HGO_SIM_SAT_LAW + i];
-    if (a > p[6 + i]) ++saturated[COMBINED_HGO_SIM_SAT_AMP + i];
+    if (a >= p[COMBINED_HGO_SIM_P_U_MAX + i]) ++saturated[COMBINED_HGO_SIM_SAT_LAW + i];
+    if (a > p[COMBINED_HGO_SIM_P_U_AMP + i]) ++saturated[COMBINED_HGO_SIM_SAT_AMP + i];
   }
   f = fabs(f);
   if (f > peaks[COMBINED_HGO_SIM_PEAK_F_TS]) peaks[COMBINED_HGO_SIM_PEAK_F_TS] = f;
@@ -281,11 +281,16 @@ static int combined_hgo_point(combined_hgo_work* wk, double t, const double* x, 
   return status;
 }
 
-int combined_hgo_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
-                     long long record_every, const double* p, const double* limits,
-                     double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
-                     long long* n_rows, double* x_final, long long* steps_done,
-                     double* peaks, long long* saturated) {
+int combined_hgo_simulate(const combined_hgo_problem* in, const combined_hgo_fixed* opt, combined_hgo_rows* out) {
+  const double *x0 = in->x0, *p = in->p, *limits = in->limits;
+  const long long step0 = opt->step0, n_steps = opt->n_steps, record_every = opt->record_every;
+  const double dt = opt->dt;
+  const int integrator = opt->integrator;
+  double *rec_t = out->rec_t, *rec_x = out->rec_x, *rec_u = out->rec_u, *rec_f = out->rec_f, *x_final = out->x_final;
+  double* peaks = out->peaks;
+  long long* saturated = out->saturated;
+  const long long max_rows = out->max_rows;
+  long long *n_rows = &out->n_rows, *steps_done = &out->steps_done;
   combined_hgo_work wk;
   combined_hgo_step_fn step;
   double x[27];
@@ -426,22 +431,22 @@ static const double combined_hgo_dp_d[7] = {-12715105075.0 / 11282082432.0, 0.0,
 
 /* auto's hand-over (docs/integrators.md): etd3 hands over to dopri54 after an output
  * interval that took more trial steps than dopri54's fewest there (span / h_max, at least
- * one). dopri54 lands on every output time whose interval index (ctl[6]) is a multiple of
- * AUTO_BLOCK, and hands back to etd3 there once the index reaches ctl[9]: 2^ctl[10] blocks
- * after the block of the hand-over, ctl[10] counting the etd3 turns in a row that lasted at
+ * one). dopri54 lands on every output time whose interval index (ctl[COMBINED_HGO_SIM_CTL_INTERVALS]) is a multiple of
+ * AUTO_BLOCK, and hands back to etd3 there once the index reaches ctl[COMBINED_HGO_SIM_CTL_AUTO_MARK]: 2^ctl[COMBINED_HGO_SIM_CTL_AUTO_DOUBLINGS] blocks
+ * after the block of the hand-over, ctl[COMBINED_HGO_SIM_CTL_AUTO_DOUBLINGS] counting the etd3 turns in a row that lasted at
  * most AUTO_BLOCK intervals (a run's first turn included; a longer one resets it). A reference
  * corner within round-off (ROUND_T relative) of such a row is taken as on it. Calls whose
- * outputs cover multiples of max(AUTO_BLOCK, 2^-ctl[7]) intervals give the same run as one. */
+ * outputs cover multiples of max(AUTO_BLOCK, 2^-ctl[COMBINED_HGO_SIM_CTL_ETD_TOP]) intervals give the same run as one. */
 #define COMBINED_HGO_AUTO_BLOCK 8
 #define COMBINED_HGO_ROUND_T (64.0 * 2.220446049250313e-16)
-#define COMBINED_HGO_AUTO_SWITCH 1000 /* internal: the other method goes on from (ctl[0], x) */
+#define COMBINED_HGO_AUTO_SWITCH 1000 /* internal: the other method goes on from (ctl[COMBINED_HGO_SIM_CTL_T], x) */
 
 static int combined_hgo_run_dopri54(combined_hgo_work* wk, combined_hgo_out* o, double* x, double* ctl, long long* counts,
                                double t_stop, double rtol, const double* atol, double h_max, long long max_steps,
                                const double* breaks, long long n_breaks, const double* p, const double* limits,
                                int hand_back) {
   double k[COMBINED_HGO_DP_S][27], y[27], xs[27], e[27];
-  double t = ctl[0], h = ctl[1], err_prev = ctl[2], t_f;
+  double t = ctl[COMBINED_HGO_SIM_CTL_T], h = ctl[COMBINED_HGO_SIM_CTL_H_NEXT], err_prev = ctl[COMBINED_HGO_SIM_CTL_ERR_PREV], t_f;
   long long b = 0;
   int i, j, s, status, rejected = 0;
   if (!(h > 0.0)) h = h_max; /* the controller brings it down on the first trials */
@@ -449,12 +454,12 @@ static int combined_hgo_run_dopri54(combined_hgo_work* wk, combined_hgo_out* o, 
   while (b < n_breaks && !(breaks[b] > t + (hand_back ? COMBINED_HGO_ROUND_T * fabs(t) : 0.0))) ++b;
   t_f = b > 0 && breaks[b - 1] > t ? breaks[b - 1] : t;
   if (combined_hgo_call(combined_hgo_rhs, wk, t_f, x, p, k[0]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
-  ++counts[2];
+  ++counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS];
   while (o->g < o->n_out) {
     double stop = (b < n_breaks && breaks[b] < t_stop) ? breaks[b] : t_stop, err, fac, h_free;
     int last = 0, at_break = b < n_breaks && stop == breaks[b];
     if (hand_back) { /* the next decision point: the output of the next interval index on the block grid */
-      const long long done = (long long)ctl[6], next = (done / COMBINED_HGO_AUTO_BLOCK + 1) * COMBINED_HGO_AUTO_BLOCK;
+      const long long done = (long long)ctl[COMBINED_HGO_SIM_CTL_INTERVALS], next = (done / COMBINED_HGO_AUTO_BLOCK + 1) * COMBINED_HGO_AUTO_BLOCK;
       const long long jb = o->g + (next - done - 1);
       if (jb < o->n_out && o->t_out[jb] > t) { /* (a call cut off the block grid may have passed it) */
         const double tj = o->t_out[jb];
@@ -474,7 +479,7 @@ static int combined_hgo_run_dopri54(combined_hgo_work* wk, combined_hgo_out* o, 
       last = 1;
     }
     if (h < 16.0 * 2.220446049250313e-16 * fabs(t) || !(h > 1e-300)) return COMBINED_HGO_SIM_STEP_UNDERFLOW;
-    if (counts[0] + counts[1] >= max_steps) return COMBINED_HGO_SIM_STEP_BUDGET;
+    if (counts[COMBINED_HGO_SIM_COUNT_ACCEPTED] + counts[COMBINED_HGO_SIM_COUNT_REJECTED] >= max_steps) return COMBINED_HGO_SIM_STEP_BUDGET;
     for (s = 1; s < COMBINED_HGO_DP_S; ++s) {
       double* dst = s == COMBINED_HGO_DP_S - 1 ? y : xs;
       for (i = 0; i < 27; ++i) {
@@ -486,7 +491,7 @@ static int combined_hgo_run_dopri54(combined_hgo_work* wk, combined_hgo_out* o, 
         return COMBINED_HGO_SIM_KERNEL_ERROR;
       }
     }
-    counts[2] += COMBINED_HGO_DP_S - 1;
+    counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS] += COMBINED_HGO_DP_S - 1;
     for (i = 0; i < 27; ++i) {
       double acc = 0.0;
       for (j = 0; j < COMBINED_HGO_DP_S; ++j) acc += combined_hgo_dp_e[j] * k[j][i];
@@ -494,13 +499,13 @@ static int combined_hgo_run_dopri54(combined_hgo_work* wk, combined_hgo_out* o, 
     }
     err = combined_hgo_err_norm(e, x, y, rtol, atol);
     if (!(err <= 1.0)) { /* rejected (or non-finite): shrink and retry from the same (t, x) */
-      ++counts[1];
+      ++counts[COMBINED_HGO_SIM_COUNT_REJECTED];
       fac = err < HUGE_VAL ? COMBINED_HGO_DP_SAFETY * pow(err, -0.2) : 0.2;
       h *= fac < 0.2 ? 0.2 : fac;
       rejected = 1;
       continue;
     }
-    ++counts[0];
+    ++counts[COMBINED_HGO_SIM_COUNT_ACCEPTED];
     {
       const double t_new = last ? stop : t + h;
       /* output times in (t, t_new]: the continuous extension of this step */
@@ -514,7 +519,7 @@ static int combined_hgo_run_dopri54(combined_hgo_work* wk, combined_hgo_out* o, 
         }
         status = combined_hgo_emit(wk, o, o->t_out[o->g], xs, p);
         if (status != COMBINED_HGO_SIM_OK) return status;
-        ctl[6] += 1.0;
+        ctl[COMBINED_HGO_SIM_CTL_INTERVALS] += 1.0;
       }
       for (i = 0; i < 27; ++i) {
         x[i] = y[i];
@@ -522,23 +527,23 @@ static int combined_hgo_run_dopri54(combined_hgo_work* wk, combined_hgo_out* o, 
       }
       t = t_new;
     }
-    ctl[0] = t;
+    ctl[COMBINED_HGO_SIM_CTL_T] = t;
     status = combined_hgo_check(x, limits);
     if (status != COMBINED_HGO_SIM_OK) return status;
     status = combined_hgo_visit(wk, o, t, x, p);
     if (status != COMBINED_HGO_SIM_OK) return status;
     if (last && stop >= t_stop) break;
-    if (last && hand_back && (long long)ctl[6] % COMBINED_HGO_AUTO_BLOCK == 0 && ctl[6] >= ctl[9]) {
-      ctl[1] = h_free; /* back to etd3 at this output time; dopri54's next turn starts from its own step */
-      ctl[2] = err;
-      ctl[9] = ctl[6]; /* where etd3's turn starts */
+    if (last && hand_back && (long long)ctl[COMBINED_HGO_SIM_CTL_INTERVALS] % COMBINED_HGO_AUTO_BLOCK == 0 && ctl[COMBINED_HGO_SIM_CTL_INTERVALS] >= ctl[COMBINED_HGO_SIM_CTL_AUTO_MARK]) {
+      ctl[COMBINED_HGO_SIM_CTL_H_NEXT] = h_free; /* back to etd3 at this output time; dopri54's next turn starts from its own step */
+      ctl[COMBINED_HGO_SIM_CTL_ERR_PREV] = err;
+      ctl[COMBINED_HGO_SIM_CTL_AUTO_MARK] = ctl[COMBINED_HGO_SIM_CTL_INTERVALS]; /* where etd3's turn starts */
       return COMBINED_HGO_AUTO_SWITCH;
     }
     if (last && at_break) { /* a corner of the reference: its slope jumps, so f anew, from its far side */
       const double tc = breaks[b] > t ? breaks[b] : t;
       ++b;
       if (combined_hgo_call(combined_hgo_rhs, wk, tc, x, p, k[0]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
-      ++counts[2];
+      ++counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS];
     }
     {
       const double ep = err_prev > 1e-4 ? err_prev : 1e-4, ec = err > 1e-10 ? err : 1e-10;
@@ -553,8 +558,8 @@ static int combined_hgo_run_dopri54(combined_hgo_work* wk, combined_hgo_out* o, 
       rejected = 0;
     }
   }
-  ctl[1] = h;
-  ctl[2] = err_prev;
+  ctl[COMBINED_HGO_SIM_CTL_H_NEXT] = h;
+  ctl[COMBINED_HGO_SIM_CTL_ERR_PREV] = err_prev;
   return COMBINED_HGO_SIM_OK;
 }
 
@@ -626,12 +631,12 @@ static int combined_hgo_remainder(combined_hgo_work* wk, double t, const double*
 }
 
 /* mode[3] at (t, w): 1 for an axis whose command is clipped (|u_a| >= the law's bound
- * p[3 + a] or > the amplifier's range p[6 + a]), else 0 */
+ * p[COMBINED_HGO_SIM_P_U_MAX + a] or > the amplifier's range p[COMBINED_HGO_SIM_P_U_AMP + a]), else 0 */
 static int combined_hgo_modes(combined_hgo_work* wk, double t, const double* w, const double* p, int* mode) {
   double u[3];
   int a;
   if (combined_hgo_call(combined_hgo_control, wk, t, w, p, u) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
-  for (a = 0; a < 3; ++a) mode[a] = fabs(u[a]) >= p[3 + a] || fabs(u[a]) > p[6 + a];
+  for (a = 0; a < 3; ++a) mode[a] = fabs(u[a]) >= p[COMBINED_HGO_SIM_P_U_MAX + a] || fabs(u[a]) > p[COMBINED_HGO_SIM_P_U_AMP + a];
   return COMBINED_HGO_SIM_OK;
 }
 
@@ -645,9 +650,9 @@ static int combined_hgo_modes(combined_hgo_work* wk, double t, const double* w, 
  * row-major; then L's, the same. Level 0 of the tables is H 2^up, up = -level_min when
  * level_min < 0 (else 0): then a step may span 2^-l output intervals (l < 0), and the rows
  * inside it come from the step's dense output (combined_hgo_etd3_rows). Such a step starts on
- * an output time whose index (ctl[6], the intervals done since the run's start) is a
+ * an output time whose index (ctl[COMBINED_HGO_SIM_CTL_INTERVALS], the intervals done since the run's start) is a
  * multiple of its length, ends within this call's output times, and has no reference
- * corner (breaks) inside. ctl[3] holds the level between calls. */
+ * corner (breaks) inside. ctl[COMBINED_HGO_SIM_CTL_ETD_LEVEL] holds the level between calls. */
 
 #define COMBINED_HGO_ETD_RMAX 64 /* the most output intervals one step may span (afmgen.run.adaptive.ETD_UP = 6) */
 
@@ -762,21 +767,21 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
   const size_t kind = (size_t)(n_levels + 1) * COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN; /* J's tables, then L's */
   const double up_err = 0.091125; /* (0.9 / 2)^3: the estimate allows twice the step */
   int mode[3] = {0, 0, 0};
-  double t = ctl[0];
+  double t = ctl[COMBINED_HGO_SIM_CTL_T];
   long long kb = 0;
-  int level = (int)ctl[3], have_nn = 0, i, status;
+  int level = (int)ctl[COMBINED_HGO_SIM_CTL_ETD_LEVEL], have_nn = 0, i, status;
   if (finest < 1 || up > 6) return COMBINED_HGO_SIM_BAD_ARGUMENT; /* up <= 6: R <= ETD_RMAX */
   if (level < level_min) level = level_min;
   if (level > finest) level = finest;
   while (o->g < o->n_out) {
     const double t0 = t, span = o->t_out[o->g] - t0;
     const double* T = tab;
-    const long long trials0 = counts[0] + counts[1];
+    const long long trials0 = counts[COMBINED_HGO_SIM_COUNT_ACCEPTED] + counts[COMBINED_HGO_SIM_COUNT_REJECTED];
     long long pos = 0;
     double err;
     if (!(span > 0.0)) return COMBINED_HGO_SIM_BAD_ARGUMENT;
-    if (fabs(span - ctl[5]) <= 1e-9 * ctl[5]) T = tab;
-    else if (tab_last != NULL && fabs(span - ctl[4]) <= 1e-9 * ctl[4]) T = tab_last; /* the run's shorter last span */
+    if (fabs(span - ctl[COMBINED_HGO_SIM_CTL_SPAN]) <= 1e-9 * ctl[COMBINED_HGO_SIM_CTL_SPAN]) T = tab;
+    else if (tab_last != NULL && fabs(span - ctl[COMBINED_HGO_SIM_CTL_SPAN_LAST]) <= 1e-9 * ctl[COMBINED_HGO_SIM_CTL_SPAN_LAST]) T = tab_last; /* the run's shorter last span */
     else return COMBINED_HGO_SIM_BAD_ARGUMENT; /* not a span of the tables */
     if (level < 0 && T == tab) { /* a step over several output spans: the longest that may start here */
       int lv = level;
@@ -784,7 +789,7 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
       while (kb < n_breaks && breaks[kb] <= t0) ++kb;
       while (lv < 0) {
         const long long last = o->g + R - 1;
-        if ((long long)ctl[6] % R == 0 && last < o->n_out &&
+        if ((long long)ctl[COMBINED_HGO_SIM_CTL_INTERVALS] % R == 0 && last < o->n_out &&
             fabs(o->t_out[last] - t0 - span * (double)R) <= 1e-9 * span * (double)R &&
             !(kb < n_breaks && breaks[kb] < o->t_out[last])) break;
         ++lv;
@@ -793,19 +798,19 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
       if (lv < 0) {
         const double h = span * (double)R;
         const double* M = T + (size_t)(lv + up) * COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN;
-        if (counts[0] + counts[1] >= max_steps) return COMBINED_HGO_SIM_STEP_BUDGET;
+        if (counts[COMBINED_HGO_SIM_COUNT_ACCEPTED] + counts[COMBINED_HGO_SIM_COUNT_REJECTED] >= max_steps) return COMBINED_HGO_SIM_STEP_BUDGET;
         if (!have_nn) {
           if (combined_hgo_modes(wk, t0, x, p, mode) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
           if (combined_hgo_remainder(wk, t0, x, p, mode, nn) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
-          ++counts[2];
+          ++counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS];
           have_nn = 1;
         }
         status = combined_hgo_etd3_trial(wk, M, M + COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN, kind, mode, t0, h, x, nn, p, rtol, atol,
                                     na, nb, u3, &err);
         if (status != COMBINED_HGO_SIM_OK) return status;
-        counts[2] += 2;
+        counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS] += 2;
         if (!(err <= 1.0)) {
-          ++counts[1];
+          ++counts[COMBINED_HGO_SIM_COUNT_REJECTED];
           level = lv + combined_hgo_etd3_down(err);
           if (level > finest) return COMBINED_HGO_SIM_STEP_UNDERFLOW;
           continue; /* the same start, a shorter step (a level >= 0: within the span) */
@@ -814,34 +819,34 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
                                    M + COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN, kind, mode, t0, x, nn, na, nb, R, span, p, rtol,
                                    atol, rows, &err_in);
         if (status != COMBINED_HGO_SIM_OK) return status;
-        ++counts[2];
+        ++counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS];
         if (!(err_in <= 1.0)) { /* the rows inside are not accurate enough: a shorter step */
-          ++counts[1];
+          ++counts[COMBINED_HGO_SIM_COUNT_REJECTED];
           level = lv + combined_hgo_etd3_down(err_in);
           if (level > finest) return COMBINED_HGO_SIM_STEP_UNDERFLOW;
           continue;
         }
-        ++counts[0];
+        ++counts[COMBINED_HGO_SIM_COUNT_ACCEPTED];
         for (k = 1; k < R; ++k) {
           const double* wr = rows + (size_t)(k - 1) * 27;
-          ctl[0] = o->t_out[o->g];
+          ctl[COMBINED_HGO_SIM_CTL_T] = o->t_out[o->g];
           status = combined_hgo_check(wr, limits);
           if (status == COMBINED_HGO_SIM_OK) status = combined_hgo_emit(wk, o, o->t_out[o->g], wr, p);
           if (status != COMBINED_HGO_SIM_OK) {
             for (i = 0; i < 27; ++i) x[i] = wr[i];
             return status;
           }
-          ctl[6] += 1.0;
+          ctl[COMBINED_HGO_SIM_CTL_INTERVALS] += 1.0;
         }
         for (i = 0; i < 27; ++i) x[i] = u3[i];
         have_nn = 0;
         t = o->t_out[o->g];
-        ctl[0] = t;
+        ctl[COMBINED_HGO_SIM_CTL_T] = t;
         status = combined_hgo_check(x, limits);
         if (status != COMBINED_HGO_SIM_OK) return status;
         status = combined_hgo_emit(wk, o, t, x, p);
         if (status != COMBINED_HGO_SIM_OK) return status;
-        ctl[6] += 1.0;
+        ctl[COMBINED_HGO_SIM_CTL_INTERVALS] += 1.0;
         level = lv;
         /* twice the step next (it starts where it may) when both estimates allow it */
         if (err <= up_err && err_in <= up_err && level > level_min) --level;
@@ -853,29 +858,29 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
       const long long unit = 1LL << (finest - level);
       const double h = span * (double)unit / (double)full, tl = t0 + span * (double)pos / (double)full;
       const double* M = T + (size_t)(level + up) * COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN;
-      if (counts[0] + counts[1] >= max_steps) return COMBINED_HGO_SIM_STEP_BUDGET;
+      if (counts[COMBINED_HGO_SIM_COUNT_ACCEPTED] + counts[COMBINED_HGO_SIM_COUNT_REJECTED] >= max_steps) return COMBINED_HGO_SIM_STEP_BUDGET;
       if (!have_nn) {
         if (combined_hgo_modes(wk, tl, x, p, mode) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
         if (combined_hgo_remainder(wk, tl, x, p, mode, nn) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
-        ++counts[2];
+        ++counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS];
         have_nn = 1;
       }
       status = combined_hgo_etd3_trial(wk, M, M + COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN, kind, mode, tl, h, x, nn, p, rtol, atol,
                                   na, nb, u3, &err);
       if (status != COMBINED_HGO_SIM_OK) return status;
-      counts[2] += 2;
+      counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS] += 2;
       if (!(err <= 1.0)) { /* rejected: down as many levels as the estimate asks, at least one */
-        ++counts[1];
+        ++counts[COMBINED_HGO_SIM_COUNT_REJECTED];
         level += combined_hgo_etd3_down(err);
         if (level > finest) return COMBINED_HGO_SIM_STEP_UNDERFLOW;
         continue;
       }
-      ++counts[0];
+      ++counts[COMBINED_HGO_SIM_COUNT_ACCEPTED];
       for (i = 0; i < 27; ++i) x[i] = u3[i];
       have_nn = 0;
       pos += unit;
       t = pos == full ? o->t_out[o->g] : t0 + span * (double)pos / (double)full;
-      ctl[0] = t;
+      ctl[COMBINED_HGO_SIM_CTL_T] = t;
       status = combined_hgo_check(x, limits);
       if (status != COMBINED_HGO_SIM_OK) return status;
       if (pos < full) {
@@ -888,49 +893,52 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
     }
     status = combined_hgo_emit(wk, o, t, x, p);
     if (status != COMBINED_HGO_SIM_OK) return status;
-    ctl[6] += 1.0;
-    if (hand > 0 && counts[0] + counts[1] - trials0 > hand) { /* auto: dopri54 takes this stretch */
-      const double turn = ctl[6] - ctl[9]; /* the intervals of this turn; a short one: wait longer */
-      ctl[10] = turn <= (double)COMBINED_HGO_AUTO_BLOCK ? (ctl[10] < 16.0 ? ctl[10] + 1.0 : 16.0) : 0.0;
-      ctl[9] = (double)(((long long)ctl[6] / COMBINED_HGO_AUTO_BLOCK + (1LL << (int)ctl[10])) * COMBINED_HGO_AUTO_BLOCK);
-      ctl[3] = (double)level;
+    ctl[COMBINED_HGO_SIM_CTL_INTERVALS] += 1.0;
+    if (hand > 0 && counts[COMBINED_HGO_SIM_COUNT_ACCEPTED] + counts[COMBINED_HGO_SIM_COUNT_REJECTED] - trials0 > hand) { /* auto: dopri54 takes this stretch */
+      const double turn = ctl[COMBINED_HGO_SIM_CTL_INTERVALS] - ctl[COMBINED_HGO_SIM_CTL_AUTO_MARK]; /* the intervals of this turn; a short one: wait longer */
+      ctl[COMBINED_HGO_SIM_CTL_AUTO_DOUBLINGS] = turn <= (double)COMBINED_HGO_AUTO_BLOCK ? (ctl[COMBINED_HGO_SIM_CTL_AUTO_DOUBLINGS] < 16.0 ? ctl[COMBINED_HGO_SIM_CTL_AUTO_DOUBLINGS] + 1.0 : 16.0) : 0.0;
+      ctl[COMBINED_HGO_SIM_CTL_AUTO_MARK] = (double)(((long long)ctl[COMBINED_HGO_SIM_CTL_INTERVALS] / COMBINED_HGO_AUTO_BLOCK + (1LL << (int)ctl[COMBINED_HGO_SIM_CTL_AUTO_DOUBLINGS])) * COMBINED_HGO_AUTO_BLOCK);
+      ctl[COMBINED_HGO_SIM_CTL_ETD_LEVEL] = (double)level;
       return COMBINED_HGO_AUTO_SWITCH;
     }
   }
-  ctl[3] = (double)level;
+  ctl[COMBINED_HGO_SIM_CTL_ETD_LEVEL] = (double)level;
   return COMBINED_HGO_SIM_OK;
 }
 
-/* auto: etd3 and dopri54 in turns (ctl[8]: 0 etd3, 1 dopri54), each from an output time */
+/* auto: etd3 and dopri54 in turns (ctl[COMBINED_HGO_SIM_CTL_AUTO_METHOD]: 0 etd3, 1 dopri54), each from an output time */
 static int combined_hgo_run_auto(combined_hgo_work* wk, combined_hgo_out* o, double* x, double* ctl, long long* counts,
                             double t_stop, double rtol, const double* atol, double h_max, long long max_steps,
                             const double* tab, const double* tab_last, int n_levels, const double* breaks,
                             long long n_breaks, const double* p, const double* limits) {
   /* dopri54's fewest steps in one output interval: more trials than these and it takes over */
-  const double span = ctl[5], fewest = ceil(span / h_max);
+  const double span = ctl[COMBINED_HGO_SIM_CTL_SPAN], fewest = ceil(span / h_max);
   const long long hand = fewest < 1.0 ? 1 : fewest < 1e15 ? (long long)fewest : (long long)1e15;
   while (o->g < o->n_out) {
     int status;
-    if (ctl[8] == 0.0) {
-      status = combined_hgo_run_etd3(wk, o, x, ctl, counts, rtol, atol, max_steps, tab, tab_last, n_levels, (int)ctl[7],
+    if (ctl[COMBINED_HGO_SIM_CTL_AUTO_METHOD] == 0.0) {
+      status = combined_hgo_run_etd3(wk, o, x, ctl, counts, rtol, atol, max_steps, tab, tab_last, n_levels, (int)ctl[COMBINED_HGO_SIM_CTL_ETD_TOP],
                                 breaks, n_breaks, p, limits, hand);
     } else {
       status = combined_hgo_run_dopri54(wk, o, x, ctl, counts, t_stop, rtol, atol, h_max, max_steps, breaks, n_breaks, p,
                                    limits, 1);
     }
     if (status != COMBINED_HGO_AUTO_SWITCH) return status;
-    ctl[8] = 1.0 - ctl[8];
+    ctl[COMBINED_HGO_SIM_CTL_AUTO_METHOD] = 1.0 - ctl[COMBINED_HGO_SIM_CTL_AUTO_METHOD];
   }
   return COMBINED_HGO_SIM_OK;
 }
 
-int combined_hgo_simulate_adaptive(const double* x0, int integrator, const double* t_out, long long n_out, double t_stop,
-                              int resume, double rtol, const double* atol, double h_max, long long max_steps,
-                              const double* breaks, long long n_breaks, const double* etd, const double* etd_last,
-                              int n_levels, const double* p, const double* limits,
-                              double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
-                              long long* n_rows, double* x_final, double* ctl, long long* counts,
-                              double* peaks, long long* saturated) {
+int combined_hgo_simulate_adaptive(const combined_hgo_problem* in, const combined_hgo_adaptive* opt, double* ctl, combined_hgo_rows* out) {
+  const double *x0 = in->x0, *p = in->p, *limits = in->limits;
+  const int integrator = opt->integrator, resume = opt->resume, n_levels = opt->n_levels;
+  const double *t_out = opt->t_out, *atol = opt->atol, *breaks = opt->breaks, *etd = opt->etd, *etd_last = opt->etd_last;
+  const long long n_out = opt->n_out, max_steps = opt->max_steps, n_breaks = opt->n_breaks;
+  const double t_stop = opt->t_stop, rtol = opt->rtol, h_max = opt->h_max;
+  double *rec_t = out->rec_t, *rec_x = out->rec_x, *rec_u = out->rec_u, *rec_f = out->rec_f, *x_final = out->x_final;
+  double* peaks = out->peaks;
+  long long *saturated = out->saturated, *counts = out->counts, *n_rows = &out->n_rows;
+  const long long max_rows = out->max_rows;
   combined_hgo_work wk;
   combined_hgo_out o;
   double x[27];
@@ -944,22 +952,22 @@ int combined_hgo_simulate_adaptive(const double* x0, int integrator, const doubl
   if (saturated != NULL) {
     for (i = 0; i < COMBINED_HGO_SIM_NSAT; ++i) saturated[i] = 0;
   }
-  for (i = 0; i < 3; ++i) counts[i] = 0;
+  for (i = 0; i < COMBINED_HGO_SIM_NCOUNTS; ++i) counts[i] = 0;
   if (n_out < 1 || t_out == NULL || !(rtol > 0.0) || !(rtol < 1.0) || atol == NULL || !(h_max > 0.0) ||
-      max_steps < 1 || (peaks == NULL) != (saturated == NULL) || n_breaks < 0 || !(ctl[0] - ctl[0] == 0.0)) {
+      max_steps < 1 || (peaks == NULL) != (saturated == NULL) || n_breaks < 0 || !(ctl[COMBINED_HGO_SIM_CTL_T] - ctl[COMBINED_HGO_SIM_CTL_T] == 0.0)) {
     return COMBINED_HGO_SIM_BAD_ARGUMENT;
   }
   for (i = 0; i < 27; ++i) {
     if (!(atol[i] >= 0.0) || !(atol[i] + rtol > 0.0)) return COMBINED_HGO_SIM_BAD_ARGUMENT;
   }
-  if ((integrator == COMBINED_HGO_SIM_ETD3 || integrator == COMBINED_HGO_SIM_AUTO) && (etd == NULL || n_levels < 2 || n_levels > 60 || !(fabs(ctl[3]) <= 64.0) ||
-                                       !(ctl[6] >= 0.0 && ctl[6] < 4e18) || !(ctl[7] >= -6.0 && ctl[7] >= 2.0 - n_levels && ctl[7] <= 64.0))) {
+  if ((integrator == COMBINED_HGO_SIM_ETD3 || integrator == COMBINED_HGO_SIM_AUTO) && (etd == NULL || n_levels < 2 || n_levels > 60 || !(fabs(ctl[COMBINED_HGO_SIM_CTL_ETD_LEVEL]) <= 64.0) ||
+                                       !(ctl[COMBINED_HGO_SIM_CTL_INTERVALS] >= 0.0 && ctl[COMBINED_HGO_SIM_CTL_INTERVALS] < 4e18) || !(ctl[COMBINED_HGO_SIM_CTL_ETD_TOP] >= -6.0 && ctl[COMBINED_HGO_SIM_CTL_ETD_TOP] >= 2.0 - n_levels && ctl[COMBINED_HGO_SIM_CTL_ETD_TOP] <= 64.0))) {
     return COMBINED_HGO_SIM_BAD_ARGUMENT; /* the level, the interval count and the smallest level as ints */
   }
   if (integrator == COMBINED_HGO_SIM_AUTO &&
-      (!(ctl[5] > 0.0) || (resume && (!(ctl[8] == 0.0 || ctl[8] == 1.0) || !(ctl[9] >= 0.0 && ctl[9] < 4e18) ||
-                                      ctl[9] != floor(ctl[9]) || !(ctl[10] >= 0.0 && ctl[10] <= 16.0) ||
-                                      ctl[10] != floor(ctl[10]))))) {
+      (!(ctl[COMBINED_HGO_SIM_CTL_SPAN] > 0.0) || (resume && (!(ctl[COMBINED_HGO_SIM_CTL_AUTO_METHOD] == 0.0 || ctl[COMBINED_HGO_SIM_CTL_AUTO_METHOD] == 1.0) || !(ctl[COMBINED_HGO_SIM_CTL_AUTO_MARK] >= 0.0 && ctl[COMBINED_HGO_SIM_CTL_AUTO_MARK] < 4e18) ||
+                                      ctl[COMBINED_HGO_SIM_CTL_AUTO_MARK] != floor(ctl[COMBINED_HGO_SIM_CTL_AUTO_MARK]) || !(ctl[COMBINED_HGO_SIM_CTL_AUTO_DOUBLINGS] >= 0.0 && ctl[COMBINED_HGO_SIM_CTL_AUTO_DOUBLINGS] <= 16.0) ||
+                                      ctl[COMBINED_HGO_SIM_CTL_AUTO_DOUBLINGS] != floor(ctl[COMBINED_HGO_SIM_CTL_AUTO_DOUBLINGS]))))) {
     return COMBINED_HGO_SIM_BAD_ARGUMENT; /* auto: the span, and on resume the turn's state as whole numbers */
   }
   if (integrator != COMBINED_HGO_SIM_DOPRI54 && integrator != COMBINED_HGO_SIM_ETD3 && integrator != COMBINED_HGO_SIM_AUTO) {
@@ -979,17 +987,17 @@ int combined_hgo_simulate_adaptive(const double* x0, int integrator, const doubl
   for (i = 0; i < 27; ++i) x[i] = x0[i];
   status = combined_hgo_check(x, limits);
   if (status == COMBINED_HGO_SIM_OK && !resume) {
-    if (t_out[0] != ctl[0]) return COMBINED_HGO_SIM_BAD_ARGUMENT; /* a fresh run's first output is its start */
-    ctl[6] = 0.0;
-    if (integrator == COMBINED_HGO_SIM_AUTO) ctl[8] = ctl[9] = ctl[10] = 0.0; /* etd3 first */
-    status = combined_hgo_emit(&wk, &o, ctl[0], x, p);
+    if (t_out[0] != ctl[COMBINED_HGO_SIM_CTL_T]) return COMBINED_HGO_SIM_BAD_ARGUMENT; /* a fresh run's first output is its start */
+    ctl[COMBINED_HGO_SIM_CTL_INTERVALS] = 0.0;
+    if (integrator == COMBINED_HGO_SIM_AUTO) ctl[COMBINED_HGO_SIM_CTL_AUTO_METHOD] = ctl[COMBINED_HGO_SIM_CTL_AUTO_MARK] = ctl[COMBINED_HGO_SIM_CTL_AUTO_DOUBLINGS] = 0.0; /* etd3 first */
+    status = combined_hgo_emit(&wk, &o, ctl[COMBINED_HGO_SIM_CTL_T], x, p);
   }
   if (status == COMBINED_HGO_SIM_OK && o.g < o.n_out) {
     if (integrator == COMBINED_HGO_SIM_DOPRI54) {
       status = combined_hgo_run_dopri54(&wk, &o, x, ctl, counts, t_stop, rtol, atol, h_max, max_steps, breaks, n_breaks, p,
                                    limits, 0);
     } else if (integrator == COMBINED_HGO_SIM_ETD3) {
-      status = combined_hgo_run_etd3(&wk, &o, x, ctl, counts, rtol, atol, max_steps, etd, etd_last, n_levels, (int)ctl[7],
+      status = combined_hgo_run_etd3(&wk, &o, x, ctl, counts, rtol, atol, max_steps, etd, etd_last, n_levels, (int)ctl[COMBINED_HGO_SIM_CTL_ETD_TOP],
                                 breaks, n_breaks, p, limits, 0);
     } else {
       status = combined_hgo_run_auto(&wk, &o, x, ctl, counts, t_stop, rtol, atol, h_max, max_steps, etd, etd_last, n_levels,

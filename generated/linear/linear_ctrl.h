@@ -32,7 +32,7 @@ typedef double linear_real;
 #define LINEAR_CTRL_Z_B 1.7019044643598913e-09 /* m, force equilibrium z_b (2.4): tip heights are measured from it */
 /* Build identity: the first 16 hex digits of the sha256 of the description this library was
  * generated from (design.json). linear_ctrl.c does not compile against a header of another build. */
-#define LINEAR_CTRL_BUILD 0xa84b4ae4fe7bd7d3ULL
+#define LINEAR_CTRL_BUILD 0xfcb4602c5a23d40aULL
 #define LINEAR_CTRL_NY 12     /* measurements y */
 #define LINEAR_CTRL_NREF 6
 #define LINEAR_CTRL_NU 3

@@ -6,8 +6,8 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "linear_ctrl_f32.h"
 
-#if !defined(LINEAR_F32_CTRL_BUILD) || LINEAR_F32_CTRL_BUILD != 0xa84b4ae4fe7bd7d3ULL
-#error "linear_ctrl_f32.h is not the header of this linear_ctrl_f32.c: the header and source come from different builds (the source is build 0xa84b4ae4fe7bd7d3); use the two files of one afmgen generate"
+#if !defined(LINEAR_F32_CTRL_BUILD) || LINEAR_F32_CTRL_BUILD != 0xfcb4602c5a23d40aULL
+#error "linear_ctrl_f32.h is not the header of this linear_ctrl_f32.c: the header and source come from different builds (the source is build 0xfcb4602c5a23d40a); use the two files of one afmgen generate"
 #endif
 
 void linear_f32_init(linear_f32_ctx* ctx, const linear_f32_real* x0_hat) {

@@ -6,8 +6,8 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "nonlinear_ctrl.h"
 
-#if !defined(NONLINEAR_CTRL_BUILD) || NONLINEAR_CTRL_BUILD != 0xb650b694d6b403daULL
-#error "nonlinear_ctrl.h is not the header of this nonlinear_ctrl.c: the header and source come from different builds (the source is build 0xb650b694d6b403da); use the two files of one afmgen generate"
+#if !defined(NONLINEAR_CTRL_BUILD) || NONLINEAR_CTRL_BUILD != 0xbf10743c8eea2649ULL
+#error "nonlinear_ctrl.h is not the header of this nonlinear_ctrl.c: the header and source come from different builds (the source is build 0xbf10743c8eea2649); use the two files of one afmgen generate"
 #endif
 
 void nonlinear_init(nonlinear_ctx* ctx, const nonlinear_real* x0_hat) {

@@ -32,7 +32,7 @@ typedef double nonlinear_real;
 #define NONLINEAR_CTRL_Z_B 1.7019044643598913e-09 /* m, force equilibrium z_b (2.4): tip heights are measured from it */
 /* Build identity: the first 16 hex digits of the sha256 of the description this library was
  * generated from (design.json). nonlinear_ctrl.c does not compile against a header of another build. */
-#define NONLINEAR_CTRL_BUILD 0xb650b694d6b403daULL
+#define NONLINEAR_CTRL_BUILD 0xbf10743c8eea2649ULL
 #define NONLINEAR_CTRL_NY 12     /* measurements y */
 #define NONLINEAR_CTRL_NREF 6
 #define NONLINEAR_CTRL_NU 3

@@ -32,7 +32,7 @@ typedef float nonlinear_f32_real;
 #define NONLINEAR_F32_CTRL_Z_B 1.7019045e-09f /* m, force equilibrium z_b (2.4): tip heights are measured from it */
 /* Build identity: the first 16 hex digits of the sha256 of the description this library was
  * generated from (design.json). nonlinear_ctrl_f32.c does not compile against a header of another build. */
-#define NONLINEAR_F32_CTRL_BUILD 0xb650b694d6b403daULL
+#define NONLINEAR_F32_CTRL_BUILD 0xbf10743c8eea2649ULL
 #define NONLINEAR_F32_CTRL_NY 12     /* measurements y */
 #define NONLINEAR_F32_CTRL_NREF 6
 #define NONLINEAR_F32_CTRL_NU 3

@@ -499,9 +499,9 @@ static int nonlinear_ens_check(const double* x, long long n, long long l, const 
   for (i = 0; i < 12; ++i) {
     if (!(x[i * n + l] - x[i * n + l] == 0.0)) return NONLINEAR_SIM_NONFINITE;
   }
-  if (NONLINEAR_SIM_Z_B + x[2 * n + l] <= limits[0]) return NONLINEAR_SIM_CONTACT;
+  if (NONLINEAR_SIM_Z_B + x[2 * n + l] <= limits[NONLINEAR_SIM_LIMIT_CONTACT_GAP]) return NONLINEAR_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i * n + l]) > limits[1] || fabs(x[(6 + i) * n + l]) > limits[1]) return NONLINEAR_SIM_DIVERGED;
+    if (fabs(x[i * n + l]) > limits[NONLINEAR_SIM_LIMIT_STATE_BOUND] || fabs(x[(6 + i) * n + l]) > limits[NONLINEAR_SIM_LIMIT_STATE_BOUND]) return NONLINEAR_SIM_DIVERGED;
   }
   return NONLINEAR_SIM_OK;
 }
@@ -539,7 +539,7 @@ static void nonlinear_ens_peak(long long nb, long long ld, const double* x, cons
       if (status[l] != NONLINEAR_SIM_OK) continue;
       if (e > peaks[(NONLINEAR_SIM_PEAK_E1 + i) * ld + l]) peaks[(NONLINEAR_SIM_PEAK_E1 + i) * ld + l] = e;
       if (a > peaks[(NONLINEAR_SIM_PEAK_U + i) * ld + l]) peaks[(NONLINEAR_SIM_PEAK_U + i) * ld + l] = a;
-      if (a > p[(6 + i) * nb + l]) ++saturated[(NONLINEAR_SIM_SAT_AMP + i) * ld + l];
+      if (a > p[(NONLINEAR_SIM_P_U_AMP + i) * nb + l]) ++saturated[(NONLINEAR_SIM_SAT_AMP + i) * ld + l];
     }
   }
   for (l = 0; l < nb; ++l) {
@@ -573,16 +573,19 @@ static void nonlinear_ens_gather(long long k, long long n, long long b, long lon
  * first-level cache. */
 #define NONLINEAR_ENS_BLOCK 32
 
-int nonlinear_simulate_many(long long n_lanes, const double* x0, const double* p, long long step0, double dt,
-                          long long n_steps, int integrator, long long record_every, const double* limits, int resume,
-                          double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
-                          long long* n_rows, double* x_final, long long* steps_done, int* status,
-                          double* peaks, long long* saturated, double* work) {
-  const long long n = n_lanes;
+int nonlinear_simulate_many(const nonlinear_lanes* in, const nonlinear_fixed* opt, nonlinear_lane_rows* out, double* work) {
+  const long long n = in->n_lanes, step0 = opt->step0, n_steps = opt->n_steps, record_every = opt->record_every;
+  const double *x0 = in->x0, *p = in->p, *limits = in->limits, dt = opt->dt;
+  const int integrator = opt->integrator, resume = in->resume;
+  double *rec_t = out->rec_t, *rec_x = out->rec_x, *rec_u = out->rec_u, *rec_f = out->rec_f, *x_final = out->x_final;
+  double* peaks = out->peaks;
+  long long *steps_done = out->steps_done, *saturated = out->saturated, *n_rows = &out->n_rows;
+  const long long max_rows = out->max_rows;
+  int* status = out->status;
   double *x, *bx, *bxn, *bxs, *bk, *bp, *bu, *bf, *bref;
   long long i, l, b, s, rows = 0, running = 0;
 
-  if (n < 1 || x0 == NULL || p == NULL || limits == NULL || n_rows == NULL || x_final == NULL ||
+  if (n < 1 || x0 == NULL || p == NULL || limits == NULL || x_final == NULL ||
       steps_done == NULL || status == NULL || peaks == NULL || saturated == NULL || work == NULL ||
       (max_rows > 0 && (rec_t == NULL || rec_x == NULL || rec_u == NULL || rec_f == NULL)) ||
       !(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) {

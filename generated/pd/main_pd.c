@@ -74,8 +74,12 @@ int main(int argc, char** argv) {
   double x[PD_SIM_NW], rt[2], rx[2 * PD_SIM_NW], ru[2 * PD_SIM_NU], rf[2];
   double p_run[PD_SIM_NP];
   const double* p_ref = p_run;
-  const double limits[2] = { PD_SIM_CONTACT_GAP, PD_SIM_STATE_BOUND };
-  long long n_total, done = 0, rows, steps;
+  const double limits[PD_SIM_NLIMITS] = {[PD_SIM_LIMIT_CONTACT_GAP] = PD_SIM_CONTACT_GAP,
+                                            [PD_SIM_LIMIT_STATE_BOUND] = PD_SIM_STATE_BOUND};
+  pd_problem in;
+  pd_fixed opt;
+  pd_rows out;
+  long long n_total, done = 0;
   int i, status, at_start;
 
   if (argc > 1 && (strcmp(argv[1], "-h") == 0 || strcmp(argv[1], "--help") == 0)) {
@@ -91,7 +95,7 @@ int main(int argc, char** argv) {
   if (argc > 2) dt = positive_arg(argv[2]);
   if (argc > 3) {
     if (strcmp(argv[3], "raster") == 0) {
-      for (i = 0; i < 3; ++i) p_run[i] = pd_p_raster[i];
+      for (i = 0; i < PD_SIM_P_U_MAX; ++i) p_run[i] = pd_p_raster[i]; /* the reference's slots */
     } else if (strcmp(argv[3], "zero") != 0) {
       fprintf(stderr, "reference: must be zero or raster, got %s\n", argv[3]);
       return 2;
@@ -103,7 +107,7 @@ int main(int argc, char** argv) {
       fprintf(stderr, "u_max: must be a finite number > 0 V, got %s\n", argv[4]);
       return 2;
     }
-    for (i = 3; i < 6; ++i) p_run[i] = u_max;
+    for (i = 0; i < 3; ++i) p_run[PD_SIM_P_U_MAX + i] = u_max;
   }
   if (!(t_end > 0.0) || !(dt > 0.0) || dt > t_end || t_end / dt > 4e18) {
     fprintf(stderr, "t_end, dt: must be finite numbers > 0 s with dt <= t_end and t_end/dt < 4e18\n");
@@ -112,14 +116,34 @@ int main(int argc, char** argv) {
   n_total = (long long)(t_end / dt + 0.5);
   for (i = 0; i < PD_SIM_NW; ++i) x[i] = pd_x0[i];
   printf("%s\n", csv_header);
-  status = pd_simulate(x, 0, dt, 0, PD_SIM_INTEGRATOR, 1, p_ref, limits, rt, rx, ru, rf, 1, &rows, x, &steps, NULL, NULL);
+  in.x0 = x;
+  in.p = p_ref;
+  in.limits = limits;
+  opt.step0 = 0;
+  opt.dt = dt;
+  opt.n_steps = 0;
+  opt.integrator = PD_SIM_INTEGRATOR;
+  opt.record_every = 1;
+  out.rec_t = rt;
+  out.rec_x = rx;
+  out.rec_u = ru;
+  out.rec_f = rf;
+  out.max_rows = 1;
+  out.x_final = x; /* each call goes on from the last one's final state */
+  out.peaks = NULL;
+  out.saturated = NULL;
+  out.counts = NULL;
+  status = pd_simulate(&in, &opt, &out);
   at_start = status != PD_SIM_OK;
   if (status == PD_SIM_OK) print_row(rt[0], rx, ru, rf[0]);
   while (status == PD_SIM_OK && done < n_total) {
     long long chunk = n_total - done < PD_SIM_RECORD_EVERY ? n_total - done : PD_SIM_RECORD_EVERY;
-    status = pd_simulate(x, done, dt, chunk, PD_SIM_INTEGRATOR, chunk, p_ref, limits,
-                              rt, rx, ru, rf, 2, &rows, x, &steps, NULL, NULL);
-    done += steps;
+    opt.step0 = done;
+    opt.n_steps = chunk;
+    opt.record_every = chunk;
+    out.max_rows = 2;
+    status = pd_simulate(&in, &opt, &out);
+    done += out.steps_done;
     if (status == PD_SIM_OK) print_row(rt[1], rx + PD_SIM_NW, ru + PD_SIM_NU, rf[1]);
   }
   if (status != PD_SIM_OK) {

@@ -6,8 +6,8 @@
  * row's largest coefficient are left out (afmgen/codegen/ctrl.py). */
 #include "pd_ctrl.h"
 
-#if !defined(PD_CTRL_BUILD) || PD_CTRL_BUILD != 0xb2d79aba6f00fe89ULL
-#error "pd_ctrl.h is not the header of this pd_ctrl.c: the header and source come from different builds (the source is build 0xb2d79aba6f00fe89); use the two files of one afmgen generate"
+#if !defined(PD_CTRL_BUILD) || PD_CTRL_BUILD != 0xc2e17aa926f7810bULL
+#error "pd_ctrl.h is not the header of this pd_ctrl.c: the header and source come from different builds (the source is build 0xc2e17aa926f7810b); use the two files of one afmgen generate"
 #endif
 
 void pd_init(pd_ctx* ctx, const pd_real* x0_hat) {

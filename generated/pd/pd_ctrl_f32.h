@@ -32,7 +32,7 @@ typedef float pd_f32_real;
 #define PD_F32_CTRL_Z_B 1.7019045e-09f /* m, force equilibrium z_b (2.4): tip heights are measured from it */
 /* Build identity: the first 16 hex digits of the sha256 of the description this library was
  * generated from (design.json). pd_ctrl_f32.c does not compile against a header of another build. */
-#define PD_F32_CTRL_BUILD 0xb2d79aba6f00fe89ULL
+#define PD_F32_CTRL_BUILD 0xc2e17aa926f7810bULL
 #define PD_F32_CTRL_NY 12     /* measurements y */
 #define PD_F32_CTRL_NREF 6
 #define PD_F32_CTRL_NU 3

@@ -482,9 +482,9 @@ static int pd_ens_check(const double* x, long long n, long long l, const double*
   for (i = 0; i < 12; ++i) {
     if (!(x[i * n + l] - x[i * n + l] == 0.0)) return PD_SIM_NONFINITE;
   }
-  if (PD_SIM_Z_B + x[2 * n + l] <= limits[0]) return PD_SIM_CONTACT;
+  if (PD_SIM_Z_B + x[2 * n + l] <= limits[PD_SIM_LIMIT_CONTACT_GAP]) return PD_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i * n + l]) > limits[1] || fabs(x[(6 + i) * n + l]) > limits[1]) return PD_SIM_DIVERGED;
+    if (fabs(x[i * n + l]) > limits[PD_SIM_LIMIT_STATE_BOUND] || fabs(x[(6 + i) * n + l]) > limits[PD_SIM_LIMIT_STATE_BOUND]) return PD_SIM_DIVERGED;
   }
   return PD_SIM_OK;
 }
@@ -522,7 +522,7 @@ static void pd_ens_peak(long long nb, long long ld, const double* x, const doubl
       if (status[l] != PD_SIM_OK) continue;
       if (e > peaks[(PD_SIM_PEAK_E1 + i) * ld + l]) peaks[(PD_SIM_PEAK_E1 + i) * ld + l] = e;
       if (a > peaks[(PD_SIM_PEAK_U + i) * ld + l]) peaks[(PD_SIM_PEAK_U + i) * ld + l] = a;
-      if (a > p[(6 + i) * nb + l]) ++saturated[(PD_SIM_SAT_AMP + i) * ld + l];
+      if (a > p[(PD_SIM_P_U_AMP + i) * nb + l]) ++saturated[(PD_SIM_SAT_AMP + i) * ld + l];
     }
   }
   for (l = 0; l < nb; ++l) {
@@ -556,16 +556,19 @@ static void pd_ens_gather(long long k, long long n, long long b, long long nb, c
  * first-level cache. */
 #define PD_ENS_BLOCK 32
 
-int pd_simulate_many(long long n_lanes, const double* x0, const double* p, long long step0, double dt,
-                          long long n_steps, int integrator, long long record_every, const double* limits, int resume,
-                          double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
-                          long long* n_rows, double* x_final, long long* steps_done, int* status,
-                          double* peaks, long long* saturated, double* work) {
-  const long long n = n_lanes;
+int pd_simulate_many(const pd_lanes* in, const pd_fixed* opt, pd_lane_rows* out, double* work) {
+  const long long n = in->n_lanes, step0 = opt->step0, n_steps = opt->n_steps, record_every = opt->record_every;
+  const double *x0 = in->x0, *p = in->p, *limits = in->limits, dt = opt->dt;
+  const int integrator = opt->integrator, resume = in->resume;
+  double *rec_t = out->rec_t, *rec_x = out->rec_x, *rec_u = out->rec_u, *rec_f = out->rec_f, *x_final = out->x_final;
+  double* peaks = out->peaks;
+  long long *steps_done = out->steps_done, *saturated = out->saturated, *n_rows = &out->n_rows;
+  const long long max_rows = out->max_rows;
+  int* status = out->status;
   double *x, *bx, *bxn, *bxs, *bk, *bp, *bu, *bf, *bref;
   long long i, l, b, s, rows = 0, running = 0;
 
-  if (n < 1 || x0 == NULL || p == NULL || limits == NULL || n_rows == NULL || x_final == NULL ||
+  if (n < 1 || x0 == NULL || p == NULL || limits == NULL || x_final == NULL ||
       steps_done == NULL || status == NULL || peaks == NULL || saturated == NULL || work == NULL ||
       (max_rows > 0 && (rec_t == NULL || rec_x == NULL || rec_u == NULL || rec_f == NULL)) ||
       !(dt > 0.0) || !(dt < HUGE_VAL) || n_steps < 0 || record_every < 1) {

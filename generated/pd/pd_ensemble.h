@@ -7,7 +7,7 @@
  *
  * Layout: structure of arrays over the lanes (trajectories) l = 0 .. N - 1: entry k of
  * lane l of a per-lane quantity is at index k * N + l. So x0[12][N] and x_final[12][N]
- * hold the state w (SI, as in pd_sim.h), p[9][N] the run-time parameters,
+ * hold the state w (SI, as in pd_sim.h), p[PD_SIM_NP][N] the run-time parameters,
  * peaks[PD_SIM_NPEAKS][N] and saturated[PD_SIM_NSAT][N] the running maxima and counts of
  * pd_simulate, per lane. Recorded row r is the point t = rec_t[r] (s), the same for every
  * lane: rec_x[max_rows][12][N], rec_u[max_rows][3][N] (V), rec_f[max_rows][N] (N).
@@ -36,7 +36,8 @@ extern "C" {
 
 /* Integrate n_steps fixed steps of size dt of n_lanes trajectories from x0 at
  * t = step0 * dt with an explicit integrator (PD_SIM_EULER .. the last explicit id;
- * PD_SIM_IMEX is a bad argument). limits = {contact_gap m, state_bound m}.
+ * PD_SIM_IMEX is a bad argument); the names are the members of in (pd_lanes), opt
+ * (pd_fixed, as for pd_simulate) and out (pd_lane_rows). limits as for pd_simulate.
  *
  * status[N] is in and out. On entry a lane whose status is not PD_SIM_OK is left out
  * (not stepped; its x_final is x0, its steps_done 0, its peaks unchanged); on return each
@@ -55,18 +56,38 @@ extern "C" {
  * Rows: at the start, after every record_every steps and after the last step, up to
  * max_rows (rec_* may be NULL when max_rows is 0), until every lane has stopped; the
  * entries of a lane that is not running (stopped at an earlier step, or left out) are
- * NaN. *n_rows holds the rows written. With resume = 1 the start point is a row only
+ * NaN. n_rows holds the rows written. With resume = 1 the start point is a row only
  * when max_rows > 0 (it repeats the previous call's last row).
  *
  * Returns PD_SIM_OK, or PD_SIM_BAD_ARGUMENT (n_lanes < 1, dt not finite and > 0,
  * n_steps < 0, record_every < 1, an implicit or unknown integrator, a NULL array) with
  * nothing written.
  */
-int pd_simulate_many(long long n_lanes, const double* x0, const double* p, long long step0, double dt,
-                          long long n_steps, int integrator, long long record_every, const double* limits, int resume,
-                          double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
-                          long long* n_rows, double* x_final, long long* steps_done, int* status,
-                          double* peaks, long long* saturated, double* work);
+/* What an ensemble starts from. */
+typedef struct {
+  long long n_lanes; /* trajectories (>= 1) */
+  const double* x0; /* start states [n_lanes][NW] */
+  const double* p; /* run-time parameters [n_lanes][NP] */
+  const double* limits; /* limits[NLIMITS], shared */
+  int resume; /* 1: go on from the previous call's x_final */
+} pd_lanes;
+
+/* Where an ensemble writes. */
+typedef struct {
+  double* rec_t; /* rows' times (s), [max_rows] */
+  double* rec_x; /* rows' states, [max_rows][n_lanes][NW] */
+  double* rec_u; /* rows' commands (V), [max_rows][n_lanes][NU] */
+  double* rec_f; /* rows' f_ts (N), [max_rows][n_lanes] */
+  long long max_rows; /* room for rows */
+  long long n_rows; /* out: rows written */
+  double* x_final; /* out: [n_lanes][NW] */
+  long long* steps_done; /* out: [n_lanes] */
+  int* status; /* in/out: [n_lanes]; a lane not OK on entry is left out */
+  double* peaks; /* out: [n_lanes][NPEAKS] */
+  long long* saturated; /* out: [n_lanes][NSAT] */
+} pd_lane_rows;
+
+int pd_simulate_many(const pd_lanes* in, const pd_fixed* opt, pd_lane_rows* out, double* work);
 
 #ifdef __cplusplus
 }

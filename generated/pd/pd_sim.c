@@ -216,16 +216,16 @@ static int pd_check(const double* x, const double* limits) {
   for (i = 0; i < 12; ++i) {
     if (!(x[i] - x[i] == 0.0)) return PD_SIM_NONFINITE;
   }
-  if (PD_SIM_Z_B + x[2] <= limits[0]) return PD_SIM_CONTACT;
+  if (PD_SIM_Z_B + x[2] <= limits[PD_SIM_LIMIT_CONTACT_GAP]) return PD_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i]) > limits[1] || fabs(x[6 + i]) > limits[1]) return PD_SIM_DIVERGED;
+    if (fabs(x[i]) > limits[PD_SIM_LIMIT_STATE_BOUND] || fabs(x[6 + i]) > limits[PD_SIM_LIMIT_STATE_BOUND]) return PD_SIM_DIVERGED;
   }
   return PD_SIM_OK;
 }
 
 /* Fold the point (t, x) with the command u and force f into peaks[PD_SIM_NPEAKS] (running
  * maxima of |e_1| = |x_t - x_1*(t)|, |u|, |f_ts|) and saturated[PD_SIM_NSAT] (see pd_sim.h):
- * the command beyond the amplifier's range p[6 + i]; PD_SIM_OK, or PD_SIM_KERNEL_ERROR from the reference kernel. */
+ * the command beyond the amplifier's range p[PD_SIM_P_U_AMP + i]; PD_SIM_OK, or PD_SIM_KERNEL_ERROR from the reference kernel. */
 static int pd_peak(pd_work* wk, double t, const double* x, const double* p, const double* u, double f,
                         double* peaks, long long* saturated) {
   double ref[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0}; /* written by the reference kernel */
@@ -238,7 +238,7 @@ static int pd_peak(pd_work* wk, double t, const double* x, const double* p, cons
     double e = fabs(x[i] - ref[i]), a = fabs(u[i]);
     if (e > peaks[PD_SIM_PEAK_E1 + i]) peaks[PD_SIM_PEAK_E1 + i] = e;
     if (a > peaks[PD_SIM_PEAK_U + i]) peaks[PD_SIM_PEAK_U + i] = a;
-    if (a > p[6 + i]) ++saturated[PD_SIM_SAT_AMP + i];
+    if (a > p[PD_SIM_P_U_AMP + i]) ++saturated[PD_SIM_SAT_AMP + i];
   }
   f = fabs(f);
   if (f > peaks[PD_SIM_PEAK_F_TS]) peaks[PD_SIM_PEAK_F_TS] = f;
@@ -264,11 +264,16 @@ static int pd_point(pd_work* wk, double t, const double* x, const double* p, lon
   return status;
 }
 
-int pd_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
-                     long long record_every, const double* p, const double* limits,
-                     double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
-                     long long* n_rows, double* x_final, long long* steps_done,
-                     double* peaks, long long* saturated) {
+int pd_simulate(const pd_problem* in, const pd_fixed* opt, pd_rows* out) {
+  const double *x0 = in->x0, *p = in->p, *limits = in->limits;
+  const long long step0 = opt->step0, n_steps = opt->n_steps, record_every = opt->record_every;
+  const double dt = opt->dt;
+  const int integrator = opt->integrator;
+  double *rec_t = out->rec_t, *rec_x = out->rec_x, *rec_u = out->rec_u, *rec_f = out->rec_f, *x_final = out->x_final;
+  double* peaks = out->peaks;
+  long long* saturated = out->saturated;
+  const long long max_rows = out->max_rows;
+  long long *n_rows = &out->n_rows, *steps_done = &out->steps_done;
   pd_work wk;
   pd_step_fn step;
   double x[12];
@@ -409,22 +414,22 @@ static const double pd_dp_d[7] = {-12715105075.0 / 11282082432.0, 0.0, 874874797
 
 /* auto's hand-over (docs/integrators.md): etd3 hands over to dopri54 after an output
  * interval that took more trial steps than dopri54's fewest there (span / h_max, at least
- * one). dopri54 lands on every output time whose interval index (ctl[6]) is a multiple of
- * AUTO_BLOCK, and hands back to etd3 there once the index reaches ctl[9]: 2^ctl[10] blocks
- * after the block of the hand-over, ctl[10] counting the etd3 turns in a row that lasted at
+ * one). dopri54 lands on every output time whose interval index (ctl[PD_SIM_CTL_INTERVALS]) is a multiple of
+ * AUTO_BLOCK, and hands back to etd3 there once the index reaches ctl[PD_SIM_CTL_AUTO_MARK]: 2^ctl[PD_SIM_CTL_AUTO_DOUBLINGS] blocks
+ * after the block of the hand-over, ctl[PD_SIM_CTL_AUTO_DOUBLINGS] counting the etd3 turns in a row that lasted at
  * most AUTO_BLOCK intervals (a run's first turn included; a longer one resets it). A reference
  * corner within round-off (ROUND_T relative) of such a row is taken as on it. Calls whose
- * outputs cover multiples of max(AUTO_BLOCK, 2^-ctl[7]) intervals give the same run as one. */
+ * outputs cover multiples of max(AUTO_BLOCK, 2^-ctl[PD_SIM_CTL_ETD_TOP]) intervals give the same run as one. */
 #define PD_AUTO_BLOCK 8
 #define PD_ROUND_T (64.0 * 2.220446049250313e-16)
-#define PD_AUTO_SWITCH 1000 /* internal: the other method goes on from (ctl[0], x) */
+#define PD_AUTO_SWITCH 1000 /* internal: the other method goes on from (ctl[PD_SIM_CTL_T], x) */
 
 static int pd_run_dopri54(pd_work* wk, pd_out* o, double* x, double* ctl, long long* counts,
                                double t_stop, double rtol, const double* atol, double h_max, long long max_steps,
                                const double* breaks, long long n_breaks, const double* p, const double* limits,
                                int hand_back) {
   double k[PD_DP_S][12], y[12], xs[12], e[12];
-  double t = ctl[0], h = ctl[1], err_prev = ctl[2], t_f;
+  double t = ctl[PD_SIM_CTL_T], h = ctl[PD_SIM_CTL_H_NEXT], err_prev = ctl[PD_SIM_CTL_ERR_PREV], t_f;
   long long b = 0;
   int i, j, s, status, rejected = 0;
   if (!(h > 0.0)) h = h_max; /* the controller brings it down on the first trials */
@@ -432,12 +437,12 @@ static int pd_run_dopri54(pd_work* wk, pd_out* o, double* x, double* ctl, long l
   while (b < n_breaks && !(breaks[b] > t + (hand_back ? PD_ROUND_T * fabs(t) : 0.0))) ++b;
   t_f = b > 0 && breaks[b - 1] > t ? breaks[b - 1] : t;
   if (pd_call(pd_rhs, wk, t_f, x, p, k[0]) != PD_SIM_OK) return PD_SIM_KERNEL_ERROR;
-  ++counts[2];
+  ++counts[PD_SIM_COUNT_EVALUATIONS];
   while (o->g < o->n_out) {
     double stop = (b < n_breaks && breaks[b] < t_stop) ? breaks[b] : t_stop, err, fac, h_free;
     int last = 0, at_break = b < n_breaks && stop == breaks[b];
     if (hand_back) { /* the next decision point: the output of the next interval index on the block grid */
-      const long long done = (long long)ctl[6], next = (done / PD_AUTO_BLOCK + 1) * PD_AUTO_BLOCK;
+      const long long done = (long long)ctl[PD_SIM_CTL_INTERVALS], next = (done / PD_AUTO_BLOCK + 1) * PD_AUTO_BLOCK;
       const long long jb = o->g + (next - done - 1);
       if (jb < o->n_out && o->t_out[jb] > t) { /* (a call cut off the block grid may have passed it) */
         const double tj = o->t_out[jb];
@@ -457,7 +462,7 @@ static int pd_run_dopri54(pd_work* wk, pd_out* o, double* x, double* ctl, long l
       last = 1;
     }
     if (h < 16.0 * 2.220446049250313e-16 * fabs(t) || !(h > 1e-300)) return PD_SIM_STEP_UNDERFLOW;
-    if (counts[0] + counts[1] >= max_steps) return PD_SIM_STEP_BUDGET;
+    if (counts[PD_SIM_COUNT_ACCEPTED] + counts[PD_SIM_COUNT_REJECTED] >= max_steps) return PD_SIM_STEP_BUDGET;
     for (s = 1; s < PD_DP_S; ++s) {
       double* dst = s == PD_DP_S - 1 ? y : xs;
       for (i = 0; i < 12; ++i) {
@@ -469,7 +474,7 @@ static int pd_run_dopri54(pd_work* wk, pd_out* o, double* x, double* ctl, long l
         return PD_SIM_KERNEL_ERROR;
       }
     }
-    counts[2] += PD_DP_S - 1;
+    counts[PD_SIM_COUNT_EVALUATIONS] += PD_DP_S - 1;
     for (i = 0; i < 12; ++i) {
       double acc = 0.0;
       for (j = 0; j < PD_DP_S; ++j) acc += pd_dp_e[j] * k[j][i];
@@ -477,13 +482,13 @@ static int pd_run_dopri54(pd_work* wk, pd_out* o, double* x, double* ctl, long l
     }
     err = pd_err_norm(e, x, y, rtol, atol);
     if (!(err <= 1.0)) { /* rejected (or non-finite): shrink and retry from the same (t, x) */
-      ++counts[1];
+      ++counts[PD_SIM_COUNT_REJECTED];
       fac = err < HUGE_VAL ? PD_DP_SAFETY * pow(err, -0.2) : 0.2;
       h *= fac < 0.2 ? 0.2 : fac;
       rejected = 1;
       continue;
     }
-    ++counts[0];
+    ++counts[PD_SIM_COUNT_ACCEPTED];
     {
       const double t_new = last ? stop : t + h;
       /* output times in (t, t_new]: the continuous extension of this step */
@@ -497,7 +502,7 @@ static int pd_run_dopri54(pd_work* wk, pd_out* o, double* x, double* ctl, long l
         }
         status = pd_emit(wk, o, o->t_out[o->g], xs, p);
         if (status != PD_SIM_OK) return status;
-        ctl[6] += 1.0;
+        ctl[PD_SIM_CTL_INTERVALS] += 1.0;
       }
       for (i = 0; i < 12; ++i) {
         x[i] = y[i];
@@ -505,23 +510,23 @@ static int pd_run_dopri54(pd_work* wk, pd_out* o, double* x, double* ctl, long l
       }
       t = t_new;
     }
-    ctl[0] = t;
+    ctl[PD_SIM_CTL_T] = t;
     status = pd_check(x, limits);
     if (status != PD_SIM_OK) return status;
     status = pd_visit(wk, o, t, x, p);
     if (status != PD_SIM_OK) return status;
     if (last && stop >= t_stop) break;
-    if (last && hand_back && (long long)ctl[6] % PD_AUTO_BLOCK == 0 && ctl[6] >= ctl[9]) {
-      ctl[1] = h_free; /* back to etd3 at this output time; dopri54's next turn starts from its own step */
-      ctl[2] = err;
-      ctl[9] = ctl[6]; /* where etd3's turn starts */
+    if (last && hand_back && (long long)ctl[PD_SIM_CTL_INTERVALS] % PD_AUTO_BLOCK == 0 && ctl[PD_SIM_CTL_INTERVALS] >= ctl[PD_SIM_CTL_AUTO_MARK]) {
+      ctl[PD_SIM_CTL_H_NEXT] = h_free; /* back to etd3 at this output time; dopri54's next turn starts from its own step */
+      ctl[PD_SIM_CTL_ERR_PREV] = err;
+      ctl[PD_SIM_CTL_AUTO_MARK] = ctl[PD_SIM_CTL_INTERVALS]; /* where etd3's turn starts */
       return PD_AUTO_SWITCH;
     }
     if (last && at_break) { /* a corner of the reference: its slope jumps, so f anew, from its far side */
       const double tc = breaks[b] > t ? breaks[b] : t;
       ++b;
       if (pd_call(pd_rhs, wk, tc, x, p, k[0]) != PD_SIM_OK) return PD_SIM_KERNEL_ERROR;
-      ++counts[2];
+      ++counts[PD_SIM_COUNT_EVALUATIONS];
     }
     {
       const double ep = err_prev > 1e-4 ? err_prev : 1e-4, ec = err > 1e-10 ? err : 1e-10;
@@ -536,8 +541,8 @@ static int pd_run_dopri54(pd_work* wk, pd_out* o, double* x, double* ctl, long l
       rejected = 0;
     }
   }
-  ctl[1] = h;
-  ctl[2] = err_prev;
+  ctl[PD_SIM_CTL_H_NEXT] = h;
+  ctl[PD_SIM_CTL_ERR_PREV] = err_prev;
   return PD_SIM_OK;
 }
 
@@ -594,12 +599,12 @@ static int pd_remainder(pd_work* wk, double t, const double* w, const double* p,
 }
 
 /* mode[3] at (t, w): 1 for an axis whose command is clipped (|u_a| >= the law's bound
- * p[3 + a] or > the amplifier's range p[6 + a]), else 0 */
+ * p[PD_SIM_P_U_MAX + a] or > the amplifier's range p[PD_SIM_P_U_AMP + a]), else 0 */
 static int pd_modes(pd_work* wk, double t, const double* w, const double* p, int* mode) {
   double u[3];
   int a;
   if (pd_call(pd_control, wk, t, w, p, u) != PD_SIM_OK) return PD_SIM_KERNEL_ERROR;
-  for (a = 0; a < 3; ++a) mode[a] = fabs(u[a]) >= p[3 + a] || fabs(u[a]) > p[6 + a];
+  for (a = 0; a < 3; ++a) mode[a] = fabs(u[a]) >= p[PD_SIM_P_U_MAX + a] || fabs(u[a]) > p[PD_SIM_P_U_AMP + a];
   return PD_SIM_OK;
 }
 
@@ -613,9 +618,9 @@ static int pd_modes(pd_work* wk, double t, const double* w, const double* p, int
  * row-major; then L's, the same. Level 0 of the tables is H 2^up, up = -level_min when
  * level_min < 0 (else 0): then a step may span 2^-l output intervals (l < 0), and the rows
  * inside it come from the step's dense output (pd_etd3_rows). Such a step starts on
- * an output time whose index (ctl[6], the intervals done since the run's start) is a
+ * an output time whose index (ctl[PD_SIM_CTL_INTERVALS], the intervals done since the run's start) is a
  * multiple of its length, ends within this call's output times, and has no reference
- * corner (breaks) inside. ctl[3] holds the level between calls. */
+ * corner (breaks) inside. ctl[PD_SIM_CTL_ETD_LEVEL] holds the level between calls. */
 
 #define PD_ETD_RMAX 64 /* the most output intervals one step may span (afmgen.run.adaptive.ETD_UP = 6) */
 
@@ -730,21 +735,21 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
   const size_t kind = (size_t)(n_levels + 1) * PD_ETD_M * PD_ETD_NN; /* J's tables, then L's */
   const double up_err = 0.091125; /* (0.9 / 2)^3: the estimate allows twice the step */
   int mode[3] = {0, 0, 0};
-  double t = ctl[0];
+  double t = ctl[PD_SIM_CTL_T];
   long long kb = 0;
-  int level = (int)ctl[3], have_nn = 0, i, status;
+  int level = (int)ctl[PD_SIM_CTL_ETD_LEVEL], have_nn = 0, i, status;
   if (finest < 1 || up > 6) return PD_SIM_BAD_ARGUMENT; /* up <= 6: R <= ETD_RMAX */
   if (level < level_min) level = level_min;
   if (level > finest) level = finest;
   while (o->g < o->n_out) {
     const double t0 = t, span = o->t_out[o->g] - t0;
     const double* T = tab;
-    const long long trials0 = counts[0] + counts[1];
+    const long long trials0 = counts[PD_SIM_COUNT_ACCEPTED] + counts[PD_SIM_COUNT_REJECTED];
     long long pos = 0;
     double err;
     if (!(span > 0.0)) return PD_SIM_BAD_ARGUMENT;
-    if (fabs(span - ctl[5]) <= 1e-9 * ctl[5]) T = tab;
-    else if (tab_last != NULL && fabs(span - ctl[4]) <= 1e-9 * ctl[4]) T = tab_last; /* the run's shorter last span */
+    if (fabs(span - ctl[PD_SIM_CTL_SPAN]) <= 1e-9 * ctl[PD_SIM_CTL_SPAN]) T = tab;
+    else if (tab_last != NULL && fabs(span - ctl[PD_SIM_CTL_SPAN_LAST]) <= 1e-9 * ctl[PD_SIM_CTL_SPAN_LAST]) T = tab_last; /* the run's shorter last span */
     else return PD_SIM_BAD_ARGUMENT; /* not a span of the tables */
     if (level < 0 && T == tab) { /* a step over several output spans: the longest that may start here */
       int lv = level;
@@ -752,7 +757,7 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
       while (kb < n_breaks && breaks[kb] <= t0) ++kb;
       while (lv < 0) {
         const long long last = o->g + R - 1;
-        if ((long long)ctl[6] % R == 0 && last < o->n_out &&
+        if ((long long)ctl[PD_SIM_CTL_INTERVALS] % R == 0 && last < o->n_out &&
             fabs(o->t_out[last] - t0 - span * (double)R) <= 1e-9 * span * (double)R &&
             !(kb < n_breaks && breaks[kb] < o->t_out[last])) break;
         ++lv;
@@ -761,19 +766,19 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
       if (lv < 0) {
         const double h = span * (double)R;
         const double* M = T + (size_t)(lv + up) * PD_ETD_M * PD_ETD_NN;
-        if (counts[0] + counts[1] >= max_steps) return PD_SIM_STEP_BUDGET;
+        if (counts[PD_SIM_COUNT_ACCEPTED] + counts[PD_SIM_COUNT_REJECTED] >= max_steps) return PD_SIM_STEP_BUDGET;
         if (!have_nn) {
           if (pd_modes(wk, t0, x, p, mode) != PD_SIM_OK) return PD_SIM_KERNEL_ERROR;
           if (pd_remainder(wk, t0, x, p, mode, nn) != PD_SIM_OK) return PD_SIM_KERNEL_ERROR;
-          ++counts[2];
+          ++counts[PD_SIM_COUNT_EVALUATIONS];
           have_nn = 1;
         }
         status = pd_etd3_trial(wk, M, M + PD_ETD_M * PD_ETD_NN, kind, mode, t0, h, x, nn, p, rtol, atol,
                                     na, nb, u3, &err);
         if (status != PD_SIM_OK) return status;
-        counts[2] += 2;
+        counts[PD_SIM_COUNT_EVALUATIONS] += 2;
         if (!(err <= 1.0)) {
-          ++counts[1];
+          ++counts[PD_SIM_COUNT_REJECTED];
           level = lv + pd_etd3_down(err);
           if (level > finest) return PD_SIM_STEP_UNDERFLOW;
           continue; /* the same start, a shorter step (a level >= 0: within the span) */
@@ -782,34 +787,34 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
                                    M + PD_ETD_M * PD_ETD_NN, kind, mode, t0, x, nn, na, nb, R, span, p, rtol,
                                    atol, rows, &err_in);
         if (status != PD_SIM_OK) return status;
-        ++counts[2];
+        ++counts[PD_SIM_COUNT_EVALUATIONS];
         if (!(err_in <= 1.0)) { /* the rows inside are not accurate enough: a shorter step */
-          ++counts[1];
+          ++counts[PD_SIM_COUNT_REJECTED];
           level = lv + pd_etd3_down(err_in);
           if (level > finest) return PD_SIM_STEP_UNDERFLOW;
           continue;
         }
-        ++counts[0];
+        ++counts[PD_SIM_COUNT_ACCEPTED];
         for (k = 1; k < R; ++k) {
           const double* wr = rows + (size_t)(k - 1) * 12;
-          ctl[0] = o->t_out[o->g];
+          ctl[PD_SIM_CTL_T] = o->t_out[o->g];
           status = pd_check(wr, limits);
           if (status == PD_SIM_OK) status = pd_emit(wk, o, o->t_out[o->g], wr, p);
           if (status != PD_SIM_OK) {
             for (i = 0; i < 12; ++i) x[i] = wr[i];
             return status;
           }
-          ctl[6] += 1.0;
+          ctl[PD_SIM_CTL_INTERVALS] += 1.0;
         }
         for (i = 0; i < 12; ++i) x[i] = u3[i];
         have_nn = 0;
         t = o->t_out[o->g];
-        ctl[0] = t;
+        ctl[PD_SIM_CTL_T] = t;
         status = pd_check(x, limits);
         if (status != PD_SIM_OK) return status;
         status = pd_emit(wk, o, t, x, p);
         if (status != PD_SIM_OK) return status;
-        ctl[6] += 1.0;
+        ctl[PD_SIM_CTL_INTERVALS] += 1.0;
         level = lv;
         /* twice the step next (it starts where it may) when both estimates allow it */
         if (err <= up_err && err_in <= up_err && level > level_min) --level;
@@ -821,29 +826,29 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
       const long long unit = 1LL << (finest - level);
       const double h = span * (double)unit / (double)full, tl = t0 + span * (double)pos / (double)full;
       const double* M = T + (size_t)(level + up) * PD_ETD_M * PD_ETD_NN;
-      if (counts[0] + counts[1] >= max_steps) return PD_SIM_STEP_BUDGET;
+      if (counts[PD_SIM_COUNT_ACCEPTED] + counts[PD_SIM_COUNT_REJECTED] >= max_steps) return PD_SIM_STEP_BUDGET;
       if (!have_nn) {
         if (pd_modes(wk, tl, x, p, mode) != PD_SIM_OK) return PD_SIM_KERNEL_ERROR;
         if (pd_remainder(wk, tl, x, p, mode, nn) != PD_SIM_OK) return PD_SIM_KERNEL_ERROR;
-        ++counts[2];
+        ++counts[PD_SIM_COUNT_EVALUATIONS];
         have_nn = 1;
       }
       status = pd_etd3_trial(wk, M, M + PD_ETD_M * PD_ETD_NN, kind, mode, tl, h, x, nn, p, rtol, atol,
                                   na, nb, u3, &err);
       if (status != PD_SIM_OK) return status;
-      counts[2] += 2;
+      counts[PD_SIM_COUNT_EVALUATIONS] += 2;
       if (!(err <= 1.0)) { /* rejected: down as many levels as the estimate asks, at least one */
-        ++counts[1];
+        ++counts[PD_SIM_COUNT_REJECTED];
         level += pd_etd3_down(err);
         if (level > finest) return PD_SIM_STEP_UNDERFLOW;
         continue;
       }
-      ++counts[0];
+      ++counts[PD_SIM_COUNT_ACCEPTED];
       for (i = 0; i < 12; ++i) x[i] = u3[i];
       have_nn = 0;
       pos += unit;
       t = pos == full ? o->t_out[o->g] : t0 + span * (double)pos / (double)full;
-      ctl[0] = t;
+      ctl[PD_SIM_CTL_T] = t;
       status = pd_check(x, limits);
       if (status != PD_SIM_OK) return status;
       if (pos < full) {
@@ -856,49 +861,52 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
     }
     status = pd_emit(wk, o, t, x, p);
     if (status != PD_SIM_OK) return status;
-    ctl[6] += 1.0;
-    if (hand > 0 && counts[0] + counts[1] - trials0 > hand) { /* auto: dopri54 takes this stretch */
-      const double turn = ctl[6] - ctl[9]; /* the intervals of this turn; a short one: wait longer */
-      ctl[10] = turn <= (double)PD_AUTO_BLOCK ? (ctl[10] < 16.0 ? ctl[10] + 1.0 : 16.0) : 0.0;
-      ctl[9] = (double)(((long long)ctl[6] / PD_AUTO_BLOCK + (1LL << (int)ctl[10])) * PD_AUTO_BLOCK);
-      ctl[3] = (double)level;
+    ctl[PD_SIM_CTL_INTERVALS] += 1.0;
+    if (hand > 0 && counts[PD_SIM_COUNT_ACCEPTED] + counts[PD_SIM_COUNT_REJECTED] - trials0 > hand) { /* auto: dopri54 takes this stretch */
+      const double turn = ctl[PD_SIM_CTL_INTERVALS] - ctl[PD_SIM_CTL_AUTO_MARK]; /* the intervals of this turn; a short one: wait longer */
+      ctl[PD_SIM_CTL_AUTO_DOUBLINGS] = turn <= (double)PD_AUTO_BLOCK ? (ctl[PD_SIM_CTL_AUTO_DOUBLINGS] < 16.0 ? ctl[PD_SIM_CTL_AUTO_DOUBLINGS] + 1.0 : 16.0) : 0.0;
+      ctl[PD_SIM_CTL_AUTO_MARK] = (double)(((long long)ctl[PD_SIM_CTL_INTERVALS] / PD_AUTO_BLOCK + (1LL << (int)ctl[PD_SIM_CTL_AUTO_DOUBLINGS])) * PD_AUTO_BLOCK);
+      ctl[PD_SIM_CTL_ETD_LEVEL] = (double)level;
       return PD_AUTO_SWITCH;
     }
   }
-  ctl[3] = (double)level;
+  ctl[PD_SIM_CTL_ETD_LEVEL] = (double)level;
   return PD_SIM_OK;
 }
 
-/* auto: etd3 and dopri54 in turns (ctl[8]: 0 etd3, 1 dopri54), each from an output time */
+/* auto: etd3 and dopri54 in turns (ctl[PD_SIM_CTL_AUTO_METHOD]: 0 etd3, 1 dopri54), each from an output time */
 static int pd_run_auto(pd_work* wk, pd_out* o, double* x, double* ctl, long long* counts,
                             double t_stop, double rtol, const double* atol, double h_max, long long max_steps,
                             const double* tab, const double* tab_last, int n_levels, const double* breaks,
                             long long n_breaks, const double* p, const double* limits) {
   /* dopri54's fewest steps in one output interval: more trials than these and it takes over */
-  const double span = ctl[5], fewest = ceil(span / h_max);
+  const double span = ctl[PD_SIM_CTL_SPAN], fewest = ceil(span / h_max);
   const long long hand = fewest < 1.0 ? 1 : fewest < 1e15 ? (long long)fewest : (long long)1e15;
   while (o->g < o->n_out) {
     int status;
-    if (ctl[8] == 0.0) {
-      status = pd_run_etd3(wk, o, x, ctl, counts, rtol, atol, max_steps, tab, tab_last, n_levels, (int)ctl[7],
+    if (ctl[PD_SIM_CTL_AUTO_METHOD] == 0.0) {
+      status = pd_run_etd3(wk, o, x, ctl, counts, rtol, atol, max_steps, tab, tab_last, n_levels, (int)ctl[PD_SIM_CTL_ETD_TOP],
                                 breaks, n_breaks, p, limits, hand);
     } else {
       status = pd_run_dopri54(wk, o, x, ctl, counts, t_stop, rtol, atol, h_max, max_steps, breaks, n_breaks, p,
                                    limits, 1);
     }
     if (status != PD_AUTO_SWITCH) return status;
-    ctl[8] = 1.0 - ctl[8];
+    ctl[PD_SIM_CTL_AUTO_METHOD] = 1.0 - ctl[PD_SIM_CTL_AUTO_METHOD];
   }
   return PD_SIM_OK;
 }
 
-int pd_simulate_adaptive(const double* x0, int integrator, const double* t_out, long long n_out, double t_stop,
-                              int resume, double rtol, const double* atol, double h_max, long long max_steps,
-                              const double* breaks, long long n_breaks, const double* etd, const double* etd_last,
-                              int n_levels, const double* p, const double* limits,
-                              double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
-                              long long* n_rows, double* x_final, double* ctl, long long* counts,
-                              double* peaks, long long* saturated) {
+int pd_simulate_adaptive(const pd_problem* in, const pd_adaptive* opt, double* ctl, pd_rows* out) {
+  const double *x0 = in->x0, *p = in->p, *limits = in->limits;
+  const int integrator = opt->integrator, resume = opt->resume, n_levels = opt->n_levels;
+  const double *t_out = opt->t_out, *atol = opt->atol, *breaks = opt->breaks, *etd = opt->etd, *etd_last = opt->etd_last;
+  const long long n_out = opt->n_out, max_steps = opt->max_steps, n_breaks = opt->n_breaks;
+  const double t_stop = opt->t_stop, rtol = opt->rtol, h_max = opt->h_max;
+  double *rec_t = out->rec_t, *rec_x = out->rec_x, *rec_u = out->rec_u, *rec_f = out->rec_f, *x_final = out->x_final;
+  double* peaks = out->peaks;
+  long long *saturated = out->saturated, *counts = out->counts, *n_rows = &out->n_rows;
+  const long long max_rows = out->max_rows;
   pd_work wk;
   pd_out o;
   double x[12];
@@ -912,22 +920,22 @@ int pd_simulate_adaptive(const double* x0, int integrator, const double* t_out, 
   if (saturated != NULL) {
     for (i = 0; i < PD_SIM_NSAT; ++i) saturated[i] = 0;
   }
-  for (i = 0; i < 3; ++i) counts[i] = 0;
+  for (i = 0; i < PD_SIM_NCOUNTS; ++i) counts[i] = 0;
   if (n_out < 1 || t_out == NULL || !(rtol > 0.0) || !(rtol < 1.0) || atol == NULL || !(h_max > 0.0) ||
-      max_steps < 1 || (peaks == NULL) != (saturated == NULL) || n_breaks < 0 || !(ctl[0] - ctl[0] == 0.0)) {
+      max_steps < 1 || (peaks == NULL) != (saturated == NULL) || n_breaks < 0 || !(ctl[PD_SIM_CTL_T] - ctl[PD_SIM_CTL_T] == 0.0)) {
     return PD_SIM_BAD_ARGUMENT;
   }
   for (i = 0; i < 12; ++i) {
     if (!(atol[i] >= 0.0) || !(atol[i] + rtol > 0.0)) return PD_SIM_BAD_ARGUMENT;
   }
-  if ((integrator == PD_SIM_ETD3 || integrator == PD_SIM_AUTO) && (etd == NULL || n_levels < 2 || n_levels > 60 || !(fabs(ctl[3]) <= 64.0) ||
-                                       !(ctl[6] >= 0.0 && ctl[6] < 4e18) || !(ctl[7] >= -6.0 && ctl[7] >= 2.0 - n_levels && ctl[7] <= 64.0))) {
+  if ((integrator == PD_SIM_ETD3 || integrator == PD_SIM_AUTO) && (etd == NULL || n_levels < 2 || n_levels > 60 || !(fabs(ctl[PD_SIM_CTL_ETD_LEVEL]) <= 64.0) ||
+                                       !(ctl[PD_SIM_CTL_INTERVALS] >= 0.0 && ctl[PD_SIM_CTL_INTERVALS] < 4e18) || !(ctl[PD_SIM_CTL_ETD_TOP] >= -6.0 && ctl[PD_SIM_CTL_ETD_TOP] >= 2.0 - n_levels && ctl[PD_SIM_CTL_ETD_TOP] <= 64.0))) {
     return PD_SIM_BAD_ARGUMENT; /* the level, the interval count and the smallest level as ints */
   }
   if (integrator == PD_SIM_AUTO &&
-      (!(ctl[5] > 0.0) || (resume && (!(ctl[8] == 0.0 || ctl[8] == 1.0) || !(ctl[9] >= 0.0 && ctl[9] < 4e18) ||
-                                      ctl[9] != floor(ctl[9]) || !(ctl[10] >= 0.0 && ctl[10] <= 16.0) ||
-                                      ctl[10] != floor(ctl[10]))))) {
+      (!(ctl[PD_SIM_CTL_SPAN] > 0.0) || (resume && (!(ctl[PD_SIM_CTL_AUTO_METHOD] == 0.0 || ctl[PD_SIM_CTL_AUTO_METHOD] == 1.0) || !(ctl[PD_SIM_CTL_AUTO_MARK] >= 0.0 && ctl[PD_SIM_CTL_AUTO_MARK] < 4e18) ||
+                                      ctl[PD_SIM_CTL_AUTO_MARK] != floor(ctl[PD_SIM_CTL_AUTO_MARK]) || !(ctl[PD_SIM_CTL_AUTO_DOUBLINGS] >= 0.0 && ctl[PD_SIM_CTL_AUTO_DOUBLINGS] <= 16.0) ||
+                                      ctl[PD_SIM_CTL_AUTO_DOUBLINGS] != floor(ctl[PD_SIM_CTL_AUTO_DOUBLINGS]))))) {
     return PD_SIM_BAD_ARGUMENT; /* auto: the span, and on resume the turn's state as whole numbers */
   }
   if (integrator != PD_SIM_DOPRI54 && integrator != PD_SIM_ETD3 && integrator != PD_SIM_AUTO) {
@@ -947,17 +955,17 @@ int pd_simulate_adaptive(const double* x0, int integrator, const double* t_out, 
   for (i = 0; i < 12; ++i) x[i] = x0[i];
   status = pd_check(x, limits);
   if (status == PD_SIM_OK && !resume) {
-    if (t_out[0] != ctl[0]) return PD_SIM_BAD_ARGUMENT; /* a fresh run's first output is its start */
-    ctl[6] = 0.0;
-    if (integrator == PD_SIM_AUTO) ctl[8] = ctl[9] = ctl[10] = 0.0; /* etd3 first */
-    status = pd_emit(&wk, &o, ctl[0], x, p);
+    if (t_out[0] != ctl[PD_SIM_CTL_T]) return PD_SIM_BAD_ARGUMENT; /* a fresh run's first output is its start */
+    ctl[PD_SIM_CTL_INTERVALS] = 0.0;
+    if (integrator == PD_SIM_AUTO) ctl[PD_SIM_CTL_AUTO_METHOD] = ctl[PD_SIM_CTL_AUTO_MARK] = ctl[PD_SIM_CTL_AUTO_DOUBLINGS] = 0.0; /* etd3 first */
+    status = pd_emit(&wk, &o, ctl[PD_SIM_CTL_T], x, p);
   }
   if (status == PD_SIM_OK && o.g < o.n_out) {
     if (integrator == PD_SIM_DOPRI54) {
       status = pd_run_dopri54(&wk, &o, x, ctl, counts, t_stop, rtol, atol, h_max, max_steps, breaks, n_breaks, p,
                                    limits, 0);
     } else if (integrator == PD_SIM_ETD3) {
-      status = pd_run_etd3(&wk, &o, x, ctl, counts, rtol, atol, max_steps, etd, etd_last, n_levels, (int)ctl[7],
+      status = pd_run_etd3(&wk, &o, x, ctl, counts, rtol, atol, max_steps, etd, etd_last, n_levels, (int)ctl[PD_SIM_CTL_ETD_TOP],
                                 breaks, n_breaks, p, limits, 0);
     } else {
       status = pd_run_auto(&wk, &o, x, ctl, counts, t_stop, rtol, atol, h_max, max_steps, etd, etd_last, n_levels,

@@ -6,10 +6,8 @@
  * State w[12] (SI): the plant x_t[3] m, v_t[3] m/s, x_p[3] m, v_p[3] m/s, each
  * ordered (x, y, z); x_tz is the tip height above the force equilibrium z_b = 1.7019044643598913e-09 m.
  * Input u[3]: the controller's command (V); the piezotube sees it through the
- * amplifier: the command clipped to +-p[6 + i].
- * Run-time parameters p[9]: raster amplitude_x (m), line_period (s), line_step_y (m),
- * u_max[3] (V, saturation bound of the output-feedback law; ignored by state feedback),
- * the amplifier's output range u_amp[3] (V, HUGE_VAL: unbounded); amplitude 0 and step 0
+ * amplifier: the command clipped to +-p[PD_SIM_P_U_AMP + i].
+ * Run-time parameters p[PD_SIM_NP]: the slots PD_SIM_P_* below; amplitude 0 and step 0
  * give the zero (regulation) reference.
  *
  * Every call is re-entrant: no globals, no heap; the work memory lives on the stack
@@ -25,7 +23,6 @@ extern "C" {
 #define PD_SIM_NX 12 /* plant states */
 #define PD_SIM_NW 12 /* simulated states: plant, observer, amplifier */
 #define PD_SIM_NU 3
-#define PD_SIM_NP 9
 #define PD_SIM_Z_B 1.7019044643598913e-09 /* m */
 
 /* Integrators, selected by id at run time: 0 .. PD_SIM_NINTEGRATORS - 1 (the adaptive ones with
@@ -57,17 +54,46 @@ extern "C" {
                                    non-finite or error above tolerance) */
 #define PD_SIM_NSTATUS 8
 
-/* Layout of the peaks[] output of pd_simulate. */
-#define PD_SIM_PEAK_E1 0   /* [3] max |e_1| per axis, m */
-#define PD_SIM_PEAK_U 3    /* [3] max |u| per axis, V */
+/* The vectors a run exchanges (afmgen/abi.py): the offset of each slot, and the size. */
+/* p[PD_SIM_NP]: run-time parameters of the closed loop. */
+#define PD_SIM_P_AMPLITUDE_X 0 /* raster amplitude in x (0: the zero reference), m */
+#define PD_SIM_P_LINE_PERIOD 1 /* raster line period, s */
+#define PD_SIM_P_LINE_STEP_Y 2 /* raster line step in y (0: the zero reference), m */
+#define PD_SIM_P_U_MAX 3 /* [3] the output-feedback law's bound per axis (HUGE_VAL: none; state feedback ignores it), V */
+#define PD_SIM_P_U_AMP 6 /* [3] the amplifier's output range per axis (HUGE_VAL: unbounded), V */
+#define PD_SIM_NP 9
+/* ctl[PD_SIM_NCTL]: the adaptive loop's state across calls (in/out). */
+#define PD_SIM_CTL_T 0 /* the time the run stands at, s */
+#define PD_SIM_CTL_H_NEXT 1 /* DOPRI54's next step (0: start at h_max), s */
+#define PD_SIM_CTL_ERR_PREV 2 /* DOPRI54's previous error norm (0: none) */
+#define PD_SIM_CTL_ETD_LEVEL 3 /* ETD3's level */
+#define PD_SIM_CTL_SPAN_LAST 4 /* the span of the tables etd_last, s */
+#define PD_SIM_CTL_SPAN 5 /* the span of the tables etd, s */
+#define PD_SIM_CTL_INTERVALS 6 /* output intervals done since the run's start (0 for a fresh run) */
+#define PD_SIM_CTL_ETD_TOP 7 /* ETD3's smallest level, -up (the largest step H 2^up) */
+#define PD_SIM_CTL_AUTO_METHOD 8 /* auto: the method of the turn (0 ETD3, 1 DOPRI54; 0 for a fresh run) */
+#define PD_SIM_CTL_AUTO_MARK 9 /* auto: the interval index where ETD3's turn started or where DOPRI54 hands back */
+#define PD_SIM_CTL_AUTO_DOUBLINGS 10 /* auto: the wait's doubling count */
+#define PD_SIM_NCTL 11
+/* peaks[PD_SIM_NPEAKS]: running maxima over the points of a run. */
+#define PD_SIM_PEAK_E1 0 /* [3] max |e_1| = |x_t - x_1*(t)| per axis, m */
+#define PD_SIM_PEAK_U 3 /* [3] max |u| per axis, V */
 #define PD_SIM_PEAK_F_TS 6 /* max |f_ts|, N */
 #define PD_SIM_NPEAKS 7
-
-/* Layout of the saturated[] output of pd_simulate: counts of points per axis. */
-#define PD_SIM_SAT_LAW 0  /* [3] the output-feedback law at its bound, |u_i| >= p[3 + i] */
-#define PD_SIM_SAT_AMP 3  /* [3] the command beyond the amplifier's range, |u_i| > p[6 + i] */
-#define PD_SIM_SAT_SLEW 6 /* [3] the amplifier's output at its slew-rate limit */
+/* saturated[PD_SIM_NSAT]: counts of points per axis. */
+#define PD_SIM_SAT_LAW 0 /* [3] points with the output-feedback law at its bound, |u_i| >= u_max_i */
+#define PD_SIM_SAT_AMP 3 /* [3] points with the command beyond the amplifier's range, |u_i| > u_amp_i */
+#define PD_SIM_SAT_SLEW 6 /* [3] points with the amplifier's output at its slew-rate limit */
 #define PD_SIM_NSAT 9
+/* counts[PD_SIM_NCOUNTS]: the adaptive loop's work. */
+#define PD_SIM_COUNT_ACCEPTED 0 /* accepted steps */
+#define PD_SIM_COUNT_REJECTED 1 /* rejected steps */
+#define PD_SIM_COUNT_EVALUATIONS 2 /* right-hand-side evaluations */
+#define PD_SIM_NCOUNTS 3
+/* limits[PD_SIM_NLIMITS]: the run's stop conditions. */
+#define PD_SIM_LIMIT_CONTACT_GAP 0 /* the run stops when the tip-sample gap z_b + x_tz falls to it, m */
+#define PD_SIM_LIMIT_STATE_BOUND 1 /* the run stops when |x_t| or |x_p| exceeds it, m */
+#define PD_SIM_NLIMITS 2
 
 /* Defaults of the model file. */
 #define PD_SIM_DT 1.0e-09          /* s */
@@ -81,44 +107,73 @@ extern const double pd_p_raster[9]; /* raster reference of the model file, no la
 extern const double pd_p_zero[9];   /* zero reference, no law bound, the amplifier's range */
 
 /* Integrate n_steps fixed steps of size dt from x0 at t = step0 * dt (steps are
- * counted, not times accumulated, so a run cut into pieces gives the same numbers).
+ * counted, not times accumulated, so a run cut into pieces gives the same numbers). The
+ * names here are the members of in (pd_problem), opt (pd_fixed) and out (pd_rows).
  *
  * A row (t, x, u, f_ts) is recorded at the start, after every record_every steps, and
  * after the last step; rows go to rec_t[max_rows], rec_x[max_rows][12],
  * rec_u[max_rows][3], rec_f[max_rows] (N), up to max_rows (any may be NULL when
  * max_rows is 0); on a fault the last good state is recorded too.
- * limits = {contact_gap m, state_bound m}. On return *n_rows holds the
- * rows written, *steps_done the steps taken, x_final[12] the last state (on a
+ * limits[PD_SIM_NLIMITS] as above. On return n_rows holds the
+ * rows written, steps_done the steps taken, x_final[12] the last state (on a
  * fault: the offending state; on PD_SIM_KERNEL_ERROR the state the failed step started
  * from). Returns one of the status codes above; every kernel call's return is checked.
  *
  * Peaks over every point, whatever record_every: the start state (once it passes the
  * checks) and the state after every accepted step, i.e. the points t = (step0 + n) dt,
- * n = 0 .. *steps_done (fewer when a kernel fails). On return
+ * n = 0 .. steps_done (fewer when a kernel fails). On return
  *   peaks[PD_SIM_PEAK_E1 + i]  max |e_1| = |x_t - x_1*(t)| of axis i (m), x_1* the reference of p,
  *   peaks[PD_SIM_PEAK_U + i]   max |u| of axis i (V),
  *   peaks[PD_SIM_PEAK_F_TS]    max |f_ts| (N),
  * and saturated[PD_SIM_NSAT] counts the points of axis i whose command u_i is at the bound
- * of the output-feedback law (|u_i| >= p[3 + i]; state feedback: always 0), beyond the
- * amplifier's range (|u_i| > p[6 + i]), or (never, this amplifier has no slew limit) * where the amplifier is slew-limited, at PD_SIM_SAT_LAW, _AMP, _SLEW + i. The start state
+ * of the output-feedback law (|u_i| >= p[PD_SIM_P_U_MAX + i]; state feedback: always 0), beyond the
+ * amplifier's range (|u_i| > p[PD_SIM_P_U_AMP + i]), or (never, this amplifier has no slew limit) * where the amplifier is slew-limited, at PD_SIM_SAT_LAW, _AMP, _SLEW + i. The start state
  * counts too, so a run continued from its x_final counts that point twice.
  * peaks[PD_SIM_NPEAKS] and saturated[PD_SIM_NSAT] are set
  * (0 when no point passes) on every return; both may be NULL (no peaks: u and f_ts are
  * then evaluated only at the recorded rows), not just one.
  */
-int pd_simulate(const double* x0, long long step0, double dt, long long n_steps, int integrator,
-                     long long record_every, const double* p, const double* limits,
-                     double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
-                     long long* n_rows, double* x_final, long long* steps_done,
-                     double* peaks, long long* saturated);
+/* What a run starts from. */
+typedef struct {
+  const double* x0; /* the start state w[NW] (SI) */
+  const double* p; /* run-time parameters p[NP] (the p vector) */
+  const double* limits; /* limits[NLIMITS]: contact gap (m), state bound (m) */
+} pd_problem;
 
-/* Integrate with steps chosen to meet a local error tolerance, writing rows at given times.
+/* The options of a fixed-step run. */
+typedef struct {
+  long long step0; /* the start is t = step0 dt */
+  double dt; /* the step (s), finite and > 0 */
+  long long n_steps; /* steps to take (>= 0) */
+  int integrator; /* a fixed-step integrator id */
+  long long record_every; /* a row every record_every steps (>= 1) */
+} pd_fixed;
+
+/* Where a run writes. */
+typedef struct {
+  double* rec_t; /* rows' times (s), [max_rows] */
+  double* rec_x; /* rows' states, [max_rows][NW] */
+  double* rec_u; /* rows' commands (V), [max_rows][NU] */
+  double* rec_f; /* rows' f_ts (N), [max_rows] */
+  long long max_rows; /* room for rows (the arrays may be NULL when 0) */
+  long long n_rows; /* out: rows written */
+  double* x_final; /* out: the last state, [NW] */
+  long long steps_done; /* out: fixed-step runs: the steps taken */
+  double* peaks; /* out: peaks[NPEAKS] (NULL with saturated: no peaks) */
+  long long* saturated; /* out: saturated[NSAT] */
+  long long* counts; /* out: adaptive runs: counts[NCOUNTS] */
+} pd_rows;
+
+int pd_simulate(const pd_problem* in, const pd_fixed* opt, pd_rows* out);
+
+/* Integrate with steps chosen to meet a local error tolerance, writing rows at given times
+ * (the names are the members of in, opt (pd_adaptive) and out, and ctl).
  *
  * integrator: PD_SIM_DOPRI54 (Dormand-Prince 5(4), PI step control, rows by its 4th-order
  * continuous extension) or PD_SIM_ETD3 (exponential ETD3RK: the loop's Jacobian J at the
  * equilibrium integrated exactly through the tables etd, the remainder f - J w explicitly; its
- * steps are H 2^-l with H the span between two output times; with ctl[7] < 0 also up to
- * 2^-ctl[7] spans, the rows inside such a step from its exponential dense output), or
+ * steps are H 2^-l with H the span between two output times; with ctl[CTL_ETD_TOP] < 0 also up to
+ * 2^-ctl[CTL_ETD_TOP] spans, the rows inside such a step from its exponential dense output), or
  * PD_SIM_AUTO (ETD3 and DOPRI54 in turns: ETD3 hands over after an output interval that took
  * more trial steps than DOPRI54's fewest, span / h_max, there; DOPRI54 hands back at an output
  * time whose interval index is a multiple of 8, after a wait that doubles each time ETD3 gives
@@ -128,9 +183,9 @@ int pd_simulate(const double* x0, long long step0, double dt, long long n_steps,
  * max_i |e_i| / (atol[i] + rtol max(|x_i|, |y_i|)) <= 1 (atol[i] in the unit of w[i]).
  *
  * t_out[n_out]: the output times (s), increasing; a fresh run (resume 0) starts at
- * t = ctl[0] == t_out[0] and writes that row first. t_stop (s): the run's end, never stepped
+ * t = ctl[CTL_T] == t_out[0] and writes that row first. t_stop (s): the run's end, never stepped
  * beyond (the last output time of the run). resume 1: continue a run from x0 = the previous
- * call's x_final at t = ctl[0] with its ctl (the rows then start at t_out[0] > ctl[0]).
+ * call's x_final at t = ctl[CTL_T] with its ctl (the rows then start at t_out[0] > ctl[CTL_T]).
  * h_max (s): largest step of DOPRI54. max_steps: trial steps (accepted + rejected) this
  * call may take. breaks[n_breaks] (s, increasing, may be NULL when 0): times where the
  * reference has a corner or a step; DOPRI54 ends a step there and evaluates f anew (in AUTO,
@@ -138,31 +193,40 @@ int pd_simulate(const double* x0, long long step0, double dt, long long n_steps,
  * over several spans does not contain one.
  * etd (ETD3 and AUTO; NULL otherwise): n_levels + 1 levels l = 0 .. n_levels of 5 matrices n_w x n_w
  * row-major, for the step h = H 2^(up - l): e^{hJ}, h phi_1(hJ), h (phi_1 - 3 phi_2 + 4 phi_3)(hJ),
- * h (4 phi_2 - 8 phi_3)(hJ), h (4 phi_3 - phi_2)(hJ), H = ctl[5], up = -ctl[7] when ctl[7] < 0
+ * h (4 phi_2 - 8 phi_3)(hJ), h (4 phi_3 - phi_2)(hJ), H = ctl[CTL_SPAN], up = -ctl[CTL_ETD_TOP] when it is < 0
  * (else 0); then the same n_levels + 1 levels of L (J with the input held); etd_last the same
- * for the span H = ctl[4] of the last output interval when it is shorter (or NULL).
- * ctl[11] in/out: [0] t (s), [1] DOPRI54's next step (s; 0: start at h_max), [2] its previous
- * error norm (0: none), [3] ETD3's level, [4] and [5] the spans of etd_last and etd (s),
- * [6] the output intervals done since the run's start (set to 0 for a fresh run; a step over 2^k
- * spans starts where it is a multiple of 2^k), [7] ETD3's smallest level (the largest step
- * H 2^-ctl[7]); AUTO only (set to 0 for a fresh run): [8] the method of the turn (0 ETD3,
- * 1 DOPRI54), [9] the interval index where ETD3's turn started or where DOPRI54 hands back,
- * [10] the wait's doubling count. A run split into calls whose outputs cover multiples of
- * max(8, 2^-ctl[7]) intervals is the same as one call (ETD3: 2^-ctl[7]).
- * counts[3] out: accepted steps, rejected steps, right-hand-side evaluations.
+ * for the span H = ctl[CTL_SPAN_LAST] of the last output interval when it is shorter (or NULL).
+ * ctl[PD_SIM_NCTL] in/out: the slots PD_SIM_CTL_* above (CTL_ below); for a fresh run
+ * set CTL_T and zero the others but CTL_SPAN, CTL_SPAN_LAST and CTL_ETD_TOP. A step over 2^k
+ * spans starts where CTL_INTERVALS is a multiple of 2^k. A run split into calls whose outputs
+ * cover multiples of max(8, 2^-ctl[CTL_ETD_TOP]) intervals is the same as one call (ETD3:
+ * 2^-ctl[CTL_ETD_TOP]).
+ * counts[PD_SIM_NCOUNTS] out: accepted steps, rejected steps, right-hand-side evaluations.
  * Rows, peaks and saturated[] as for pd_simulate, except that saturated[] counts the output
  * points only (equally spaced in time, so its fractions are fractions of time) while the
- * peaks also take every accepted step's end. On return x_final is the state at t = ctl[0]
+ * peaks also take every accepted step's end. On return x_final is the state at t = ctl[CTL_T]
  * (on a fault: the offending state and its time). Returns a status code; PD_SIM_STEP_BUDGET
  * and PD_SIM_STEP_UNDERFLOW are this function's own.
  */
-int pd_simulate_adaptive(const double* x0, int integrator, const double* t_out, long long n_out, double t_stop,
-                              int resume, double rtol, const double* atol, double h_max, long long max_steps,
-                              const double* breaks, long long n_breaks, const double* etd, const double* etd_last,
-                              int n_levels, const double* p, const double* limits,
-                              double* rec_t, double* rec_x, double* rec_u, double* rec_f, long long max_rows,
-                              long long* n_rows, double* x_final, double* ctl, long long* counts,
-                              double* peaks, long long* saturated);
+/* The options of an adaptive run. */
+typedef struct {
+  int integrator; /* an adaptive integrator id */
+  const double* t_out; /* the output times (s), increasing */
+  long long n_out; /* their number */
+  double t_stop; /* the run's end (s), never stepped beyond */
+  int resume; /* 1: go on from x0 = the previous call's x_final with its ctl */
+  double rtol; /* relative tolerance */
+  const double* atol; /* absolute tolerance per state, in the state's unit */
+  double h_max; /* DOPRI54's largest step (s) */
+  long long max_steps; /* trial steps (accepted + rejected) this call may take */
+  const double* breaks; /* times of the reference's corners (s), increasing; NULL when n_breaks is 0 */
+  long long n_breaks; /* their number */
+  const double* etd; /* ETD3's tables (ETD3 and AUTO; NULL otherwise) */
+  const double* etd_last; /* the tables of a shorter last span (or NULL) */
+  int n_levels; /* levels of the tables, 0 .. n_levels */
+} pd_adaptive;
+
+int pd_simulate_adaptive(const pd_problem* in, const pd_adaptive* opt, double* ctl, pd_rows* out);
 
 /* One evaluation of the closed-loop right-hand side and of the control law; returns
  * PD_SIM_OK or PD_SIM_KERNEL_ERROR. */

@@ -12,14 +12,19 @@ import ctypes
 
 import numpy as np
 
-NX, NW, NU, NP = 12, 12, 3, 9  # plant states, all states, inputs, parameters
+NX, NW, NU = 12, 12, 3  # plant states, all states, inputs
 INTEGRATORS = { "euler": 0, "heun": 1, "rk4": 2, "dopri5": 3, "imex": 4, "dopri54": 5, "etd3": 6, "auto": 7 }
 STATUS = { 0: "ok", 1: "non-finite state", 2: "jump-to-contact", 3: "divergence", 4: "bad argument", 5: "kernel error", 6: "step budget exhausted", 7: "step size underflow" }
 OK = 0  # STATUS of a successful call
-PEAK_E1, PEAK_U, PEAK_F_TS, NPEAKS = 0, 3, 6, 7  # layout of pd_simulate's peaks[] (pd_sim.h)
+# The vectors a run exchanges (pd_sim.h): each slot's offset, then the size.
+P_AMPLITUDE_X, P_LINE_PERIOD, P_LINE_STEP_Y, P_U_MAX, P_U_AMP, NP = 0, 1, 2, 3, 6, 9  # p[]
+CTL_T, CTL_H_NEXT, CTL_ERR_PREV, CTL_ETD_LEVEL, CTL_SPAN_LAST, CTL_SPAN, CTL_INTERVALS, CTL_ETD_TOP, CTL_AUTO_METHOD, CTL_AUTO_MARK, CTL_AUTO_DOUBLINGS, NCTL = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11  # ctl[]
+PEAK_E1, PEAK_U, PEAK_F_TS, NPEAKS = 0, 3, 6, 7  # peaks[]
+SAT_LAW, SAT_AMP, SAT_SLEW, NSAT = 0, 3, 6, 9  # saturated[]
+COUNT_ACCEPTED, COUNT_REJECTED, COUNT_EVALUATIONS, NCOUNTS = 0, 1, 2, 3  # counts[]
+LIMIT_CONTACT_GAP, LIMIT_STATE_BOUND, NLIMITS = 0, 1, 2  # limits[]
 Z_B = 1.7019044643598913e-09  # m
 X0 = np.array([3.0e-09, 3.0e-09, 3.0e-09, 0.0, 0.0, 0.0, 3.1e-09, 3.1e-09, 3.1e-09, 0.0, 0.0, 0.0])
-SAT_LAW, SAT_AMP, SAT_SLEW, NSAT = 0, 3, 6, 9  # layout of saturated[] (pd_sim.h)
 P_RASTER = np.array([5.0e-09, 0.001, 1.0e-09, np.inf, np.inf, np.inf, 10.0, 10.0, 10.0])  # raster, no law bound, the amplifier's range (V)
 P_ZERO = np.array([0.0, 0.001, 0.0, np.inf, np.inf, np.inf, 10.0, 10.0, 10.0])
 LIMITS = np.array([2.0e-10, 0.001])  # contact gap m, state bound m
@@ -37,6 +42,67 @@ def _checked(name, status):
         raise RuntimeError(f"{name}: {STATUS.get(status, 'unknown status')} (status {status})")
 
 
+class Problem(ctypes.Structure):
+    """What a run starts from (the C struct problem)."""
+
+    _fields_ = [
+        ("x0", ctypes.POINTER(ctypes.c_double)),  # the start state w[NW] (SI)
+        ("p", ctypes.POINTER(ctypes.c_double)),  # run-time parameters p[NP] (the p vector)
+        ("limits", ctypes.POINTER(ctypes.c_double)),  # limits[NLIMITS]: contact gap (m), state bound (m)
+    ]
+
+
+class Fixed(ctypes.Structure):
+    """The options of a fixed-step run (the C struct fixed)."""
+
+    _fields_ = [
+        ("step0", ctypes.c_longlong),  # the start is t = step0 dt
+        ("dt", ctypes.c_double),  # the step (s), finite and > 0
+        ("n_steps", ctypes.c_longlong),  # steps to take (>= 0)
+        ("integrator", ctypes.c_int),  # a fixed-step integrator id
+        ("record_every", ctypes.c_longlong),  # a row every record_every steps (>= 1)
+    ]
+
+
+class Adaptive(ctypes.Structure):
+    """The options of an adaptive run (the C struct adaptive)."""
+
+    _fields_ = [
+        ("integrator", ctypes.c_int),  # an adaptive integrator id
+        ("t_out", ctypes.POINTER(ctypes.c_double)),  # the output times (s), increasing
+        ("n_out", ctypes.c_longlong),  # their number
+        ("t_stop", ctypes.c_double),  # the run's end (s), never stepped beyond
+        ("resume", ctypes.c_int),  # 1: go on from x0 = the previous call's x_final with its ctl
+        ("rtol", ctypes.c_double),  # relative tolerance
+        ("atol", ctypes.POINTER(ctypes.c_double)),  # absolute tolerance per state, in the state's unit
+        ("h_max", ctypes.c_double),  # DOPRI54's largest step (s)
+        ("max_steps", ctypes.c_longlong),  # trial steps (accepted + rejected) this call may take
+        ("breaks", ctypes.POINTER(ctypes.c_double)),  # times of the reference's corners (s), increasing; NULL when n_breaks is 0
+        ("n_breaks", ctypes.c_longlong),  # their number
+        ("etd", ctypes.POINTER(ctypes.c_double)),  # ETD3's tables (ETD3 and AUTO; NULL otherwise)
+        ("etd_last", ctypes.POINTER(ctypes.c_double)),  # the tables of a shorter last span (or NULL)
+        ("n_levels", ctypes.c_int),  # levels of the tables, 0 .. n_levels
+    ]
+
+
+class Rows(ctypes.Structure):
+    """Where a run writes (the C struct rows)."""
+
+    _fields_ = [
+        ("rec_t", ctypes.POINTER(ctypes.c_double)),  # rows' times (s), [max_rows]
+        ("rec_x", ctypes.POINTER(ctypes.c_double)),  # rows' states, [max_rows][NW]
+        ("rec_u", ctypes.POINTER(ctypes.c_double)),  # rows' commands (V), [max_rows][NU]
+        ("rec_f", ctypes.POINTER(ctypes.c_double)),  # rows' f_ts (N), [max_rows]
+        ("max_rows", ctypes.c_longlong),  # room for rows (the arrays may be NULL when 0)
+        ("n_rows", ctypes.c_longlong),  # out: rows written
+        ("x_final", ctypes.POINTER(ctypes.c_double)),  # out: the last state, [NW]
+        ("steps_done", ctypes.c_longlong),  # out: fixed-step runs: the steps taken
+        ("peaks", ctypes.POINTER(ctypes.c_double)),  # out: peaks[NPEAKS] (NULL with saturated: no peaks)
+        ("saturated", ctypes.POINTER(ctypes.c_longlong)),  # out: saturated[NSAT]
+        ("counts", ctypes.POINTER(ctypes.c_longlong)),  # out: adaptive runs: counts[NCOUNTS]
+    ]
+
+
 class Simulator:
     """The generated closed loop of scenario 'pd'."""
 
@@ -47,19 +113,45 @@ class Simulator:
 
     def __init__(self, lib_path):
         self.lib = ctypes.CDLL(str(lib_path))
-        f = self.lib.pd_simulate
-        f.restype = ctypes.c_int
-        f.argtypes = [_D, ctypes.c_longlong, ctypes.c_double, ctypes.c_longlong, ctypes.c_int,
-                      ctypes.c_longlong, _D, _D, _D, _D, _D, _D, ctypes.c_longlong, _L, _D, _L, _D, _L]
-        g = self.lib.pd_simulate_adaptive
-        g.restype = ctypes.c_int
-        g.argtypes = [_D, ctypes.c_int, _D, ctypes.c_longlong, ctypes.c_double, ctypes.c_int, ctypes.c_double, _D,
-                      ctypes.c_double, ctypes.c_longlong, _D, ctypes.c_longlong, _D, _D, ctypes.c_int, _D, _D,
-                      _D, _D, _D, _D, ctypes.c_longlong, _L, _D, _D, _L, _D, _L]
-        for name in ("pd_eval_rhs", "pd_eval_control"):
-            g = getattr(self.lib, name)
-            g.restype = ctypes.c_int
-            g.argtypes = [ctypes.c_double, _D, _D, _D]
+        self.lib.pd_simulate.restype = ctypes.c_int
+        self.lib.pd_simulate.argtypes = [ctypes.POINTER(Problem), ctypes.POINTER(Fixed), ctypes.POINTER(Rows)]
+        self.lib.pd_simulate_adaptive.restype = ctypes.c_int
+        self.lib.pd_simulate_adaptive.argtypes = [ctypes.POINTER(Problem), ctypes.POINTER(Adaptive), ctypes.POINTER(ctypes.c_double), ctypes.POINTER(Rows)]
+        self.lib.pd_eval_rhs.restype = ctypes.c_int
+        self.lib.pd_eval_rhs.argtypes = [ctypes.c_double, ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double)]
+        self.lib.pd_eval_control.restype = ctypes.c_int
+        self.lib.pd_eval_control.argtypes = [ctypes.c_double, ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double)]
+
+    @staticmethod
+    def _problem(x0, p, limits):
+        """The Problem struct and the arrays it points into (kept alive with it)."""
+        x0 = np.ascontiguousarray(x0, dtype=float)
+        if x0.shape != (NW,):
+            raise ValueError(f"x0: must have {NW} entries, got shape {x0.shape}")
+        p = np.ascontiguousarray(p, dtype=float)
+        limits = np.ascontiguousarray(limits, dtype=float)
+        keep = [x0, p, limits]
+        return Problem(x0=_ptr(x0), p=_ptr(p), limits=_ptr(limits)), keep
+
+    @staticmethod
+    def _rows(rows):
+        """The Rows struct for `rows` rows, and its arrays."""
+        a = {"t": np.empty(rows), "x": np.empty((rows, NW)), "u": np.empty((rows, NU)), "f": np.empty(rows),
+             "xf": np.empty(NW), "peaks": np.zeros(NPEAKS), "saturated": np.zeros(NSAT, dtype=np.int64),
+             "counts": np.zeros(NCOUNTS, dtype=np.int64)}
+        out = Rows(rec_t=_ptr(a["t"]), rec_x=_ptr(a["x"]), rec_u=_ptr(a["u"]), rec_f=_ptr(a["f"]), max_rows=rows, n_rows=0,
+                   x_final=_ptr(a["xf"]), steps_done=0, peaks=_ptr(a["peaks"]), saturated=a["saturated"].ctypes.data_as(_L),
+                   counts=a["counts"].ctypes.data_as(_L))
+        return out, a
+
+    @staticmethod
+    def _result(out, a, status):
+        k = out.n_rows
+        peaks, sat = a["peaks"], a["saturated"]
+        return {"t": a["t"][:k], "x": a["x"][:k], "u": a["u"][:k], "f_ts": a["f"][:k], "x_final": a["xf"], "status": status,
+                "peak_abs_e1": peaks[PEAK_E1:PEAK_E1 + 3], "peak_abs_u": peaks[PEAK_U:PEAK_U + 3],
+                "peak_abs_f_ts": float(peaks[PEAK_F_TS]), "saturated_steps": sat[SAT_LAW:SAT_LAW + 3],
+                "amplifier_saturated_steps": sat[SAT_AMP:SAT_AMP + 3], "slew_limited_steps": sat[SAT_SLEW:SAT_SLEW + 3]}
 
     def run(self, x0, step0, dt, n_steps, record_every, integrator="rk4", p=P_ZERO, limits=LIMITS):
         """Integrate from x0 at t = step0 * dt; returns dict t, x, u, f_ts (recorded rows), x_final, steps, status,
@@ -73,78 +165,43 @@ class Simulator:
             raise ValueError(f"record_every: must be an integer in [1, 2**62), got {record_every!r}")
         if integrator not in INTEGRATORS:
             raise ValueError(f"integrator: must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
-        x0 = np.ascontiguousarray(x0, dtype=float)
-        if x0.shape != (NW,):
-            raise ValueError(f"x0: must have {NW} entries, got shape {x0.shape}")
-        p = np.ascontiguousarray(p, dtype=float)
-        limits = np.ascontiguousarray(limits, dtype=float)
         rows = int(n_steps) // int(record_every) + 3  # start, grid, last step, last good state
-        t = np.empty(rows)
-        x = np.empty((rows, NW))
-        u = np.empty((rows, NU))
-        f = np.empty(rows)
-        xf = np.empty(NW)
-        peaks = np.zeros(NPEAKS)
-        saturated = np.zeros(NSAT, dtype=np.int64)
-        n_rows, steps = ctypes.c_longlong(0), ctypes.c_longlong(0)
-        status = self.lib.pd_simulate(
-            _ptr(x0), int(step0), float(dt), int(n_steps), INTEGRATORS[integrator], int(record_every),
-            _ptr(p), _ptr(limits), _ptr(t), _ptr(x), _ptr(u), _ptr(f), rows,
-            ctypes.byref(n_rows), _ptr(xf), ctypes.byref(steps), _ptr(peaks), saturated.ctypes.data_as(_L))
-        k = n_rows.value
-        return {"t": t[:k], "x": x[:k], "u": u[:k], "f_ts": f[:k], "x_final": xf,
-                "steps": steps.value, "status": status,
-                "peak_abs_e1": peaks[PEAK_E1:PEAK_E1 + 3], "peak_abs_u": peaks[PEAK_U:PEAK_U + 3],
-                "peak_abs_f_ts": float(peaks[PEAK_F_TS]), "saturated_steps": saturated[SAT_LAW:SAT_LAW + 3],
-                "amplifier_saturated_steps": saturated[SAT_AMP:SAT_AMP + 3],
-                "slew_limited_steps": saturated[SAT_SLEW:SAT_SLEW + 3]}
+        problem, keep = self._problem(x0, p, limits)
+        out, a = self._rows(rows)
+        opt = Fixed(step0=int(step0), dt=float(dt), n_steps=int(n_steps), integrator=INTEGRATORS[integrator],
+                    record_every=int(record_every))
+        status = self.lib.pd_simulate(ctypes.byref(problem), ctypes.byref(opt), ctypes.byref(out))
+        return {**self._result(out, a, status), "steps": out.steps_done}
 
     def run_adaptive(self, x0, t_out, t_stop, integrator, rtol, atol, ctl, h_max=np.inf, max_steps=10**9, breaks=(),
                      etd=None, etd_last=None, resume=False, p=P_ZERO, limits=LIMITS, max_rows=None):
         """Integrate with error control from x0 at t = ctl[0], writing rows at the times t_out (s); ctl
-        (float array of 11, see pd_sim.h) is updated in place so that a run can go on with resume=True
+        (float array of NCTL, see pd_sim.h) is updated in place so that a run can go on with resume=True
         from x_final. atol: (NW,) in the units of the states; etd: (levels + 1, 5, NW, NW) tables of
         the exponential method (2, levels + 1, 5, NW, NW): J's, then L's. Returns the dict of run() with steps (accepted), rejected, evaluations."""
         if integrator not in ("dopri54", "etd3", "auto"):
             raise ValueError(f"integrator: must be dopri54, etd3 or auto, got {integrator!r}")
-        if not (isinstance(ctl, np.ndarray) and ctl.dtype == np.float64 and ctl.shape == (11,) and ctl.flags.c_contiguous):
-            raise ValueError("ctl: must be a contiguous float64 array of 11 (see pd_sim.h)")
-        x0 = np.ascontiguousarray(x0, dtype=float)
-        if x0.shape != (NW,):
-            raise ValueError(f"x0: must have {NW} entries, got shape {x0.shape}")
+        if not (isinstance(ctl, np.ndarray) and ctl.dtype == np.float64 and ctl.shape == (NCTL,) and ctl.flags.c_contiguous):
+            raise ValueError(f"ctl: must be a contiguous float64 array of {NCTL} (see pd_sim.h)")
         t_out = np.ascontiguousarray(t_out, dtype=float)
         atol = np.ascontiguousarray(np.broadcast_to(atol, (NW,)), dtype=float)
         breaks = np.ascontiguousarray(breaks, dtype=float)
-        p = np.ascontiguousarray(p, dtype=float)
-        limits = np.ascontiguousarray(limits, dtype=float)
         levels = 0
         if etd is not None:
             etd = np.ascontiguousarray(etd, dtype=float)
             levels = etd.shape[1] - 1
         if etd_last is not None:
             etd_last = np.ascontiguousarray(etd_last, dtype=float)
-        rows = len(t_out) if max_rows is None else int(max_rows)
-        t = np.empty(rows)
-        x = np.empty((rows, NW))
-        u = np.empty((rows, NU))
-        f = np.empty(rows)
-        xf = np.empty(NW)
-        peaks = np.zeros(NPEAKS)
-        saturated = np.zeros(NSAT, dtype=np.int64)
-        counts = np.zeros(3, dtype=np.int64)
-        n_rows = ctypes.c_longlong(0)
-        status = self.lib.pd_simulate_adaptive(
-            _ptr(x0), INTEGRATORS[integrator], _ptr(t_out), len(t_out), float(t_stop), int(bool(resume)), float(rtol),
-            _ptr(atol), float(h_max), int(max_steps), _ptr(breaks) if len(breaks) else None, len(breaks), _ptr(etd),
-            _ptr(etd_last), levels, _ptr(p), _ptr(limits), _ptr(t), _ptr(x), _ptr(u), _ptr(f), rows, ctypes.byref(n_rows),
-            _ptr(xf), _ptr(ctl), counts.ctypes.data_as(_L), _ptr(peaks), saturated.ctypes.data_as(_L))
-        k = n_rows.value
-        return {"t": t[:k], "x": x[:k], "u": u[:k], "f_ts": f[:k], "x_final": xf,
-                "steps": int(counts[0]), "rejected": int(counts[1]), "evaluations": int(counts[2]), "status": status,
-                "peak_abs_e1": peaks[PEAK_E1:PEAK_E1 + 3], "peak_abs_u": peaks[PEAK_U:PEAK_U + 3],
-                "peak_abs_f_ts": float(peaks[PEAK_F_TS]), "saturated_steps": saturated[SAT_LAW:SAT_LAW + 3],
-                "amplifier_saturated_steps": saturated[SAT_AMP:SAT_AMP + 3],
-                "slew_limited_steps": saturated[SAT_SLEW:SAT_SLEW + 3]}
+        problem, keep = self._problem(x0, p, limits)
+        out, a = self._rows(len(t_out) if max_rows is None else int(max_rows))
+        opt = Adaptive(integrator=INTEGRATORS[integrator], t_out=_ptr(t_out), n_out=len(t_out), t_stop=float(t_stop),
+                       resume=int(bool(resume)), rtol=float(rtol), atol=_ptr(atol), h_max=float(h_max),
+                       max_steps=int(max_steps), breaks=_ptr(breaks) if len(breaks) else None, n_breaks=len(breaks),
+                       etd=_ptr(etd), etd_last=_ptr(etd_last), n_levels=levels)
+        status = self.lib.pd_simulate_adaptive(ctypes.byref(problem), ctypes.byref(opt), _ptr(ctl), ctypes.byref(out))
+        counts = a["counts"]
+        return {**self._result(out, a, status), "steps": int(counts[COUNT_ACCEPTED]),
+                "rejected": int(counts[COUNT_REJECTED]), "evaluations": int(counts[COUNT_EVALUATIONS])}
 
     def rhs(self, t, x, p=P_ZERO):
         """Closed-loop dw/dt at (t, w)."""

@@ -26,6 +26,8 @@
 #define FN(name) CAT(P, name)
 #define UP(name) CAT(PU, name)
 
+#include "sim_call.h"
+
 static double take(const uint8_t** data, size_t* size) {
   double v = 0.0;
   if (*size >= sizeof v) {
@@ -61,7 +63,7 @@ int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     /* every integrator id, and the ids just outside the range */
     for (i = -1; i <= UP(_SIM_NFIXED); ++i) {
       int known = i >= 0 && i < UP(_SIM_NFIXED);
-      status = FN(_simulate)(w, step0, dt, n, i, record_every, p, limits, rt, rx, ru, rf, max_rows, &rows, xf, &steps, NULL, NULL);
+      status = sim_fixed(w, step0, dt, n, i, record_every, p, limits, rt, rx, ru, rf, max_rows, &rows, xf, &steps);
       if (status < UP(_SIM_OK) || status >= UP(_SIM_NSTATUS) || status == UP(_SIM_KERNEL_ERROR)) abort();
       if (!known && status != UP(_SIM_BAD_ARGUMENT)) abort();
       if (known && !finite && dt > 0.0 && isfinite(dt) && status != UP(_SIM_NONFINITE)) abort();
@@ -72,19 +74,18 @@ int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   {
     /* the adaptive loop (DOPRI54; ETD3 needs its tables): fuzzed start, output times from
      * dt, tolerance from t, a small step budget; a documented status, rows within capacity */
-    double t_out[3], ctl[11] = {0.0}, atol[UP(_SIM_NW)], peaks[UP(_SIM_NPEAKS)];
-    long long counts[3], sat[UP(_SIM_NSAT)];
+    double t_out[3], ctl[UP(_SIM_NCTL)] = {0.0}, atol[UP(_SIM_NW)], peaks[UP(_SIM_NPEAKS)];
+    long long counts[UP(_SIM_NCOUNTS)], sat[UP(_SIM_NSAT)];
     double rtol = fabs(t) < 1.0 && fabs(t) > 0.0 ? fabs(t) : 1e-6;
     double span = dt > 0.0 && isfinite(dt) ? dt : 1e-9;
     for (i = 0; i < UP(_SIM_NW); ++i) atol[i] = 1e-12;
     t_out[0] = 0.0;
     t_out[1] = span;
     t_out[2] = 2.0 * span;
-    status = FN(_simulate_adaptive)(w, UP(_SIM_DOPRI54), t_out, 3, t_out[2], 0, rtol, atol, 1e-8, 200, NULL, 0, NULL,
-                                    NULL, 0, p, limits, rt, rx, ru, rf, 3, &rows, xf, ctl, counts, peaks, sat);
+    status = sim_dopri54(w, t_out, 3, rtol, atol, 1e-8, 200, p, limits, rt, rx, ru, rf, 3, &rows, xf, ctl, counts, peaks, sat);
     if (status < UP(_SIM_OK) || status >= UP(_SIM_NSTATUS) || status == UP(_SIM_KERNEL_ERROR)) abort();
     if (!finite && status != UP(_SIM_NONFINITE)) abort();
-    if (rows < 0 || rows > 3 || counts[0] + counts[1] > 200) abort();
+    if (rows < 0 || rows > 3 || counts[UP(_SIM_COUNT_ACCEPTED)] + counts[UP(_SIM_COUNT_REJECTED)] > 200) abort();
   }
 
   if (FN(_eval_rhs)(t, w, p, out) != UP(_SIM_OK)) abort(); /* the kernels never fail */

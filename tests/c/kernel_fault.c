@@ -23,6 +23,8 @@
 #define FN(name) CAT(P, name)
 #define UP(name) CAT(PU, name)
 
+#include "sim_call.h"
+
 #define KERNEL_ARGS const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem
 
 int failing_rhs(KERNEL_ARGS);
@@ -57,26 +59,26 @@ int main(void) {
     /* one good step, not recorded: the state after it and the kernel calls it takes */
     budget_rhs = budget_ctrl = -1;
     calls_rhs = 0;
-    status = FN(_simulate)(FN(_x0), 0, dt, 1, m, 1, FN(_p_raster), limits, rt, rx, ru, rf, 0, &rows, x1, &steps, NULL, NULL);
+    status = sim_fixed(FN(_x0), 0, dt, 1, m, 1, FN(_p_raster), limits, rt, rx, ru, rf, 0, &rows, x1, &steps);
     if (status != UP(_SIM_OK) || steps != 1) return 1;
     per_step = calls_rhs;
     if (per_step < 1) return 2;
 
     /* the last kernel call of the second step fails */
     budget_rhs = 2 * per_step - 1;
-    status = FN(_simulate)(FN(_x0), 0, dt, 5, m, 1, FN(_p_raster), limits, rt, rx, ru, rf, 0, &rows, xf, &steps, NULL, NULL);
+    status = sim_fixed(FN(_x0), 0, dt, 5, m, 1, FN(_p_raster), limits, rt, rx, ru, rf, 0, &rows, xf, &steps);
     if (status != UP(_SIM_KERNEL_ERROR)) return 3;
     if (steps != 1 || rows != 0 || memcmp(xf, x1, sizeof x1) != 0) return 4;
 
     /* the first kernel call fails: no step taken, x_final = x0 */
     budget_rhs = 0;
-    status = FN(_simulate)(FN(_x0), 0, dt, 5, m, 1, FN(_p_raster), limits, rt, rx, ru, rf, 0, &rows, xf, &steps, NULL, NULL);
+    status = sim_fixed(FN(_x0), 0, dt, 5, m, 1, FN(_p_raster), limits, rt, rx, ru, rf, 0, &rows, xf, &steps);
     if (status != UP(_SIM_KERNEL_ERROR) || steps != 0 || memcmp(xf, FN(_x0), sizeof xf) != 0) return 5;
 
     /* recording: the control kernel fails on the row after the first step */
     budget_rhs = -1;
     budget_ctrl = 1;
-    status = FN(_simulate)(FN(_x0), 0, dt, 5, m, 1, FN(_p_raster), limits, rt, rx, ru, rf, 8, &rows, xf, &steps, NULL, NULL);
+    status = sim_fixed(FN(_x0), 0, dt, 5, m, 1, FN(_p_raster), limits, rt, rx, ru, rf, 8, &rows, xf, &steps);
     if (status != UP(_SIM_KERNEL_ERROR) || steps != 1 || rows != 1 || memcmp(xf, x1, sizeof x1) != 0) return 6;
   }
 
