@@ -61,32 +61,3 @@ def source_fingerprint(*files: str | Path) -> str:
         f = Path(f)
         h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
     return h.hexdigest()
-
-
-_VERSIONS: dict[str, str] = {}  # distribution (normalised name) -> version, read once per process
-
-
-def _norm(name: str) -> str:
-    return name.lower().replace("-", "_").replace(".", "_")
-
-
-def installed_version(name: str) -> str:
-    """The version of the installed distribution ``name`` (e.g. "casadi"), from the name of
-    its ``<name>-<version>.dist-info`` folder on sys.path (the first one, as imports find
-    it), without importing the package or importlib.metadata (tens of milliseconds in a
-    fresh process); "" when not found. Part of cache keys: a value computed with another
-    version is not read."""
-    if not _VERSIONS:
-        import sys  # noqa: PLC0415
-
-        _VERSIONS[""] = ""
-        for entry in sys.path:
-            try:
-                with os.scandir(entry or ".") as it:
-                    names = [e.name for e in it if e.name.endswith(".dist-info")]
-            except OSError:
-                continue
-            for n in names:
-                dist, _, version = n[: -len(".dist-info")].partition("-")
-                _VERSIONS.setdefault(_norm(dist), version)
-    return _VERSIONS.get(_norm(name), "")

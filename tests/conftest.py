@@ -56,6 +56,20 @@ def _cache_dir(tmp_path_factory):
     yield
 
 
+@pytest.fixture
+def fresh_memos():
+    """``afmgen.cache.clear_memos``, to call in a test as often as it needs a process that
+    remembers nothing; what the memos held before the test is given back after it (and
+    what the test put in them dropped), so later tests see the process as it was."""
+    from afmgen import cache
+
+    saved = {name: dict(d) for name, d in cache.memos().items()}
+    yield cache.clear_memos
+    for name, d in cache.memos().items():
+        d.clear()
+        d.update(saved.get(name, {}))
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _background(request, tmp_path_factory):
     """When the suite runs in one process (`pytest` alone, on one core), a test module may hand long independent

@@ -89,18 +89,7 @@ def test_the_loop_part_of_the_json_is_the_json_without_its_firmware(model):
     assert d.loop_sha256 != d.sha256
 
 
-def _fresh_memos(monkeypatch):
-    """As in a new process: no record, derived value or description kept in memory."""
-    import afmgen.design.description as D
-    import afmgen.run.derived as derived
-    import afmgen.run.record as R
-
-    monkeypatch.setattr(R, "_MEMO", {})
-    monkeypatch.setattr(derived, "_READ", {})
-    monkeypatch.setattr(D, "_MEMO", {})
-
-
-def test_a_stale_record_is_never_read(tmp_path, monkeypatch):
+def test_a_stale_record_is_never_read(tmp_path, monkeypatch, fresh_memos):
     import afmgen.run.record as R
     from afmgen.design.description import describe
     from afmgen.run.derived import entry
@@ -119,19 +108,19 @@ def test_a_stale_record_is_never_read(tmp_path, monkeypatch):
     j = json.loads(stored.read_text())
     j["J"] = np.zeros_like(np.array(j["J"])).tolist()
     stored.write_text(json.dumps(j))
-    _fresh_memos(monkeypatch)
+    fresh_memos()  # as in a new process: no record, derived value or description in memory
     assert not np.any(R.record(load_model(path), "nonlinear").loop.J)  # the same key reads the disk
     # the model file changed: another key, the poisoned record is not read
     changed = text.replace("A_H = 1.865e-19 ", "A_H = 2.865e-19 ", 1)
     assert changed != text
     path.write_text(changed)
-    _fresh_memos(monkeypatch)
+    fresh_memos()  # as in a new process: no record, derived value or description in memory
     m2 = load_model(path)
     r2 = R.record(m2, "nonlinear")
     assert np.any(r2.loop.J) and np.array_equal(r2.loop.J, describe(m2, "nonlinear").loop.J)
     # the same model file with other design code (a source file edited): not read either
     path.write_text(text)
-    _fresh_memos(monkeypatch)
+    fresh_memos()  # as in a new process: no record, derived value or description in memory
     monkeypatch.setattr(R, "design_fingerprint", lambda: "edited design code")
     r3 = R.record(load_model(path), "nonlinear")
     assert np.array_equal(r3.loop.J, r1.loop.J)
@@ -159,7 +148,7 @@ def test_installed_versions_are_the_packages_own():
     import casadi
     import numpy
 
-    from afmgen.files import installed_version
+    from afmgen.cache import installed_version
 
     assert installed_version("casadi") == casadi.__version__
     assert installed_version("numpy") == numpy.__version__

@@ -3,10 +3,11 @@
 Input: the :class:`~afmgen.design.description.Description` of a scenario and a kind
 (``controller``, ``plant``, ``closed-loop``; see ``afmgen.fmu.variables`` and
 docs/fmu.md). Output: ``<model identifier>.fmu`` holding ``modelDescription.xml``,
-``binaries/linux64/<id>.so`` (compiled with the build stage's strict IEEE flags, cached by
-the sources' content) and ``sources/`` (the generated C, ``fmi2Functions.c`` rendered from
-``templates/fmu/``, and the FMI 2.0 headers copied from the installed FMPy package), so
-that the binary can be rebuilt from the sources alone on another platform.
+``binaries/linux64/<id>.so`` (compiled with the build stage's strict IEEE flags, kept in
+the shared cache, ``<cache>/fmu/`` of ``afmgen.cache``, keyed by the sources' content)
+and ``sources/`` (the generated C, ``fmi2Functions.c`` rendered from ``templates/fmu/``,
+and the FMI 2.0 headers copied from the installed FMPy package), so that the binary can
+be rebuilt from the sources alone on another platform.
 
 The GUID is derived from the description's sha256, the kind, the precision, a --force
 warning and the exporter's own code, so that a changed design never meets a stale binary.
@@ -17,20 +18,16 @@ and every banner carry the warning.
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import io
 import json
-import shutil
-import subprocess
-import tempfile
 import uuid
 import zipfile
 from dataclasses import dataclass
 from importlib import util as importlib_util
 from pathlib import Path
 
-from afmgen import __version__
+from afmgen import __version__, cache
 from afmgen.codegen import ctrl, sim
 from afmgen.codegen.render import banner, c_literal, c_name, environment, status_rows, with_warning
 from afmgen.codegen.sim import integrator_rows
@@ -40,8 +37,7 @@ from afmgen.errors import BuildError, InputError
 from afmgen.files import source_fingerprint, write_atomic
 from afmgen.fmu.variables import KINDS, UNITS, Variable, offsets, variables
 from afmgen.paths import PACKAGE_DIR, TEMPLATE_DIR
-from afmgen.run.build import CFLAGS, checked, compiler, run_compiler
-from afmgen.run.derived import cache_root
+from afmgen.run.build import CFLAGS, checked, compiler_identity, run_compiler
 from afmgen.spec import facts
 
 __all__ = ["KINDS", "Fmu", "export", "fmi_headers", "write"]
@@ -51,6 +47,7 @@ FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 # the build stage's flags; only the fmi2* entry points are exported from the shared object
 FMU_CFLAGS = [*CFLAGS, "-fvisibility=hidden"]
 _SETTABLE = {("input", None): 1, ("parameter", "fixed"): 2, ("parameter", "tunable"): 3}
+FMU_KEY_VERSION = "fmu-binary-v1"  # the layout of a binary's cache entry and key
 
 
 @dataclass(frozen=True)
@@ -188,13 +185,6 @@ def render(desc: Description, kind: str, float32: bool = False, warning: str = "
     return files, xml, g
 
 
-def _identity(cc: str) -> str:
-    try:
-        return cc + "\n" + subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=60).stdout
-    except (OSError, subprocess.TimeoutExpired):
-        return cc
-
-
 def compile_fmu(folder: Path, sources: list[str], out: Path) -> list[str]:
     """Compile ``sources`` (in ``folder``, with the FMI headers there) into the shared
     object ``out``; BuildError with the compiler's first error line on failure."""
@@ -202,49 +192,33 @@ def compile_fmu(folder: Path, sources: list[str], out: Path) -> list[str]:
 
 
 def _binary(ident: str, files: dict[str, str]) -> tuple[bytes, bool]:
-    """The compiled shared object of the sources ``files`` (headers included), from the
-    cache ``<cache>/fmu/<key>/`` keyed by the sources' bytes, the compiler and its flags."""
-    cc = compiler()
-    h = hashlib.sha256()
-    for name in sorted(files):
-        h.update(name.encode() + b"\0" + files[name].encode() + b"\0")
-    h.update((_identity(cc) + "\0" + " ".join(FMU_CFLAGS)).encode())
-    key = h.hexdigest()[:32]
-    root = cache_root() / "fmu"
-    root.mkdir(parents=True, exist_ok=True)
-    entry = root / key
-    lib = entry / f"{ident}.so"
+    """The compiled shared object of the sources ``files`` (headers included), and whether
+    it came from the cache: the entry ``<cache>/fmu/<key>/`` of ``afmgen.cache``, keyed
+    by the sources' names and bytes, the compiler's identity and FMU_CFLAGS, made under
+    its lock like every entry (a concurrent export of the same binary waits and reads it)."""
+    parts = [FMU_KEY_VERSION, compiler_identity(), " ".join(FMU_CFLAGS), ident]
+    parts += [x for name in sorted(files) for x in (name, files[name])]
+    entry = cache.root() / "fmu" / cache.digest(parts)[:32]
 
-    def hit() -> bytes | None:
+    def fill(folder: Path) -> None:
+        for name, text in files.items():
+            (folder / name).write_text(text)
+        cmd = compile_fmu(folder, sorted(n for n in files if n.endswith(".c")), folder / f"{ident}.so")
+        sha = hashlib.sha256((folder / f"{ident}.so").read_bytes()).hexdigest()
+        (folder / "build.json").write_text(json.dumps({"command": cmd, "lib_sha256": sha}, indent=1))
+
+    def check(folder: Path) -> bytes | None:
         try:
-            info = json.loads((entry / "build.json").read_text())
-            data = lib.read_bytes()
+            info = json.loads((folder / "build.json").read_text())
+            data = (folder / f"{ident}.so").read_bytes()
             return data if hashlib.sha256(data).hexdigest() == info["lib_sha256"] else None
-        except (OSError, ValueError, KeyError):
+        except (OSError, ValueError, KeyError, TypeError):
             return None
 
-    data = hit()
-    if data is not None:
-        return data, True
-    with open(root / f"{key}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        data = hit()
-        if data is not None:
-            return data, True
-        tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=root))
-        try:
-            for name, text in files.items():
-                (tmp / name).write_text(text)
-            cmd = compile_fmu(tmp, sorted(n for n in files if n.endswith(".c")), tmp / f"{ident}.so")
-            data = (tmp / f"{ident}.so").read_bytes()
-            (tmp / "build.json").write_text(json.dumps({"command": cmd, "lib_sha256": hashlib.sha256(data).hexdigest()}, indent=1))
-            if entry.exists():
-                shutil.rmtree(entry)
-            tmp.rename(entry)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
-    return data, False
+    data, was_there = cache.publish_folder(entry, fill, check)
+    if data is None:
+        raise BuildError(f"fmu: cache entry {entry.name} is not valid after building")
+    return data, was_there
 
 
 def _zip(entries: list[tuple[str, bytes]]) -> bytes:

@@ -12,7 +12,6 @@ docs/integrators.md says why each choice is made.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import math
 from typing import TYPE_CHECKING
@@ -21,8 +20,9 @@ import numpy as np
 
 from afmgen import exact
 from afmgen.design.stability import axis_blocks
-from afmgen.files import installed_version, source_fingerprint, write_atomic
-from afmgen.run.derived import cache_root
+from afmgen import cache
+from afmgen.cache import installed_version, memo
+from afmgen.files import source_fingerprint
 from afmgen.spec import facts
 from afmgen.spec.facts import observer_unit
 from afmgen.physics.observers import STATE_NAMES
@@ -383,28 +383,34 @@ def _cached_ladder(A: np.ndarray, span: float, levels: int) -> np.ndarray:
                          + np.array([span, levels], dtype=float).tobytes()).hexdigest()
     if key in _MEMO:
         return _MEMO[key]
-    path = cache_root() / "derived" / f"{key}.npy"
-    try:
-        lad = np.load(path)
-        if lad.shape != (levels + 1, 4, *A.shape):
-            raise ValueError("stale")
-    except (OSError, ValueError):
-        lad = _ladder_block(A, span, levels)
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            write_atomic(path, lambda fh: np.save(fh, lad))
-        except OSError:
-            pass  # a read-only cache only costs the recomputation
+    lad = cache.stored(cache.root() / "derived" / f"{key}.npy", lambda p: _load(p, (levels + 1, 4, *A.shape)),
+                       lambda: _ladder_block(A, span, levels), _save)
     _MEMO[key] = lad
     return lad
 
 
-@functools.cache
+def _load(path, shape: tuple) -> np.ndarray:
+    """The array stored at ``path``; ValueError if it has not ``shape`` (a stale file)."""
+    a = np.load(path)
+    if a.shape != shape or a.dtype != np.float64:
+        raise ValueError("stale")
+    return a
+
+
+def _save(a: np.ndarray, fh) -> None:
+    np.save(fh, a)
+
+
+_CODE = memo("afmgen.run.adaptive.code")  # "code" -> _table_code(), read once per process
+
+
 def _table_code() -> bytes:
     """What computes the tables, for their cache keys: this module's source and the
     versions of mpmath (its arithmetic), scipy (the balancing) and numpy."""
-    versions = " ".join(f"{n}={installed_version(n)}" for n in ("mpmath", "scipy", "numpy"))
-    return (source_fingerprint(__file__) + "\0" + versions + "\0").encode()
+    if "code" not in _CODE:
+        versions = " ".join(f"{n}={installed_version(n)}" for n in ("mpmath", "scipy", "numpy"))
+        _CODE["code"] = (source_fingerprint(__file__) + "\0" + versions + "\0").encode()
+    return _CODE["code"]
 
 
 def etd_pair(desc, span: float, levels: int) -> np.ndarray:
@@ -422,22 +428,9 @@ def _stored_pair(J: np.ndarray, L: np.ndarray, span: float, levels: int) -> np.n
     h = hashlib.sha256(b"etd3-pair-v1\0" + _table_code() + repr(J.shape).encode())
     for x in (J, L, np.array([span, levels], dtype=float)):
         h.update(x.tobytes())
-    path = cache_root() / "derived" / f"{h.hexdigest()}.npy"
     shape = (2, levels + 1, 5, *J.shape)
-    try:
-        pair = np.load(path)
-        if pair.shape != shape or pair.dtype != np.float64:
-            raise ValueError("stale")
-        return pair
-    except (OSError, ValueError):
-        pass
-    pair = np.stack([etd_tables(J, span, levels), etd_tables(L, span, levels)])
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_atomic(path, lambda fh: np.save(fh, pair))
-    except OSError:
-        pass  # a read-only cache only costs the assembly
-    return pair
+    return cache.stored(cache.root() / "derived" / f"{h.hexdigest()}.npy", lambda p: _load(p, shape),
+                        lambda: np.stack([etd_tables(J, span, levels), etd_tables(L, span, levels)]), _save)
 
 
 def etd_tables(J: np.ndarray, span: float, levels: int) -> np.ndarray:
@@ -450,7 +443,7 @@ def etd_tables(J: np.ndarray, span: float, levels: int) -> np.ndarray:
     return _kept(b"etd3-tables", (J, span, levels), lambda: _tables(J, float(span), int(levels)))
 
 
-_TABLES: dict[str, np.ndarray] = {}
+_TABLES = memo("afmgen.run.adaptive.tables")  # key -> read-only tables, the last _TABLES_KEPT
 _TABLES_KEPT = 16  # loops' tables kept (a few MB each at most)
 
 
@@ -470,4 +463,4 @@ def _kept(kind: bytes, parts: tuple, make) -> np.ndarray:
     return _TABLES[key]
 
 
-_MEMO: dict[str, np.ndarray] = {}
+_MEMO = memo("afmgen.run.adaptive.ladders")  # key -> one axis block's ladder

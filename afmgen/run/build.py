@@ -7,10 +7,11 @@ the code generator that prints them, CasADi's version, the compiler and its flag
 unchanged description is neither regenerated nor recompiled, and editing a module that
 does not print code (figures, reports) rebuilds nothing. An entry is never written to
 after it is validated: results derived from a build (stability bounds, peaks) live in
-their own cache (``afmgen.run.derived``). Entries are built in a temporary folder and renamed
-into place under a per-key file lock, so two processes building the same scenario wait
-for each other and never load a half-written library; an entry whose ``lib.so`` does not
-match its recorded hash is rebuilt.
+their own cache (``afmgen.run.derived``). Entries are made as every entry of
+``afmgen.cache`` is (``afmgen.cache.publish_folder``): built in a temporary folder and
+renamed into place under the entry's file lock, so two processes building the same
+scenario compile it once, the other waiting, and never load a half-written library; an
+entry whose ``lib.so`` does not match its recorded hash is rebuilt.
 
 A design whose continuous or sampled loop is unstable (``afmgen.design.safety``) is not
 built (InputError) unless ``force``; the numbers of that check live in the derived-results
@@ -30,22 +31,22 @@ arithmetic is the same IEEE operations in the same order at every optimisation l
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 import os
 import shutil
 import subprocess
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Union
 
+from afmgen import cache
+from afmgen.cache import installed_version, memo
 from afmgen.design import safety
 from afmgen.errors import BuildError
-from afmgen.files import installed_version, source_fingerprint
+from afmgen.files import source_fingerprint
 from afmgen.paths import PACKAGE_DIR, TEMPLATE_DIR
-from afmgen.run.derived import cache_root, cached
+from afmgen.run.derived import cached
 
 if TYPE_CHECKING:
     from afmgen.design.description import Description
@@ -58,7 +59,7 @@ QUICK_CFLAGS = ["-O0", "-std=c99", "-fPIC", "-ffp-contract=off"]
 ENSEMBLE_CFLAGS = [*CFLAGS, "-O3", "-march=native"]  # the later -O3 wins
 # used when the compiler takes it (x86: GCC's default for AVX-512 CPUs is 256-bit vectors)
 ENSEMBLE_WIDE = ["-mprefer-vector-width=512"]
-_ENSEMBLE_FLAGS: dict[str, list[str]] = {}
+_ENSEMBLE_FLAGS = memo("afmgen.run.build.ensemble_flags")  # compiler -> the ensemble's flags
 
 
 def ensemble_flags() -> list[str]:
@@ -75,7 +76,7 @@ def ensemble_flags() -> list[str]:
 ENSEMBLE_SUFFIX = "_ensemble.c"
 
 
-_FOUND: set[tuple[str, str]] = set()  # (CC, PATH) pairs whose compiler this process has found
+_FOUND = memo("afmgen.run.build.found")  # (CC, PATH) pairs whose compiler this process has found -> True
 
 
 def compiler() -> str:
@@ -84,11 +85,11 @@ def compiler() -> str:
     if where not in _FOUND:
         if shutil.which(cc) is None:
             raise BuildError(f"build: C compiler {cc!r} not found (install gcc or clang, or set CC)")
-        _FOUND.add(where)
+        _FOUND[where] = True
     return cc
 
 
-_PRINTER: str | None = None
+_PRINTER = memo("afmgen.run.build.printer")  # "sha256" -> the printer's fingerprint
 
 
 # What decides the printed code besides the description: the templates, the code
@@ -99,12 +100,11 @@ PRINTER_SOURCES = ("codegen/*.py", "spec/facts.py", "spec/tableaux.py", "design/
 
 def _printer_fingerprint() -> str:
     """sha256 of the templates, the printer's modules (PRINTER_SOURCES) and CasADi's version."""
-    global _PRINTER
-    if _PRINTER is None:
+    if "sha256" not in _PRINTER:
         files = [f for pattern in PRINTER_SOURCES for f in sorted(PACKAGE_DIR.glob(pattern))]
         files += sorted(TEMPLATE_DIR.glob("*.j2"))
-        _PRINTER = hashlib.sha256((source_fingerprint(*files) + installed_version("casadi")).encode()).hexdigest()
-    return _PRINTER
+        _PRINTER["sha256"] = hashlib.sha256((source_fingerprint(*files) + installed_version("casadi")).encode()).hexdigest()
+    return _PRINTER["sha256"]
 
 
 def _cpu_signature() -> str | None:
@@ -145,7 +145,17 @@ def _ask_compiler(cc: str) -> str:
     return cc + "\n" + out
 
 
-_IDENTITY: dict[str, str] = {}
+_IDENTITY = memo("afmgen.run.build.identity")  # compiler -> its identity
+
+
+def compiler_identity() -> str:
+    """The identity of the compiler (``$CC``): its version and the target -march=native
+    selects here; part of every build key. Asked once per process, and kept in the
+    derived-results cache under the compiler binary and the processor."""
+    cc = compiler()
+    if cc not in _IDENTITY:
+        _IDENTITY[cc] = _compiler_identity(cc)
+    return _IDENTITY[cc]
 
 
 # What a build holds: "sim", the closed-loop simulation library (<p>_sim.c and its kernels);
@@ -167,12 +177,10 @@ def cache_key(desc: Described, target: str = "sim", quick: bool = False) -> str:
     The simulation's targets ("sim", "ensemble") hold no firmware, so their key is the
     loop's hash (``loop_sha256``, which a run-time record has as well); "sampled" compiles
     the firmware and takes the whole description's (``sha256``)."""
-    cc = compiler()
-    if cc not in _IDENTITY:
-        _IDENTITY[cc] = _compiler_identity(cc)
+    identity = compiler_identity()
     what = desc.sha256 if target == "sampled" else desc.loop_sha256
-    parts = [what, _printer_fingerprint(), _IDENTITY[cc], target, " ".join(flags(target, quick))]
-    return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
+    parts = [what, _printer_fingerprint(), identity, target, " ".join(flags(target, quick))]
+    return cache.digest(parts)[:32]
 
 
 @dataclass(frozen=True)
@@ -190,7 +198,7 @@ def _file_sha(p: Path) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()
 
 
-_CHECKED: dict[Path, tuple[tuple, Built]] = {}  # entries validated by this process
+_CHECKED = memo("afmgen.run.build.checked")  # entry -> (its _stamp, Built): entries validated by this process
 
 
 def _stamp(entry: Path) -> tuple:
@@ -294,53 +302,44 @@ def ensure_built(desc: Described, force: bool = False, target: str = "sim", quic
     firmware library is used: by ``generate``, which delivers it, and for the "sampled"
     target, which runs it."""
     warning = safety.refuse(checked(desc, firmware=target == "sampled"), "build", force)
-    root = cache_root()
-    root.mkdir(parents=True, exist_ok=True)
+    root = cache.root()
     if quick:  # an optimised build of the same code, when there is one, is as exact and faster
         hit = _valid(root / cache_key(desc, target))
         if hit is not None:
             return hit
     key = cache_key(desc, target, quick)
-    entry = root / key
-    hit = _valid(entry)
-    if hit is not None:
-        return hit
-    with open(root / f"{key}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        hit = _valid(entry)  # another process may have built it while we waited
-        if hit is not None:
-            return hit
-        from afmgen.codegen import code_hash, render, render_simulation  # noqa: PLC0415  (the printer, only on a miss)
-        from afmgen.codegen.sampled import sources as sampled_sources  # noqa: PLC0415
 
-        from afmgen.run.record import RunRecord  # noqa: PLC0415
+    def fill(folder: Path) -> None:
+        _write_build(folder, desc, warning, target, quick, root / f"{key}.compile.log")
 
-        full = desc.description() if isinstance(desc, RunRecord) else desc  # a record: its description now
-        if target == "sampled":
-            files = {**render(full, warning), **sampled_sources(full)}
-        else:
-            files = render_simulation(full, warning)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=root))
-        try:
-            for name, text in files.items():
-                (tmp / name).write_text(text)
-            cmd = compile_tree(tmp, files, tmp / "lib.so", root / f"{key}.compile.log", target, quick)
-            wrapper = next(n for n in files if n.endswith("_wrapper.py"))
-            info = {
-                "command": cmd,
-                "lib_sha256": _file_sha(tmp / "lib.so"),
-                "code_sha256": code_hash(files),
-                "wrapper": wrapper,
-                "files": {n: _file_sha(tmp / n) for n in sorted(files)},
-            }
-            (tmp / "build.json").write_text(json.dumps(info, indent=1))
-            if entry.exists():
-                shutil.rmtree(entry)  # invalid entry (corrupted or half-written)
-            tmp.rename(entry)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
-    built = _valid(entry)
+    built, was_there = cache.publish_folder(root / key, fill, _valid)  # locked; renamed into place when complete
     if built is None:
         raise BuildError(f"build: cache entry {key} is not valid after building")
-    return Built(built.path, built.lib, built.code_sha256, built.wrapper, False)
+    return built if was_there else Built(built.path, built.lib, built.code_sha256, built.wrapper, False)
+
+
+def _write_build(folder: Path, desc: Described, warning: str, target: str, quick: bool, log: Path) -> None:
+    """Render the files of ``target`` into the empty ``folder``, compile its library
+    ``lib.so`` and record ``build.json`` (what ``_valid`` checks)."""
+    from afmgen.codegen import code_hash, render, render_simulation  # noqa: PLC0415  (the printer, only on a miss)
+    from afmgen.codegen.sampled import sources as sampled_sources  # noqa: PLC0415
+
+    from afmgen.run.record import RunRecord  # noqa: PLC0415
+
+    full = desc.description() if isinstance(desc, RunRecord) else desc  # a record: its description now
+    if target == "sampled":
+        files = {**render(full, warning), **sampled_sources(full)}
+    else:
+        files = render_simulation(full, warning)
+    for name, text in files.items():
+        (folder / name).write_text(text)
+    cmd = compile_tree(folder, files, folder / "lib.so", log, target, quick)
+    wrapper = next(n for n in files if n.endswith("_wrapper.py"))
+    info = {
+        "command": cmd,
+        "lib_sha256": _file_sha(folder / "lib.so"),
+        "code_sha256": code_hash(files),
+        "wrapper": wrapper,
+        "files": {n: _file_sha(folder / n) for n in sorted(files)},
+    }
+    (folder / "build.json").write_text(json.dumps(info, indent=1))

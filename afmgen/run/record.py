@@ -26,7 +26,6 @@ only where it runs.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 from dataclasses import dataclass
@@ -35,7 +34,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from afmgen import __version__
-from afmgen.files import installed_version, source_fingerprint
+from afmgen.cache import installed_version, memo
+from afmgen.files import source_fingerprint
 from afmgen.paths import PACKAGE_DIR
 from afmgen.run.derived import cached
 from afmgen.spec.types import ModelFile, Scenario
@@ -99,12 +99,17 @@ class RunRecord:
         return describe(self.model, self.scenario.name, scan=self.loop.scan)
 
 
-@functools.cache
+_FINGERPRINT = memo("afmgen.run.record.fingerprint")  # "sha256" -> design_fingerprint(), read once per process
+
+
 def design_fingerprint() -> str:
     """sha256 of afmgen's version, its DESIGN_SOURCES and the DEPENDENCIES' versions."""
-    files = [f for pattern in DESIGN_SOURCES for f in sorted(PACKAGE_DIR.glob(pattern))]
-    versions = " ".join(f"{n}={installed_version(n)}" for n in DEPENDENCIES)
-    return hashlib.sha256(f"{__version__}\0{source_fingerprint(*files)}\0{versions}".encode()).hexdigest()
+    if "sha256" not in _FINGERPRINT:
+        files = [f for pattern in DESIGN_SOURCES for f in sorted(PACKAGE_DIR.glob(pattern))]
+        versions = " ".join(f"{n}={installed_version(n)}" for n in DEPENDENCIES)
+        text = f"{__version__}\0{source_fingerprint(*files)}\0{versions}"
+        _FINGERPRINT["sha256"] = hashlib.sha256(text.encode()).hexdigest()
+    return _FINGERPRINT["sha256"]
 
 
 def key_parts(model: ModelFile, scenario: str, scan: str | None = None) -> list[str]:
@@ -133,7 +138,7 @@ def from_json(model: ModelFile, j: dict) -> RunRecord:
     return RunRecord(model, model.scenario(j["scenario"]), loop, axes, x0, float(j["z_b"]), j["loop_sha256"])
 
 
-_MEMO: dict[tuple, RunRecord] = {}
+_MEMO = memo("afmgen.run.record.records")  # tuple(key_parts) -> RunRecord
 
 
 def record(model: ModelFile, scenario: str, scan: str | None = None) -> RunRecord:
@@ -142,12 +147,12 @@ def record(model: ModelFile, scenario: str, scan: str | None = None) -> RunRecor
     an unknown scenario or scan mode."""
     model.scenario(scenario)  # InputError naming the known scenarios
     parts = key_parts(model, scenario, scan)
-    memo = tuple(parts)
-    if memo not in _MEMO:
+    held = tuple(parts)
+    if held not in _MEMO:
         def compute() -> dict:
             from afmgen.design.description import describe  # noqa: PLC0415  (only on a miss)
 
             return to_json(describe(model, scenario, scan=scan))
 
-        _MEMO[memo] = from_json(model, cached(parts, compute))
-    return _MEMO[memo]
+        _MEMO[held] = from_json(model, cached(parts, compute))
+    return _MEMO[held]
