@@ -9,6 +9,7 @@ import jinja2
 import numpy as np
 
 from afmgen import __version__
+from afmgen.cache import memo
 from afmgen.errors import InputError
 from afmgen.paths import TEMPLATE_DIR
 from afmgen.spec import facts
@@ -91,17 +92,17 @@ def with_warning(text: str, desc: dict, warning: str) -> str:
     return text
 
 
-_ENV: jinja2.Environment | None = None
+_ENV = memo("afmgen.codegen.render.environment")  # template folder -> its jinja2 Environment
 
 
 def environment() -> jinja2.Environment:
-    global _ENV
-    if _ENV is None:
-        _ENV = jinja2.Environment(
-            loader=jinja2.FileSystemLoader(str(TEMPLATE_DIR)),
+    folder = str(TEMPLATE_DIR)
+    if folder not in _ENV:
+        _ENV[folder] = jinja2.Environment(
+            loader=jinja2.FileSystemLoader(folder),
             undefined=jinja2.StrictUndefined,
             trim_blocks=True,
             lstrip_blocks=True,
             keep_trailing_newline=True,
         )
-    return _ENV
+    return _ENV[folder]

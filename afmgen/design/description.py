@@ -21,6 +21,7 @@ import casadi as cs
 import numpy as np
 
 from afmgen import __version__, exact
+from afmgen.cache import memo
 from afmgen.design import sampled
 from afmgen.design.laws import Design, design
 from afmgen.design.loop import N_P, N_P_SCAN, N_U, N_X, SCAN_MODES, SURFACE, Loop, assemble, collapsed_law, law_matrix
@@ -161,7 +162,7 @@ def _jsonable(a):
     return a
 
 
-_MEMO: dict[tuple[str, str, str, str | None], Description] = {}
+_MEMO = memo("afmgen.design.description.descriptions")  # (model sha256, model name, scenario, scan) -> Description
 
 
 def describe(model: ModelFile, scenario: str, scan: str | None = None) -> Description:

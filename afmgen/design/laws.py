@@ -22,6 +22,7 @@ from typing import Any, Callable
 import numpy as np
 
 from afmgen import exact
+from afmgen.cache import memo
 from afmgen.errors import InputError
 from afmgen.design.linalg import care_mp, care_residual, lyap_mp, lyap_residual
 from afmgen.physics.model import Axis, Tip, axes_from_model, blocks, stacked_axis, stacked_blocks, to_sp_coordinates
@@ -281,7 +282,7 @@ def pd_design(model: ModelFile) -> Design:
 DESIGNERS = {"linear": linear_design, "nonlinear": nonlinear_design, "pd": pd_design}
 
 
-_DESIGNS: dict[tuple[str, str], Design] = {}
+_DESIGNS = memo("afmgen.design.laws.designs")  # (model sha256, controller) -> Design
 
 
 def design(model: ModelFile, controller: str) -> Design:

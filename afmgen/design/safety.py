@@ -22,10 +22,10 @@ extended-precision modules are imported only to compute a number.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from afmgen.cache import memo
 from afmgen.errors import InputError
 from afmgen.files import source_fingerprint
 from afmgen.paths import PACKAGE_DIR
@@ -66,18 +66,23 @@ class Verdict:
         return f"WARNING: generated with --force: {self.reason}" if self.reason else ""
 
 
-@functools.cache
+_FINGERPRINT = memo("afmgen.design.safety.fingerprint")  # "sha256" -> stability_fingerprint(), read once per process
+
+
 def stability_fingerprint() -> str:
     """Fingerprint of the code that computes the stability numbers (part of their cache
     keys, so that editing it invalidates them)."""
-    return source_fingerprint(PACKAGE_DIR / "design" / "stability.py", PACKAGE_DIR / "design" / "sampled.py")
+    if "sha256" not in _FINGERPRINT:
+        files = (PACKAGE_DIR / "design" / "stability.py", PACKAGE_DIR / "design" / "sampled.py")
+        _FINGERPRINT["sha256"] = source_fingerprint(*files)
+    return _FINGERPRINT["sha256"]
 
 
 def _direct(parts: list[str], compute: Callable[[], Any]) -> Any:
     return compute()
 
 
-_VERDICTS: dict[tuple[str, float, bool], Verdict] = {}
+_VERDICTS = memo("afmgen.design.safety.verdicts")  # (loop sha256, Ts, firmware) -> Verdict
 
 
 def abscissa(desc) -> float:

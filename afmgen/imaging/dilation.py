@@ -15,7 +15,9 @@ import math
 import numpy as np
 from scipy import ndimage
 
-_CACHE: dict[str, np.ndarray] = {}  # dilated surfaces of this process, by content
+from afmgen.cache import memo
+
+_CACHE = memo("afmgen.imaging.dilation.surfaces")  # dilated surfaces of this process, by content
 
 
 def footprint_radius(height: np.ndarray, r_t: float) -> float:

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Union
 
 import numpy as np
 
+from afmgen.cache import memo
 from afmgen.errors import InputError, SimulationFault
 from afmgen.files import check_out_file, write_atomic
 from afmgen.physics.model import raster_reference, raster_voltage_need, scan_reference, shortest_line_period
@@ -141,7 +142,7 @@ class Result:
         return out
 
 
-_SIMULATORS: dict[tuple, object] = {}  # (library, inode, mtime) -> its loaded wrapper: no state of its own
+_SIMULATORS = memo("afmgen.run.runtime.simulators")  # (library, inode, mtime) -> its loaded wrapper: no state of its own
 
 
 def _load_wrapper(built: Built):

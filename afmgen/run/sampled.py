@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from afmgen.cache import memo
 from afmgen.codegen.sampled import MAX_DELAY
 from afmgen.design.description import describe
 from afmgen.errors import InputError, SimulationFault
@@ -102,7 +103,7 @@ class _Lib:
         self.lib = lib
 
 
-_LIBS: dict[tuple[str, str], _Lib] = {}
+_LIBS = memo("afmgen.run.sampled.libraries")  # (library, controller prefix) -> _Lib
 
 
 DIVERGING_GROWTH = 10.0  # peak |e_1| over the start's |e_1|, with the controller mostly saturated

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from afmgen.cache import memo
 from afmgen.errors import BuildError, InputError, SimulationFault
 from afmgen.physics.model import initial_state
 from afmgen.run.metrics import composite_cost, settling_time
@@ -56,7 +57,7 @@ class Batch:
     quick_build: bool = False  # compile the variant unoptimised: its runs are short (afmgen.run.build)
 
 
-_VARIANTS: dict[tuple, ModelFile] = {}
+_VARIANTS = memo("afmgen.sweep.worker.variants")  # (model sha256, changes) -> the variant
 
 
 def _variant(model: ModelFile, build: tuple, label: str) -> ModelFile:

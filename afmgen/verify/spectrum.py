@@ -30,6 +30,7 @@ import sympy as sp
 from sympy import QQ
 from sympy.polys.matrices import DomainMatrix
 
+from afmgen.cache import memo
 from afmgen.design import stability
 from afmgen.design.description import describe
 from afmgen.physics.observers import estimates
@@ -236,7 +237,7 @@ def _abscissa_or_nan(cp) -> float:
         return float("nan")
 
 
-_LOOPS: dict[tuple[str, str], tuple] = {}
+_LOOPS = memo("afmgen.verify.spectrum.loops")  # (model sha256, scenario) -> (Loop, eigenvalues)
 
 
 def _loop(model: ModelFile, scenario: str):
