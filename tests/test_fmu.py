@@ -6,6 +6,7 @@ sanitizer run of the C, and bad input.
 Kinds and scenarios: every kind on `nonlinear` (state feedback) and `combined-hgo`
 (output feedback); the closed-loop kind on all five scenarios for validation."""
 
+import io
 import os
 import shutil
 import subprocess
@@ -271,6 +272,33 @@ def test_controller_and_plant_coupled_by_fmpy_track_the_continuous_loop(model, f
     fw = simulate_sampled(model, "nonlinear", t_end=(N - 1) * Ts, record_every=1)
     assert fw.x.shape == (N, 12)
     assert np.max(np.abs(X - fw.x)[:, 0:3]) <= 1e-12 * e0
+
+
+def test_the_binary_is_an_entry_of_the_shared_cache(model, tmp_path, monkeypatch):
+    """The FMU's binary is made by afmgen.cache like a build (publish_folder, under its
+    lock), into <cache>/fmu/<key>/, and a second export reads it from there."""
+    from afmgen import cache
+
+    monkeypatch.setenv("AFMGEN_CACHE_DIR", str(tmp_path))
+    made = []
+    publish = cache.publish_folder
+
+    def spy(entry, fill, check):
+        got, was_there = publish(entry, fill, check)
+        made.append((entry, was_there))
+        return got, was_there
+
+    monkeypatch.setattr(cache, "publish_folder", spy)
+    desc = afmgen.describe(model, "nonlinear")
+    first, again = F.export(desc, "plant"), F.export(desc, "plant")
+    fmu_entries = [(e, hit) for e, hit in made if e.parent == tmp_path / "fmu"]
+    assert [hit for _, hit in fmu_entries] == [False, True] and fmu_entries[0][0] == fmu_entries[1][0]
+    entry = fmu_entries[0][0]
+    assert (entry / "build.json").is_file() and entry.with_name(entry.name + ".lock").is_file()
+    with zipfile.ZipFile(io.BytesIO(first.data)) as zf:
+        shipped = zf.read(f"binaries/{F.PLATFORM}/{first.name}.so")
+    assert shipped == (entry / f"{first.name}.so").read_bytes()
+    assert not first.cached and again.cached and again.data == first.data
 
 
 def test_rebuilt_from_sources_is_bit_identical(fmus, tmp_path):

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -159,7 +160,8 @@ def test_corrupted_cache_entry_is_rebuilt(model, tmp_path, monkeypatch):
 
 
 def test_concurrent_builds_agree(model, tmp_path):
-    """Two processes building the same scenario into an empty cache get the same library."""
+    """Two processes building the same scenario into an empty cache get the same library:
+    one compiles it, the other waits on the entry's lock and reads it (afmgen.cache)."""
     code = (
         "from afmgen.spec import load_model; from afmgen.design import describe; from afmgen.run.build import ensure_built;"
         "b = ensure_built(describe(load_model(), 'pd')); print(b.code_sha256, b.lib, b.cached)"
@@ -171,6 +173,9 @@ def test_concurrent_builds_agree(model, tmp_path):
     shas, libs, cached = zip(*(o.split() for o in outs))
     assert shas[0] == shas[1] and len(shas[0]) == 64 and libs[0] == libs[1]
     assert sorted(cached) == ["False", "True"]  # one compiled, the other waited and reused it
+    entry = Path(libs[0]).parent
+    assert entry.parent == tmp_path and entry.with_name(entry.name + ".lock").is_file()  # afmgen.cache's entry lock
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no half-built folder left
 
 
 def test_unstable_step_is_refused(model):
