@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from afmgen.cache import memo
+
 
 @dataclass(frozen=True)
 class Slot:
@@ -384,7 +386,7 @@ def c_prototype(f: Function, prefix: str, scan: bool) -> str:
 
 _SCALARS = {"double": ctypes.c_double, "int": ctypes.c_int, "long long": ctypes.c_longlong,
             "unsigned long long": ctypes.c_ulonglong, "size_t": ctypes.c_size_t}
-_STRUCTURES: dict[tuple[str, bool], type] = {}  # (struct, scan) -> its ctypes Structure (one class per layout)
+_STRUCTURES = memo("abi.structures")  # (struct, scan) -> its ctypes Structure (one class per layout)
 
 
 def _ctypes_of(ctype: str, scan: bool):

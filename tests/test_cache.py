@@ -147,7 +147,8 @@ def test_the_root_follows_the_environment(monkeypatch, tmp_path):
 
 def _import_every_module():
     for info in pkgutil.walk_packages(afmgen.__path__, "afmgen."):
-        importlib.import_module(info.name)
+        if not info.name.endswith(".__main__"):  # `python -m afmgen.cli` runs the command line on import
+            importlib.import_module(info.name)
 
 
 def test_clear_memos_empties_every_registered_memo(model, fresh_memos):
