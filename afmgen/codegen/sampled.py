@@ -10,6 +10,7 @@ import math
 
 from afmgen import abi
 from afmgen.codegen.render import banner, c_literal, c_name, environment, state_rows
+from afmgen.codegen.sim import integrator_rows
 from afmgen.design.description import Description
 from afmgen.spec import facts
 
@@ -42,6 +43,7 @@ def sources(desc: Description) -> dict[str, str]:
             amp_slew=[c_literal(v) for v in amp["slew_rate"]] if slew else [],
             max_arg=max(f.sz_arg() for f in used), max_res=max(f.sz_res() for f in used),
             max_iw=max(f.sz_iw() for f in used), max_w=max(f.sz_w() for f in used),
+            integrators=integrator_rows(),
             **state_rows(),
         )
         files[f"{q}_sampled.h"] = env.get_template("sampled.h.j2").render(**ctx)

@@ -21,6 +21,7 @@ from afmgen.design.description import Description
 from afmgen import abi
 from afmgen.design.stability import axis_blocks
 from afmgen.spec import facts
+from afmgen.spec.tableaux import DOPRI54, IMEX_DELTA, IMEX_GAMMA
 
 TEMPLATES = [
     ("sim.h.j2", "{p}_sim.h"),
@@ -128,6 +129,13 @@ def integrator_rows() -> list[dict]:
     return rows
 
 
+def embedded_rows() -> dict:
+    """The adaptive Dormand-Prince pair (afmgen.spec.tableaux.DOPRI54) as C expressions."""
+    dp = DOPRI54
+    return dict(stages=len(dp.c), c=[c_frac(v) for v in dp.c], a=[[c_frac(v) for v in row] for row in dp.a],
+                e=[c_frac(v) for v in dp.e], d=[c_frac(v) for v in dp.d])
+
+
 def context(j: dict, fns: dict[str, cs.Function]) -> dict:
     """The sim templates' context, from the description JSON ``j`` and the kernels' sizes."""
     p = c_name(j["scenario"])
@@ -182,6 +190,9 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         max_arg=max(s["arg"] for s in sizes.values()),
         max_res=max(s["res"] for s in sizes.values()),
         integrators=integrator_rows(),
+        dopri54=embedded_rows(),
+        imex_gamma=c_literal(IMEX_GAMMA),
+        imex_delta=c_literal(IMEX_DELTA),
         sim_status=status_rows(facts.SimStatus),
         sim_code={s.name: int(s) for s in facts.SimStatus},
         peak_index={k: abi.PEAKS.offset(k.lower()) for k in ("E1", "U", "F_TS")},

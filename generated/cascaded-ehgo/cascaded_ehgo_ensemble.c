@@ -690,11 +690,14 @@ static void cascaded_ehgo_ens_dopri5(double t, double h, long long n, const doub
 static int cascaded_ehgo_ens_check(const double* x, long long n, long long l, const double* limits) {
   int i;
   for (i = 0; i < 30; ++i) {
-    if (!(x[i * n + l] - x[i * n + l] == 0.0)) return CASCADED_EHGO_SIM_NONFINITE;
+    if (!(x[(i) * n + l] - x[(i) * n + l] == 0.0)) return CASCADED_EHGO_SIM_NONFINITE;
   }
   if (CASCADED_EHGO_SIM_Z_B + x[2 * n + l] <= limits[CASCADED_EHGO_SIM_LIMIT_CONTACT_GAP]) return CASCADED_EHGO_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i * n + l]) > limits[CASCADED_EHGO_SIM_LIMIT_STATE_BOUND] || fabs(x[(6 + i) * n + l]) > limits[CASCADED_EHGO_SIM_LIMIT_STATE_BOUND]) return CASCADED_EHGO_SIM_DIVERGED;
+    if (fabs(x[(i) * n + l]) > limits[CASCADED_EHGO_SIM_LIMIT_STATE_BOUND] ||
+        fabs(x[(6 + i) * n + l]) > limits[CASCADED_EHGO_SIM_LIMIT_STATE_BOUND]) {
+      return CASCADED_EHGO_SIM_DIVERGED;
+    }
   }
   return CASCADED_EHGO_SIM_OK;
 }
@@ -734,6 +737,7 @@ static void cascaded_ehgo_ens_peak(long long nb, long long ld, const double* x, 
       if (a > peaks[(CASCADED_EHGO_SIM_PEAK_U + i) * ld + l]) peaks[(CASCADED_EHGO_SIM_PEAK_U + i) * ld + l] = a;
       if (a >= p[(CASCADED_EHGO_SIM_P_U_MAX + i) * nb + l]) ++saturated[(CASCADED_EHGO_SIM_SAT_LAW + i) * ld + l];
       if (a > p[(CASCADED_EHGO_SIM_P_U_AMP + i) * nb + l]) ++saturated[(CASCADED_EHGO_SIM_SAT_AMP + i) * ld + l];
+
     }
   }
   for (l = 0; l < nb; ++l) {

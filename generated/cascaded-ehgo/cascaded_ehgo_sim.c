@@ -50,7 +50,7 @@ static int cascaded_ehgo_step_euler(cascaded_ehgo_work* wk, double t, double h, 
   double k[1][30];
   int i;
   if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t, x, p, k[0]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
-  for (i = 0; i < 30; ++i) x[i] += h * (1.0 * k[0][i]);
+  for (i = 0; i < 30; ++i) x[i] = x[i] + h * (1.0 * k[0][i]);
   return CASCADED_EHGO_SIM_OK;
 }
 
@@ -62,7 +62,7 @@ static int cascaded_ehgo_step_heun(cascaded_ehgo_work* wk, double t, double h, c
   if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t, x, p, k[0]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) xs[i] = x[i] + h * (1.0 * k[0][i]);
   if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + 1.0 * h, xs, p, k[1]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
-  for (i = 0; i < 30; ++i) x[i] += h * ((1.0/2.0) * k[0][i] + (1.0/2.0) * k[1][i]);
+  for (i = 0; i < 30; ++i) x[i] = x[i] + h * ((1.0/2.0) * k[0][i] + (1.0/2.0) * k[1][i]);
   return CASCADED_EHGO_SIM_OK;
 }
 
@@ -78,7 +78,7 @@ static int cascaded_ehgo_step_rk4(cascaded_ehgo_work* wk, double t, double h, co
   if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + (1.0/2.0) * h, xs, p, k[2]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) xs[i] = x[i] + h * (1.0 * k[2][i]);
   if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + 1.0 * h, xs, p, k[3]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
-  for (i = 0; i < 30; ++i) x[i] += h * ((1.0/6.0) * k[0][i] + (1.0/3.0) * k[1][i] + (1.0/3.0) * k[2][i] + (1.0/6.0) * k[3][i]);
+  for (i = 0; i < 30; ++i) x[i] = x[i] + h * ((1.0/6.0) * k[0][i] + (1.0/3.0) * k[1][i] + (1.0/3.0) * k[2][i] + (1.0/6.0) * k[3][i]);
   return CASCADED_EHGO_SIM_OK;
 }
 
@@ -98,7 +98,7 @@ static int cascaded_ehgo_step_dopri5(cascaded_ehgo_work* wk, double t, double h,
   if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + (8.0/9.0) * h, xs, p, k[4]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 30; ++i) xs[i] = x[i] + h * ((9017.0/3168.0) * k[0][i] + (-355.0/33.0) * k[1][i] + (46732.0/5247.0) * k[2][i] + (49.0/176.0) * k[3][i] + (-5103.0/18656.0) * k[4][i]);
   if (cascaded_ehgo_call(cascaded_ehgo_rhs, wk, t + 1.0 * h, xs, p, k[5]) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
-  for (i = 0; i < 30; ++i) x[i] += h * ((35.0/384.0) * k[0][i] + (500.0/1113.0) * k[2][i] + (125.0/192.0) * k[3][i] + (-2187.0/6784.0) * k[4][i] + (11.0/84.0) * k[5][i]);
+  for (i = 0; i < 30; ++i) x[i] = x[i] + h * ((35.0/384.0) * k[0][i] + (500.0/1113.0) * k[2][i] + (125.0/192.0) * k[3][i] + (-2187.0/6784.0) * k[4][i] + (11.0/84.0) * k[5][i]);
   return CASCADED_EHGO_SIM_OK;
 }
 
@@ -108,8 +108,8 @@ static int cascaded_ehgo_step_dopri5(cascaded_ehgo_work* wk, double t, double h,
  * tableau takes the rest: the input path u(w) and the plant's nonlinear remainder
  * (kernel cascaded_ehgo_rhs_explicit). Stage equations (I - h gamma L) Y = r are solved with
  * (I - h gamma Ls)^-1 in the balanced coordinates Ls = D^-1 L D (D: powers of two). */
-#define CASCADED_EHGO_SIM_GAMMA (1.0 - 0.70710678118654752440)
-#define CASCADED_EHGO_SIM_DELTA (1.0 - 1.0 / (2.0 * CASCADED_EHGO_SIM_GAMMA))
+#define CASCADED_EHGO_SIM_GAMMA 0.2928932188134524 /* 1 - 1/sqrt(2) (afmgen.spec.tableaux) */
+#define CASCADED_EHGO_SIM_DELTA -0.7071067811865479 /* 1 - 1/(2 gamma) */
 
 static const double cascaded_ehgo_D[30] = { 9.5367431640625e-07, 9.5367431640625e-07, 9.5367431640625e-07, 8.0, 8.0, 8.0, 1.1102230246251565e-16, 1.1102230246251565e-16, 1.1102230246251565e-16, 1.862645149230957e-09, 1.862645149230957e-09, 1.862645149230957e-09, 7.105427357601002e-15, 7.105427357601002e-15, 7.105427357601002e-15, 7.62939453125e-06, 7.62939453125e-06, 7.62939453125e-06, 2048.0, 2048.0, 2048.0, 0.0625, 0.0625, 0.0625, 2097152.0, 2097152.0, 2097152.0, 3.5184372088832e+13, 3.5184372088832e+13, 3.5184372088832e+13 };
 static const double cascaded_ehgo_Ls[900] = { 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5960464.477539062, 0.0, 0.0, -3500.0, 0.0, 0.0, 0.0006938893903907227, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5960464.477539062, 0.0, 0.0, -3500.0, 0.0, 0.0, 0.0006938893903907227, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -6298719.8216345655, 0.0, 0.0, -3500.0, 0.0, 0.0, 0.0006938893903907227, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.6777216e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.6777216e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.6777216e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.3653333333333332e+07, 0.0, 0.0, 0.0, 0.0, 0.0, -95.36902109781902, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.3653333333333332e+07, 0.0, 0.0, 0.0, 0.0, 0.0, -95.36902109781902, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.3653333333333332e+07, 0.0, 0.0, 0.0, 0.0, 0.0, -95.36902109781902, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.35489352954023e+07, 0.0, 0.0, 0.0, 0.0, 0.0, -1.5071318589057472e+09, 0.0, 0.0, 1.073741824e+09, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.35489352954023e+07, 0.0, 0.0, 0.0, 0.0, 0.0, -1.5071318589057472e+09, 0.0, 0.0, 1.073741824e+09, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.35489352954023e+07, 0.0, 0.0, 0.0, 0.0, 0.0, -1.5071318589057472e+09, 0.0, 0.0, 1.073741824e+09, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0099801568550345e+07, 0.0, 0.0, 0.0, 0.0, 0.0, -6.46387301877363e+08, 0.0, 0.0, -40000.0, 0.0, 0.0, 2.68435456e+08, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0099801568550345e+07, 0.0, 0.0, 0.0, 0.0, 0.0, -6.46387301877363e+08, 0.0, 0.0, -40000.0, 0.0, 0.0, 2.68435456e+08, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0099801568550345e+07, 0.0, 0.0, 0.0, 0.0, 0.0, -6.46387301877363e+08, 0.0, 0.0, -40000.0, 0.0, 0.0, 2.68435456e+08, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 5155033.927271469, 0.0, 0.0, 0.0, 0.0, 0.0, -3.29922171345374e+08, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.7306666666666664e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 5155033.927271469, 0.0, 0.0, 0.0, 0.0, 0.0, -3.29922171345374e+08, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.7306666666666664e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 5155033.927271469, 0.0, 0.0, 0.0, 0.0, 0.0, -3.29922171345374e+08, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.7306666666666664e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 7.3728e+07, 0.0, 0.0, -6.0e+07, 0.0, 0.0, 3.3554432e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 7.3728e+07, 0.0, 0.0, -6.0e+07, 0.0, 0.0, 3.3554432e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 7.3728e+07, 0.0, 0.0, -6.0e+07, 0.0, 0.0, 3.3554432e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.6940658945086004e-07, 0.0, 0.0, 0.0, 0.0, 0.0, 4.028320312500001e+07, 0.0, 0.0, -3.427267074584961e+07, 0.0, 0.0, -3500.0, 0.0, 0.0, 1.6777216e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.6940658945086004e-07, 0.0, 0.0, 0.0, 0.0, 0.0, 4.028320312500001e+07, 0.0, 0.0, -3.427267074584961e+07, 0.0, 0.0, -3500.0, 0.0, 0.0, 1.6777216e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.6940658945086004e-07, 0.0, 0.0, 0.0, 0.0, 0.0, 4.028320312500001e+07, 0.0, 0.0, -3.427267074584961e+07, 0.0, 0.0, -3500.0, 0.0, 0.0, 1.6777216e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.309672370553017e+07, 0.0, 0.0, -1.0658141036401505e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.309672370553017e+07, 0.0, 0.0, -1.0658141036401505e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.309672370553017e+07, 0.0, 0.0, -1.0658141036401505e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 };
@@ -236,7 +236,10 @@ static int cascaded_ehgo_check(const double* x, const double* limits) {
   }
   if (CASCADED_EHGO_SIM_Z_B + x[2] <= limits[CASCADED_EHGO_SIM_LIMIT_CONTACT_GAP]) return CASCADED_EHGO_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i]) > limits[CASCADED_EHGO_SIM_LIMIT_STATE_BOUND] || fabs(x[6 + i]) > limits[CASCADED_EHGO_SIM_LIMIT_STATE_BOUND]) return CASCADED_EHGO_SIM_DIVERGED;
+    if (fabs(x[i]) > limits[CASCADED_EHGO_SIM_LIMIT_STATE_BOUND] ||
+        fabs(x[6 + i]) > limits[CASCADED_EHGO_SIM_LIMIT_STATE_BOUND]) {
+      return CASCADED_EHGO_SIM_DIVERGED;
+    }
   }
   return CASCADED_EHGO_SIM_OK;
 }
@@ -245,20 +248,25 @@ static int cascaded_ehgo_check(const double* x, const double* limits) {
  * maxima of |e_1| = |x_t - x_1*(t)|, |u|, |f_ts|) and saturated[CASCADED_EHGO_SIM_NSAT] (see cascaded_ehgo_sim.h):
  * the law at its bound p[CASCADED_EHGO_SIM_P_U_MAX + i] (the raw law at or beyond it, clipped),
  * the command beyond the amplifier's range p[CASCADED_EHGO_SIM_P_U_AMP + i]; CASCADED_EHGO_SIM_OK, or CASCADED_EHGO_SIM_KERNEL_ERROR from the reference kernel. */
+static int cascaded_ehgo_reference_at(cascaded_ehgo_work* wk, double t, const double* p, double* ref) {
+  wk->arg[0] = &t;
+  wk->arg[1] = p;
+  wk->res[0] = ref;
+  return cascaded_ehgo_reference(wk->arg, wk->res, wk->iw, wk->w, 0) == 0 ? CASCADED_EHGO_SIM_OK : CASCADED_EHGO_SIM_KERNEL_ERROR;
+}
+
 static int cascaded_ehgo_peak(cascaded_ehgo_work* wk, double t, const double* x, const double* p, const double* u, double f,
                         double* peaks, long long* saturated) {
   double ref[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0}; /* written by the reference kernel */
   int i;
-  wk->arg[0] = &t;
-  wk->arg[1] = p;
-  wk->res[0] = ref;
-  if (cascaded_ehgo_reference(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) return CASCADED_EHGO_SIM_KERNEL_ERROR;
+  if (cascaded_ehgo_reference_at(wk, t, p, ref) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 3; ++i) {
-    double e = fabs(x[i] - ref[i]), a = fabs(u[i]);
+    const double e = fabs(x[i] - ref[i]), a = fabs(u[i]);
     if (e > peaks[CASCADED_EHGO_SIM_PEAK_E1 + i]) peaks[CASCADED_EHGO_SIM_PEAK_E1 + i] = e;
     if (a > peaks[CASCADED_EHGO_SIM_PEAK_U + i]) peaks[CASCADED_EHGO_SIM_PEAK_U + i] = a;
     if (a >= p[CASCADED_EHGO_SIM_P_U_MAX + i]) ++saturated[CASCADED_EHGO_SIM_SAT_LAW + i];
     if (a > p[CASCADED_EHGO_SIM_P_U_AMP + i]) ++saturated[CASCADED_EHGO_SIM_SAT_AMP + i];
+
   }
   f = fabs(f);
   if (f > peaks[CASCADED_EHGO_SIM_PEAK_F_TS]) peaks[CASCADED_EHGO_SIM_PEAK_F_TS] = f;
@@ -407,24 +415,22 @@ static double cascaded_ehgo_err_norm(const double* e, const double* x, const dou
   return worst - worst == 0.0 ? worst : HUGE_VAL; /* a non-finite trial is rejected */
 }
 
-/* Dormand-Prince 5(4): nodes, matrix, 5th-order weights (b), error weights (b - b^),
- * and the coefficients of the 4th-order continuous extension (Hairer, Norsett, Wanner). */
+/* Dormand-Prince 5(4) (afmgen.spec.tableaux.DOPRI54): nodes, matrix with the 5th-order
+ * weights as its last row, error weights (b - b^), and the coefficients of the 4th-order
+ * continuous extension (Hairer, Norsett, Wanner). */
 #define CASCADED_EHGO_DP_S 7
-static const double cascaded_ehgo_dp_c[7] = {0.0, 1.0 / 5.0, 3.0 / 10.0, 4.0 / 5.0, 8.0 / 9.0, 1.0, 1.0};
-static const double cascaded_ehgo_dp_a[7][6] = {
-  {0.0},
-  {1.0 / 5.0},
-  {3.0 / 40.0, 9.0 / 40.0},
-  {44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0},
-  {19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0},
-  {9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0},
-  {35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0},
+static const double cascaded_ehgo_dp_c[CASCADED_EHGO_DP_S] = { 0.0, (1.0/5.0), (3.0/10.0), (4.0/5.0), (8.0/9.0), 1.0, 1.0 };
+static const double cascaded_ehgo_dp_a[CASCADED_EHGO_DP_S][CASCADED_EHGO_DP_S - 1] = {
+  { 0.0 },
+  { (1.0/5.0) },
+  { (3.0/40.0), (9.0/40.0) },
+  { (44.0/45.0), (-56.0/15.0), (32.0/9.0) },
+  { (19372.0/6561.0), (-25360.0/2187.0), (64448.0/6561.0), (-212.0/729.0) },
+  { (9017.0/3168.0), (-355.0/33.0), (46732.0/5247.0), (49.0/176.0), (-5103.0/18656.0) },
+  { (35.0/384.0), 0.0, (500.0/1113.0), (125.0/192.0), (-2187.0/6784.0), (11.0/84.0) },
 };
-static const double cascaded_ehgo_dp_e[7] = {71.0 / 57600.0, 0.0, -71.0 / 16695.0, 71.0 / 1920.0, -17253.0 / 339200.0,
-                                       22.0 / 525.0, -1.0 / 40.0};
-static const double cascaded_ehgo_dp_d[7] = {-12715105075.0 / 11282082432.0, 0.0, 87487479700.0 / 32700410799.0,
-                                       -10690763975.0 / 1880347072.0, 701980252875.0 / 199316789632.0,
-                                       -1453857185.0 / 822651844.0, 69997945.0 / 29380423.0};
+static const double cascaded_ehgo_dp_e[CASCADED_EHGO_DP_S] = { (71.0/57600.0), 0.0, (-71.0/16695.0), (71.0/1920.0), (-17253.0/339200.0), (22.0/525.0), (-1.0/40.0) };
+static const double cascaded_ehgo_dp_d[CASCADED_EHGO_DP_S] = { (-12715105075.0/11282082432.0), 0.0, (87487479700.0/32700410799.0), (-10690763975.0/1880347072.0), (701980252875.0/199316789632.0), (-1453857185.0/822651844.0), (69997945.0/29380423.0) };
 
 /* PI step-size control (Gustafsson): h_new = h 0.9 err^-(0.7/5) err_prev^(0.4/5), the
  * factor kept in [0.2, 5] and not above 1 right after a rejection. */

@@ -663,11 +663,14 @@ static void combined_hgo_ens_dopri5(double t, double h, long long n, const doubl
 static int combined_hgo_ens_check(const double* x, long long n, long long l, const double* limits) {
   int i;
   for (i = 0; i < 27; ++i) {
-    if (!(x[i * n + l] - x[i * n + l] == 0.0)) return COMBINED_HGO_SIM_NONFINITE;
+    if (!(x[(i) * n + l] - x[(i) * n + l] == 0.0)) return COMBINED_HGO_SIM_NONFINITE;
   }
   if (COMBINED_HGO_SIM_Z_B + x[2 * n + l] <= limits[COMBINED_HGO_SIM_LIMIT_CONTACT_GAP]) return COMBINED_HGO_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i * n + l]) > limits[COMBINED_HGO_SIM_LIMIT_STATE_BOUND] || fabs(x[(6 + i) * n + l]) > limits[COMBINED_HGO_SIM_LIMIT_STATE_BOUND]) return COMBINED_HGO_SIM_DIVERGED;
+    if (fabs(x[(i) * n + l]) > limits[COMBINED_HGO_SIM_LIMIT_STATE_BOUND] ||
+        fabs(x[(6 + i) * n + l]) > limits[COMBINED_HGO_SIM_LIMIT_STATE_BOUND]) {
+      return COMBINED_HGO_SIM_DIVERGED;
+    }
   }
   return COMBINED_HGO_SIM_OK;
 }
@@ -707,6 +710,7 @@ static void combined_hgo_ens_peak(long long nb, long long ld, const double* x, c
       if (a > peaks[(COMBINED_HGO_SIM_PEAK_U + i) * ld + l]) peaks[(COMBINED_HGO_SIM_PEAK_U + i) * ld + l] = a;
       if (a >= p[(COMBINED_HGO_SIM_P_U_MAX + i) * nb + l]) ++saturated[(COMBINED_HGO_SIM_SAT_LAW + i) * ld + l];
       if (a > p[(COMBINED_HGO_SIM_P_U_AMP + i) * nb + l]) ++saturated[(COMBINED_HGO_SIM_SAT_AMP + i) * ld + l];
+
     }
   }
   for (l = 0; l < nb; ++l) {

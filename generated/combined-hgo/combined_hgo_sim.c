@@ -50,7 +50,7 @@ static int combined_hgo_step_euler(combined_hgo_work* wk, double t, double h, co
   double k[1][27];
   int i;
   if (combined_hgo_call(combined_hgo_rhs, wk, t, x, p, k[0]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
-  for (i = 0; i < 27; ++i) x[i] += h * (1.0 * k[0][i]);
+  for (i = 0; i < 27; ++i) x[i] = x[i] + h * (1.0 * k[0][i]);
   return COMBINED_HGO_SIM_OK;
 }
 
@@ -62,7 +62,7 @@ static int combined_hgo_step_heun(combined_hgo_work* wk, double t, double h, con
   if (combined_hgo_call(combined_hgo_rhs, wk, t, x, p, k[0]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) xs[i] = x[i] + h * (1.0 * k[0][i]);
   if (combined_hgo_call(combined_hgo_rhs, wk, t + 1.0 * h, xs, p, k[1]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
-  for (i = 0; i < 27; ++i) x[i] += h * ((1.0/2.0) * k[0][i] + (1.0/2.0) * k[1][i]);
+  for (i = 0; i < 27; ++i) x[i] = x[i] + h * ((1.0/2.0) * k[0][i] + (1.0/2.0) * k[1][i]);
   return COMBINED_HGO_SIM_OK;
 }
 
@@ -78,7 +78,7 @@ static int combined_hgo_step_rk4(combined_hgo_work* wk, double t, double h, cons
   if (combined_hgo_call(combined_hgo_rhs, wk, t + (1.0/2.0) * h, xs, p, k[2]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) xs[i] = x[i] + h * (1.0 * k[2][i]);
   if (combined_hgo_call(combined_hgo_rhs, wk, t + 1.0 * h, xs, p, k[3]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
-  for (i = 0; i < 27; ++i) x[i] += h * ((1.0/6.0) * k[0][i] + (1.0/3.0) * k[1][i] + (1.0/3.0) * k[2][i] + (1.0/6.0) * k[3][i]);
+  for (i = 0; i < 27; ++i) x[i] = x[i] + h * ((1.0/6.0) * k[0][i] + (1.0/3.0) * k[1][i] + (1.0/3.0) * k[2][i] + (1.0/6.0) * k[3][i]);
   return COMBINED_HGO_SIM_OK;
 }
 
@@ -98,7 +98,7 @@ static int combined_hgo_step_dopri5(combined_hgo_work* wk, double t, double h, c
   if (combined_hgo_call(combined_hgo_rhs, wk, t + (8.0/9.0) * h, xs, p, k[4]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 27; ++i) xs[i] = x[i] + h * ((9017.0/3168.0) * k[0][i] + (-355.0/33.0) * k[1][i] + (46732.0/5247.0) * k[2][i] + (49.0/176.0) * k[3][i] + (-5103.0/18656.0) * k[4][i]);
   if (combined_hgo_call(combined_hgo_rhs, wk, t + 1.0 * h, xs, p, k[5]) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
-  for (i = 0; i < 27; ++i) x[i] += h * ((35.0/384.0) * k[0][i] + (500.0/1113.0) * k[2][i] + (125.0/192.0) * k[3][i] + (-2187.0/6784.0) * k[4][i] + (11.0/84.0) * k[5][i]);
+  for (i = 0; i < 27; ++i) x[i] = x[i] + h * ((35.0/384.0) * k[0][i] + (500.0/1113.0) * k[2][i] + (125.0/192.0) * k[3][i] + (-2187.0/6784.0) * k[4][i] + (11.0/84.0) * k[5][i]);
   return COMBINED_HGO_SIM_OK;
 }
 
@@ -108,8 +108,8 @@ static int combined_hgo_step_dopri5(combined_hgo_work* wk, double t, double h, c
  * tableau takes the rest: the input path u(w) and the plant's nonlinear remainder
  * (kernel combined_hgo_rhs_explicit). Stage equations (I - h gamma L) Y = r are solved with
  * (I - h gamma Ls)^-1 in the balanced coordinates Ls = D^-1 L D (D: powers of two). */
-#define COMBINED_HGO_SIM_GAMMA (1.0 - 0.70710678118654752440)
-#define COMBINED_HGO_SIM_DELTA (1.0 - 1.0 / (2.0 * COMBINED_HGO_SIM_GAMMA))
+#define COMBINED_HGO_SIM_GAMMA 0.2928932188134524 /* 1 - 1/sqrt(2) (afmgen.spec.tableaux) */
+#define COMBINED_HGO_SIM_DELTA -0.7071067811865479 /* 1 - 1/(2 gamma) */
 
 static const double combined_hgo_D[27] = { 1.1368683772161603e-13, 1.1368683772161603e-13, 1.1368683772161603e-13, 9.5367431640625e-07, 9.5367431640625e-07, 9.5367431640625e-07, 1.7763568394002505e-15, 1.7763568394002505e-15, 1.7763568394002505e-15, 1.1641532182693481e-10, 1.1641532182693481e-10, 1.1641532182693481e-10, 4.656612873077393e-10, 4.656612873077393e-10, 4.656612873077393e-10, 16.0, 16.0, 16.0, 2.74877906944e+11, 2.74877906944e+11, 2.74877906944e+11, 1.52587890625e-05, 1.52587890625e-05, 1.52587890625e-05, 262144.0, 262144.0, 262144.0 };
 static const double combined_hgo_Ls[729] = { 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5960464.477539062, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5960464.477539062, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -6298719.8216345655, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.46484375e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -6.0e+10, 0.0, 0.0, 3.4359738368e+10, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.46484375e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -6.0e+10, 0.0, 0.0, 3.4359738368e+10, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.46484375e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -6.0e+10, 0.0, 0.0, 3.4359738368e+10, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 7815970.093361101, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -3.2014214957598595e+10, 0.0, 0.0, -3500.0, 0.0, 0.0, 1.7179869184e+10, 0.0, 0.0, 4.768371582031249e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 7815970.093361101, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -3.2014214957598595e+10, 0.0, 0.0, -3500.0, 0.0, 0.0, 1.7179869184e+10, 0.0, 0.0, 4.768371582031249e+07, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 7815970.093361101, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -3.2014214957598595e+10, 0.0, 0.0, -3500.0, 0.0, 0.0, 1.7179869184e+10, 0.0, 0.0, 4.768371582031249e+07, 0.0, 0.0, 0.0, 2481541.837659083, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0164395367051603e+10, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2481541.837659083, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0164395367051603e+10, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2481541.837659083, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0164395367051603e+10, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.4924596548080444, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -3.0e+10, 0.0, 0.0, 1.7179869184e+10, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.4924596548080444, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -3.0e+10, 0.0, 0.0, 1.7179869184e+10, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.4924596548080444, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -3.0e+10, 0.0, 0.0, 1.7179869184e+10, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.3552527156068803, 0.0, 0.0, 0.0, 0.0, 0.0, 4.736951571734001e-11, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.1641532182786613e+10, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.3552527156068803, 0.0, 0.0, 0.0, 0.0, 0.0, 4.736951571734001e-11, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.1641532182786613e+10, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.3552527156068803, 0.0, 0.0, 0.0, 0.0, 0.0, 4.736951571734001e-11, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.1641532182786613e+10, 0.0, 0.0, -40000.0 };
@@ -233,7 +233,10 @@ static int combined_hgo_check(const double* x, const double* limits) {
   }
   if (COMBINED_HGO_SIM_Z_B + x[2] <= limits[COMBINED_HGO_SIM_LIMIT_CONTACT_GAP]) return COMBINED_HGO_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i]) > limits[COMBINED_HGO_SIM_LIMIT_STATE_BOUND] || fabs(x[6 + i]) > limits[COMBINED_HGO_SIM_LIMIT_STATE_BOUND]) return COMBINED_HGO_SIM_DIVERGED;
+    if (fabs(x[i]) > limits[COMBINED_HGO_SIM_LIMIT_STATE_BOUND] ||
+        fabs(x[6 + i]) > limits[COMBINED_HGO_SIM_LIMIT_STATE_BOUND]) {
+      return COMBINED_HGO_SIM_DIVERGED;
+    }
   }
   return COMBINED_HGO_SIM_OK;
 }
@@ -242,20 +245,25 @@ static int combined_hgo_check(const double* x, const double* limits) {
  * maxima of |e_1| = |x_t - x_1*(t)|, |u|, |f_ts|) and saturated[COMBINED_HGO_SIM_NSAT] (see combined_hgo_sim.h):
  * the law at its bound p[COMBINED_HGO_SIM_P_U_MAX + i] (the raw law at or beyond it, clipped),
  * the command beyond the amplifier's range p[COMBINED_HGO_SIM_P_U_AMP + i]; COMBINED_HGO_SIM_OK, or COMBINED_HGO_SIM_KERNEL_ERROR from the reference kernel. */
+static int combined_hgo_reference_at(combined_hgo_work* wk, double t, const double* p, double* ref) {
+  wk->arg[0] = &t;
+  wk->arg[1] = p;
+  wk->res[0] = ref;
+  return combined_hgo_reference(wk->arg, wk->res, wk->iw, wk->w, 0) == 0 ? COMBINED_HGO_SIM_OK : COMBINED_HGO_SIM_KERNEL_ERROR;
+}
+
 static int combined_hgo_peak(combined_hgo_work* wk, double t, const double* x, const double* p, const double* u, double f,
                         double* peaks, long long* saturated) {
   double ref[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0}; /* written by the reference kernel */
   int i;
-  wk->arg[0] = &t;
-  wk->arg[1] = p;
-  wk->res[0] = ref;
-  if (combined_hgo_reference(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) return COMBINED_HGO_SIM_KERNEL_ERROR;
+  if (combined_hgo_reference_at(wk, t, p, ref) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
   for (i = 0; i < 3; ++i) {
-    double e = fabs(x[i] - ref[i]), a = fabs(u[i]);
+    const double e = fabs(x[i] - ref[i]), a = fabs(u[i]);
     if (e > peaks[COMBINED_HGO_SIM_PEAK_E1 + i]) peaks[COMBINED_HGO_SIM_PEAK_E1 + i] = e;
     if (a > peaks[COMBINED_HGO_SIM_PEAK_U + i]) peaks[COMBINED_HGO_SIM_PEAK_U + i] = a;
     if (a >= p[COMBINED_HGO_SIM_P_U_MAX + i]) ++saturated[COMBINED_HGO_SIM_SAT_LAW + i];
     if (a > p[COMBINED_HGO_SIM_P_U_AMP + i]) ++saturated[COMBINED_HGO_SIM_SAT_AMP + i];
+
   }
   f = fabs(f);
   if (f > peaks[COMBINED_HGO_SIM_PEAK_F_TS]) peaks[COMBINED_HGO_SIM_PEAK_F_TS] = f;
@@ -404,24 +412,22 @@ static double combined_hgo_err_norm(const double* e, const double* x, const doub
   return worst - worst == 0.0 ? worst : HUGE_VAL; /* a non-finite trial is rejected */
 }
 
-/* Dormand-Prince 5(4): nodes, matrix, 5th-order weights (b), error weights (b - b^),
- * and the coefficients of the 4th-order continuous extension (Hairer, Norsett, Wanner). */
+/* Dormand-Prince 5(4) (afmgen.spec.tableaux.DOPRI54): nodes, matrix with the 5th-order
+ * weights as its last row, error weights (b - b^), and the coefficients of the 4th-order
+ * continuous extension (Hairer, Norsett, Wanner). */
 #define COMBINED_HGO_DP_S 7
-static const double combined_hgo_dp_c[7] = {0.0, 1.0 / 5.0, 3.0 / 10.0, 4.0 / 5.0, 8.0 / 9.0, 1.0, 1.0};
-static const double combined_hgo_dp_a[7][6] = {
-  {0.0},
-  {1.0 / 5.0},
-  {3.0 / 40.0, 9.0 / 40.0},
-  {44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0},
-  {19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0},
-  {9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0},
-  {35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0},
+static const double combined_hgo_dp_c[COMBINED_HGO_DP_S] = { 0.0, (1.0/5.0), (3.0/10.0), (4.0/5.0), (8.0/9.0), 1.0, 1.0 };
+static const double combined_hgo_dp_a[COMBINED_HGO_DP_S][COMBINED_HGO_DP_S - 1] = {
+  { 0.0 },
+  { (1.0/5.0) },
+  { (3.0/40.0), (9.0/40.0) },
+  { (44.0/45.0), (-56.0/15.0), (32.0/9.0) },
+  { (19372.0/6561.0), (-25360.0/2187.0), (64448.0/6561.0), (-212.0/729.0) },
+  { (9017.0/3168.0), (-355.0/33.0), (46732.0/5247.0), (49.0/176.0), (-5103.0/18656.0) },
+  { (35.0/384.0), 0.0, (500.0/1113.0), (125.0/192.0), (-2187.0/6784.0), (11.0/84.0) },
 };
-static const double combined_hgo_dp_e[7] = {71.0 / 57600.0, 0.0, -71.0 / 16695.0, 71.0 / 1920.0, -17253.0 / 339200.0,
-                                       22.0 / 525.0, -1.0 / 40.0};
-static const double combined_hgo_dp_d[7] = {-12715105075.0 / 11282082432.0, 0.0, 87487479700.0 / 32700410799.0,
-                                       -10690763975.0 / 1880347072.0, 701980252875.0 / 199316789632.0,
-                                       -1453857185.0 / 822651844.0, 69997945.0 / 29380423.0};
+static const double combined_hgo_dp_e[COMBINED_HGO_DP_S] = { (71.0/57600.0), 0.0, (-71.0/16695.0), (71.0/1920.0), (-17253.0/339200.0), (22.0/525.0), (-1.0/40.0) };
+static const double combined_hgo_dp_d[COMBINED_HGO_DP_S] = { (-12715105075.0/11282082432.0), 0.0, (87487479700.0/32700410799.0), (-10690763975.0/1880347072.0), (701980252875.0/199316789632.0), (-1453857185.0/822651844.0), (69997945.0/29380423.0) };
 
 /* PI step-size control (Gustafsson): h_new = h 0.9 err^-(0.7/5) err_prev^(0.4/5), the
  * factor kept in [0.2, 5] and not above 1 right after a rejection. */

@@ -480,11 +480,14 @@ static void linear_ens_dopri5(double t, double h, long long n, const double* p, 
 static int linear_ens_check(const double* x, long long n, long long l, const double* limits) {
   int i;
   for (i = 0; i < 12; ++i) {
-    if (!(x[i * n + l] - x[i * n + l] == 0.0)) return LINEAR_SIM_NONFINITE;
+    if (!(x[(i) * n + l] - x[(i) * n + l] == 0.0)) return LINEAR_SIM_NONFINITE;
   }
   if (LINEAR_SIM_Z_B + x[2 * n + l] <= limits[LINEAR_SIM_LIMIT_CONTACT_GAP]) return LINEAR_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i * n + l]) > limits[LINEAR_SIM_LIMIT_STATE_BOUND] || fabs(x[(6 + i) * n + l]) > limits[LINEAR_SIM_LIMIT_STATE_BOUND]) return LINEAR_SIM_DIVERGED;
+    if (fabs(x[(i) * n + l]) > limits[LINEAR_SIM_LIMIT_STATE_BOUND] ||
+        fabs(x[(6 + i) * n + l]) > limits[LINEAR_SIM_LIMIT_STATE_BOUND]) {
+      return LINEAR_SIM_DIVERGED;
+    }
   }
   return LINEAR_SIM_OK;
 }
@@ -523,6 +526,7 @@ static void linear_ens_peak(long long nb, long long ld, const double* x, const d
       if (e > peaks[(LINEAR_SIM_PEAK_E1 + i) * ld + l]) peaks[(LINEAR_SIM_PEAK_E1 + i) * ld + l] = e;
       if (a > peaks[(LINEAR_SIM_PEAK_U + i) * ld + l]) peaks[(LINEAR_SIM_PEAK_U + i) * ld + l] = a;
       if (a > p[(LINEAR_SIM_P_U_AMP + i) * nb + l]) ++saturated[(LINEAR_SIM_SAT_AMP + i) * ld + l];
+
     }
   }
   for (l = 0; l < nb; ++l) {

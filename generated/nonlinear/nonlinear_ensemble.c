@@ -497,11 +497,14 @@ static void nonlinear_ens_dopri5(double t, double h, long long n, const double* 
 static int nonlinear_ens_check(const double* x, long long n, long long l, const double* limits) {
   int i;
   for (i = 0; i < 12; ++i) {
-    if (!(x[i * n + l] - x[i * n + l] == 0.0)) return NONLINEAR_SIM_NONFINITE;
+    if (!(x[(i) * n + l] - x[(i) * n + l] == 0.0)) return NONLINEAR_SIM_NONFINITE;
   }
   if (NONLINEAR_SIM_Z_B + x[2 * n + l] <= limits[NONLINEAR_SIM_LIMIT_CONTACT_GAP]) return NONLINEAR_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i * n + l]) > limits[NONLINEAR_SIM_LIMIT_STATE_BOUND] || fabs(x[(6 + i) * n + l]) > limits[NONLINEAR_SIM_LIMIT_STATE_BOUND]) return NONLINEAR_SIM_DIVERGED;
+    if (fabs(x[(i) * n + l]) > limits[NONLINEAR_SIM_LIMIT_STATE_BOUND] ||
+        fabs(x[(6 + i) * n + l]) > limits[NONLINEAR_SIM_LIMIT_STATE_BOUND]) {
+      return NONLINEAR_SIM_DIVERGED;
+    }
   }
   return NONLINEAR_SIM_OK;
 }
@@ -540,6 +543,7 @@ static void nonlinear_ens_peak(long long nb, long long ld, const double* x, cons
       if (e > peaks[(NONLINEAR_SIM_PEAK_E1 + i) * ld + l]) peaks[(NONLINEAR_SIM_PEAK_E1 + i) * ld + l] = e;
       if (a > peaks[(NONLINEAR_SIM_PEAK_U + i) * ld + l]) peaks[(NONLINEAR_SIM_PEAK_U + i) * ld + l] = a;
       if (a > p[(NONLINEAR_SIM_P_U_AMP + i) * nb + l]) ++saturated[(NONLINEAR_SIM_SAT_AMP + i) * ld + l];
+
     }
   }
   for (l = 0; l < nb; ++l) {

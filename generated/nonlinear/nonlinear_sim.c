@@ -50,7 +50,7 @@ static int nonlinear_step_euler(nonlinear_work* wk, double t, double h, const do
   double k[1][12];
   int i;
   if (nonlinear_call(nonlinear_rhs, wk, t, x, p, k[0]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
-  for (i = 0; i < 12; ++i) x[i] += h * (1.0 * k[0][i]);
+  for (i = 0; i < 12; ++i) x[i] = x[i] + h * (1.0 * k[0][i]);
   return NONLINEAR_SIM_OK;
 }
 
@@ -62,7 +62,7 @@ static int nonlinear_step_heun(nonlinear_work* wk, double t, double h, const dou
   if (nonlinear_call(nonlinear_rhs, wk, t, x, p, k[0]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * (1.0 * k[0][i]);
   if (nonlinear_call(nonlinear_rhs, wk, t + 1.0 * h, xs, p, k[1]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
-  for (i = 0; i < 12; ++i) x[i] += h * ((1.0/2.0) * k[0][i] + (1.0/2.0) * k[1][i]);
+  for (i = 0; i < 12; ++i) x[i] = x[i] + h * ((1.0/2.0) * k[0][i] + (1.0/2.0) * k[1][i]);
   return NONLINEAR_SIM_OK;
 }
 
@@ -78,7 +78,7 @@ static int nonlinear_step_rk4(nonlinear_work* wk, double t, double h, const doub
   if (nonlinear_call(nonlinear_rhs, wk, t + (1.0/2.0) * h, xs, p, k[2]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * (1.0 * k[2][i]);
   if (nonlinear_call(nonlinear_rhs, wk, t + 1.0 * h, xs, p, k[3]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
-  for (i = 0; i < 12; ++i) x[i] += h * ((1.0/6.0) * k[0][i] + (1.0/3.0) * k[1][i] + (1.0/3.0) * k[2][i] + (1.0/6.0) * k[3][i]);
+  for (i = 0; i < 12; ++i) x[i] = x[i] + h * ((1.0/6.0) * k[0][i] + (1.0/3.0) * k[1][i] + (1.0/3.0) * k[2][i] + (1.0/6.0) * k[3][i]);
   return NONLINEAR_SIM_OK;
 }
 
@@ -98,7 +98,7 @@ static int nonlinear_step_dopri5(nonlinear_work* wk, double t, double h, const d
   if (nonlinear_call(nonlinear_rhs, wk, t + (8.0/9.0) * h, xs, p, k[4]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 12; ++i) xs[i] = x[i] + h * ((9017.0/3168.0) * k[0][i] + (-355.0/33.0) * k[1][i] + (46732.0/5247.0) * k[2][i] + (49.0/176.0) * k[3][i] + (-5103.0/18656.0) * k[4][i]);
   if (nonlinear_call(nonlinear_rhs, wk, t + 1.0 * h, xs, p, k[5]) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
-  for (i = 0; i < 12; ++i) x[i] += h * ((35.0/384.0) * k[0][i] + (500.0/1113.0) * k[2][i] + (125.0/192.0) * k[3][i] + (-2187.0/6784.0) * k[4][i] + (11.0/84.0) * k[5][i]);
+  for (i = 0; i < 12; ++i) x[i] = x[i] + h * ((35.0/384.0) * k[0][i] + (500.0/1113.0) * k[2][i] + (125.0/192.0) * k[3][i] + (-2187.0/6784.0) * k[4][i] + (11.0/84.0) * k[5][i]);
   return NONLINEAR_SIM_OK;
 }
 
@@ -108,8 +108,8 @@ static int nonlinear_step_dopri5(nonlinear_work* wk, double t, double h, const d
  * tableau takes the rest: the input path u(w) and the plant's nonlinear remainder
  * (kernel nonlinear_rhs_explicit). Stage equations (I - h gamma L) Y = r are solved with
  * (I - h gamma Ls)^-1 in the balanced coordinates Ls = D^-1 L D (D: powers of two). */
-#define NONLINEAR_SIM_GAMMA (1.0 - 0.70710678118654752440)
-#define NONLINEAR_SIM_DELTA (1.0 - 1.0 / (2.0 * NONLINEAR_SIM_GAMMA))
+#define NONLINEAR_SIM_GAMMA 0.2928932188134524 /* 1 - 1/sqrt(2) (afmgen.spec.tableaux) */
+#define NONLINEAR_SIM_DELTA -0.7071067811865479 /* 1 - 1/(2 gamma) */
 
 static const double nonlinear_D[12] = { 0.000244140625, 0.000244140625, 0.000244140625, 2048.0, 2048.0, 2048.0, 3.814697265625e-06, 3.814697265625e-06, 3.814697265625e-06, 0.25, 0.25, 0.25 };
 static const double nonlinear_Ls[144] = { 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8388608.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5960464.477539062, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5960464.477539062, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -6298719.8216345655, 0.0, 0.0, -3500.0, 0.0, 0.0, 93132.25746154784, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 65536.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0, 0.0, 0.0, 0.0, 26.041666666666664, 0.0, 0.0, 0.0, 0.0, 0.0, -24414.469401041668, 0.0, 0.0, -40000.0 };
@@ -218,7 +218,10 @@ static int nonlinear_check(const double* x, const double* limits) {
   }
   if (NONLINEAR_SIM_Z_B + x[2] <= limits[NONLINEAR_SIM_LIMIT_CONTACT_GAP]) return NONLINEAR_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i]) > limits[NONLINEAR_SIM_LIMIT_STATE_BOUND] || fabs(x[6 + i]) > limits[NONLINEAR_SIM_LIMIT_STATE_BOUND]) return NONLINEAR_SIM_DIVERGED;
+    if (fabs(x[i]) > limits[NONLINEAR_SIM_LIMIT_STATE_BOUND] ||
+        fabs(x[6 + i]) > limits[NONLINEAR_SIM_LIMIT_STATE_BOUND]) {
+      return NONLINEAR_SIM_DIVERGED;
+    }
   }
   return NONLINEAR_SIM_OK;
 }
@@ -226,19 +229,24 @@ static int nonlinear_check(const double* x, const double* limits) {
 /* Fold the point (t, x) with the command u and force f into peaks[NONLINEAR_SIM_NPEAKS] (running
  * maxima of |e_1| = |x_t - x_1*(t)|, |u|, |f_ts|) and saturated[NONLINEAR_SIM_NSAT] (see nonlinear_sim.h):
  * the command beyond the amplifier's range p[NONLINEAR_SIM_P_U_AMP + i]; NONLINEAR_SIM_OK, or NONLINEAR_SIM_KERNEL_ERROR from the reference kernel. */
+static int nonlinear_reference_at(nonlinear_work* wk, double t, const double* p, double* ref) {
+  wk->arg[0] = &t;
+  wk->arg[1] = p;
+  wk->res[0] = ref;
+  return nonlinear_reference(wk->arg, wk->res, wk->iw, wk->w, 0) == 0 ? NONLINEAR_SIM_OK : NONLINEAR_SIM_KERNEL_ERROR;
+}
+
 static int nonlinear_peak(nonlinear_work* wk, double t, const double* x, const double* p, const double* u, double f,
                         double* peaks, long long* saturated) {
   double ref[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0}; /* written by the reference kernel */
   int i;
-  wk->arg[0] = &t;
-  wk->arg[1] = p;
-  wk->res[0] = ref;
-  if (nonlinear_reference(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) return NONLINEAR_SIM_KERNEL_ERROR;
+  if (nonlinear_reference_at(wk, t, p, ref) != NONLINEAR_SIM_OK) return NONLINEAR_SIM_KERNEL_ERROR;
   for (i = 0; i < 3; ++i) {
-    double e = fabs(x[i] - ref[i]), a = fabs(u[i]);
+    const double e = fabs(x[i] - ref[i]), a = fabs(u[i]);
     if (e > peaks[NONLINEAR_SIM_PEAK_E1 + i]) peaks[NONLINEAR_SIM_PEAK_E1 + i] = e;
     if (a > peaks[NONLINEAR_SIM_PEAK_U + i]) peaks[NONLINEAR_SIM_PEAK_U + i] = a;
     if (a > p[NONLINEAR_SIM_P_U_AMP + i]) ++saturated[NONLINEAR_SIM_SAT_AMP + i];
+
   }
   f = fabs(f);
   if (f > peaks[NONLINEAR_SIM_PEAK_F_TS]) peaks[NONLINEAR_SIM_PEAK_F_TS] = f;
@@ -387,24 +395,22 @@ static double nonlinear_err_norm(const double* e, const double* x, const double*
   return worst - worst == 0.0 ? worst : HUGE_VAL; /* a non-finite trial is rejected */
 }
 
-/* Dormand-Prince 5(4): nodes, matrix, 5th-order weights (b), error weights (b - b^),
- * and the coefficients of the 4th-order continuous extension (Hairer, Norsett, Wanner). */
+/* Dormand-Prince 5(4) (afmgen.spec.tableaux.DOPRI54): nodes, matrix with the 5th-order
+ * weights as its last row, error weights (b - b^), and the coefficients of the 4th-order
+ * continuous extension (Hairer, Norsett, Wanner). */
 #define NONLINEAR_DP_S 7
-static const double nonlinear_dp_c[7] = {0.0, 1.0 / 5.0, 3.0 / 10.0, 4.0 / 5.0, 8.0 / 9.0, 1.0, 1.0};
-static const double nonlinear_dp_a[7][6] = {
-  {0.0},
-  {1.0 / 5.0},
-  {3.0 / 40.0, 9.0 / 40.0},
-  {44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0},
-  {19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0},
-  {9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0},
-  {35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0},
+static const double nonlinear_dp_c[NONLINEAR_DP_S] = { 0.0, (1.0/5.0), (3.0/10.0), (4.0/5.0), (8.0/9.0), 1.0, 1.0 };
+static const double nonlinear_dp_a[NONLINEAR_DP_S][NONLINEAR_DP_S - 1] = {
+  { 0.0 },
+  { (1.0/5.0) },
+  { (3.0/40.0), (9.0/40.0) },
+  { (44.0/45.0), (-56.0/15.0), (32.0/9.0) },
+  { (19372.0/6561.0), (-25360.0/2187.0), (64448.0/6561.0), (-212.0/729.0) },
+  { (9017.0/3168.0), (-355.0/33.0), (46732.0/5247.0), (49.0/176.0), (-5103.0/18656.0) },
+  { (35.0/384.0), 0.0, (500.0/1113.0), (125.0/192.0), (-2187.0/6784.0), (11.0/84.0) },
 };
-static const double nonlinear_dp_e[7] = {71.0 / 57600.0, 0.0, -71.0 / 16695.0, 71.0 / 1920.0, -17253.0 / 339200.0,
-                                       22.0 / 525.0, -1.0 / 40.0};
-static const double nonlinear_dp_d[7] = {-12715105075.0 / 11282082432.0, 0.0, 87487479700.0 / 32700410799.0,
-                                       -10690763975.0 / 1880347072.0, 701980252875.0 / 199316789632.0,
-                                       -1453857185.0 / 822651844.0, 69997945.0 / 29380423.0};
+static const double nonlinear_dp_e[NONLINEAR_DP_S] = { (71.0/57600.0), 0.0, (-71.0/16695.0), (71.0/1920.0), (-17253.0/339200.0), (22.0/525.0), (-1.0/40.0) };
+static const double nonlinear_dp_d[NONLINEAR_DP_S] = { (-12715105075.0/11282082432.0), 0.0, (87487479700.0/32700410799.0), (-10690763975.0/1880347072.0), (701980252875.0/199316789632.0), (-1453857185.0/822651844.0), (69997945.0/29380423.0) };
 
 /* PI step-size control (Gustafsson): h_new = h 0.9 err^-(0.7/5) err_prev^(0.4/5), the
  * factor kept in [0.2, 5] and not above 1 right after a rejection. */

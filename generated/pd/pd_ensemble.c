@@ -480,11 +480,14 @@ static void pd_ens_dopri5(double t, double h, long long n, const double* p, cons
 static int pd_ens_check(const double* x, long long n, long long l, const double* limits) {
   int i;
   for (i = 0; i < 12; ++i) {
-    if (!(x[i * n + l] - x[i * n + l] == 0.0)) return PD_SIM_NONFINITE;
+    if (!(x[(i) * n + l] - x[(i) * n + l] == 0.0)) return PD_SIM_NONFINITE;
   }
   if (PD_SIM_Z_B + x[2 * n + l] <= limits[PD_SIM_LIMIT_CONTACT_GAP]) return PD_SIM_CONTACT;
   for (i = 0; i < 3; ++i) {
-    if (fabs(x[i * n + l]) > limits[PD_SIM_LIMIT_STATE_BOUND] || fabs(x[(6 + i) * n + l]) > limits[PD_SIM_LIMIT_STATE_BOUND]) return PD_SIM_DIVERGED;
+    if (fabs(x[(i) * n + l]) > limits[PD_SIM_LIMIT_STATE_BOUND] ||
+        fabs(x[(6 + i) * n + l]) > limits[PD_SIM_LIMIT_STATE_BOUND]) {
+      return PD_SIM_DIVERGED;
+    }
   }
   return PD_SIM_OK;
 }
@@ -523,6 +526,7 @@ static void pd_ens_peak(long long nb, long long ld, const double* x, const doubl
       if (e > peaks[(PD_SIM_PEAK_E1 + i) * ld + l]) peaks[(PD_SIM_PEAK_E1 + i) * ld + l] = e;
       if (a > peaks[(PD_SIM_PEAK_U + i) * ld + l]) peaks[(PD_SIM_PEAK_U + i) * ld + l] = a;
       if (a > p[(PD_SIM_P_U_AMP + i) * nb + l]) ++saturated[(PD_SIM_SAT_AMP + i) * ld + l];
+
     }
   }
   for (l = 0; l < nb; ++l) {
