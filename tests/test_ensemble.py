@@ -133,3 +133,27 @@ def test_lane_transform_refuses_an_unknown_construct():
         lane_kernel("k", "k", lines, 1, 1)
     ok = lane_kernel("k", "k", [*lines[:2], "  a1=casadi_fmax(a0,a0);", *lines[3:]], 1, 1)
     assert ok.body == ("a0 = in0_0[l];", "a1 = lane_fmax(a0, a0);", "out0_0[l] = a1;")
+
+
+def test_the_ensemble_target_can_be_chosen(monkeypatch):
+    """AFMGEN_ENSEMBLE_MARCH picks the ensemble's -march (the 512-bit preference only for a
+    native build), its vector width is reported, and a value the compiler refuses is a
+    one-line BuildError naming the variable."""
+    import platform
+
+    from afmgen.errors import BuildError
+    from afmgen.run import build
+
+    if platform.machine() not in ("x86_64", "AMD64"):
+        monkeypatch.setenv(build.ENSEMBLE_MARCH_ENV, "native")
+        assert build.ensemble_vector_bits() in (128, 256, 512)
+        return
+    monkeypatch.setenv(build.ENSEMBLE_MARCH_ENV, "haswell")
+    flags = build.ensemble_flags()
+    assert "-march=haswell" in flags and build.ENSEMBLE_WIDE[0] not in flags and "-fno-trapping-math" in flags
+    assert build.ensemble_vector_bits() == 256
+    monkeypatch.setenv(build.ENSEMBLE_MARCH_ENV, "x86-64")
+    assert build.ensemble_vector_bits() == 128
+    monkeypatch.setenv(build.ENSEMBLE_MARCH_ENV, "no-such-cpu")
+    with pytest.raises(BuildError, match=r"^AFMGEN_ENSEMBLE_MARCH: the compiler .* does not take -march=no-such-cpu$"):
+        build.ensemble_flags()

@@ -56,27 +56,58 @@ if TYPE_CHECKING:
 
 CFLAGS = ["-O2", "-std=c99", "-fPIC", "-ffp-contract=off"]
 QUICK_CFLAGS = ["-O0", "-std=c99", "-fPIC", "-ffp-contract=off"]
-ENSEMBLE_CFLAGS = [*CFLAGS, "-O3", "-march=native"]  # the later -O3 wins
-# used when the compiler takes it (x86: GCC's default for AVX-512 CPUs is 256-bit vectors)
+# the later -O3 wins; then -march, see ensemble_flags. -fno-trapping-math lets the compiler
+# evaluate both arms of the lane kernels' selects (their arithmetic may raise an IEEE flag
+# that nothing reads): without it GCC vectorises them only with AVX-512's masked
+# operations. It changes no result (every value is the IEEE one; the lanes are checked
+# against <p>_simulate bit for bit), unlike -ffast-math, which stays off.
+ENSEMBLE_CFLAGS = [*CFLAGS, "-O3", "-fno-trapping-math"]
+# used with -march=native when the compiler takes it (x86: GCC's default for AVX-512 CPUs is
+# 256-bit vectors)
 ENSEMBLE_WIDE = ["-mprefer-vector-width=512"]
+# The ensemble's target processor: $AFMGEN_ENSEMBLE_MARCH (a -march value such as haswell,
+# to build for AVX2 without AVX-512 on any x86 machine that runs it), else native.
+ENSEMBLE_MARCH_ENV = "AFMGEN_ENSEMBLE_MARCH"
 _ENSEMBLE_FLAGS = memo("afmgen.run.build.ensemble_flags")  # compiler -> the ensemble's flags
 
 
 def ensemble_flags() -> list[str]:
-    """ENSEMBLE_CFLAGS, with ENSEMBLE_WIDE when the compiler accepts it."""
+    """ENSEMBLE_CFLAGS with -march (ENSEMBLE_MARCH_ENV, else native), and ENSEMBLE_WIDE for a
+    native build when the compiler accepts it; BuildError for a -march the compiler refuses."""
     cc = compiler()
-    if cc not in _ENSEMBLE_FLAGS:
-        try:
-            ok = subprocess.run([cc, *ENSEMBLE_WIDE, "-Werror", "-E", "-x", "c", os.devnull], capture_output=True,
-                                timeout=60).returncode == 0
-        except (OSError, subprocess.TimeoutExpired):
-            ok = False
-        _ENSEMBLE_FLAGS[cc] = ENSEMBLE_CFLAGS + (ENSEMBLE_WIDE if ok else [])
-    return _ENSEMBLE_FLAGS[cc]
+    march = os.environ.get(ENSEMBLE_MARCH_ENV) or "native"
+    key = (cc, march)
+    if key not in _ENSEMBLE_FLAGS:
+        def takes(flags: list[str]) -> bool:
+            try:
+                return subprocess.run([cc, *flags, "-Werror", "-E", "-x", "c", os.devnull], capture_output=True,
+                                      timeout=60).returncode == 0
+            except (OSError, subprocess.TimeoutExpired):
+                return False
+
+        if not takes([f"-march={march}"]):
+            raise BuildError(f"{ENSEMBLE_MARCH_ENV}: the compiler {cc!r} does not take -march={march}")
+        wide = march == "native" and takes(ENSEMBLE_WIDE)
+        _ENSEMBLE_FLAGS[key] = ENSEMBLE_CFLAGS + [f"-march={march}"] + (ENSEMBLE_WIDE if wide else [])
+    return _ENSEMBLE_FLAGS[key]
 ENSEMBLE_SUFFIX = "_ensemble.c"
 
 
 _FOUND = memo("afmgen.run.build.found")  # (CC, PATH) pairs whose compiler this process has found -> True
+
+
+def ensemble_vector_bits() -> int:
+    """The SIMD width (bits) the ensemble's flags target: 512 (AVX-512 with 512-bit vectors
+    preferred), 256 (AVX2 or AVX), 128 (SSE2, NEON), from the compiler's predefined macros."""
+    flags = ensemble_flags()
+    try:
+        out = subprocess.run([compiler(), *flags, "-dM", "-E", "-x", "c", os.devnull], capture_output=True, text=True,
+                             timeout=60).stdout
+    except (OSError, subprocess.TimeoutExpired):
+        return 0
+    if "__AVX512F__" in out and any(f.endswith("=512") for f in flags):
+        return 512
+    return 256 if "__AVX__" in out else 128
 
 
 def compiler() -> str:

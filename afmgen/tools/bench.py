@@ -39,6 +39,7 @@ from afmgen.codegen import render as render_files
 from afmgen.design.description import describe
 from afmgen.paths import REPO_ROOT
 from afmgen.run.runtime import reference_parameters, saturation_bound, simulator, stable_step
+from afmgen.run.build import ENSEMBLE_MARCH_ENV
 from afmgen.tools.bench_ensemble import bench_ensemble
 from afmgen.tools.work_precision import render_work_precision, work_precision
 
@@ -563,16 +564,33 @@ def render(results: dict) -> str:
                 f"{sw['dask_overhead'] * 100:+.1f} % of the local default |",
                 f"| Dask LocalCluster, 1 worker | {w['local:1']:.2f} | 1 -> 2 workers: {sw['scaling_1_to_2']:.2f}x faster |",
                 "", f"The three warm datasets are {'identical' if sw['identical'] else 'NOT identical'}.", ""]
-    en = results.get("ensemble")
-    if en is not None:
+    for key in ("ensemble", "ensemble_avx2"):
+        en = results.get(key)
+        if en is None:
+            continue
+        target = f"-march={en.get('march', 'native')}, {en.get('vector_bits', '?')}-bit vectors"
         out += [f"## Ensemble ({en['n']} trajectories of {en['scenario']} in one call, {en['integrator']}, dt = "
-                f"{en['dt']:g} s, {en['steps']} steps, one core, best of {en['repeats']})", "",
+                f"{en['dt']:g} s, {en['steps']} steps, one core, best of {en['repeats']}; built for {target})", "",
                 "| loop | steps/s (trajectory steps) |", "|---|---|",
                 f"| single trajectory, <p>_simulate | {en['single_steps_per_s']:.3e} |",
                 f"| ensemble, <p>_simulate_many | {en['ensemble_steps_per_s']:.3e} |", "",
                 f"Speed-up {en['speedup']:.2f}x; each of the {en['checked']} trajectories checked equals its single run "
                 f"{'bit for bit' if en['bitwise'] else 'NOT bit for bit'} (final state and peaks).", ""]
     return "\n".join(out)
+
+
+@contextlib.contextmanager
+def _env(name: str, value: str):
+    """The environment variable ``name`` set to ``value`` inside the block (restored after)."""
+    old = os.environ.get(name)
+    os.environ[name] = value
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = old
 
 
 def main(quick: bool = False, out_dir: Path | None = None) -> dict:
@@ -596,6 +614,8 @@ def main(quick: bool = False, out_dir: Path | None = None) -> dict:
         results["sweep"] = bench_sweep(model, quick, sweep_dir)
         print("ensemble ...", file=sys.stderr, flush=True)
         results["ensemble"] = bench_ensemble(model, quick)
+        with _env(ENSEMBLE_MARCH_ENV, "haswell"):  # AVX2 without AVX-512, as on many servers (x86 only)
+            results["ensemble_avx2"] = bench_ensemble(model, quick) if platform.machine() in ("x86_64", "AMD64") else None
     print("work-precision ...", file=sys.stderr, flush=True)
     wp = work_precision(model, quick=quick, out_dir=out_dir)  # writes bench/work_precision_<scenario>.png
     (out_dir / "work_precision.md").write_text(render_work_precision(wp) + "\n")

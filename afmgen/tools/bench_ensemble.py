@@ -9,6 +9,7 @@ trajectory against its single run.
 from __future__ import annotations
 
 import sys
+import os
 import time
 
 import numpy as np
@@ -58,7 +59,10 @@ def bench_ensemble(model: ModelFile, quick: bool = False, scenario: str = "nonli
                         and out["peak_abs_f_ts"] == ens.peak_abs_f_ts[lane])
     single_rate = steps / min(single)
     many_rate = n * steps / min(many)
+    from afmgen.run.build import ENSEMBLE_MARCH_ENV, ensemble_vector_bits  # noqa: PLC0415
+
     return {"scenario": scenario, "integrator": integrator, "dt": dt, "steps": steps, "n": n,
+            "march": os.environ.get(ENSEMBLE_MARCH_ENV) or "native", "vector_bits": ensemble_vector_bits(),
             "single_steps_per_s": single_rate, "ensemble_steps_per_s": many_rate, "speedup": many_rate / single_rate,
             "bitwise": bitwise, "checked": len(check), "repeats": repeats}
 
@@ -67,6 +71,7 @@ if __name__ == "__main__":
     from afmgen.spec import load_model
 
     r = bench_ensemble(load_model(), quick="--quick" in sys.argv[1:])
-    print(f"{r['scenario']} {r['integrator']} dt {r['dt']:g} s, {r['steps']} steps: single {r['single_steps_per_s']:.3e} "
+    print(f"-march={r['march']} ({r['vector_bits']}-bit vectors): "
+          f"{r['scenario']} {r['integrator']} dt {r['dt']:g} s, {r['steps']} steps: single {r['single_steps_per_s']:.3e} "
           f"steps/s, ensemble of {r['n']} {r['ensemble_steps_per_s']:.3e} trajectory steps/s, speed-up "
           f"{r['speedup']:.2f}x, bitwise {r['bitwise']} ({r['checked']} checked)")

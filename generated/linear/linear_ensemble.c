@@ -24,16 +24,19 @@
  * fmax(-0.0, +0.0) is -0.0) and the other argument when one is NaN. floor (not
  * vectorised by GCC under strict IEEE) is the exact rounding of x + 2^52 - 2^52
  * (round to nearest), corrected down, for |x| < 2^52; larger |x|, inf, NaN and zeros are
- * their own floor. */
+ * their own floor. Every arm of a select is a constant or computed unconditionally, so
+ * that the compiler vectorises them without speculating an operation that may trap
+ * (AVX2 has no masked arithmetic, under which AVX-512 could). */
 static inline double lane_sq(double x) { return x * x; }
 static inline double lane_sign(double x) { return x < 0 ? -1 : x > 0 ? 1 : x; }
-static inline double lane_fmax(double x, double y) { return (x >= y || y != y) ? x : y; }
-static inline double lane_fmin(double x, double y) { return (x <= y || y != y) ? x : y; }
+static inline double lane_fmax(double x, double y) { return ((x >= y) | (y != y)) ? x : y; }
+static inline double lane_fmin(double x, double y) { return ((x <= y) | (y != y)) ? x : y; }
 static inline double lane_floor(double x) {
   const double big = 4503599627370496.0; /* 2^52: doubles beyond are integers */
-  double r = x >= 0 ? (x + big) - big : (x - big) + big;
-  r = r > x ? r - 1.0 : r;
-  return (fabs(x) < big && x != 0) ? r : x;
+  const double s = x >= 0 ? big : -big;
+  const double r = (x + s) - s;
+  const double f = r - (r > x ? 1.0 : 0.0); /* r - 0.0 is r, signed zeros too */
+  return ((fabs(x) < big) & (x != 0)) ? f : x;
 }
 
 /* linear_rhs for nl lanes: entry j of lane l of input i at arg[i][j * nl + l] * (input 0: one value for every lane, at arg[i][j]), outputs likewise;
