@@ -35,7 +35,7 @@ _API = {
     "simulate": "afmgen.run.runtime",
     "Result": "afmgen.run.runtime",
     "write_npz": "afmgen.run.runtime",
-    "summary": "afmgen.run.runtime",
+    "summary": "afmgen.report.summary",
     "simulate_many": "afmgen.run.ensemble",
     "Ensemble": "afmgen.run.ensemble",
     "simulate_sampled": "afmgen.run.sampled",

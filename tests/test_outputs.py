@@ -15,7 +15,8 @@ from afmgen.design import describe
 from afmgen.errors import InputError
 from afmgen.paths import DEFAULT_MODEL, GENERATED_DIR
 from afmgen.run import runtime
-from afmgen.run.runtime import line_tracking, simulate, summary, write_npz
+from afmgen.report.summary import line_tracking, summary
+from afmgen.run.runtime import simulate, write_npz
 from afmgen.spec import facts, parse_model, with_changes
 
 TEXT = DEFAULT_MODEL.read_text()

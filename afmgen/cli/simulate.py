@@ -107,7 +107,8 @@ def _run_loop(model, args):
 
 
 def run(args) -> int:
-    from afmgen.run.runtime import check_out_path, summary, write_npz  # noqa: PLC0415
+    from afmgen.report.summary import summary  # noqa: PLC0415
+    from afmgen.run.result import check_out_path, write_npz  # noqa: PLC0415
     from afmgen.spec import load_model  # noqa: PLC0415
 
     if args.out is not None:

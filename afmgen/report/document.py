@@ -20,7 +20,7 @@ from afmgen.report import figures as F
 from afmgen.spec.types import ModelFile
 from afmgen.physics.model import axes_from_model, initial_state
 from afmgen.report.imaging import section as imaging_section
-from afmgen.run.runtime import line_tracking
+from afmgen.report.summary import line_tracking
 from afmgen.report.sweeps import robustness_section
 
 def deviations(model: ModelFile) -> list[str]:
