@@ -24,10 +24,9 @@ from afmgen.design.description import describe
 from afmgen.errors import InputError, SimulationFault
 from afmgen.physics.model import raster_reference
 from afmgen.run.build import checked, ensure_built
-from afmgen.run.runtime import (
-    META_UNITS, REFERENCES, STATUS_TEXT, Result, amplifier_flags, check_raster_voltage, reference_parameters,
-    saturation_bound,
-)
+from afmgen.run.request import RunRequest, resolve
+from afmgen.run.result import META_UNITS, REFERENCE_KEYS, STATUS_TEXT, Result, amplifier_meta, fault_text, model_meta
+from afmgen.run.runtime import reference_parameters, saturation_bound
 from afmgen.spec import facts
 from afmgen.spec.facts import CtrlStatus, SimStatus
 from afmgen.spec.types import ModelFile
@@ -145,62 +144,105 @@ def simulate_sampled(
     sampled loop is unstable at Ts is refused (InputError naming the largest stable Ts)
     unless ``force``; a run that then diverges raises SimulationFault.
     """
-    sc = model.scenario(scenario)
-    sim = sc.options
-    Ts = float(sc.Ts)
-    t_end = sim.t_end if t_end is None else t_end
-    dt = sim.dt if dt is None else dt
-    if not (isinstance(t_end, (int, float)) and math.isfinite(t_end) and t_end >= Ts):
-        raise InputError(f"--t-end: must be a finite number >= Ts = {Ts:g} s, got {t_end!r}")
-    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-        raise InputError(f"--dt: must be a finite number > 0 s, got {dt!r}")
-    if not t_end / Ts < 2**62:
-        raise InputError(f"--t-end: the number of samples t_end/Ts must be below 2**62, got {t_end / Ts:.3g}")
-    if reference not in REFERENCES:
-        raise InputError(f"--reference: must be one of {', '.join(REFERENCES)}, got {reference!r}")
+    fw = _firmware_options(float32, delay, noise, adc, seed)
+    req = resolve(model, scenario, "sampled", reference=reference, t_end=t_end, dt=dt, record_every=record_every,
+                  progress=progress, force=force)
+    return _run(req, fw)
+
+
+@dataclass(frozen=True)
+class _Options:
+    """The sampled run's own arguments, checked: the firmware's precision, the command's
+    delay [samples], the noise std per channel group [SI], the ADC and the noise seed."""
+
+    float32: bool
+    delay: int
+    noise: dict
+    adc: Adc | None
+    seed: int
+
+
+def _firmware_options(float32: bool, delay, noise, adc, seed) -> _Options:
     if isinstance(delay, bool) or not isinstance(delay, int) or not 0 <= delay <= MAX_DELAY:
         raise InputError(f"--delay: must be an integer number of samples in [0, {MAX_DELAY}], got {delay!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**64:
         raise InputError(f"--seed: must be an integer in [0, 2**64), got {seed!r}")
-    if record_every is None:
-        record_every = max(1, int(round(sim.record_every * sim.dt / Ts)))
-    if isinstance(record_every, bool) or not isinstance(record_every, int) or not 1 <= record_every < 2**62:
-        raise InputError(f"--record-every: must be an integer in [1, 2**62), got {record_every!r}")
     _check_adc(adc)
-    if reference == "raster":
-        check_raster_voltage(model)
-    desc = describe(model, scenario)
-    chan = channels(model, scenario)
-    sigma = _noise_vector(noise, chan)
-    adc_range = np.array([adc.range_m if c[:-2] in POSITIONS else 0.0 for c in chan]) if adc else np.zeros(len(chan))
-    n_samples = int(round(t_end / Ts))
-    substeps = max(1, math.ceil(Ts / dt * (1 - 1e-12)))  # plant steps h = Ts / substeps <= dt
+    return _Options(bool(float32), delay, dict(noise or {}), adc, seed)
+
+
+@dataclass
+class _Rows:
+    """The rows of a sampled run as the driver wrote them, the final status and the samples done."""
+
+    rows: dict
+    status: int
+    done: int
+
+
+def _run(req: RunRequest, fw: _Options) -> Result:
+    """Build the sampled loop of a resolved request, run it and collect the Result."""
+    model, sc, desc = req.model, req.model.scenario(req.scenario), req.desc
+    chan = channels(model, req.scenario)
+    sigma = _noise_vector(fw.noise, chan)
+    substeps = max(1, math.ceil(req.Ts / req.dt * (1 - 1e-12)))  # plant steps h = Ts / substeps <= dt
     n_xa = facts.N_X + desc.loop.n_a
-    n_y = len(chan)
 
     wall0 = time.perf_counter()
-    built = ensure_built(desc, force=force, target="sampled")  # refuses an unstable sampled loop unless force
+    built = ensure_built(desc, force=req.force, target="sampled")  # refuses an unstable sampled loop unless force
     verdict = checked(desc)  # safe, or forced: then its reason is a flag of the run
-    q = sc.c_name + ("_f32" if float32 else "")
-    key = (str(built.lib), q)
-    if key not in _LIBS:
-        _LIBS[key] = _Lib(built.lib, q)
-    lib = _LIBS[key]
-    u_max = saturation_bound(model, reference) if sc.observer else np.array(model.firmware.u_max, dtype=float)
-    p = reference_parameters(model, reference)
-    limits = abi.LIMITS.vector(contact_gap=sim.contact_gap, state_bound=sim.state_bound)
-    run = ctypes.create_string_buffer(lib.size() + 16)
-    handle = ctypes.addressof(run) + (-ctypes.addressof(run)) % 16  # aligned for doubles
+    lib = _library(built.lib, sc.c_name + ("_f32" if fw.float32 else ""))
+    u_max = saturation_bound(model, req.reference) if sc.observer else np.array(model.firmware.u_max, dtype=float)
+    p = reference_parameters(model, req.reference)
+    buffer = ctypes.create_string_buffer(lib.size() + 16)
+    handle = ctypes.addressof(buffer) + (-ctypes.addressof(buffer)) % 16  # aligned for doubles
     xa0 = np.concatenate([desc.x0[: facts.N_X], np.zeros(desc.loop.n_a)])
-    setup = abi.fill(abi.SAMPLED_SETUP, False, xa0=_ptr(xa0), p=_ptr(p), limits=_ptr(limits), u_max=_ptr(u_max),
-                     noise_std=_ptr(sigma), seed=seed, adc_bits=adc.bits if adc else 0, adc_range=_ptr(adc_range),
-                     delay=delay, substeps=substeps)
+    adc_range = (np.array([fw.adc.range_m if c[:-2] in POSITIONS else 0.0 for c in chan]) if fw.adc
+                 else np.zeros(len(chan)))
+    setup = abi.fill(abi.SAMPLED_SETUP, False, xa0=_ptr(xa0), p=_ptr(p), limits=_ptr(req.limits), u_max=_ptr(u_max),
+                     noise_std=_ptr(sigma), seed=fw.seed, adc_bits=fw.adc.bits if fw.adc else 0,
+                     adc_range=_ptr(adc_range), delay=fw.delay, substeps=substeps)
     status = lib.init(handle, ctypes.byref(setup))
     if status == SimStatus.BAD_ARGUMENT:
         raise InputError("--sampled: the driver refused its arguments (noise, ADC, delay or u_max out of range)")
+    got = _drive(lib, handle, req, status, n_xa, len(chan))
+    now = _point(lib, handle, n_xa, len(chan))
+    if got.status == SimStatus.OK:  # the sample the run stands at (t_end), the last row
+        for name, a in (("t", [now["t"]]), ("x", [now["x"]]), ("u", [now["u"]]), ("y", [now["y"]]),
+                        ("f", [now["f"]]), ("s", [now["status"]])):
+            got.rows[name].append(np.asarray(a))
+    wall = time.perf_counter() - wall0
+    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in got.rows.items()}
+    t = cat["t"]
+    ref = np.column_stack(raster_reference(t, *abi.reference(p), np)) if len(t) else np.zeros((0, 6))
+    meta = _meta(req, fw, built.code_sha256, chan, substeps, u_max, p, got, now)
+    meta["flags"] += _regulation_flags(model, verdict, now["counts"][CtrlStatus.SATURATED], got.done + 1,
+                                       now["peaks"][abi.PEAKS.slice("e1")],
+                                       np.abs(cat["x"][0, 0:3] - ref[0, 0:3]) if len(t) else np.zeros(3))
+    extra = {"u_held": cat["u"][:, 3:6] if len(t) else np.zeros((0, 3)), "y": cat["y"],
+             "ctrl_status": cat["s"].astype(np.int32)}
+    result = Result(t=t, x=cat["x"], u=cat["u"][:, 0:3] if len(t) else np.zeros((0, 3)), f_ts=cat["f"], ref=ref,
+                    meta=meta, wall_s=wall, steps=got.done, extra=extra)
+    if got.status != SimStatus.OK:
+        meta["fault"] = {"t": now["t"], "sample": now["k"], "state": now["x"].tolist()}
+        raise SimulationFault(fault_text("sampled simulation", got.status, now["t"], f"sample {now['k']}", now["x"],
+                                         desc.z_b), result)
+    return result
+
+
+def _library(lib_path, q: str) -> _Lib:
+    key = (str(lib_path), q)
+    if key not in _LIBS:
+        _LIBS[key] = _Lib(lib_path, q)
+    return _LIBS[key]
+
+
+def _drive(lib: _Lib, handle: int, req: RunRequest, status: int, n_xa: int, n_y: int) -> _Rows:
+    """The driver's calls, CHUNK_SAMPLES samples each, until t_end or a fault."""
+    n_samples, record_every = req.n_steps, req.record_every
     rows = {"t": [], "x": [], "u": [], "y": [], "f": [], "s": []}
     done, bar = 0, None
-    if progress and n_samples > CHUNK_SAMPLES:
+    if req.progress and n_samples > CHUNK_SAMPLES:
         from tqdm import tqdm  # noqa: PLC0415
 
         bar = tqdm(total=n_samples, unit="sample", unit_scale=True, file=sys.stderr, leave=False)
@@ -220,65 +262,50 @@ def simulate_sampled(
             bar.update(out.samples_done)
     if bar is not None:
         bar.close()
-    # the sample the run stands at (t_end), the last row: the driver writes a row before a period
+    return _Rows(rows, status, done)
+
+
+def _point(lib: _Lib, handle: int, n_xa: int, n_y: int) -> dict:
+    """The sample the run stands at (the driver writes a row before a period): its index
+    k, time t [s], state x, command u, measurement y, force f [N], the controller's
+    status, and the run's peaks and counts."""
     x_now, u_now, y_now = np.empty(n_xa), np.empty(6), np.empty(n_y)
     counts_layout = abi.sampled_counts(len(CtrlStatus))
     peaks, counts = np.empty(abi.PEAKS.size), np.zeros(counts_layout.size, dtype=np.int64)
     now = abi.fill(abi.SAMPLED_POINT, False, k=0, t=0.0, xa=_ptr(x_now), u=_ptr(u_now), y=_ptr(y_now), f=0.0, status=0,
                    peaks=_ptr(peaks), counts=counts.ctypes.data_as(ctypes.POINTER(ctypes.c_longlong)))
     lib.state(handle, ctypes.byref(now))
-    if status == SimStatus.OK:
-        for name, a in (("t", [now.t]), ("x", [x_now]), ("u", [u_now]), ("y", [y_now]), ("f", [now.f]), ("s", [now.status])):
-            rows[name].append(np.asarray(a))
-    wall = time.perf_counter() - wall0
-    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in rows.items()}
-    t = cat["t"]
-    ref = np.column_stack(raster_reference(t, *abi.reference(p), np)) if len(t) else np.zeros((0, 6))
+    return {"k": now.k, "t": now.t, "x": x_now, "u": u_now, "y": y_now, "f": now.f, "status": now.status,
+            "peaks": peaks, "counts": counts, "counts_layout": counts_layout}
+
+
+def _meta(req: RunRequest, fw: _Options, code_sha256: str, chan: list[str], substeps: int, u_max: np.ndarray,
+          p: np.ndarray, got: _Rows, now: dict) -> dict:
+    model, sc, desc, Ts, done = req.model, req.model.scenario(req.scenario), req.desc, req.Ts, got.done
+    peaks, counts, layout = now["peaks"], now["counts"], now["counts_layout"]
+    adc = fw.adc
     substep_points = max(done * substeps, 1)
-    amp_sat, slewed = counts[counts_layout.slice("amp")], counts[counts_layout.slice("slew")]
-    meta = {
-        "scenario": scenario, "controller": sc.controller, "model_file": model.name, "model_sha256": model.sha256,
-        "code_sha256": built.code_sha256, "observer": sc.observer, "reference": reference,
-        "reference_parameters": dict(zip(("amplitude_x", "line_period", "line_step_y"), abi.reference(p).tolist())),
-        "sampled": {"Ts": Ts, "precision": "float" if float32 else "double", "law": model.firmware.law,
-                    "delay_samples": delay, "noise_std": dict(noise or {}), "seed": seed,
+    return {
+        **model_meta(model, req.scenario, code_sha256, desc),
+        "reference": req.reference,
+        "reference_parameters": dict(zip(REFERENCE_KEYS, abi.reference(p).tolist())),
+        "sampled": {"Ts": Ts, "precision": "float" if fw.float32 else "double", "law": model.firmware.law,
+                    "delay_samples": fw.delay, "noise_std": dict(fw.noise), "seed": fw.seed,
                     "adc": {"bits": adc.bits, "range": adc.range_m, "lsb": adc.lsb_m} if adc else None,
                     "channels": chan, "plant_substeps": substeps, "plant_step": Ts / substeps,
                     "ctrl_status_counts": {s.name: int(counts[int(s)]) for s in CtrlStatus}},
-        "u_max": u_max.tolist(), "z_b": desc.z_b, "K_t": [float(ax.k_t) for ax in desc.axes], "m_t": model.plant.m_t,
-        "A_H": model.plant.A_H, "R_H": model.plant.R_H, "r_t": model.plant.r_t, "epsilon": model.plant.epsilon,
+        "u_max": u_max.tolist(),
         "units": {**META_UNITS, "sampled.Ts": "s", "sampled.plant_step": "s", "sampled.adc.range": "m",
                   "sampled.adc.lsb": "m", "sampled.noise_std": "SI of the channel (m, m/s)"},
-        "dt": Ts / substeps, "t_end": n_samples * Ts, "integrator": "rk4", "record_every": record_every,
-        "largest_stable_step": float("nan"), "steps": done, "truncated": status != SimStatus.OK,
-        "status": STATUS_TEXT.get(status, "ok"),
+        "dt": Ts / substeps, "t_end": req.n_steps * Ts, "integrator": "rk4", "record_every": req.record_every,
+        "largest_stable_step": float("nan"), "steps": done, "truncated": got.status != SimStatus.OK,
+        "status": STATUS_TEXT.get(got.status, "ok"),
         # peaks over every plant substep (e_1, f_ts) and every command (u)
         "peak_abs_e1": peaks[abi.PEAKS.slice("e1")].tolist(), "peak_abs_u": peaks[abi.PEAKS.slice("u")].tolist(),
         "peak_abs_f_ts": float(peaks[abi.PEAKS.offset("f_ts")]),
         "saturated_steps": [int(counts[CtrlStatus.SATURATED])] * 3 if sc.observer else [0, 0, 0],
         "saturated_fraction": [counts[CtrlStatus.SATURATED] / max(done + 1, 1)] * 3 if sc.observer else [0.0] * 3,
-        "amplifier": {"u_max": [float(v) for v in model.amplifier.u_max],
-                      "bandwidth": list(model.amplifier.bandwidth) if model.amplifier.bandwidth else None,
-                      "slew_rate": list(model.amplifier.slew_rate) if model.amplifier.slew_rate else None,
-                      "max_saturated_fraction": model.amplifier.max_saturated_fraction,
-                      "state_index": facts.N_X if desc.loop.n_a else None},  # the plant's state, then u_a
-        "amplifier_saturated_steps": amp_sat.tolist(),
-        "amplifier_saturated_fraction": (amp_sat / substep_points).tolist(),
-        "slew_limited_steps": slewed.tolist(),
-        "slew_limited_fraction": (slewed / substep_points).tolist(),
-        "flags": amplifier_flags(model, amp_sat, slewed, substep_points),
+        # the amplifier's output follows the plant's state in the recorded x
+        **amplifier_meta(model, facts.N_X if desc.loop.n_a else None, counts[layout.slice("amp")],
+                         counts[layout.slice("slew")], substep_points),
     }
-    meta["flags"] += _regulation_flags(model, verdict, counts[CtrlStatus.SATURATED], done + 1, peaks[abi.PEAKS.slice("e1")],
-                                       np.abs(cat["x"][0, 0:3] - ref[0, 0:3]) if len(t) else np.zeros(3))
-    extra = {"u_held": cat["u"][:, 3:6] if len(t) else np.zeros((0, 3)), "y": cat["y"],
-             "ctrl_status": cat["s"].astype(np.int32)}
-    result = Result(t=t, x=cat["x"], u=cat["u"][:, 0:3] if len(t) else np.zeros((0, 3)), f_ts=cat["f"], ref=ref,
-                    meta=meta, wall_s=wall, steps=done, extra=extra)
-    if status != SimStatus.OK:
-        bad = x_now
-        msg = (f"sampled simulation: {STATUS_TEXT.get(status, 'fault')} at t = {now.t:.6g} s (sample "
-               f"{now.k}); x_t = [{', '.join(f'{v:.4g}' for v in bad[0:3])}] m, gap z_b + x_tz = "
-               f"{desc.z_b + bad[2]:.4g} m, x_p = [{', '.join(f'{v:.4g}' for v in bad[6:9])}] m")
-        meta["fault"] = {"t": now.t, "sample": now.k, "state": bad.tolist()}
-        raise SimulationFault(msg, result)
-    return result
