@@ -112,9 +112,9 @@ def test_chunks_do_not_change_the_result(model, monkeypatch):
     (dict(x0s=np.zeros((0, 12))), "n: the number of trajectories must be >= 1, got 0"),
     (dict(), "n: give the number of trajectories"),
     (dict(x0s=np.zeros((2, 12)), n=3), "x0s, params, n: must agree on the number of trajectories, got x0s 2, n 3"),
-    (dict(n=2, integrator="imex"), "integrator: the ensemble runs the explicit methods euler, heun, rk4, dopri5"),
-    (dict(n=2, record_every=0), "record_every: must be None or an integer in [1, 2**62), got 0"),
-    (dict(n=2, dt=-1e-9), "dt: must be a finite number > 0 s, got -1e-09"),
+    (dict(n=2, integrator="imex"), "--integrator: the ensemble runs the explicit methods euler, heun, rk4, dopri5"),
+    (dict(n=2, record_every=0), "--record-every: must be None or an integer in [1, 2**62), got 0"),
+    (dict(n=2, dt=-1e-9), "--dt: must be a finite number > 0 s, got -1e-09"),
 ])
 def test_bad_inputs_are_refused(model, kwargs, message):
     from afmgen.run.ensemble import simulate_many

@@ -20,16 +20,14 @@ import numpy as np
 from afmgen import abi
 from afmgen.codegen.lanes import BLOCK
 from afmgen.codegen.render import c_name
-from afmgen.design.description import describe
 from afmgen.design.loop import N_U
 from afmgen.errors import InputError
 from afmgen.run.build import ensure_built
-from afmgen.run.runtime import (CHUNK_STEPS, REFERENCES, check_raster_voltage, reference_parameters,
-                                saturation_bound, stable_step)
+from afmgen.run.request import EXPLICIT, REFERENCES, RunRequest, resolve  # noqa: F401  (EXPLICIT: re-exported)
+from afmgen.run.runtime import CHUNK_STEPS, reference_parameters, saturation_bound
 from afmgen.spec.facts import INTEGRATOR_ID, INTEGRATORS, SimStatus
 from afmgen.spec.types import ModelFile
 
-EXPLICIT = tuple(m.name for m in INTEGRATORS if m.explicit)
 _D = ctypes.POINTER(ctypes.c_double)
 _L = ctypes.POINTER(ctypes.c_longlong)
 _I = ctypes.POINTER(ctypes.c_int)
@@ -114,34 +112,29 @@ def simulate_many(
     ``record_every`` None records no rows. A step beyond the integrator's stability bound is
     refused (InputError) unless ``force``. A fault of a trajectory does not raise: it is in
     ``status`` and ``fault_step``."""
-    sc = model.scenario(scenario)
-    opts = sc.options
-    t_end = opts.t_end if t_end is None else t_end
-    dt = opts.dt if dt is None else dt
-    if integrator is None:  # the ensemble steps at a fixed dt: the scenario's fixed-step method, if explicit
-        integrator = sc.fixed_integrator if sc.fixed_integrator in EXPLICIT else "rk4"
-    for name, val in (("t_end", t_end), ("dt", dt)):
-        if not (isinstance(val, (int, float)) and np.isfinite(val) and val > 0):
-            raise InputError(f"{name}: must be a finite number > 0 s, got {val!r}")
-    if dt > t_end:
-        raise InputError(f"dt: must be <= t_end ({t_end} s), got {dt}")
-    if integrator not in EXPLICIT:
-        raise InputError(f"integrator: the ensemble runs the explicit methods {', '.join(EXPLICIT)}, got {integrator!r}")
-    if record_every is not None and (not isinstance(record_every, (int, np.integer)) or not 1 <= record_every < 2**62):
-        raise InputError(f"record_every: must be None or an integer in [1, 2**62), got {record_every!r}")
-    if not t_end / dt < 2**62:
-        raise InputError(f"t_end/dt: the number of steps must be below 2**62, got {t_end / dt:.3g}")
-    desc = describe(model, scenario)
-    n_w, n_p, n_u = desc.loop.n_w, abi.P.size, N_U
-    x0s = _per_lane(x0s, "x0s", n_w, "x_t, v_t, x_p, v_p, observer states, amplifier")
+    reference, params = _reference_or_params(params)
+    req = resolve(model, scenario, "ensemble", reference=reference, t_end=t_end, dt=dt, integrator=integrator,
+                  record_every=record_every, progress=progress, force=force)
+    x0s, params = _lanes(req, x0s, params, n)
+    return _run(req, x0s, params)
+
+
+def _reference_or_params(params) -> tuple[str | None, np.ndarray | None]:
+    """(the reference name, None) or (None, the (N, n_p) parameters) of ``params``."""
+    n_p = abi.P.size
     reference = "zero" if params is None else params
     if isinstance(reference, str):
         if reference not in REFERENCES:
             raise InputError(f"params: must be an (N, {n_p}) array or one of {', '.join(REFERENCES)}, got {reference!r}")
-        params = None
-    else:
-        params = _per_lane(params, "params", n_p, "amplitude_x, line_period, line_step_y, u_max (3), amplifier range (3)")
-        reference = None
+        return reference, None
+    return None, _per_lane(params, "params", n_p, "amplitude_x, line_period, line_step_y, u_max (3), amplifier range (3)")
+
+
+def _lanes(req: RunRequest, x0s, params, n) -> tuple[np.ndarray, np.ndarray]:
+    """The (N, n_w) initial states and (N, n_p) parameters of the trajectories, N from
+    whichever of x0s, params and n is given (they must agree)."""
+    desc = req.desc
+    x0s = _per_lane(x0s, "x0s", desc.loop.n_w, "x_t, v_t, x_p, v_p, observer states, amplifier")
     counts = {k: len(v) for k, v in (("x0s", x0s), ("params", params)) if v is not None}
     if n is not None:
         if not isinstance(n, (int, np.integer)) or isinstance(n, bool):
@@ -155,91 +148,113 @@ def simulate_many(
     N = next(iter(counts.values()))
     if N < 1:
         raise InputError(f"n: the number of trajectories must be >= 1, got {N}")
-    if reference == "raster":
-        check_raster_voltage(model)
-    if reference is not None:
-        u_max = saturation_bound(model, reference) if sc.observer else np.full(3, np.inf)
-        params = np.tile(reference_parameters(model, reference, u_max), (N, 1))
+    if req.reference is not None:
+        u_max = saturation_bound(req.model, req.reference) if req.observer else np.full(3, np.inf)
+        params = np.tile(reference_parameters(req.model, req.reference, u_max), (N, 1))
     if x0s is None:
         x0s = np.tile(desc.x0, (N, 1))
+    return x0s, params
 
+
+@dataclass
+class _State:
+    """The lanes' state across the C calls, in the C layout (entry k of lane l at k * N + l):
+    x (n_w, N), p (n_p, N), status, peaks, counts, accepted steps and fault steps."""
+
+    x: np.ndarray
+    p: np.ndarray
+    status: np.ndarray
+    peaks: np.ndarray
+    saturated: np.ndarray
+    steps: np.ndarray
+    fault_step: np.ndarray
+
+    @classmethod
+    def start(cls, x0s: np.ndarray, params: np.ndarray) -> _State:
+        N = len(x0s)
+        return cls(np.ascontiguousarray(x0s.T), np.ascontiguousarray(params.T), np.zeros(N, dtype=np.intc),
+                   np.zeros((abi.PEAKS.size, N)), np.zeros((abi.SATURATED.size, N), dtype=np.int64),
+                   np.zeros(N, dtype=np.int64), np.full(N, -1, dtype=np.int64))
+
+
+def _run(req: RunRequest, x0s: np.ndarray, params: np.ndarray) -> Ensemble:
     wall0 = time.perf_counter()
-    built = ensure_built(desc, force=force, target="ensemble")
-    h_stable, _ = stable_step(desc, integrator)
-    if dt > h_stable and not force:
-        raise InputError(f"dt: {dt:g} s is beyond the stability bound of {integrator} on this closed loop "
-                         f"(largest stable step {h_stable:.4g} s); use a smaller dt, another integrator, or force")
-    run = _bind(ctypes.CDLL(str(built.lib)), c_name(scenario))
-    n_steps = int(round(t_end / dt))
-    limits = abi.LIMITS.vector(contact_gap=opts.contact_gap, state_bound=opts.state_bound)
+    built = ensure_built(req.desc, force=req.force, target="ensemble")
+    run = _bind(ctypes.CDLL(str(built.lib)), c_name(req.scenario))
+    st = _State.start(x0s, params)
+    parts = _drive(req, run, st)
+    wall = time.perf_counter() - wall0
+    peaks, saturated = st.peaks, st.saturated
+    out = Ensemble(
+        status=[SimStatus(int(s)) for s in st.status], steps=st.steps, fault_step=st.fault_step, x_final=st.x.T.copy(),
+        x0=np.array(x0s, dtype=float), params=np.array(params, dtype=float),
+        peak_abs_e1=peaks[abi.PEAKS.slice("e1")].T.copy(), peak_abs_u=peaks[abi.PEAKS.slice("u")].T.copy(),
+        peak_abs_f_ts=peaks[abi.PEAKS.offset("f_ts")].copy(), saturated_steps=saturated[abi.SATURATED.slice("law")].T.copy(),
+        amplifier_saturated_steps=saturated[abi.SATURATED.slice("amp")].T.copy(),
+        slew_limited_steps=saturated[abi.SATURATED.slice("slew")].T.copy(), wall_s=wall)
+    if req.record_every is not None:
+        out.t = np.concatenate([q[0] for q in parts])
+        out.x = np.concatenate([q[1] for q in parts]).transpose(2, 0, 1).copy()
+        out.u = np.concatenate([q[2] for q in parts]).transpose(2, 0, 1).copy()
+        out.f_ts = np.concatenate([q[3] for q in parts]).T.copy()
+    sc = req.model.scenario(req.scenario)
+    out.meta = {
+        "scenario": req.scenario, "controller": sc.controller, "model_file": req.model.name,
+        "model_sha256": req.model.sha256, "code_sha256": built.code_sha256, "observer": sc.observer,
+        "reference": req.reference, "n": len(x0s), "dt": req.dt, "t_end": req.n_steps * req.dt, "steps": req.n_steps,
+        "integrator": req.integrator, "record_every": req.record_every, "largest_stable_step": req.h_stable,
+        "units": {"dt": "s", "t_end": "s", "largest_stable_step": "s"},
+        "steps_per_s": float(st.steps.sum() / wall) if wall > 0 else float("inf"),
+    }
+    return out
+
+
+def _drive(req: RunRequest, run, st: _State) -> list[tuple]:
+    """The C calls, CHUNK_STEPS steps each (whole recording periods), updating ``st``;
+    the recorded parts (t, x, u, f_ts) when the request records rows."""
+    n_w, n_p, n_u, N = req.desc.loop.n_w, abi.P.size, N_U, st.x.shape[1]
+    n_steps = req.n_steps
     stages = max(len(m.tableau.c) for m in INTEGRATORS if m.explicit)
     work = np.empty(n_w * N + ((3 + stages) * n_w + n_p + n_u + 7) * BLOCK)
-    x = np.ascontiguousarray(x0s.T)  # (n_w, N): the C layout, entry k of lane l at k * N + l
-    p_soa = np.ascontiguousarray(params.T)
-    status = np.zeros(N, dtype=np.intc)
-    peaks = np.zeros((abi.PEAKS.size, N))
-    saturated = np.zeros((abi.SATURATED.size, N), dtype=np.int64)
-    steps = np.zeros(N, dtype=np.int64)
-    fault_step = np.full(N, -1, dtype=np.int64)
-    rec = record_every is not None
-    every = int(record_every) if rec else max(1, n_steps)
+    rec = req.record_every is not None
+    every = int(req.record_every) if rec else max(1, n_steps)
     chunk = max(1, CHUNK_STEPS // every) * every
     parts, done, bar = [], 0, None
-    if progress and n_steps > chunk:
+    if req.progress and n_steps > chunk:
         from tqdm import tqdm  # noqa: PLC0415
 
         bar = tqdm(total=n_steps, unit="step", unit_scale=True, file=sys.stderr, leave=False)
     # a first call of 0 steps checks and folds the start points, and tells a fault at the
     # start (fault step 0) from one at the first step
     for k, m in enumerate([0, *[min(chunk, n_steps - s) for s in range(0, n_steps, chunk)]]):
-        before = status.copy()
+        before = st.status.copy()
         rows = m // every + 2 if rec else 0
         rt, rx, ru, rf = (np.empty(rows), np.empty((rows, n_w, N)), np.empty((rows, n_u, N)),
                           np.empty((rows, N))) if rec else (None,) * 4
         xf, sd = np.empty((n_w, N)), np.zeros(N, dtype=np.int64)
-        lanes = abi.fill(abi.LANES, False, n_lanes=N, x0=_ptr(x), p=_ptr(p_soa), limits=_ptr(limits), resume=int(k > 0))
-        opt = abi.fill(abi.FIXED, False, step0=done, dt=float(dt), n_steps=m, integrator=INTEGRATOR_ID[integrator],
-                       record_every=every)
+        lanes = abi.fill(abi.LANES, False, n_lanes=N, x0=_ptr(st.x), p=_ptr(st.p), limits=_ptr(req.limits),
+                         resume=int(k > 0))
+        opt = abi.fill(abi.FIXED, False, step0=done, dt=float(req.dt), n_steps=m,
+                       integrator=INTEGRATOR_ID[req.integrator], record_every=every)
         out_rows = abi.fill(abi.LANE_ROWS, False, rec_t=_ptr(rt), rec_x=_ptr(rx), rec_u=_ptr(ru), rec_f=_ptr(rf),
-                            max_rows=rows, n_rows=0, x_final=_ptr(xf), steps_done=_ptr(sd, _L), status=_ptr(status, _I),
-                            peaks=_ptr(peaks), saturated=_ptr(saturated, _L))
+                            max_rows=rows, n_rows=0, x_final=_ptr(xf), steps_done=_ptr(sd, _L),
+                            status=_ptr(st.status, _I), peaks=_ptr(st.peaks), saturated=_ptr(st.saturated, _L))
         code = run(ctypes.byref(lanes), ctypes.byref(opt), ctypes.byref(out_rows), _ptr(work))
         if code != SimStatus.OK:
             raise InputError(f"simulate_many: the C loop refused its arguments ({SimStatus(code).short})")
-        new = (before == SimStatus.OK) & (status != SimStatus.OK)
-        fault_step[new] = done + sd[new] + (1 if k > 0 else 0)
-        steps[before == SimStatus.OK] += sd[before == SimStatus.OK]
-        x = np.where((before == SimStatus.OK)[None, :], xf, x)
+        ok = before == SimStatus.OK
+        new = ok & (st.status != SimStatus.OK)
+        st.fault_step[new] = done + sd[new] + (1 if k > 0 else 0)
+        st.steps[ok] += sd[ok]
+        st.x = np.where(ok[None, :], xf, st.x)
         if rec:
-            r = out_rows.n_rows
-            keep = slice(0 if k == 0 else 1, r)  # a continued call's first row repeats the last one
+            keep = slice(0 if k == 0 else 1, out_rows.n_rows)  # a continued call's first row repeats the last one
             parts.append((rt[keep], rx[keep], ru[keep], rf[keep]))
         done += m
         if bar is not None:
             bar.update(m)
-        if not (status == SimStatus.OK).any():
+        if not (st.status == SimStatus.OK).any():
             break
     if bar is not None:
         bar.close()
-    wall = time.perf_counter() - wall0
-    out = Ensemble(
-        status=[SimStatus(int(s)) for s in status], steps=steps, fault_step=fault_step, x_final=x.T.copy(),
-        x0=np.array(x0s, dtype=float), params=np.array(params, dtype=float),
-        peak_abs_e1=peaks[abi.PEAKS.slice("e1")].T.copy(), peak_abs_u=peaks[abi.PEAKS.slice("u")].T.copy(),
-        peak_abs_f_ts=peaks[abi.PEAKS.offset("f_ts")].copy(), saturated_steps=saturated[abi.SATURATED.slice("law")].T.copy(),
-        amplifier_saturated_steps=saturated[abi.SATURATED.slice("amp")].T.copy(),
-        slew_limited_steps=saturated[abi.SATURATED.slice("slew")].T.copy(), wall_s=wall)
-    if rec:
-        t = np.concatenate([q[0] for q in parts])
-        out.t = t
-        out.x = np.concatenate([q[1] for q in parts]).transpose(2, 0, 1).copy()
-        out.u = np.concatenate([q[2] for q in parts]).transpose(2, 0, 1).copy()
-        out.f_ts = np.concatenate([q[3] for q in parts]).T.copy()
-    out.meta = {
-        "scenario": scenario, "controller": sc.controller, "model_file": model.name, "model_sha256": model.sha256,
-        "code_sha256": built.code_sha256, "observer": sc.observer, "reference": reference, "n": N, "dt": dt,
-        "t_end": n_steps * dt, "steps": n_steps, "integrator": integrator, "record_every": record_every,
-        "largest_stable_step": h_stable, "units": {"dt": "s", "t_end": "s", "largest_stable_step": "s"},
-        "steps_per_s": float(steps.sum() / wall) if wall > 0 else float("inf"),
-    }
-    return out
+    return parts
