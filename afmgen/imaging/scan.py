@@ -23,7 +23,8 @@ from afmgen.errors import InputError
 from afmgen.imaging.dilation import dilate, footprint_radius
 from afmgen.imaging.samples import Sample
 from afmgen.physics.model import raster_voltage_need, shortest_line_period
-from afmgen.run.runtime import Result, saturation_bound, simulate
+from afmgen.run.request import resolve
+from afmgen.run.runtime import Result, run, saturation_bound
 from afmgen.spec.types import ModelFile
 
 CHANNELS = {  # name -> (unit, title)
@@ -139,24 +140,12 @@ def scan(model: ModelFile, scenario: str, sample: Sample, size, pixels, line_rat
     geometry = (sample.x0, sample.y0 + pl["y_mid"], sample.dx, sample.dy)  # in the loop's coordinates
     u_max = saturation_bound(model, "zero") if sc.observer else np.full(3, np.inf)
     p = abi.p_vector([pl["X"] / 2, pl["T"], pl["Y"] / pl["M"]], u_max, model.amplifier.u_max, settle=pl["settle"])
-    res = simulate(model, scenario, t_end=pl["rows"] * pl["k"] * pl["dt"], dt=pl["dt"], record_every=pl["k"],
-                   progress=progress, force=force, scan=(mode, grid, geometry, p), integrator=integrator)
+    req = resolve(model, scenario, t_end=pl["rows"] * pl["k"] * pl["dt"], dt=pl["dt"], record_every=pl["k"],
+                  progress=progress, force=force, scan=(mode, grid, geometry, p), integrator=integrator)
+    res = run(req)
     if len(res.t) != pl["rows"] + 1:
         raise InputError(f"scan: the loop recorded {len(res.t)} rows for {pl['rows'] + 1} pixel times")
-    under = surface_at(grid, geometry, res.x[:, 0], res.x[:, 1])  # the surface under the tip at every row
-    f_meas = res.arrays()["f_hat"] if sc.observer else res.f_ts  # what the force loop reads [N]
-    chans = {"z_piezo": res.x[:, 8], "force": res.f_ts, "u_z": res.u[:, 2]}
-    if mode == "gap":
-        chans["topography"] = under[0]  # z* = the surface under the tip
-        chans["error"] = res.x[:, 2] - under[0]  # the gap's error: tip height above the surface it should hold
-    else:
-        sec = model.scan
-        e_f = np.clip(f_meas - sec.force_setpoint, -sec.force_error_limit, sec.force_error_limit)
-        chans["topography"] = res.x[:, -1] + sec.k_p * e_f  # z* = zeta + k_p e
-        chans["error"] = f_meas - sec.force_setpoint
-    if sc.observer:
-        chans["f_hat"] = f_meas
-        chans["xhat_tz"] = res.arrays()["xhat_t"][:, 2]
+    chans = _row_channels(model, sc.observer, mode, res, surface_at(grid, geometry, res.x[:, 0], res.x[:, 1]))
     order = ["topography", "z_piezo", "error", "force", "u_z", "f_hat", "xhat_tz"]
     channels = {n: np.stack([chans[n][pl["trace"]], chans[n][pl["retrace"]]]) for n in order if n in chans}
     units = {n: CHANNELS[n][0] for n in channels}
@@ -182,3 +171,22 @@ def scan(model: ModelFile, scenario: str, sample: Sample, size, pixels, line_rat
 
     frame.metrics = frame_metrics(frame)
     return frame
+
+
+def _row_channels(model: ModelFile, observer: str | None, mode: str, res: Result, under: np.ndarray) -> dict:
+    """The channels at every recorded row of the frame's run (``under``: the surface
+    under the tip, (3, rows))."""
+    f_meas = res.arrays()["f_hat"] if observer else res.f_ts  # what the force loop reads [N]
+    chans = {"z_piezo": res.x[:, 8], "force": res.f_ts, "u_z": res.u[:, 2]}
+    if mode == "gap":
+        chans["topography"] = under[0]  # z* = the surface under the tip
+        chans["error"] = res.x[:, 2] - under[0]  # the gap's error: tip height above the surface it should hold
+    else:
+        sec = model.scan
+        e_f = np.clip(f_meas - sec.force_setpoint, -sec.force_error_limit, sec.force_error_limit)
+        chans["topography"] = res.x[:, -1] + sec.k_p * e_f  # z* = zeta + k_p e
+        chans["error"] = f_meas - sec.force_setpoint
+    if observer:
+        chans["f_hat"] = f_meas
+        chans["xhat_tz"] = res.arrays()["xhat_t"][:, 2]
+    return chans
