@@ -171,6 +171,17 @@ def _firmware_options(float32: bool, delay, noise, adc, seed) -> _Options:
     return _Options(bool(float32), delay, dict(noise or {}), adc, seed)
 
 
+@dataclass(frozen=True, eq=False)
+class _Loop:
+    """The run objects of a sampled run: the measured channels, the plant's substeps per
+    sample, the controller's bound u_max (3,) V and the run-time parameters p."""
+
+    channels: list[str]
+    substeps: int
+    u_max: np.ndarray
+    p: np.ndarray
+
+
 @dataclass
 class _Rows:
     """The rows of a sampled run as the driver wrote them, the final status and the samples done."""
@@ -215,7 +226,7 @@ def _run(req: RunRequest, fw: _Options) -> Result:
     cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in got.rows.items()}
     t = cat["t"]
     ref = np.column_stack(raster_reference(t, *abi.reference(p), np)) if len(t) else np.zeros((0, 6))
-    meta = _meta(req, fw, built.code_sha256, chan, substeps, u_max, p, got, now)
+    meta = _meta(req, fw, built.code_sha256, _Loop(chan, substeps, u_max, p), got, now)
     meta["flags"] += _regulation_flags(model, verdict, now["counts"][CtrlStatus.SATURATED], got.done + 1,
                                        now["peaks"][abi.PEAKS.slice("e1")],
                                        np.abs(cat["x"][0, 0:3] - ref[0, 0:3]) if len(t) else np.zeros(3))
@@ -279,9 +290,9 @@ def _point(lib: _Lib, handle: int, n_xa: int, n_y: int) -> dict:
             "peaks": peaks, "counts": counts, "counts_layout": counts_layout}
 
 
-def _meta(req: RunRequest, fw: _Options, code_sha256: str, chan: list[str], substeps: int, u_max: np.ndarray,
-          p: np.ndarray, got: _Rows, now: dict) -> dict:
+def _meta(req: RunRequest, fw: _Options, code_sha256: str, loop: _Loop, got: _Rows, now: dict) -> dict:
     model, sc, desc, Ts, done = req.model, req.model.scenario(req.scenario), req.desc, req.Ts, got.done
+    chan, substeps, u_max, p = loop.channels, loop.substeps, loop.u_max, loop.p
     peaks, counts, layout = now["peaks"], now["counts"], now["counts_layout"]
     adc = fw.adc
     substep_points = max(done * substeps, 1)
