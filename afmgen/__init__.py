@@ -14,7 +14,7 @@ The public Python API (documented in docs/api.md)::
     files = afmgen.generate(model, "nonlinear")                  # {file name: text}
     checked = afmgen.verify(model)
 
-The stages, one subpackage each, in the direction data flows: ``spec`` (model file ->
+The stages, one subpackage each, in the direction data flows: ``modelfile`` (model file ->
 typed model), ``physics`` (model and observer equations), ``design`` (laws, loop,
 sampled-data design, the scenario description), ``codegen`` (description -> C and
 Python files), ``run`` (build, C loop, numpy loop), ``verify`` and ``report``
@@ -26,10 +26,10 @@ __version__ = "0.1.0"
 # name -> module that defines it; imported on first use, so that `import afmgen` (and
 # the command line) stays fast and the stages import each other in one direction only.
 _API = {
-    "load_model": "afmgen.spec",
-    "parse_model": "afmgen.spec",
-    "with_changes": "afmgen.spec",
-    "ModelFile": "afmgen.spec",
+    "load_model": "afmgen.modelfile",
+    "parse_model": "afmgen.modelfile",
+    "with_changes": "afmgen.modelfile",
+    "ModelFile": "afmgen.modelfile",
     "describe": "afmgen.design",
     "Description": "afmgen.design",
     "simulate": "afmgen.run.runtime",
@@ -38,9 +38,9 @@ _API = {
     "summary": "afmgen.report.summary",
     "simulate_many": "afmgen.run.ensemble",
     "Ensemble": "afmgen.run.ensemble",
-    "simulate_sampled": "afmgen.run.sampled",
+    "simulate_sampled": "afmgen.run.firmware_loop",
     "scan": "afmgen.imaging",
-    "Adc": "afmgen.run.sampled",
+    "Adc": "afmgen.run.firmware_loop",
     "generate": "afmgen.codegen",
     "write_tree": "afmgen.codegen",
     "verify": "afmgen.verify",

@@ -15,7 +15,7 @@ Every layout, every struct and every exported function is a record here:
 * :class:`Function`: an exported C function (return type and typed arguments); the
   headers print its prototype and :func:`bind` sets ctypes' ``argtypes`` from it.
 
-The status codes and integrator ids are ``afmgen.spec.facts``'; ``design.json`` carries
+The status codes and integrator ids are ``afmgen.modelfile.facts``'; ``design.json`` carries
 :func:`describe_abi` so that a firmware or FMU user can read the layouts.
 
 Members marked ``scan`` exist only in an imaging loop's build (the sample's grid).

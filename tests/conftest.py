@@ -12,7 +12,7 @@ def _scenario_table():
     """The scenarios of the thesis model file, in its order: all of them, those with state
     feedback (no observer) and those with output feedback (an observer). Every test file
     takes its scenario lists from here (`from conftest import SCENARIOS`)."""
-    from afmgen.spec.schema import load_model
+    from afmgen.modelfile.schema import load_model
 
     scenarios = load_model().scenarios
     return (list(scenarios), [n for n, s in scenarios.items() if s.observer is None],
@@ -38,7 +38,7 @@ def run_cli(args, capsys):
 
 @pytest.fixture(scope="session")
 def model():
-    from afmgen.spec.schema import load_model
+    from afmgen.modelfile.schema import load_model
 
     return load_model()
 

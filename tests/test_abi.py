@@ -41,7 +41,7 @@ from afmgen.codegen.sim import sources
 from afmgen.design import describe
 from afmgen.run.ensemble import simulate_many
 from afmgen.run.runtime import simulate
-from afmgen.spec.schema import load_model
+from afmgen.modelfile.schema import load_model
 
 m = load_model()
 out = {"np": abi.P.size, "nctl": abi.CTL.size}
@@ -95,7 +95,7 @@ def test_the_ctypes_structures_are_the_c_structs(tmp_path):
     from afmgen.codegen.sim import sources
     from afmgen.design import describe
     from afmgen.run.build import compiler
-    from afmgen.spec.schema import load_model
+    from afmgen.modelfile.schema import load_model
 
     files = sources(describe(load_model(), "nonlinear"))
     for name, text in files.items():

@@ -11,10 +11,11 @@ import pytest
 from afmgen import abi
 from afmgen.design.description import describe
 from afmgen.errors import InputError
+from afmgen.design import matfun
 from afmgen.run import adaptive as ad
 from afmgen.run import runtime
 from afmgen.run.runtime import reference_parameters, simulate, simulator
-from afmgen.spec.facts import SimStatus
+from afmgen.modelfile.facts import SimStatus
 
 
 def _run(model, scenario, integrator, t_out, rtol, atol_m, ctl=None, x0=None, limits=None, **kw):
@@ -107,7 +108,7 @@ def test_etd_tables_match_the_matrix_exponential(model):
     J = describe(model, "combined-hgo").loop.J
     idx = axis_blocks(J)[2]
     A = J[np.ix_(idx, idx)]
-    lad = ad._ladder_block(A, 5e-7, ad.n_levels(5e-7))
+    lad = matfun.ladder(A, 5e-7, ad.n_levels(5e-7))
     with mp.workdps(40):
         for lev in (0, 12, 30):
             h = 5e-7 * 2.0**-lev
@@ -121,7 +122,7 @@ def test_etd_tables_match_the_matrix_exponential(model):
 
 def _ladder_in_mpmath_matrices(A, span, levels):
     """The ladder as mpmath's matrices compute it: all the Taylor terms, every operation
-    rounded by mpmath (the reference of ad._ladder_block's integer matrices)."""
+    rounded by mpmath (the reference of matfun.ladder's integer matrices)."""
     import math
 
     import scipy.linalg as sla
@@ -133,13 +134,13 @@ def _ladder_in_mpmath_matrices(A, span, levels):
     h_f = span / 2.0**levels
     norm = float(np.abs(As).sum(axis=0).max()) * h_f
     extra = max(0, math.ceil(math.log2(norm / 0.05))) if norm > 0.05 else 0
-    with mp.workdps(ad._DPS):
+    with mp.workdps(matfun._DPS):
         I = mp.eye(n)
         Z = mp.matrix(As.tolist()) * (mp.mpf(h_f) / mp.mpf(2) ** extra)
         powers = [I]
-        for _ in range(ad._TAYLOR_TERMS):
+        for _ in range(matfun._TAYLOR_TERMS):
             powers.append(powers[-1] * Z)
-        phi = [sum((powers[j] / mp.factorial(j + k) for j in range(ad._TAYLOR_TERMS)), mp.zeros(n, n)) for k in (1, 2, 3)]
+        phi = [sum((powers[j] / mp.factorial(j + k) for j in range(matfun._TAYLOR_TERMS)), mp.zeros(n, n)) for k in (1, 2, 3)]
         E = I + Z * phi[0]
         for lev in range(levels + extra, -1, -1):
             if lev <= levels:
@@ -164,7 +165,7 @@ def test_ladder_is_mpmaths_arithmetic(model, scenario, which, axis, levels):
     idx = axis_blocks(M)[axis]
     A = np.ascontiguousarray(M[np.ix_(idx, idx)])
     levels = ad.n_levels(5e-7) if levels is None else levels
-    got = ad._ladder_block(A, 5e-7, levels)
+    got = matfun.ladder(A, 5e-7, levels)
     want = _ladder_in_mpmath_matrices(A, 5e-7, levels)
     assert np.array_equal(got.view(np.int64), want.view(np.int64))
 

@@ -13,7 +13,7 @@ from conftest import ROOT, run_cli
 from afmgen.errors import InputError
 from afmgen.run.numpy_loop import closed_loop, rk4
 from afmgen.run.runtime import reference_parameters, simulate
-from afmgen.spec import parse_model, with_changes
+from afmgen.modelfile import parse_model, with_changes
 
 TEXT = (ROOT / "models" / "thesis.toml").read_text()
 

@@ -118,7 +118,7 @@ def test_generating_a_scenario_solves_its_design_once(model, monkeypatch):
     controller reuses that design."""
     from afmgen.design import description as Dd
     from afmgen.design import laws as L
-    from afmgen.spec import with_changes
+    from afmgen.modelfile import with_changes
 
     fresh = with_changes(model, {("plant", "A_H"): model.plant.A_H}, "same values, new hash")
     calls = []
@@ -141,8 +141,8 @@ def _macros(text):
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_generated_code_states_the_facts(model, scenario, tmp_path):
     """Status codes and integrator ids of the generated headers and wrapper are those of
-    afmgen.spec.facts, and afmgen.run.runtime's texts cover every fault."""
-    from afmgen.spec import facts
+    afmgen.modelfile.facts, and afmgen.run.runtime's texts cover every fault."""
+    from afmgen.modelfile import facts
     from afmgen.codegen import c_name
     from afmgen.run.runtime import STATUS_TEXT
 

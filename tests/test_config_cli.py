@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from afmgen.spec.schema import load_model, parse_model
+from afmgen.modelfile.schema import load_model, parse_model
 from afmgen.errors import InputError
 from afmgen.paths import DEFAULT_MODEL
 from conftest import run_cli

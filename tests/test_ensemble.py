@@ -39,7 +39,7 @@ def _lanes(model):
 @pytest.mark.parametrize("integrator", ["rk4", "heun"])
 def test_every_lane_equals_its_single_run_bit_for_bit(model, single, integrator):
     from afmgen.run.ensemble import simulate_many
-    from afmgen.spec.facts import SimStatus
+    from afmgen.modelfile.facts import SimStatus
 
     x0s, params = _lanes(model)
     ens = simulate_many(model, "nonlinear", x0s=x0s, params=params, t_end=STEPS * DT, dt=DT, integrator=integrator,
@@ -63,7 +63,7 @@ def test_every_lane_equals_its_single_run_bit_for_bit(model, single, integrator)
 def test_a_faulting_lane_stops_and_the_others_are_unaffected(model, single):
     from afmgen.design.description import describe
     from afmgen.run.ensemble import simulate_many
-    from afmgen.spec.facts import SimStatus
+    from afmgen.modelfile.facts import SimStatus
 
     x0s, params = _lanes(model)
     z_b = describe(model, "nonlinear").z_b

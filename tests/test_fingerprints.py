@@ -111,7 +111,7 @@ def test_toolchain_record_names_what_the_results_depend_on():
 
 def record() -> None:
     """Write the fingerprints and the toolchain they were recorded on."""
-    from afmgen.spec.schema import load_model
+    from afmgen.modelfile.schema import load_model
 
     model = load_model()
     for scenario in SCENARIOS:

@@ -15,15 +15,15 @@ import scipy.linalg as sla
 
 from afmgen.codegen.render import c_literal
 from afmgen.design import describe
-from afmgen.design import sampled as fw
+from afmgen.design import firmware as fw
 from afmgen.design.laws import fts_slope
 from afmgen.tools import fwcheck as fc
-from afmgen.spec.schema import with_changes
+from afmgen.modelfile.schema import with_changes
 from afmgen.errors import InputError
 from afmgen.run.numpy_loop import rk4
 from afmgen.run.runtime import simulate
 from afmgen.design.stability import eigenvalues
-from afmgen.spec.facts import CtrlStatus
+from afmgen.modelfile.facts import CtrlStatus
 from conftest import SCENARIOS, STATE_FEEDBACK
 
 STABLE_IN_FLOAT = [s for s in SCENARIOS if s != "cascaded-ehgo"]  # the cascade's float loop is not (test below)

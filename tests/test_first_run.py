@@ -56,13 +56,13 @@ def test_a_warm_first_run_imports_no_design_package_and_repeats_the_result(tmp_p
 
 
 def _variant(model, label):
-    from afmgen.spec.schema import with_changes
+    from afmgen.modelfile.schema import with_changes
 
     return with_changes(model, {("plant", "A_H"): model.plant.A_H * 1.0001}, label)
 
 
 def test_a_continuous_run_on_a_fresh_cache_never_designs_the_firmware(model, tmp_path, monkeypatch):
-    import afmgen.design.sampled as S
+    import afmgen.design.firmware as S
     from afmgen.design.description import describe
     from afmgen.run.runtime import simulate
 
@@ -93,7 +93,7 @@ def test_a_stale_record_is_never_read(tmp_path, monkeypatch, fresh_memos):
     import afmgen.run.record as R
     from afmgen.design.description import describe
     from afmgen.run.derived import entry
-    from afmgen.spec.schema import load_model
+    from afmgen.modelfile.schema import load_model
 
     monkeypatch.setenv("AFMGEN_CACHE_DIR", str(tmp_path / "cache"))
     path = tmp_path / "model.toml"
@@ -139,9 +139,9 @@ def test_the_key_of_a_record_covers_what_decides_it(model):
 def test_the_tables_precision_is_mpmaths():
     import mpmath
 
-    from afmgen.run import adaptive as ad
+    from afmgen.design import matfun
 
-    assert ad._PREC == mpmath.libmp.dps_to_prec(ad._DPS)
+    assert matfun._PREC == mpmath.libmp.dps_to_prec(matfun._DPS)
 
 
 def test_installed_versions_are_the_packages_own():
@@ -177,7 +177,7 @@ def test_reference_breaks_are_the_sorted_unique_corners(settle):
 
 
 def test_a_closed_loop_fmu_never_designs_the_firmware(model, tmp_path, monkeypatch):
-    import afmgen.design.sampled as S
+    import afmgen.design.firmware as S
     from afmgen.design.description import describe
     from afmgen.fmu import export
 

@@ -27,7 +27,7 @@ from fmpy.validation import validate_fmu
 
 import afmgen
 from afmgen import abi
-from afmgen.run.sampled import simulate_sampled
+from afmgen.run.firmware_loop import simulate_sampled
 from afmgen import fmu as F
 from afmgen.design.loop import plant_linear
 from afmgen.run.runtime import reference_parameters, saturation_bound

@@ -153,7 +153,7 @@ def test_balance_is_lapacks_balancing():
     the loops' Jacobians and on badly scaled random matrices."""
     from afmgen.design import describe
     from afmgen.exact import balance
-    from afmgen.spec.schema import load_model
+    from afmgen.modelfile.schema import load_model
 
     model = load_model()
     mats = [describe(model, s).loop.L for s in model.scenarios] + list(_random_matrices(7, 200))
@@ -220,8 +220,8 @@ def test_powers_are_rounded_once():
 
 _DLQR_PROBE = """
 from afmgen.design import describe
-from afmgen.design.sampled import ONE_MEGAHERTZ
-from afmgen.spec.schema import load_model, with_changes
+from afmgen.design.firmware import ONE_MEGAHERTZ
+from afmgen.modelfile.schema import load_model, with_changes
 m = with_changes(load_model(), ONE_MEGAHERTZ, "1 MHz")
 for s in ("nonlinear", "combined-hgo"):
     it = describe(m, s).firmware.internal
@@ -247,7 +247,7 @@ def test_dlqr_gain_agrees_with_scipy():
     import mpmath as mp
 
     from afmgen import exact
-    from afmgen.design.sampled import _dlqr_mp
+    from afmgen.design.firmware import _dlqr_mp
 
     rng = np.random.default_rng(11)
     for _ in range(5):
@@ -271,7 +271,7 @@ def test_exact_law_matrix_is_the_casadi_jacobian_to_rounding(model, controller, 
 
     from afmgen.design.laws import DESIGNERS
     from afmgen.design.loop import CASADI_OPS, law_matrix
-    from afmgen.spec.schema import with_changes
+    from afmgen.modelfile.schema import with_changes
 
     if controller != "pd":
         model = with_changes(model, {("controller", controller, "composite"): composite}, composite)
@@ -321,7 +321,7 @@ for n in ("exp", "log", "log10", "power", "sum", "dot", "einsum", "matmul", "kro
     setattr(np, n, wrap("np." + n, getattr(np, n)))
 
 from afmgen.codegen import generate
-from afmgen.spec.schema import load_model
+from afmgen.modelfile.schema import load_model
 
 m = load_model()
 bad = [f"{s}/{n}" for s in m.scenarios for n, t in generate(m, s).items() if (Path(sys.argv[1]) / s / n).read_text() != t]

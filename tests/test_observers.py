@@ -166,7 +166,7 @@ def test_cli_refuses_an_unstable_step(capsys):
 def test_literal_observers_are_refused_as_unstable(scenario):
     """As printed (literal = true), both output-feedback loops are unstable at the origin;
     the run is refused with the spectral abscissa unless forced."""
-    from afmgen.spec.schema import parse_model
+    from afmgen.modelfile.schema import parse_model
     from afmgen.paths import DEFAULT_MODEL
 
     text = DEFAULT_MODEL.read_text().replace("literal = false", "literal = true")

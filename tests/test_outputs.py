@@ -17,7 +17,7 @@ from afmgen.paths import DEFAULT_MODEL, GENERATED_DIR
 from afmgen.run import runtime
 from afmgen.report.summary import line_tracking, summary
 from afmgen.run.runtime import simulate, write_npz
-from afmgen.spec import facts, parse_model, with_changes
+from afmgen.modelfile import facts, parse_model, with_changes
 
 TEXT = DEFAULT_MODEL.read_text()
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror"]

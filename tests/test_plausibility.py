@@ -11,7 +11,7 @@ import pytest
 import afmgen
 from afmgen.errors import InputError
 from afmgen.paths import DEFAULT_MODEL, GENERATED_DIR
-from afmgen.spec.schema import load_model, parse_model
+from afmgen.modelfile.schema import load_model, parse_model
 from conftest import run_cli
 
 TEXT = DEFAULT_MODEL.read_text()
@@ -134,10 +134,10 @@ def no_work(monkeypatch):
     def boom(*args, **kwargs):
         raise AssertionError("the command computed before checking its output folder")
 
-    import afmgen.spec
+    import afmgen.modelfile
     import afmgen.tools.bench
     import afmgen.verify.check
-    monkeypatch.setattr(afmgen.spec, "load_model", boom)
+    monkeypatch.setattr(afmgen.modelfile, "load_model", boom)
     monkeypatch.setattr(afmgen.verify.check, "verify", boom)
     monkeypatch.setattr(afmgen.tools.bench, "main", boom)
 
@@ -235,11 +235,11 @@ def test_generate_writes_generated_in_the_current_folder(tmp_path, capsys, monke
 
 def test_default_verify_and_report_folders_are_in_the_current_folder(tmp_path, capsys, monkeypatch, model):
     import afmgen.report.document
-    import afmgen.spec
+    import afmgen.modelfile
     import afmgen.verify.check
 
     seen = {}
-    monkeypatch.setattr(afmgen.spec, "load_model", lambda path=None: model)
+    monkeypatch.setattr(afmgen.modelfile, "load_model", lambda path=None: model)
     monkeypatch.setattr(afmgen.verify.check, "verify", lambda *a, **k: SimpleNamespace(passed=True, failing=lambda kind=None: [], ids=lambda: []))
     monkeypatch.setattr(afmgen.verify.check, "table", lambda result: "")
     monkeypatch.setattr(afmgen.verify.check, "write", lambda result, out: seen.setdefault("verify", out) / "report.md")

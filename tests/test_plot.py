@@ -15,7 +15,7 @@ from afmgen.physics.model import initial_state, raster_reference
 from afmgen.report import analysis as A
 from afmgen.report import figures as F
 from afmgen.report import plot as P
-from afmgen.spec.schema import parse_model
+from afmgen.modelfile.schema import parse_model
 from afmgen.paths import DEFAULT_MODEL
 from conftest import OUTPUT_FEEDBACK, SCENARIOS, STATE_FEEDBACK, run_cli
 

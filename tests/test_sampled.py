@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from conftest import ROOT, run_cli
 
-import afmgen.run.sampled as smp
+import afmgen.run.firmware_loop as smp
 from afmgen.errors import InputError, SimulationFault
 from afmgen.run.runtime import simulate, write_npz
-from afmgen.run.sampled import Adc, simulate_sampled
-from afmgen.spec import with_changes
+from afmgen.run.firmware_loop import Adc, simulate_sampled
+from afmgen.modelfile import with_changes
 from afmgen.tools import fwcheck as fc
 
 E0 = 3e-9  # m, the initial tip error of Table 3.2 on every axis

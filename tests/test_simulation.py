@@ -130,7 +130,7 @@ def test_divergence_mid_run_is_a_fault(model):
     """Euler far above its stability bound blows up; the loop stops at the first bad step
     (the z axis crosses the surface first) and keeps the finite rows before it. The
     amplifier is unbounded here, as in the thesis: a 10 V range slows the growth."""
-    from afmgen.spec import with_changes
+    from afmgen.modelfile import with_changes
 
     unbounded = with_changes(model, {("amplifier", "u_max"): float("inf")}, "unbounded amplifier")
     with pytest.raises(SimulationFault) as info:
@@ -163,7 +163,7 @@ def test_concurrent_builds_agree(model, tmp_path):
     """Two processes building the same scenario into an empty cache get the same library:
     one compiles it, the other waits on the entry's lock and reads it (afmgen.cache)."""
     code = (
-        "from afmgen.spec import load_model; from afmgen.design import describe; from afmgen.run.build import ensure_built;"
+        "from afmgen.modelfile import load_model; from afmgen.design import describe; from afmgen.run.build import ensure_built;"
         "b = ensure_built(describe(load_model(), 'pd')); print(b.code_sha256, b.lib, b.cached)"
     )
     env = {"AFMGEN_CACHE_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"}

@@ -20,7 +20,7 @@ from afmgen.run.build import cache_key
 from afmgen.run.derived import cache_root
 from afmgen.run.metrics import composite_cost, settling_time
 from afmgen.run.runtime import simulate
-from afmgen.spec.schema import with_changes
+from afmgen.modelfile.schema import with_changes
 from afmgen.sweep import load, parse_sweep, run_sweep
 from afmgen.sweep.engine import plan
 from afmgen.sweep.worker import _variant

@@ -12,10 +12,10 @@ from conftest import ROOT, SCENARIOS, run_cli
 from afmgen.codegen import generate
 from afmgen.design import safety
 from afmgen.design.description import describe
-from afmgen.design.sampled import largest_stable_Ts, spectral_radius
+from afmgen.design.firmware import largest_stable_Ts, spectral_radius
 from afmgen.errors import InputError
 from afmgen.run.build import checked, ensure_built
-from afmgen.spec import load_model, with_changes
+from afmgen.modelfile import load_model, with_changes
 
 TS = 1e-6
 MESSAGE = re.compile(r"(?:(?<![\w-])(?P<scenario>[a-z][\w-]*): )?the sampled loop at Ts = (?P<Ts>\S+) s is unstable "

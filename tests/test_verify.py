@@ -17,7 +17,7 @@ from afmgen.errors import InputError
 from afmgen.verify import conditions as C
 from afmgen.verify import spectrum as S
 from afmgen.verify.check import Verification, exit_code, read_expect, spectra, table
-from afmgen.spec import load_model
+from afmgen.modelfile import load_model
 from afmgen.design.laws import fts_slope, nonlinear_design
 from afmgen.physics.model import axes_from_model, stacked_blocks
 from conftest import OUTPUT_FEEDBACK, run_cli

@@ -109,7 +109,7 @@ def test_render_marks_unresolved_errors_and_prints_ratios():
 
 
 def test_adaptive_methods_are_picked_up(monkeypatch):
-    from afmgen.spec import facts
+    from afmgen.modelfile import facts
 
     monkeypatch.delattr(facts, "ADAPTIVE", raising=False)
     assert wp.adaptive_methods() == ()

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from afmgen.errors import AfmgenError, InputError
 from afmgen.paths import DEFAULT_MODEL, REPO_ROOT
-from afmgen.spec.schema import load_model
+from afmgen.modelfile.schema import load_model
 
 INTERRUPTED = 130  # exit code of Ctrl-C, as a shell reports it
 

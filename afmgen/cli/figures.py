@@ -18,7 +18,7 @@ def add_arguments(f) -> None:
 def run(args) -> int:
     from afmgen.report.figures import scenario_groups  # noqa: PLC0415
     from afmgen.run.runtime import simulate  # noqa: PLC0415
-    from afmgen.spec import load_model  # noqa: PLC0415
+    from afmgen.modelfile import load_model  # noqa: PLC0415
 
     out = out_folder(args.out, DEFAULT_OUT)
     model = load_model(args.model)

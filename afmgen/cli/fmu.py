@@ -21,7 +21,7 @@ def add_arguments(fm) -> None:
 def run(args) -> int:
     from afmgen.design.description import describe  # noqa: PLC0415
     from afmgen.fmu import check_kind, export, write  # noqa: PLC0415
-    from afmgen.spec import load_model  # noqa: PLC0415
+    from afmgen.modelfile import load_model  # noqa: PLC0415
 
     check_kind(args.kind, args.float32)
     out = out_folder(args.out, DEFAULT_OUT)  # before the design and the build

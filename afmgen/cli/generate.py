@@ -23,7 +23,7 @@ def run(args) -> int:
     from afmgen.design.description import describe  # noqa: PLC0415
     from afmgen.design.safety import refuse  # noqa: PLC0415
     from afmgen.run.build import checked  # noqa: PLC0415
-    from afmgen.spec import load_model  # noqa: PLC0415
+    from afmgen.modelfile import load_model  # noqa: PLC0415
 
     out = out_folder(args.out, DEFAULT_OUT)
     model = load_model(args.model)

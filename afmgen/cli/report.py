@@ -15,7 +15,7 @@ def add_arguments(r) -> None:
 
 def run(args) -> int:
     from afmgen.report.document import build  # noqa: PLC0415
-    from afmgen.spec import load_model  # noqa: PLC0415
+    from afmgen.modelfile import load_model  # noqa: PLC0415
 
     out = out_folder(args.out, DEFAULT_OUT)
     model = load_model(args.model)

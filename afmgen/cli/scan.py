@@ -53,7 +53,7 @@ def run(args) -> int:
     from afmgen.imaging import parse_spec, scan  # noqa: PLC0415
     from afmgen.imaging.export import summary, write  # noqa: PLC0415
     from afmgen.imaging.scan import plan  # noqa: PLC0415
-    from afmgen.spec import load_model  # noqa: PLC0415
+    from afmgen.modelfile import load_model  # noqa: PLC0415
 
     out = out_folder(args.out, DEFAULT_OUT)  # before any work
     model = load_model(args.model)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from afmgen.cli.common import MODEL, OUT, SCENARIO, Command, check_file_out, check_writable, count, positive_int, seconds
 from afmgen.errors import InputError, SimulationFault
-from afmgen.spec.facts import ADAPTIVE, FIXED_STEP, INTEGRATOR_NAMES
+from afmgen.modelfile.facts import ADAPTIVE, FIXED_STEP, INTEGRATOR_NAMES
 
 FLAGGED = 5  # exit code of a run that completed but is one no instrument could make
 # RK4 integrates the plant between the samples of a sampled-data run
@@ -31,7 +31,7 @@ def _noise(text):
 
 
 def _adc(text):
-    from afmgen.run.sampled import Adc  # noqa: PLC0415
+    from afmgen.run.firmware_loop import Adc  # noqa: PLC0415
 
     bits, comma, rng = text.partition(",")
     try:
@@ -96,7 +96,7 @@ def _run_loop(model, args):
 
     progress = sys.stderr.isatty()
     if args.sampled:
-        from afmgen.run.sampled import simulate_sampled  # noqa: PLC0415
+        from afmgen.run.firmware_loop import simulate_sampled  # noqa: PLC0415
 
         return simulate_sampled(model, args.scenario, reference=args.reference, t_end=args.t_end, dt=args.dt,
                                 float32=args.float32, delay=args.delay, noise=args.noise, adc=args.adc,
@@ -109,7 +109,7 @@ def _run_loop(model, args):
 def run(args) -> int:
     from afmgen.report.summary import summary  # noqa: PLC0415
     from afmgen.run.result import check_out_path, write_npz  # noqa: PLC0415
-    from afmgen.spec import load_model  # noqa: PLC0415
+    from afmgen.modelfile import load_model  # noqa: PLC0415
 
     if args.out is not None:
         check_file_out(args.out)

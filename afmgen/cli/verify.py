@@ -25,7 +25,7 @@ def add_arguments(v) -> None:
 
 
 def run(args) -> int:
-    from afmgen.spec import load_model  # noqa: PLC0415
+    from afmgen.modelfile import load_model  # noqa: PLC0415
     from afmgen.verify.check import exit_code, read_expect, table, verify, write  # noqa: PLC0415
 
     out = out_folder(args.out, DEFAULT_OUT)  # before the computation (tens of seconds)

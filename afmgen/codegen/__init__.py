@@ -21,7 +21,7 @@ from afmgen.codegen.render import c_name, with_warning
 from afmgen.codegen.tree import code_hash, manifest, write_tree
 from afmgen.design import safety
 from afmgen.design.description import Description, describe
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.types import ModelFile
 
 __all__ = ["c_name", "code_hash", "generate", "manifest", "render", "render_simulation", "write_tree"]
 

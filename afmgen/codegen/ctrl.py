@@ -2,7 +2,7 @@
 ``<p>_ctrl_f32.c/.h`` (float, prefix <p>_f32), rendered from one template pair.
 
 Every constant comes from the description JSON's ``firmware`` section (internal units
-nm, us, nN, V; see ``afmgen.design.sampled``). Each header names its build: ``<Q>_CTRL_BUILD``
+nm, us, nN, V; see ``afmgen.design.firmware``). Each header names its build: ``<Q>_CTRL_BUILD``
 is the first 16 hex digits of the description's sha256 (:func:`build_id`), and the source
 stops with ``#error`` when compiled against a header whose build differs."""
 
@@ -12,8 +12,8 @@ import numpy as np
 
 from afmgen.codegen.render import banner, c_literal, c_name, environment, observer_state_doc, state_rows, status_rows
 from afmgen.design.description import Description
-from afmgen.design.sampled import UNITS
-from afmgen.spec import facts
+from afmgen.design.firmware import UNITS
+from afmgen.modelfile import facts
 
 _LAW_EQ = {"linear": "(3.26)", "nonlinear": "(4.18)", "pd": "(4.21)"}
 NEGLIGIBLE = 1e-24  # relative to the row's largest coefficient, internal units

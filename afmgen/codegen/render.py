@@ -12,7 +12,7 @@ from afmgen import __version__
 from afmgen.cache import memo
 from afmgen.errors import InputError
 from afmgen.paths import TEMPLATE_DIR
-from afmgen.spec import facts
+from afmgen.modelfile import facts
 
 PRECISIONS = {"double": np.float64, "float": np.float32}
 
@@ -23,7 +23,7 @@ def observer_state_doc(names: list[str]) -> list[tuple[str, str]]:
 
 
 def status_rows(enum, **fmt) -> list[dict]:
-    """A status enum of afmgen.spec.facts for the templates: name, value and comment (its
+    """A status enum of afmgen.modelfile.facts for the templates: name, value and comment (its
     format fields filled from ``fmt``), and, where the enum has them, short and text."""
     return [dict(name=s.name, value=int(s), comment=s.comment.format(**fmt), short=getattr(s, "short", ""),
                  text=getattr(s, "text", "")) for s in enum]

@@ -20,8 +20,8 @@ from afmgen.codegen.render import banner, c_frac, c_literal, c_name, environment
 from afmgen.design.description import Description
 from afmgen import abi
 from afmgen.design.stability import axis_blocks
-from afmgen.spec import facts
-from afmgen.spec.tableaux import DOPRI54, IMEX_DELTA, IMEX_GAMMA
+from afmgen.modelfile import facts
+from afmgen.modelfile.tableaux import DOPRI54, IMEX_DELTA, IMEX_GAMMA
 
 TEMPLATES = [
     ("sim.h.j2", "{p}_sim.h"),
@@ -130,7 +130,7 @@ def integrator_rows() -> list[dict]:
 
 
 def embedded_rows() -> dict:
-    """The adaptive Dormand-Prince pair (afmgen.spec.tableaux.DOPRI54) as C expressions."""
+    """The adaptive Dormand-Prince pair (afmgen.modelfile.tableaux.DOPRI54) as C expressions."""
     dp = DOPRI54
     return dict(stages=len(dp.c), c=[c_frac(v) for v in dp.c], a=[[c_frac(v) for v in row] for row in dp.a],
                 e=[c_frac(v) for v in dp.e], d=[c_frac(v) for v in dp.d])

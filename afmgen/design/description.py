@@ -22,15 +22,15 @@ import numpy as np
 
 from afmgen import __version__, abi, exact
 from afmgen.cache import memo
-from afmgen.design import sampled
+from afmgen.design import firmware
 from afmgen.design.laws import Design, design
 from afmgen.design.loop import N_U, N_X, SCAN_MODES, SURFACE, Loop, assemble, collapsed_law, law_matrix
-from afmgen.design.sampled import FirmwareDesign
+from afmgen.design.firmware import FirmwareDesign
 from afmgen.physics.model import Axis, Tip, axes_from_model, initial_state
 from afmgen.physics.observers import STATE_NAMES, Observer
 from afmgen.errors import InputError
-from afmgen.spec import facts
-from afmgen.spec.types import ModelFile, Scenario
+from afmgen.modelfile import facts
+from afmgen.modelfile.types import ModelFile, Scenario
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,7 +66,7 @@ class Description:
 
     @cached_property
     def firmware(self) -> FirmwareDesign:
-        return sampled.firmware_design(self)
+        return firmware.firmware_design(self)
 
     def json(self) -> dict[str, Any]:
         """The description as plain JSON data (the content of ``design.json``): the loop's

@@ -1,6 +1,6 @@
 """Numeric controller design (chapters 3 and 4, and the PD baseline (4.21)).
 
-Input: a validated, typed model (``afmgen.spec``). Output: a :class:`Design` holding the
+Input: a validated, typed model (``afmgen.modelfile``). Output: a :class:`Design` holding the
 solved matrices (Riccati/Lyapunov solutions, gains), their relative residuals, and a
 ``law`` that builds the control input u [V] from e, z and F_ts on any arithmetic (CasADi
 SX for code generation, numpy for reference integration). Every composite law is built
@@ -26,7 +26,7 @@ from afmgen.cache import memo
 from afmgen.errors import InputError
 from afmgen.design.linalg import care_mp, care_residual, lyap_mp, lyap_residual
 from afmgen.physics.model import Axis, Tip, axes_from_model, blocks, stacked_axis, stacked_blocks, to_sp_coordinates
-from afmgen.spec.types import ModelFile, Weights
+from afmgen.modelfile.types import ModelFile, Weights
 
 GAIN_DIGITS = 12
 

@@ -28,8 +28,8 @@ from afmgen.design.laws import Design, Ops, controller, mp_ops
 from afmgen.errors import InputError
 from afmgen.physics.model import Axis, Tip, f_ts, f_ts_local, plant_vector, raster_reference, scan_reference, stacked_axis
 from afmgen.physics.observers import Observer, estimates, observer_rhs
-from afmgen.spec import facts
-from afmgen.spec.types import ModelFile, Scenario
+from afmgen.modelfile import facts
+from afmgen.modelfile.types import ModelFile, Scenario
 
 N_X = facts.N_X  # plant states: facts.PLANT_STATES, three axes each
 N_U = 3

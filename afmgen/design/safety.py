@@ -4,11 +4,11 @@
     ``desc.loop.J`` (largest real part of the eigenvalues, 40 digits per axis,
     :func:`afmgen.design.stability.eigenvalues`) is < 0 [1/s];
   * the firmware library's sampled loop is stable at its sample period Ts: the spectral
-    radius of the linearised sampled loop (:func:`afmgen.design.sampled.spectral_radius`,
+    radius of the linearised sampled loop (:func:`afmgen.design.firmware.spectral_radius`,
     double coefficients) is < 1.
 
 If either fails, the verdict's message names the scenario, the failing number and the
-largest stable Ts (:func:`afmgen.design.sampled.largest_stable_Ts`, searched only then).
+largest stable Ts (:func:`afmgen.design.firmware.largest_stable_Ts`, searched only then).
 
 Each number is asked of ``store(parts, compute)``, a cache of values derived from the
 description (``afmgen.run.build.checked`` passes the derived-results cache, under the same
@@ -73,7 +73,7 @@ def stability_fingerprint() -> str:
     """Fingerprint of the code that computes the stability numbers (part of their cache
     keys, so that editing it invalidates them)."""
     if "sha256" not in _FINGERPRINT:
-        files = (PACKAGE_DIR / "design" / "stability.py", PACKAGE_DIR / "design" / "sampled.py")
+        files = (PACKAGE_DIR / "design" / "stability.py", PACKAGE_DIR / "design" / "firmware.py")
         _FINGERPRINT["sha256"] = source_fingerprint(*files)
     return _FINGERPRINT["sha256"]
 
@@ -93,13 +93,13 @@ def abscissa(desc) -> float:
 
 
 def _radius(desc, Ts: float) -> float:
-    from afmgen.design.sampled import spectral_radius  # noqa: PLC0415  (the firmware's design, only on a cache miss)
+    from afmgen.design.firmware import spectral_radius  # noqa: PLC0415  (the firmware's design, only on a cache miss)
 
     return spectral_radius(desc, Ts)
 
 
 def _largest_Ts(desc) -> float:
-    from afmgen.design.sampled import largest_stable_Ts  # noqa: PLC0415  (only for an unsafe design)
+    from afmgen.design.firmware import largest_stable_Ts  # noqa: PLC0415  (only for an unsafe design)
 
     return largest_stable_Ts(desc, Ts_min=TS_MIN, Ts_max=TS_MAX)
 

@@ -22,7 +22,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from afmgen.spec.tableaux import IMEX_DELTA, IMEX_GAMMA, INTEGRATORS
+from afmgen.modelfile.tableaux import IMEX_DELTA, IMEX_GAMMA, INTEGRATORS
 
 _DPS = 40
 _TABLEAU = {m.name: m for m in INTEGRATORS}

@@ -38,7 +38,7 @@ from afmgen.files import source_fingerprint, write_atomic
 from afmgen.fmu.variables import KINDS, UNITS, Variable, offsets, variables
 from afmgen.paths import PACKAGE_DIR, TEMPLATE_DIR
 from afmgen.run.build import CFLAGS, checked, compiler_identity, run_compiler
-from afmgen.spec import facts
+from afmgen.modelfile import facts
 
 __all__ = ["KINDS", "Fmu", "export", "fmi_headers", "write"]
 

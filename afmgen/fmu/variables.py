@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 
 from afmgen import abi
 from afmgen.design.description import Description
-from afmgen.spec import facts
+from afmgen.modelfile import facts
 
 KINDS = ("controller", "plant", "closed-loop")
 AXES = "xyz"

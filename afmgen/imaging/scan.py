@@ -25,7 +25,7 @@ from afmgen.imaging.samples import Sample
 from afmgen.physics.model import raster_voltage_need, shortest_line_period
 from afmgen.run.request import resolve
 from afmgen.run.runtime import Result, run, saturation_bound
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.types import ModelFile
 
 CHANNELS = {  # name -> (unit, title)
     "topography": ("m", "Topography (z reference)"),

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from afmgen.exact import power, sixth_root_ratio
-from afmgen.spec.types import ModelFile, Plant
+from afmgen.modelfile.types import ModelFile, Plant
 
 
 def _numbers(*vs) -> bool:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 from afmgen.exact import power
 from afmgen.physics.model import Axis
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.types import ModelFile
 
 STATE_NAMES = {
     "combined": ("xhat_1t", "xhat_2t", "sigma", "xhat_1p", "xhat_2p"),

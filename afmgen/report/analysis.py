@@ -13,13 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from afmgen.spec.schema import with_changes
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.schema import with_changes
+from afmgen.modelfile.types import ModelFile
 from afmgen.errors import AfmgenError
 from afmgen.design.description import describe
 from afmgen.physics.model import initial_state
 from afmgen.run.metrics import composite_cost, settling_time, sp_coordinates, trapezoid  # noqa: F401  (used by report, figures)
-from afmgen.spec import facts
+from afmgen.modelfile import facts
 from afmgen.run.runtime import Result, simulate, simulator, stable_step  # noqa: F401  (simulate: used by report)
 
 EPSILONS = (0.1, 0.05, 0.02, 0.01)
@@ -143,7 +143,7 @@ def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_
     # The step check linearises at the origin; near contact the force's own stiffness
     # (f_ts' reaches 2.4e7 N/m at a 0.32 nm gap) makes the default step too large, so a
     # failure counts only if it persists at smaller steps.
-    # An adaptive default (afmgen.spec.facts.ADAPTIVE) has met its tolerance already: its
+    # An adaptive default (afmgen.modelfile.facts.ADAPTIVE) has met its tolerance already: its
     # outcome stands.
     dt0 = model.simulation.dt
     outcome = {r.label: outcome_of(*done[r.label]) for r in runs}
@@ -206,8 +206,8 @@ def instrument_views(model: ModelFile, t_end: float) -> list[dict]:
     with the model's amplifier), and the float32 firmware at the 1 MHz option (state
     feedback nonlinear, and combined-hgo) sampled with noise and ADC, over ``t_end`` [s].
     Each entry: ``label``, ``result`` (or None) and ``fault`` (the message, or "")."""
-    from afmgen.design.sampled import ONE_MEGAHERTZ  # noqa: PLC0415
-    from afmgen.run.sampled import Adc, simulate_sampled  # noqa: PLC0415
+    from afmgen.design.firmware import ONE_MEGAHERTZ  # noqa: PLC0415
+    from afmgen.run.firmware_loop import Adc, simulate_sampled  # noqa: PLC0415
 
     ideal = with_changes(model, {("amplifier", "u_max"): float("inf")}, "unbounded amplifier")
     mhz = with_changes(model, ONE_MEGAHERTZ, "1 MHz")

@@ -17,7 +17,7 @@ import numpy as np
 from afmgen.errors import InputError
 from afmgen.report import analysis as A
 from afmgen.report import figures as F
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.types import ModelFile
 from afmgen.physics.model import axes_from_model, initial_state
 from afmgen.report.imaging import section as imaging_section
 from afmgen.report.summary import line_tracking

@@ -24,7 +24,7 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from afmgen.report.analysis import sp_coordinates  # noqa: E402
 from afmgen.report.plot import legend_outside, model_tag, show_peaking  # noqa: E402
-from afmgen.spec.types import ModelFile  # noqa: E402
+from afmgen.modelfile.types import ModelFile  # noqa: E402
 from afmgen.physics.model import axes_from_model  # noqa: E402
 from afmgen.run.runtime import Result  # noqa: E402
 

@@ -15,7 +15,7 @@ from afmgen.errors import AfmgenError
 from afmgen.imaging import build, scan
 from afmgen.imaging.export import picture
 from afmgen.physics.model import axes_from_model
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.types import ModelFile
 
 RMS_LIMIT = 1e-11  # m: the line-rate search keeps the RMS height error below it
 SF_DT = 1e-8  # s: the state-feedback frames' rk4 step (stable to 3.3e-8 s); observers keep their default (etd3)

@@ -265,7 +265,7 @@ def _tip_error(a: dict, meta: dict, model) -> tuple[np.ndarray | None, np.ndarra
 def _model_file(path: Path, meta: dict):
     """The run's model file (ModelFile), if a file of that name and sha256 is beside the
     run, in the working folder or in the repository's models/; else None."""
-    from afmgen.spec.schema import load_model  # noqa: PLC0415  (only for old files)
+    from afmgen.modelfile.schema import load_model  # noqa: PLC0415  (only for old files)
 
     name, sha = meta.get("model_file"), meta.get("model_sha256")
     if not isinstance(name, str) or not isinstance(sha, str) or not name or Path(name).name != name:

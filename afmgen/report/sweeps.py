@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.types import ModelFile
 from afmgen.sweep import load, parse_sweep, run_sweep
 from afmgen.sweep.plot import figures
 

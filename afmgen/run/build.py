@@ -126,7 +126,7 @@ _PRINTER = memo("afmgen.run.build.printer")  # "sha256" -> the printer's fingerp
 # What decides the printed code besides the description: the templates, the code
 # generator, and the tables and helpers it prints from (status codes, integrator ids and
 # tableaux, internal units, the axis split of the IMEX solve).
-PRINTER_SOURCES = ("codegen/*.py", "spec/facts.py", "spec/tableaux.py", "design/sampled.py", "design/stability.py")
+PRINTER_SOURCES = ("codegen/*.py", "modelfile/facts.py", "modelfile/tableaux.py", "design/firmware.py", "design/stability.py")
 
 
 def _printer_fingerprint() -> str:
@@ -353,7 +353,7 @@ def _write_build(folder: Path, desc: Described, warning: str, target: str, quick
     """Render the files of ``target`` into the empty ``folder``, compile its library
     ``lib.so`` and record ``build.json`` (what ``_valid`` checks)."""
     from afmgen.codegen import code_hash, render, render_simulation  # noqa: PLC0415  (the printer, only on a miss)
-    from afmgen.codegen.sampled import sources as sampled_sources  # noqa: PLC0415
+    from afmgen.codegen.sampled_driver import sources as sampled_sources  # noqa: PLC0415
 
     from afmgen.run.record import RunRecord  # noqa: PLC0415
 

@@ -25,8 +25,8 @@ from afmgen.errors import InputError
 from afmgen.run.build import ensure_built
 from afmgen.run.request import EXPLICIT, REFERENCES, RunRequest, resolve  # noqa: F401  (EXPLICIT: re-exported)
 from afmgen.run.runtime import CHUNK_STEPS, reference_parameters, saturation_bound
-from afmgen.spec.facts import INTEGRATOR_ID, INTEGRATORS, SimStatus
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.facts import INTEGRATOR_ID, INTEGRATORS, SimStatus
+from afmgen.modelfile.types import ModelFile
 
 _D = ctypes.POINTER(ctypes.c_double)
 _L = ctypes.POINTER(ctypes.c_longlong)

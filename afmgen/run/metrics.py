@@ -11,7 +11,7 @@ import numpy as np
 from afmgen.design.laws import design
 from afmgen.physics.model import axes_from_model
 from afmgen.run.runtime import Result
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.types import ModelFile
 
 
 def settling_time(t: np.ndarray, err: np.ndarray, fraction: float = 0.02) -> float:

@@ -15,7 +15,7 @@ from afmgen.design.description import describe
 from afmgen.design.laws import NUMPY_OPS, controller
 from afmgen.physics.model import f_ts, plant_rhs, raster_reference, stacked_axis
 from afmgen.physics.observers import estimates, observer_rhs
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.types import ModelFile
 
 
 def closed_loop(model: ModelFile, scenario: str, p_ref: np.ndarray):

@@ -38,14 +38,15 @@ from afmgen.cache import installed_version, memo
 from afmgen.files import source_fingerprint
 from afmgen.paths import PACKAGE_DIR
 from afmgen.run.derived import cached
-from afmgen.spec.types import ModelFile, Scenario
+from afmgen.modelfile.types import ModelFile, Scenario
 
 if TYPE_CHECKING:
     from afmgen.design.description import Description
 
 RECORD_VERSION = "run-record-v1"  # the layout of a stored record
 # afmgen's modules whose code decides a description (globs under the package folder)
-DESIGN_SOURCES = ("__init__.py", "errors.py", "paths.py", "spec/*.py", "physics/*.py", "design/*.py", "run/record.py")
+DESIGN_SOURCES = ("__init__.py", "errors.py", "paths.py", "exact.py", "abi.py", "modelfile/*.py", "physics/*.py", "design/*.py",
+                  "run/record.py")
 DEPENDENCIES = ("casadi", "numpy", "scipy", "mpmath", "sympy")
 
 

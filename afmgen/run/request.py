@@ -25,9 +25,9 @@ from afmgen.run import adaptive as ad
 from afmgen.run.build import checked
 from afmgen.run.derived import cached
 from afmgen.run.record import RunRecord, record
-from afmgen.spec import facts
-from afmgen.spec.schema import INTEGRATORS
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile import facts
+from afmgen.modelfile.schema import INTEGRATORS
+from afmgen.modelfile.types import ModelFile
 
 if TYPE_CHECKING:
     from afmgen.design.description import Description

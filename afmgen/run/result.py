@@ -13,8 +13,8 @@ import numpy as np
 from afmgen.errors import InputError
 from afmgen.files import check_out_file, write_atomic
 from afmgen.physics.observers import STATE_NAMES
-from afmgen.spec.facts import SimStatus
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.facts import SimStatus
+from afmgen.modelfile.types import ModelFile
 
 # Units of the dimensional entries of Result.meta (also written into it as meta["units"]).
 META_UNITS = {

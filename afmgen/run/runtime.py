@@ -35,8 +35,8 @@ from afmgen.run.result import (  # noqa: F401  (re-exported: Result and its file
     META_UNITS, REFERENCE_KEYS, STATUS_TEXT, Result, amplifier_flags, amplifier_meta, check_out_path, fault_text,
     model_meta, write_npz,
 )
-from afmgen.spec.facts import SimStatus
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.facts import SimStatus
+from afmgen.modelfile.types import ModelFile
 
 CHUNK_STEPS = 10_000_000
 CHUNK_ROWS = 2**17  # output intervals per call of the adaptive loop (progress; the result does not depend on it
@@ -135,7 +135,7 @@ def simulate(
     period, line step, law bound, amplifier range, settling time; ``reference`` is then
     ignored).
 
-    An adaptive ``integrator`` (afmgen.spec.facts.ADAPTIVE: dopri54, etd3, auto) chooses its
+    An adaptive ``integrator`` (afmgen.modelfile.facts.ADAPTIVE: dopri54, etd3, auto) chooses its
     steps to meet ``rtol`` (1) and ``atol`` (m, for positions; the other states' follow
     from it, :func:`afmgen.run.adaptive.atol_vector`); ``dt`` and ``record_every`` then
     only place the rows (every record_every dt, the fixed-step rows' times), and

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from afmgen.errors import InputError
-from afmgen.spec.facts import INTEGRATOR
+from afmgen.modelfile.facts import INTEGRATOR
 from afmgen.sweep import store
 from afmgen.sweep.spec import Sweep, variant_label
 from afmgen.sweep.worker import STATUS_NAMES, Batch, run_batch

@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 
 from afmgen.errors import InputError
-from afmgen.spec.facts import INTEGRATOR
-from afmgen.spec.schema import INTEGRATORS, load_model, schema_key, with_changes
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.facts import INTEGRATOR
+from afmgen.modelfile.schema import INTEGRATORS, load_model, schema_key, with_changes
+from afmgen.modelfile.types import ModelFile
 
 AXES = ("x", "y", "z")
 REFERENCES = ("zero", "raster")

@@ -23,9 +23,9 @@ from afmgen.physics.model import initial_state
 from afmgen.run.metrics import composite_cost, settling_time
 from afmgen.run.record import record
 from afmgen.run.runtime import simulate
-from afmgen.spec.facts import SimStatus
-from afmgen.spec.schema import with_changes
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.facts import SimStatus
+from afmgen.modelfile.schema import with_changes
+from afmgen.modelfile.types import ModelFile
 
 # Status of a run in the dataset (CF flag_values / flag_meanings): the C loop's codes,
 # and the sweep's own for a run that never started.

@@ -33,8 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from afmgen.run.build import CFLAGS, compile_tree, compiler, ensure_built
-from afmgen.spec import ModelFile, load_model
-from afmgen.spec.facts import FIXED_STEP
+from afmgen.modelfile import ModelFile, load_model
+from afmgen.modelfile.facts import FIXED_STEP
 from afmgen.codegen import render as render_files
 from afmgen.design.description import describe
 from afmgen.paths import REPO_ROOT

@@ -17,7 +17,7 @@ import numpy as np
 from afmgen import abi
 from afmgen.run.ensemble import simulate_many
 from afmgen.run.runtime import reference_parameters, simulator
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.types import ModelFile
 
 
 def bench_ensemble(model: ModelFile, quick: bool = False, scenario: str = "nonlinear", n: int = 256,
@@ -68,7 +68,7 @@ def bench_ensemble(model: ModelFile, quick: bool = False, scenario: str = "nonli
 
 
 if __name__ == "__main__":
-    from afmgen.spec import load_model
+    from afmgen.modelfile import load_model
 
     r = bench_ensemble(load_model(), quick="--quick" in sys.argv[1:])
     print(f"-march={r['march']} ({r['vector_bits']}-bit vectors): "

@@ -20,9 +20,9 @@ import numpy as np
 from afmgen.codegen.ctrl import sources as ctrl_sources
 from afmgen.codegen.render import c_name
 from afmgen.design.description import describe
-from afmgen.design.sampled import ONE_MEGAHERTZ, largest_stable_Ts, spectral_radius
-from afmgen.spec.facts import CtrlStatus
-from afmgen.spec.schema import with_changes
+from afmgen.design.firmware import ONE_MEGAHERTZ, largest_stable_Ts, spectral_radius
+from afmgen.modelfile.facts import CtrlStatus
+from afmgen.modelfile.schema import with_changes
 from afmgen.errors import AfmgenError
 from afmgen.paths import GENERATED_DIR, REPO_ROOT
 
@@ -331,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
     the firmware table of `make firmware` (defaults: this repository's folders, out/firmware)."""
     import argparse  # noqa: PLC0415
 
-    from afmgen.spec.schema import load_model  # noqa: PLC0415
+    from afmgen.modelfile.schema import load_model  # noqa: PLC0415
 
     ap = argparse.ArgumentParser(prog="python -m afmgen.tools.fwcheck", description=main.__doc__.splitlines()[1].strip())
     ap.add_argument("--generated", type=Path, default=CHECKOUT.generated, help="generated tree to check")

@@ -28,7 +28,7 @@ from scipy.integrate import solve_ivp  # noqa: E402
 from afmgen.design.description import describe  # noqa: E402
 from afmgen.run.adaptive import LENGTH_SCALE, atol_vector  # noqa: E402
 from afmgen.run.runtime import reference_parameters, saturation_bound  # noqa: E402
-from afmgen.spec import load_model  # noqa: E402
+from afmgen.modelfile import load_model  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

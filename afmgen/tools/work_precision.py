@@ -33,7 +33,7 @@ output grid = the run's recorded rows (every ``dt * record_every`` s).
   ours: the generated fixed-step loop for a ladder of steps dt [s] that divide the grid
   (rk4, dopri5, and imex for the observers; a dt beyond the stability bound, which
   ``simulate`` refuses, is skipped) and the adaptive integrators named in
-  ``afmgen.spec.facts.ADAPTIVE`` when there are any.
+  ``afmgen.modelfile.facts.ADAPTIVE`` when there are any.
 * Timing: wall time [s] per simulated ms, the median of 3 runs when one run is below 2 s,
   every method in this process, pinned to one core. A run whose cost would exceed the
   budget (60 s; an estimate from the previous dt, or from a pilot over a twentieth of the
@@ -61,7 +61,7 @@ from afmgen.paths import REPO_ROOT
 from afmgen.run.build import cache_key
 from afmgen.run.derived import cached
 from afmgen.run.runtime import reference_parameters, saturation_bound, simulate, simulator, stable_step
-from afmgen.spec import ModelFile, facts, load_model
+from afmgen.modelfile import ModelFile, facts, load_model
 
 BENCH_DIR = REPO_ROOT / "bench"
 TOLERANCES = tuple(10.0 ** -k for k in range(4, 11))  # rtol of every tolerance-controlled method

@@ -26,7 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from afmgen.verify import conditions as C  # noqa: E402
-from afmgen.spec.types import ModelFile  # noqa: E402
+from afmgen.modelfile.types import ModelFile  # noqa: E402
 from afmgen.errors import AfmgenError, InputError  # noqa: E402
 from afmgen.verify.spectrum import Spectrum, spectrum  # noqa: E402
 

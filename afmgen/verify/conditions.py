@@ -30,7 +30,7 @@ import numpy as np
 import scipy.optimize as so
 import sympy as sp
 
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.types import ModelFile
 from afmgen.design.laws import design, slow_matrices
 from afmgen.errors import InputError
 from afmgen.physics.model import Axis, Tip, a1, a2, axes_from_model, blocks, f_ts, stacked_blocks

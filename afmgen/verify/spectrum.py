@@ -34,7 +34,7 @@ from afmgen.cache import memo
 from afmgen.design import stability
 from afmgen.design.description import describe
 from afmgen.physics.observers import estimates
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile.types import ModelFile
 from afmgen.physics.model import Axis, axes_from_model, plant_rhs, to_sp_coordinates
 from afmgen.physics.observers import Observer, observer_rhs
 

@@ -108,7 +108,7 @@ static int cascaded_ehgo_step_dopri5(cascaded_ehgo_work* wk, double t, double h,
  * tableau takes the rest: the input path u(w) and the plant's nonlinear remainder
  * (kernel cascaded_ehgo_rhs_explicit). Stage equations (I - h gamma L) Y = r are solved with
  * (I - h gamma Ls)^-1 in the balanced coordinates Ls = D^-1 L D (D: powers of two). */
-#define CASCADED_EHGO_SIM_GAMMA 0.2928932188134524 /* 1 - 1/sqrt(2) (afmgen.spec.tableaux) */
+#define CASCADED_EHGO_SIM_GAMMA 0.2928932188134524 /* 1 - 1/sqrt(2) (afmgen.modelfile.tableaux) */
 #define CASCADED_EHGO_SIM_DELTA -0.7071067811865479 /* 1 - 1/(2 gamma) */
 
 static const double cascaded_ehgo_D[30] = { 9.5367431640625e-07, 9.5367431640625e-07, 9.5367431640625e-07, 8.0, 8.0, 8.0, 1.1102230246251565e-16, 1.1102230246251565e-16, 1.1102230246251565e-16, 1.862645149230957e-09, 1.862645149230957e-09, 1.862645149230957e-09, 7.105427357601002e-15, 7.105427357601002e-15, 7.105427357601002e-15, 7.62939453125e-06, 7.62939453125e-06, 7.62939453125e-06, 2048.0, 2048.0, 2048.0, 0.0625, 0.0625, 0.0625, 2097152.0, 2097152.0, 2097152.0, 3.5184372088832e+13, 3.5184372088832e+13, 3.5184372088832e+13 };
@@ -415,7 +415,7 @@ static double cascaded_ehgo_err_norm(const double* e, const double* x, const dou
   return worst - worst == 0.0 ? worst : HUGE_VAL; /* a non-finite trial is rejected */
 }
 
-/* Dormand-Prince 5(4) (afmgen.spec.tableaux.DOPRI54): nodes, matrix with the 5th-order
+/* Dormand-Prince 5(4) (afmgen.modelfile.tableaux.DOPRI54): nodes, matrix with the 5th-order
  * weights as its last row, error weights (b - b^), and the coefficients of the 4th-order
  * continuous extension (Hairer, Norsett, Wanner). */
 #define CASCADED_EHGO_DP_S 7

@@ -108,7 +108,7 @@ static int combined_hgo_step_dopri5(combined_hgo_work* wk, double t, double h, c
  * tableau takes the rest: the input path u(w) and the plant's nonlinear remainder
  * (kernel combined_hgo_rhs_explicit). Stage equations (I - h gamma L) Y = r are solved with
  * (I - h gamma Ls)^-1 in the balanced coordinates Ls = D^-1 L D (D: powers of two). */
-#define COMBINED_HGO_SIM_GAMMA 0.2928932188134524 /* 1 - 1/sqrt(2) (afmgen.spec.tableaux) */
+#define COMBINED_HGO_SIM_GAMMA 0.2928932188134524 /* 1 - 1/sqrt(2) (afmgen.modelfile.tableaux) */
 #define COMBINED_HGO_SIM_DELTA -0.7071067811865479 /* 1 - 1/(2 gamma) */
 
 static const double combined_hgo_D[27] = { 1.1368683772161603e-13, 1.1368683772161603e-13, 1.1368683772161603e-13, 9.5367431640625e-07, 9.5367431640625e-07, 9.5367431640625e-07, 1.7763568394002505e-15, 1.7763568394002505e-15, 1.7763568394002505e-15, 1.1641532182693481e-10, 1.1641532182693481e-10, 1.1641532182693481e-10, 4.656612873077393e-10, 4.656612873077393e-10, 4.656612873077393e-10, 16.0, 16.0, 16.0, 2.74877906944e+11, 2.74877906944e+11, 2.74877906944e+11, 1.52587890625e-05, 1.52587890625e-05, 1.52587890625e-05, 262144.0, 262144.0, 262144.0 };
@@ -412,7 +412,7 @@ static double combined_hgo_err_norm(const double* e, const double* x, const doub
   return worst - worst == 0.0 ? worst : HUGE_VAL; /* a non-finite trial is rejected */
 }
 
-/* Dormand-Prince 5(4) (afmgen.spec.tableaux.DOPRI54): nodes, matrix with the 5th-order
+/* Dormand-Prince 5(4) (afmgen.modelfile.tableaux.DOPRI54): nodes, matrix with the 5th-order
  * weights as its last row, error weights (b - b^), and the coefficients of the 4th-order
  * continuous extension (Hairer, Norsett, Wanner). */
 #define COMBINED_HGO_DP_S 7

@@ -108,7 +108,7 @@ static int linear_step_dopri5(linear_work* wk, double t, double h, const double*
  * tableau takes the rest: the input path u(w) and the plant's nonlinear remainder
  * (kernel linear_rhs_explicit). Stage equations (I - h gamma L) Y = r are solved with
  * (I - h gamma Ls)^-1 in the balanced coordinates Ls = D^-1 L D (D: powers of two). */
-#define LINEAR_SIM_GAMMA 0.2928932188134524 /* 1 - 1/sqrt(2) (afmgen.spec.tableaux) */
+#define LINEAR_SIM_GAMMA 0.2928932188134524 /* 1 - 1/sqrt(2) (afmgen.modelfile.tableaux) */
 #define LINEAR_SIM_DELTA -0.7071067811865479 /* 1 - 1/(2 gamma) */
 
 static const double linear_D[12] = { 0.000244140625, 0.000244140625, 0.000244140625, 2048.0, 2048.0, 2048.0, 3.814697265625e-06, 3.814697265625e-06, 3.814697265625e-06, 0.25, 0.25, 0.25 };
@@ -395,7 +395,7 @@ static double linear_err_norm(const double* e, const double* x, const double* y,
   return worst - worst == 0.0 ? worst : HUGE_VAL; /* a non-finite trial is rejected */
 }
 
-/* Dormand-Prince 5(4) (afmgen.spec.tableaux.DOPRI54): nodes, matrix with the 5th-order
+/* Dormand-Prince 5(4) (afmgen.modelfile.tableaux.DOPRI54): nodes, matrix with the 5th-order
  * weights as its last row, error weights (b - b^), and the coefficients of the 4th-order
  * continuous extension (Hairer, Norsett, Wanner). */
 #define LINEAR_DP_S 7

@@ -24,11 +24,11 @@ from typing import Any
 
 from afmgen.errors import InputError
 from afmgen.paths import DEFAULT_MODEL
-from afmgen.spec.facts import INTEGRATOR, INTEGRATOR_NAMES, RTOL_MIN, STATE_FEEDBACK_ONLY
-from afmgen.spec.types import ModelFile, typed
+from afmgen.modelfile.facts import INTEGRATOR, INTEGRATOR_NAMES, RTOL_MIN, STATE_FEEDBACK_ONLY
+from afmgen.modelfile.types import ModelFile, typed
 
 AXES = ("x", "y", "z")
-INTEGRATORS = INTEGRATOR_NAMES  # afmgen.spec.facts.INTEGRATORS, in id order
+INTEGRATORS = INTEGRATOR_NAMES  # afmgen.modelfile.facts.INTEGRATORS, in id order
 CONTROLLERS = ("linear", "nonlinear", "pd")
 OBSERVERS = ("combined", "cascaded")
 COMPOSITE_FORMS = ("derived", "printed")

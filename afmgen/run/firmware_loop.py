@@ -19,7 +19,7 @@ import numpy as np
 
 from afmgen import abi
 from afmgen.cache import memo
-from afmgen.codegen.sampled import MAX_DELAY
+from afmgen.codegen.sampled_driver import MAX_DELAY
 from afmgen.design.description import describe
 from afmgen.errors import InputError, SimulationFault
 from afmgen.physics.model import raster_reference
@@ -27,9 +27,9 @@ from afmgen.run.build import checked, ensure_built
 from afmgen.run.request import RunRequest, resolve
 from afmgen.run.result import META_UNITS, REFERENCE_KEYS, STATUS_TEXT, Result, amplifier_meta, fault_text, model_meta
 from afmgen.run.runtime import reference_parameters, saturation_bound
-from afmgen.spec import facts
-from afmgen.spec.facts import CtrlStatus, SimStatus
-from afmgen.spec.types import ModelFile
+from afmgen.modelfile import facts
+from afmgen.modelfile.facts import CtrlStatus, SimStatus
+from afmgen.modelfile.types import ModelFile
 
 CHUNK_SAMPLES = 1_000_000
 # The channel groups an ADC quantises (the velocities of state feedback are taken as measured).
@@ -92,7 +92,7 @@ class _Lib:
         self.lib = lib
 
 
-_LIBS = memo("afmgen.run.sampled.libraries")  # (library, controller prefix) -> _Lib
+_LIBS = memo("afmgen.run.firmware_loop.libraries")  # (library, controller prefix) -> _Lib
 
 
 DIVERGING_GROWTH = 10.0  # peak |e_1| over the start's |e_1|, with the controller mostly saturated

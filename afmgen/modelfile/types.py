@@ -1,6 +1,6 @@
 """The typed, frozen form of a validated model file: what every later stage reads.
 
-:func:`afmgen.spec.load_model` parses and validates the TOML once (``schema``) and
+:func:`afmgen.modelfile.load_model` parses and validates the TOML once (``schema``) and
 returns a :class:`ModelFile` of the dataclasses below. Per-axis quantities are 3-tuples
 (x, y, z); every number is SI, with its unit in the field's comment. A scenario carries
 its merged options (the model file's [simulation] defaults overridden by the scenario's
@@ -21,7 +21,7 @@ class FrozenDict(dict):
     """A read-only dict that pickles (the model travels to worker processes)."""
 
     def _readonly(self, *args, **kwargs):
-        raise TypeError("a validated model is read-only; use afmgen.spec.with_changes")
+        raise TypeError("a validated model is read-only; use afmgen.modelfile.with_changes")
 
     __setitem__ = __delitem__ = clear = pop = popitem = setdefault = update = _readonly
 
@@ -186,7 +186,7 @@ class ModelFile:
     """A validated model file.
 
     ``name`` is the file name used in banners (never a full path) and ``sha256`` the hash
-    of its bytes (for a variant made by :func:`afmgen.spec.with_changes`, of the base file
+    of its bytes (for a variant made by :func:`afmgen.modelfile.with_changes`, of the base file
     and the changes). :meth:`parameters` returns the validated tables as plain data.
     ``weights`` and ``observers`` hold only the sections the file has: a controller or
     observer section that no scenario uses may be left out of the file, and its key is

@@ -6,8 +6,8 @@ constraint), ``parse_model`` the same from text, ``with_changes`` makes a valida
 variant (parameter studies). Nothing downstream reads TOML or a raw dict.
 """
 
-from afmgen.spec.schema import is_hurwitz, load_model, parse_model, with_changes
-from afmgen.spec.types import (
+from afmgen.modelfile.schema import is_hurwitz, load_model, parse_model, with_changes
+from afmgen.modelfile.types import (
     Firmware,
     Initial,
     ModelFile,

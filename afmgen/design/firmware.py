@@ -42,11 +42,11 @@ from afmgen.design.stability import largest_stable
 from afmgen.errors import InputError
 from afmgen.physics.model import stacked_axis
 from afmgen.physics.observers import STATE_NAMES, estimates, observer_rhs
-from afmgen.spec import facts
+from afmgen.modelfile import facts
 
 # The 1 MHz firmware option (docs/firmware.md): the discrete-time LQR at Ts = 1e-6 s and,
 # for the combined observer, eps_h = 1000 * 1e-10 = 1e-7; model-file changes for
-# afmgen.spec.with_changes.
+# afmgen.modelfile.with_changes.
 ONE_MEGAHERTZ = {("firmware", "Ts"): 1e-6, ("firmware", "law"): "dlqr", ("firmware", "eps_h_scale"): 1000.0}
 
 

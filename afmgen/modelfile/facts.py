@@ -8,7 +8,7 @@ state unit is never spelled twice. Pure data: no import beyond the tableaux.
 * ``CtrlStatus``: codes returned by the firmware step ``<q>_step`` (``<Q>_CTRL_<NAME>`` in
   ``<q>_ctrl.h``; ``<q>`` is ``<p>`` or ``<p>_f32``).
 * ``INTEGRATORS``: the run-time integrator ids, the explicit tableaux of
-  ``afmgen.spec.tableaux`` in their order, then IMEX, then the adaptive methods
+  ``afmgen.modelfile.tableaux`` in their order, then IMEX, then the adaptive methods
   (``<P>_SIM_<NAME>``); ``FIXED_STEP`` and ``ADAPTIVE`` name the two kinds.
 * ``PLANT_STATES``, ``REFERENCE_STATES``, ``observer_unit``: names and SI units of the
   state, reference and observer components (three entries each, axes x, y, z).
@@ -19,8 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum
 
-from afmgen.spec.tableaux import INTEGRATORS as _TABLEAUX
-from afmgen.spec.tableaux import Tableau
+from afmgen.modelfile.tableaux import INTEGRATORS as _TABLEAUX
+from afmgen.modelfile.tableaux import Tableau
 
 
 class SimStatus(IntEnum):

@@ -12,7 +12,7 @@ from afmgen import abi
 from afmgen.codegen.render import banner, c_literal, c_name, environment, state_rows
 from afmgen.codegen.sim import integrator_rows
 from afmgen.design.description import Description
-from afmgen.spec import facts
+from afmgen.modelfile import facts
 
 MAX_DELAY = 64  # samples of computation delay the driver holds
 
