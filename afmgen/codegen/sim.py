@@ -136,17 +136,15 @@ def embedded_rows() -> dict:
                 e=[c_frac(v) for v in dp.e], d=[c_frac(v) for v in dp.d])
 
 
-def context(j: dict, fns: dict[str, cs.Function]) -> dict:
-    """The sim templates' context, from the description JSON ``j`` and the kernels' sizes."""
-    p = c_name(j["scenario"])
-    lin = j["linearisation"]
-    L = np.array(lin["L"])
-    opts = j["options"]
+def _p_context(j: dict) -> dict:
+    """The default run-time parameter vectors (raster and zero reference, no law bound, the
+    amplifier's range) as C and Python literals."""
     ras = j["parameters"]["reference"]["raster"]
-    sizes = {k: dict(arg=f.sz_arg(), res=f.sz_res(), iw=f.sz_iw(), w=f.sz_w()) for k, f in fns.items()}
-    n_w = j["n_w"]
-    amp = j["parameters"]["amplifier"]
-    u_amp = [float(v) for v in amp["u_max"]]  # "inf" in the JSON for an unbounded amplifier
+    u_amp = [float(v) for v in j["parameters"]["amplifier"]["u_max"]]  # "inf" in the JSON for an unbounded amplifier
+    ref_raster = [ras["amplitude_x"], ras["line_period"], ras["line_step_y"]]
+    ref_zero = [0.0, ras["line_period"], 0.0]
+    settle = j["parameters"]["scan"]["settle"] if j.get("scan") else None
+    values = {k: abi.p_vector(r, np.inf, u_amp, settle).tolist() for k, r in (("raster", ref_raster), ("zero", ref_zero))}
 
     def c_or_inf(x: float) -> str:
         return "HUGE_VAL" if x == np.inf else c_literal(x)
@@ -154,27 +152,16 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
     def py_or_inf(x: float) -> str:
         return "np.inf" if x == np.inf else c_literal(x)
 
-    ref_raster = [ras["amplitude_x"], ras["line_period"], ras["line_step_y"]]
-    ref_zero = [0.0, ras["line_period"], 0.0]
-    settle = j["parameters"]["scan"]["settle"] if j.get("scan") else None
-    p_values = {k: abi.p_vector(r, np.inf, u_amp, settle).tolist() for k, r in (("raster", ref_raster), ("zero", ref_zero))}
-    slew = amp["slew_rate"] is not None
+    return dict(p_raster=[c_literal(v) for v in ref_raster], p_raster_c=[c_or_inf(v) for v in values["raster"]],
+                p_zero_c=[c_or_inf(v) for v in values["zero"]], p_raster_py=[py_or_inf(v) for v in values["raster"]],
+                p_zero_py=[py_or_inf(v) for v in values["zero"]])
+
+
+def _linear_context(j: dict) -> dict:
+    """The loop's linear forms for the IMEX and exponential methods, as C literals."""
+    lin, n_w = j["linearisation"], j["n_w"]
+    L = np.array(lin["L"])
     return dict(
-        p=p,
-        P=p.upper(),
-        scenario=j["scenario"],
-        controller=j["controller"],
-        banner=banner(j),
-        py_banner=banner(j, "py"),
-        n_x=j["n_x"],
-        n_w=n_w,
-        n_o=n_w - j["n_x"],
-        n_u=j["n_u"],
-        n_p=abi.p_layout(bool(j.get("scan"))).size,
-        **abi.template_context(p, bool(j.get("scan"))),
-        observer=j["observer"],
-        obs_states=observer_state_doc(j["observer_states"]),
-        **state_rows(),
         D=[c_literal(x) for x in lin["imex_scaling"]],
         Ls=[c_literal(x) for row in lin["L_scaled"] for x in row],
         L_rows=[[(k, c_literal(c)) for k, c in enumerate(row) if c != 0] for row in lin["L"]],
@@ -184,46 +171,56 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         axis_decoupled=len(axis_blocks(L)) == 3 and n_w % 3 == 0,
         # the same for the exponential method's tables (functions of J)
         j_decoupled=len(axis_blocks(np.array(lin["J"]), L)) == 3 and n_w % 3 == 0,
-        sizes=sizes,
-        max_w=max(s["w"] for s in sizes.values()),
-        max_iw=max(s["iw"] for s in sizes.values()),
-        max_arg=max(s["arg"] for s in sizes.values()),
-        max_res=max(s["res"] for s in sizes.values()),
-        integrators=integrator_rows(),
-        dopri54=embedded_rows(),
-        imex_gamma=c_literal(IMEX_GAMMA),
-        imex_delta=c_literal(IMEX_DELTA),
-        sim_status=status_rows(facts.SimStatus),
-        sim_code={s.name: int(s) for s in facts.SimStatus},
-        peak_index={k: abi.PEAKS.offset(k.lower()) for k in ("E1", "U", "F_TS")},
-        n_peaks=abi.PEAKS.size,
-        z_b=c_literal(j["z_b"]),
-        x0=[c_literal(a) for a in j["x0"]],
-        dt=c_literal(opts["dt"]),
-        t_end=c_literal(opts["t_end"]),
-        record_every=opts["record_every"],
-        # the standalone main steps at a fixed dt: the default integrator, or for an adaptive
-        # default its fixed-step counterpart (facts.Integrator.fixed)
-        default_integrator=j["fixed_integrator"],
-        p_raster=[c_literal(v) for v in ref_raster],
-        p_raster_c=[c_or_inf(v) for v in p_values["raster"]],
-        p_zero_c=[c_or_inf(v) for v in p_values["zero"]],
-        p_raster_py=[py_or_inf(v) for v in p_values["raster"]],
-        p_zero_py=[py_or_inf(v) for v in p_values["zero"]],
-        p_amp=abi.P.offset("u_amp"),
-        scan=j.get("scan"),
-        n_surface=len(j.get("surface", [])),
-        n_a=j["n_a"],
-        amp_index=n_w - j["n_a"],
-        slew=slew,
+    )
+
+
+def _amplifier_context(j: dict) -> dict:
+    """The amplifier's states and constants (docs/amplifier.md)."""
+    amp = j["parameters"]["amplifier"]
+    slew = amp["slew_rate"] is not None
+    return dict(
+        n_a=j["n_a"], amp_index=j["n_w"] - j["n_a"], slew=slew,
         amp_omega=[c_literal(2 * np.pi * f) for f in amp["bandwidth"]] if amp["bandwidth"] else [],
         amp_slew=[c_literal(v) for v in amp["slew_rate"]] if slew else [],
         amp_bandwidth_text=", ".join(f"{f:g}" for f in amp["bandwidth"]) if amp["bandwidth"] else "",
         amp_slew_text=", ".join(f"{v:g}" for v in amp["slew_rate"]) if slew else "",
-        contact_gap=c_literal(opts["contact_gap"]),
-        state_bound=c_literal(opts["state_bound"]),
-        csv_columns=csv_columns(j),
-        csv_header=",".join(n for c in csv_columns(j) for n in c["names"]),
+    )
+
+
+def _kernel_sizes(fns: dict[str, cs.Function]) -> dict:
+    """Each kernel's work-vector sizes, and the largest of each over the kernels."""
+    sizes = {k: dict(arg=f.sz_arg(), res=f.sz_res(), iw=f.sz_iw(), w=f.sz_w()) for k, f in fns.items()}
+    return dict(sizes=sizes, **{f"max_{k}": max(s[k] for s in sizes.values()) for k in ("w", "iw", "arg", "res")})
+
+
+def _method_context() -> dict:
+    """The integrators, the status codes and the layouts of peaks[] (facts and tableaux)."""
+    return dict(integrators=integrator_rows(), dopri54=embedded_rows(), imex_gamma=c_literal(IMEX_GAMMA),
+                imex_delta=c_literal(IMEX_DELTA), sim_status=status_rows(facts.SimStatus),
+                sim_code={s.name: int(s) for s in facts.SimStatus},
+                peak_index={k: abi.PEAKS.offset(k.lower()) for k in ("E1", "U", "F_TS")}, n_peaks=abi.PEAKS.size)
+
+
+def context(j: dict, fns: dict[str, cs.Function]) -> dict:
+    """The sim templates' context, from the description JSON ``j`` and the kernels' sizes."""
+    p = c_name(j["scenario"])
+    opts = j["options"]
+    n_w = j["n_w"]
+    scan = bool(j.get("scan"))
+    return dict(
+        p=p, P=p.upper(), scenario=j["scenario"], controller=j["controller"], banner=banner(j), py_banner=banner(j, "py"),
+        n_x=j["n_x"], n_w=n_w, n_o=n_w - j["n_x"], n_u=j["n_u"], n_p=abi.p_layout(scan).size,
+        **abi.template_context(p, scan),
+        observer=j["observer"], obs_states=observer_state_doc(j["observer_states"]), **state_rows(),
+        **_linear_context(j), **_kernel_sizes(fns), **_method_context(), **_p_context(j), **_amplifier_context(j),
+        z_b=c_literal(j["z_b"]), x0=[c_literal(a) for a in j["x0"]],
+        dt=c_literal(opts["dt"]), t_end=c_literal(opts["t_end"]), record_every=opts["record_every"],
+        # the standalone main steps at a fixed dt: the default integrator, or for an adaptive
+        # default its fixed-step counterpart (facts.Integrator.fixed)
+        default_integrator=j["fixed_integrator"],
+        scan=j.get("scan"), n_surface=len(j.get("surface", [])),
+        contact_gap=c_literal(opts["contact_gap"]), state_bound=c_literal(opts["state_bound"]),
+        csv_columns=csv_columns(j), csv_header=",".join(n for c in csv_columns(j) for n in c["names"]),
     )
 
 

@@ -155,6 +155,89 @@ def amplifier(model: ModelFile, u_cmd, u_a, u_max):
     return u_a, rate
 
 
+@dataclass(frozen=True)
+class _Symbols:
+    """The symbols of one loop's kernels: time t, state w (its plant part x), input u, run-time
+    parameters pr (laid out as ``lay``), the surface s of a scan loop (else None), the
+    stacked axes, the observer's state blocks, and the physical force at a tip height."""
+
+    t: object
+    w: object
+    x: object
+    u: object
+    pr: object
+    lay: object
+    surf: object
+    vax: Axis
+    xh: list
+    force: object
+    n_w: int
+
+
+def _reference(s: _Symbols, scan: str | None, name: str, opts: dict):
+    """The lateral (raster, or the frame's) reference and its kernel <p>_reference."""
+    if scan:
+        lat = scan_reference(s.t, s.pr[0], s.pr[1], s.pr[2], s.pr[s.lay.offset("settle")], cs)
+        ref_lat = cs.vertcat(lat[0], lat[1], 0, lat[2], lat[3], 0)
+    else:
+        ref_lat = cs.vertcat(*raster_reference(s.t, s.pr[0], s.pr[1], s.pr[2], cs))
+    return ref_lat, cs.Function(name, [s.t, s.pr], [cs.densify(ref_lat)], ["t", "p"], ["ref"], opts)
+
+
+def _loop_reference(model: ModelFile, scan: str | None, ob: Observer | None, s: _Symbols, ref_lat):
+    """(reference [x_1*, x_2*], d zeta/dt) of the loop: the lateral reference, and on z the
+    surface under the tip ("gap") or the force loop's output ("force", PI on the measured or
+    estimated force)."""
+    x, surf = s.x, s.surf
+    if scan == "gap":  # the surface under the tip, moving with the tip: d/dt h = grad h . v_t
+        return cs.vertcat(ref_lat[0], ref_lat[1], surf[0], ref_lat[3], ref_lat[4], surf[1] * x[3] + surf[2] * x[4]), cs.SX(0, 1)
+    if scan == "force":
+        sec = model.scan
+        f_meas = estimates(s.vax, ob, s.xh, ref_lat[0:3], ref_lat[3:6])[4][2] if ob else s.force(x[2])
+        lim = sec.force_error_limit  # N: the observers' peaking must not wind the loop up
+        e_f = cs.fmin(cs.fmax(f_meas - sec.force_setpoint, -lim), lim)  # positive: too repulsive, the tip is to rise
+        zeta = s.w[s.n_w - 1]
+        return cs.vertcat(ref_lat[0], ref_lat[1], zeta + sec.k_p * e_f, ref_lat[3], ref_lat[4], sec.k_i * e_f), sec.k_i * e_f
+    return ref_lat, cs.SX(0, 1)
+
+
+def _law(d: Design, ob: Observer | None, kind: str | None, axes: list[Axis], tip: Tip, law, s: _Symbols, ref):
+    """(u_law, d xhat/dt, L_o, B_u): the command, and for output feedback the observer's
+    right-hand side with its constant Jacobians (the IMEX split's implicit part)."""
+    if ob is None:
+        u_law = controller(CASADI_OPS, d, axes, lambda h: f_ts(h, tip, tip.z_b), law=law)(s.x, ref)
+        return u_law, cs.SX(0, 1), np.zeros((0, s.n_w)), np.zeros((0, N_U))
+    e1, e2, z1, z2, f_hat = estimates(s.vax, ob, s.xh, ref[0:3], ref[3:6])  # (5.9)
+    F_hat = cs.vertcat(0, 0, f_hat[2])  # F_ts = [0, 0, f_ts]: the estimate on z
+    u_raw = law(CASADI_OPS, cs.vertcat(e1, e2), cs.vertcat(z1, z2), F_hat)  # (5.10)/(5.13)
+    u_law = cs.fmin(cs.fmax(u_raw, -s.pr[s.lay.slice("u_max")]), s.pr[s.lay.slice("u_max")])  # sat, bound per axis
+    f_obs = cs.vertcat(*observer_rhs(s.vax, ob, s.xh, s.x[0:3], s.x[6:9], s.u))  # u: the applied input
+    L_o = constant_jacobian(f_obs, s.w, s.w, f"observer.{kind}", "the IMEX split")
+    B_u = constant_jacobian(f_obs, s.u, s.w, f"observer.{kind}", "the IMEX split")
+    return u_law, cs.substitute(f_obs, s.u, u_law), L_o, B_u  # the observer knows the command, not the amplifier's output
+
+
+def _plant_amp(model: ModelFile, axes: list[Axis], tip: Tip, u, name: str, opts: dict):
+    """The kernel <p>_plant_amp: the plant behind the amplifier, for the sampled-data run
+    (the firmware's command held)."""
+    n_a = N_U if model.amplifier.dynamic else 0
+    xa = cs.SX.sym("xa", N_X + n_a)
+    ua = cs.SX.sym("u_amp", N_U)
+    u_pa, amp_pa = amplifier(model, u, xa[N_X:], ua)
+    xa_dot = cs.vertcat(cs.vertcat(*plant_vector(axes, xa[0:N_X], u_pa, [0, 0, f_ts(xa[2], tip, tip.z_b)])), amp_pa)
+    return cs.Function(name, [xa, u, ua], [cs.densify(xa_dot)], ["xa", "u", "u_amp"], ["xadot"], opts)
+
+
+def _jacobian(model: ModelFile, s: _Symbols, wdot, scan: str | None) -> np.ndarray:
+    """J: the closed loop's Jacobian at the equilibrium w = 0, zero reference (a scan loop: the
+    flat, uniform sample of the thesis)."""
+    p0 = abi.p_vector([0.0, model.raster.line_period, 0.0], np.inf, model.amplifier.u_max, 0.0 if scan else None).tolist()
+    at, val = cs.vertcat(s.t, s.w, s.pr), cs.vertcat(0, cs.DM.zeros(s.n_w), cs.DM(p0))
+    if scan:
+        at, val = cs.vertcat(at, s.surf), cs.vertcat(val, cs.DM([0.0, 0.0, 0.0, 1.0, 1.0]))
+    return np.array(cs.evalf(cs.substitute(cs.jacobian(wdot, s.w), at, val)))
+
+
 def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axes: list[Axis], tip: Tip,
              law, scan: str | None = None) -> Loop:
     """The CasADi kernels of scenario ``sc`` with control law ``law`` (the collapsed form
@@ -168,66 +251,30 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
     p = sc.c_name
     z_b = tip.z_b
     opts = {"cse": True}
-    obs_kind = sc.observer
     n_o = 3 * ob.n if ob else 0
     n_a = N_U if model.amplifier.dynamic else 0
     n_s = 1 if scan == "force" else 0
     n_w = N_X + n_o + n_a + n_s
     lay = abi.p_layout(bool(scan))
-    n_p = lay.size
 
     surf = cs.SX.sym("s", len(SURFACE)) if scan else None
-    extra = [surf] if scan else []  # the kernels' extra input
-    extra_names = ["s"] if scan else []
+    extra, extra_names = ([surf], ["s"]) if scan else ([], [])  # the kernels' extra input
 
     def force(z):  # the physical force at tip height z above z_b
         return f_ts_local(z, tip, z_b, surf[0], surf[3], surf[4]) if scan else f_ts(z, tip, z_b)
 
     x1z = cs.SX.sym("x1z")
     fun_fts = cs.Function(f"{p}_f_ts", [x1z, *extra], [force(x1z)], ["x1z", *extra_names], ["f_ts"], opts)
-
-    t = cs.SX.sym("t")
-    pr = cs.SX.sym("p", n_p)
-    if scan:
-        lat = scan_reference(t, pr[0], pr[1], pr[2], pr[lay.offset("settle")], cs)
-        ref_lat = cs.vertcat(lat[0], lat[1], 0, lat[2], lat[3], 0)
-    else:
-        ref_lat = cs.vertcat(*raster_reference(t, pr[0], pr[1], pr[2], cs))
-    fun_ref = cs.Function(f"{p}_reference", [t, pr], [cs.densify(ref_lat)], ["t", "p"], ["ref"], opts)
-
+    t, pr = cs.SX.sym("t"), cs.SX.sym("p", lay.size)
     w = cs.SX.sym("w", n_w)
-    x = w[0:N_X]
-    u = cs.SX.sym("u", N_U)
-    F = [0, 0, f_ts(x[2], tip, z_b)]
-    xdot = cs.vertcat(*plant_vector(axes, x, u, F))
+    s = _Symbols(t, w, w[0:N_X], cs.SX.sym("u", N_U), pr, lay, surf, stacked_axis(axes, cs.DM),
+                 [w[N_X + 3 * j : N_X + 3 * j + 3] for j in range(ob.n)] if ob else [], force, n_w)
+    ref_lat, fun_ref = _reference(s, scan, f"{p}_reference", opts)
+    x, u = s.x, s.u
+    xdot = cs.vertcat(*plant_vector(axes, x, u, [0, 0, f_ts(x[2], tip, z_b)]))
     fun_plant = cs.Function(f"{p}_plant", [x, u], [cs.densify(xdot)], ["x", "u"], ["xdot"], opts)
-
-    vax = stacked_axis(axes, cs.DM)
-    xh = [w[N_X + 3 * j : N_X + 3 * j + 3] for j in range(ob.n)] if ob else []
-    ref, zeta_dot = ref_lat, cs.SX(0, 1)
-    if scan == "gap":  # the surface under the tip, moving with the tip: d/dt h = grad h . v_t
-        ref = cs.vertcat(ref_lat[0], ref_lat[1], surf[0], ref_lat[3], ref_lat[4], surf[1] * x[3] + surf[2] * x[4])
-    elif scan == "force":
-        sec = model.scan
-        f_meas = estimates(vax, ob, xh, ref_lat[0:3], ref_lat[3:6])[4][2] if ob else force(x[2])
-        lim = sec.force_error_limit  # N: the observers' peaking must not wind the loop up
-        e_f = cs.fmin(cs.fmax(f_meas - sec.force_setpoint, -lim), lim)  # positive: too repulsive, the tip is to rise
-        zeta = w[n_w - 1]
-        ref = cs.vertcat(ref_lat[0], ref_lat[1], zeta + sec.k_p * e_f, ref_lat[3], ref_lat[4], sec.k_i * e_f)
-        zeta_dot = sec.k_i * e_f
-    if ob is None:
-        u_law = controller(CASADI_OPS, d, axes, lambda h: f_ts(h, tip, z_b), law=law)(x, ref)
-        obs_dot = cs.SX(0, 1)
-        L_o, B_u = np.zeros((0, n_w)), np.zeros((0, N_U))
-    else:
-        e1, e2, z1, z2, f_hat = estimates(vax, ob, xh, ref[0:3], ref[3:6])  # (5.9)
-        F_hat = cs.vertcat(0, 0, f_hat[2])  # F_ts = [0, 0, f_ts]: the estimate on z
-        u_raw = law(CASADI_OPS, cs.vertcat(e1, e2), cs.vertcat(z1, z2), F_hat)  # (5.10)/(5.13)
-        u_law = cs.fmin(cs.fmax(u_raw, -pr[lay.slice("u_max")]), pr[lay.slice("u_max")])  # sat, bound per axis
-        f_obs = cs.vertcat(*observer_rhs(vax, ob, xh, x[0:3], x[6:9], u))  # u: the applied input
-        L_o = constant_jacobian(f_obs, w, w, f"observer.{obs_kind}", "the IMEX split")
-        B_u = constant_jacobian(f_obs, u, w, f"observer.{obs_kind}", "the IMEX split")
-        obs_dot = cs.substitute(f_obs, u, u_law)  # the observer knows the command, not the amplifier's output
+    ref, zeta_dot = _loop_reference(model, scan, ob, s, ref_lat)
+    u_law, obs_dot, L_o, B_u = _law(d, ob, sc.observer, axes, tip, law, s, ref)
     u_plant, amp_dot = amplifier(model, u_law, w[N_X + n_o : N_X + n_o + n_a], pr[lay.slice("u_amp")])
     # Implicit part of the IMEX method: the loop's Jacobian with the input held, at the
     # equilibrium (plant with f_ts'(0); observer exactly, it is linear). The input path
@@ -241,22 +288,10 @@ def assemble(model: ModelFile, sc: Scenario, d: Design, ob: Observer | None, axe
     # outputs densified: the C loop reads every output as a dense vector, whereas CasADi
     # writes only structural non-zeros of a sparse output
     args, names = [t, w, pr, *extra], ["t", "w", "p", *extra_names]
-    fun_ctrl = cs.Function(f"{p}_control", args, [cs.densify(u_law)], names, ["u"], opts)
-    fun_rhs = cs.Function(f"{p}_rhs", args, [cs.densify(wdot)], names, ["wdot"], opts)
-    fun_expl = cs.Function(f"{p}_rhs_explicit", args, [cs.densify(expl)], names, ["wdot"], opts)
-    # the plant behind the amplifier, for the sampled-data run (the firmware's command held)
-    xa = cs.SX.sym("xa", N_X + n_a)
-    ua = cs.SX.sym("u_amp", N_U)
-    u_pa, amp_pa = amplifier(model, u, xa[N_X:], ua)
-    xa_dot = cs.vertcat(cs.vertcat(*plant_vector(axes, xa[0:N_X], u_pa, [0, 0, f_ts(xa[2], tip, z_b)])), amp_pa)
-    fun_pa = cs.Function(f"{p}_plant_amp", [xa, u, ua], [cs.densify(xa_dot)], ["xa", "u", "u_amp"], ["xadot"], opts)
-    fns = {"f_ts": fun_fts, "reference": fun_ref, "plant": fun_plant, "control": fun_ctrl, "rhs": fun_rhs,
-           "rhs_explicit": fun_expl, "plant_amp": fun_pa}
-    p0 = abi.p_vector([0.0, model.raster.line_period, 0.0], np.inf, model.amplifier.u_max, 0.0 if scan else None).tolist()
-    at, val = cs.vertcat(t, w, pr), cs.vertcat(0, cs.DM.zeros(n_w), cs.DM(p0))
-    if scan:  # the flat, uniform sample of the thesis
-        at, val = cs.vertcat(at, surf), cs.vertcat(val, cs.DM([0.0, 0.0, 0.0, 1.0, 1.0]))
-    J = np.array(cs.evalf(cs.substitute(cs.jacobian(wdot, w), at, val)))
-    return Loop(functions=fns, n_w=n_w, n_o=n_o, n_a=n_a, observer=obs_kind, L=L, J=J, scan=scan, n_s=n_s)
-
-
+    fns = {"f_ts": fun_fts, "reference": fun_ref, "plant": fun_plant,
+           "control": cs.Function(f"{p}_control", args, [cs.densify(u_law)], names, ["u"], opts),
+           "rhs": cs.Function(f"{p}_rhs", args, [cs.densify(wdot)], names, ["wdot"], opts),
+           "rhs_explicit": cs.Function(f"{p}_rhs_explicit", args, [cs.densify(expl)], names, ["wdot"], opts),
+           "plant_amp": _plant_amp(model, axes, tip, u, f"{p}_plant_amp", opts)}
+    return Loop(functions=fns, n_w=n_w, n_o=n_o, n_a=n_a, observer=sc.observer, L=L, J=_jacobian(model, s, wdot, scan),
+                scan=scan, n_s=n_s)
