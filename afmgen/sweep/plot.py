@@ -65,6 +65,92 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
+def _histograms(plt, ds, scen: list[str], title: str):
+    """The Monte Carlo view: a histogram of each metric, one colour per scenario."""
+    metrics = [m for m in HIST_METRICS if m in ds.data_vars]
+    fig, axs = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.4), squeeze=False)
+    for ax, m in zip(axs[0], metrics):
+        v = _values(ds, m)
+        for i, s in enumerate(scen):
+            x = v[i][np.isfinite(v[i])]
+            conv = int(ds["converged"].values[i].sum()) if "converged" in ds else None
+            lab = s + (f" ({conv}/{v.shape[1]} converged)" if conv is not None else "")
+            if len(x):
+                ax.hist(x, bins=30, alpha=0.55, label=lab)
+        ax.set_xlabel(_label(ds, m))
+        ax.set_ylabel("runs")
+    for ax in axs[0]:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+            break
+    fig.suptitle(f"Monte Carlo, {ds.sizes['run']} draws: {title}", fontsize=9)
+    return fig, "histograms.png"
+
+
+def _curves(plt, ds, scen: list[str], p: str, title: str):
+    """The one-parameter grid's view: each metric over the parameter ``p``, one curve per scenario."""
+    x = _coord(ds, p)
+    metrics = [m for m in CURVE_METRICS if m in ds.data_vars]
+    fig, axs = plt.subplots(1, len(metrics), figsize=(3.8 * len(metrics), 3.2), squeeze=False)
+    for ax, m in zip(axs[0], metrics):
+        v = _values(ds, m)
+        for i, s in enumerate(scen):
+            ax.plot(x, v[i], "o-", ms=3, label=s)
+        ax.set_xlabel(_label(ds, p))
+        ax.set_ylabel(_label(ds, m))
+        if _log_axis(x):
+            ax.set_xscale("log")
+        if m != "converged" and _log_axis(v):
+            ax.set_yscale("log")
+    axs[0][0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    return fig, f"curves_{p}.png"
+
+
+def _map_values(ds, m: str, i: int) -> np.ndarray:
+    """Metric ``m`` of scenario ``i`` over the first two parameters (the others: all converged / the worst value)."""
+    v = _values(ds, m)[i]
+    while v.ndim > 2:
+        v = v.min(axis=-1) if m == "converged" else np.nanmax(v, axis=-1)
+    return np.where(np.isfinite(v), v, np.nan)
+
+
+def _map_faults(ds, i: int) -> np.ndarray:
+    """The worst status of scenario ``i`` over the first two parameters (> 0: a fault or refused)."""
+    faulted = ds["status"].values[i]
+    while faulted.ndim > 2:
+        faulted = faulted.max(axis=-1)
+    return faulted
+
+
+def _maps(plt, ds, scen: list[str], p1: str, p2: str, title: str):
+    """The grid's view over two parameters: a map of each metric (columns) for each scenario (rows)."""
+    x, y = _coord(ds, p2), _coord(ds, p1)
+    metrics = [m for m in MAP_METRICS if m in ds.data_vars]
+    fig, axs = plt.subplots(len(scen), len(metrics), figsize=(4.4 * len(metrics), 3.4 * len(scen)), squeeze=False,
+                            layout="constrained")
+    for i, s in enumerate(scen):
+        for j, m in enumerate(metrics):
+            ax = axs[i][j]
+            shown = _map_values(ds, m, i)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                img = np.log10(shown) if m != "converged" and _log_axis(shown.ravel()) else shown
+            mesh = ax.pcolormesh(np.arange(len(x) + 1), np.arange(len(y) + 1), img,
+                                 cmap="RdYlGn" if m == "converged" else "viridis", shading="flat",
+                                 vmin=0 if m == "converged" else None, vmax=1 if m == "converged" else None)
+            for (r, c) in zip(*np.nonzero((_map_faults(ds, i) > 0))):
+                ax.text(c + 0.5, r + 0.5, "×", ha="center", va="center", fontsize=7, color="k")
+            ax.set_xticks(np.arange(len(x)) + 0.5, [f"{t:.3g}" for t in x], rotation=90, fontsize=6)
+            ax.set_yticks(np.arange(len(y)) + 0.5, [f"{t:.3g}" for t in y], fontsize=6)
+            ax.set_xlabel(_label(ds, p2), fontsize=8)
+            ax.set_ylabel(_label(ds, p1), fontsize=8)
+            is_log = m != "converged" and img is not shown
+            ax.set_title(f"{s}: {'log10 ' if is_log else ''}{_label(ds, m)}", fontsize=8)
+            fig.colorbar(mesh, ax=ax)
+    fig.suptitle(f"{title}; × = fault (jump-to-contact, divergence) or refused; blank = never settled", fontsize=9)
+    return fig, f"maps_{p1}_{p2}.png"
+
+
 def figures(ds, folder: str | Path) -> list[Path]:
     """Draw the standard views of the sweep dataset ``ds`` into ``folder/figures``."""
     import matplotlib  # noqa: PLC0415  (only the pictures need matplotlib)
@@ -77,78 +163,12 @@ def figures(ds, folder: str | Path) -> list[Path]:
     title = f"{ds.attrs.get('sweep_file_name', 'sweep')} ({ds.attrs.get('model_file', '')}, t_end = {ds.attrs.get('t_end_s', 0):g} s)"
     scen = [str(s) for s in ds["scenario"].values]
     params = [d for d in ds["status"].dims if d not in ("scenario", "run")]
-    files = []
     if ds.attrs.get("kind") == "monte-carlo":
-        metrics = [m for m in HIST_METRICS if m in ds.data_vars]
-        fig, axs = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.4), squeeze=False)
-        for ax, m in zip(axs[0], metrics):
-            v = _values(ds, m)
-            for i, s in enumerate(scen):
-                x = v[i][np.isfinite(v[i])]
-                conv = int(ds["converged"].values[i].sum()) if "converged" in ds else None
-                lab = s + (f" ({conv}/{v.shape[1]} converged)" if conv is not None else "")
-                if len(x):
-                    ax.hist(x, bins=30, alpha=0.55, label=lab)
-            ax.set_xlabel(_label(ds, m))
-            ax.set_ylabel("runs")
-        for ax in axs[0]:
-            if ax.get_legend_handles_labels()[0]:
-                ax.legend(fontsize=7)
-                break
-        fig.suptitle(f"Monte Carlo, {ds.sizes['run']} draws: {title}", fontsize=9)
-        files.append(_save(fig, out / "histograms.png"))
-        plt.close(fig)
-        return files
-    if len(params) == 1:
-        p = params[0]
-        x = _coord(ds, p)
-        metrics = [m for m in CURVE_METRICS if m in ds.data_vars]
-        fig, axs = plt.subplots(1, len(metrics), figsize=(3.8 * len(metrics), 3.2), squeeze=False)
-        for ax, m in zip(axs[0], metrics):
-            v = _values(ds, m)
-            for i, s in enumerate(scen):
-                ax.plot(x, v[i], "o-", ms=3, label=s)
-            ax.set_xlabel(_label(ds, p))
-            ax.set_ylabel(_label(ds, m))
-            if _log_axis(x):
-                ax.set_xscale("log")
-            if m != "converged" and _log_axis(v):
-                ax.set_yscale("log")
-        axs[0][0].legend(fontsize=7)
-        fig.suptitle(title, fontsize=9)
-        files.append(_save(fig, out / f"curves_{p}.png"))
-        plt.close(fig)
-        return files
-    p1, p2 = params[0], params[1]
-    x, y = _coord(ds, p2), _coord(ds, p1)
-    metrics = [m for m in MAP_METRICS if m in ds.data_vars]
-    fig, axs = plt.subplots(len(scen), len(metrics), figsize=(4.4 * len(metrics), 3.4 * len(scen)), squeeze=False,
-                            layout="constrained")
-    for i, s in enumerate(scen):
-        for j, m in enumerate(metrics):
-            ax = axs[i][j]
-            v = _values(ds, m)[i]
-            while v.ndim > 2:  # the other parameters: all converged / the worst value
-                v = v.min(axis=-1) if m == "converged" else np.nanmax(v, axis=-1)
-            shown = np.where(np.isfinite(v), v, np.nan)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                img = np.log10(shown) if m != "converged" and _log_axis(shown.ravel()) else shown
-            mesh = ax.pcolormesh(np.arange(len(x) + 1), np.arange(len(y) + 1), img,
-                                 cmap="RdYlGn" if m == "converged" else "viridis", shading="flat",
-                                 vmin=0 if m == "converged" else None, vmax=1 if m == "converged" else None)
-            faulted = ds["status"].values[i]
-            while faulted.ndim > 2:
-                faulted = faulted.max(axis=-1)
-            for (r, c) in zip(*np.nonzero((faulted > 0))):
-                ax.text(c + 0.5, r + 0.5, "×", ha="center", va="center", fontsize=7, color="k")
-            ax.set_xticks(np.arange(len(x)) + 0.5, [f"{t:.3g}" for t in x], rotation=90, fontsize=6)
-            ax.set_yticks(np.arange(len(y)) + 0.5, [f"{t:.3g}" for t in y], fontsize=6)
-            ax.set_xlabel(_label(ds, p2), fontsize=8)
-            ax.set_ylabel(_label(ds, p1), fontsize=8)
-            is_log = m != "converged" and img is not shown
-            ax.set_title(f"{s}: {'log10 ' if is_log else ''}{_label(ds, m)}", fontsize=8)
-            fig.colorbar(mesh, ax=ax)
-    fig.suptitle(f"{title}; × = fault (jump-to-contact, divergence) or refused; blank = never settled", fontsize=9)
-    files.append(_save(fig, out / f"maps_{p1}_{p2}.png"))
+        fig, name = _histograms(plt, ds, scen, title)
+    elif len(params) == 1:
+        fig, name = _curves(plt, ds, scen, params[0], title)
+    else:
+        fig, name = _maps(plt, ds, scen, params[0], params[1], title)
+    files = [_save(fig, out / name)]
     plt.close(fig)
     return files

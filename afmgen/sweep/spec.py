@@ -293,18 +293,21 @@ def parse_sweep(text: str, name: str = "<string>", folder: Path | None = None, m
         raise InputError(f"{name}: {exc}") from None
 
 
-def _parse(data: dict, text: str, name: str, folder: Path | None, model: ModelFile | None) -> Sweep:
-    if model is None:
-        if "model" in data:
-            mp = data["model"]
-            if not isinstance(mp, str) or not mp:
-                raise _err("model", f"must be the path of a model file, got {mp!r}")
-            path = Path(mp)
-            if not path.is_absolute() and folder is not None:
-                path = folder / path
-            model = load_model(path)
-        else:
-            model = load_model()
+def _model_of(data: dict, folder: Path | None) -> ModelFile:
+    """The model file named by ``data["model"]`` (relative to ``folder``), or the default one."""
+    if "model" not in data:
+        return load_model()
+    mp = data["model"]
+    if not isinstance(mp, str) or not mp:
+        raise _err("model", f"must be the path of a model file, got {mp!r}")
+    path = Path(mp)
+    if not path.is_absolute() and folder is not None:
+        path = folder / path
+    return load_model(path)
+
+
+def _scenarios(data: dict, model: ModelFile) -> list[str]:
+    """The scenarios listed (default: all of the model's), each once and each the model's."""
     scen = data.get("scenarios", list(model.scenarios))
     if not isinstance(scen, list) or not scen or not all(isinstance(s, str) for s in scen):
         raise _err("scenarios", f"must be a non-empty list of scenario names, got {scen!r}")
@@ -313,13 +316,22 @@ def _parse(data: dict, text: str, name: str, folder: Path | None, model: ModelFi
             raise _err("scenarios", f"{s!r} is not a scenario of {model.name} (one of {', '.join(model.scenarios)})")
     if len(set(scen)) != len(scen):
         raise _err("scenarios", "lists a scenario twice")
+    return scen
+
+
+def _metrics(data: dict) -> list[str]:
+    """The metrics listed (default: all of ``METRICS``), each a known one."""
     metrics = data.get("metrics", list(METRICS))
     if not isinstance(metrics, list) or not metrics:
         raise _err("metrics", f"must be a non-empty list of metric names, got {metrics!r}")
     for m in metrics:
         if m not in METRICS:
             raise _err("metrics", f"unknown metric {m!r} (one of {', '.join(METRICS)})")
+    return metrics
 
+
+def _run_table(data: dict, scen: list[str], model: ModelFile) -> tuple[str, float, float | None, str | None, int | None]:
+    """The checked ``[run]`` table: reference, t_end, dt, integrator and record_every."""
     run = _check_keys("run", data.get("run", {}), RUN_KEYS)
     reference = run.get("reference", "zero")
     if reference not in REFERENCES:
@@ -344,7 +356,11 @@ def _parse(data: dict, text: str, name: str, folder: Path | None, model: ModelFi
     rec = run.get("record_every")
     if rec is not None and (isinstance(rec, bool) or not isinstance(rec, int) or rec < 1):
         raise _err("run.record_every", f"must be an integer >= 1, got {rec!r}")
+    return reference, t_end, dt, integrator, rec
 
+
+def _monte_carlo(data: dict) -> tuple[dict | None, int, int | None]:
+    """The checked ``[monte_carlo]`` table (None without one), its samples (0 without) and seed."""
     mc = data.get("monte_carlo")
     samples, seed = 0, None
     if mc is not None:
@@ -354,45 +370,58 @@ def _parse(data: dict, text: str, name: str, folder: Path | None, model: ModelFi
             raise _err("monte_carlo.samples", f"must be an integer >= 1, got {samples!r}")
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise _err("monte_carlo.seed", f"must be an integer >= 0 (the draws are reproducible), got {seed!r}")
+    return mc, samples, seed
 
+
+def _parameter(pname: str, p: Any, ss, model: ModelFile, mc: dict | None, samples: int, targets: dict) -> Parameter:
+    """The parameter ``[parameters.<pname>]``: its target (recorded in ``targets``) and values (drawn from ``ss``)."""
+    where = f"parameters.{pname}"
+    if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_.\-]*", pname):
+        raise _err(where, "a parameter's name must start with a letter and hold letters, digits, _ . - only")
+    if pname in RESERVED_DIMS:
+        raise _err(where, f"conflicting dimensions: {pname!r} is the dataset's own dimension; choose another name")
+    p = _check_keys(where, p, PARAMETER_KEYS)
+    key = p.get("key", pname)
+    path, axis, base, entry = _resolve_key(f"{where}.key" if "key" in p else where, key, model)
+    for other, (opath, oaxis) in targets.items():
+        if opath == path and (axis is None or oaxis is None or axis == oaxis):
+            raise _err(where, f"conflicting dimensions: sets {key!r}, which parameters.{other} sets too")
+    targets[pname] = (path, axis)
+    relative = p.get("relative", False)
+    if not isinstance(relative, bool):
+        raise _err(f"{where}.relative", f"must be true or false, got {relative!r}")
+    given = [k for k in ("values", "range", "distribution") if k in p]
+    if len(given) != 1:
+        raise _err(where, "give exactly one of values (a list), range, distribution")
+    if given[0] == "distribution":
+        if mc is None:
+            raise _err(f"{where}.distribution", "needs a [monte_carlo] table (samples, seed)")
+        dk, a, b = _distribution(f"{where}.distribution", p["distribution"])
+        values = tuple(float(v) for v in _draw(dk, a, b, samples, np.random.default_rng(ss)))
+        source = f"{dk} ({DISTRIBUTIONS[dk][0]} {a:g}, {DISTRIBUTIONS[dk][1]} {b:g})"
+    else:
+        if mc is not None:
+            raise _err(where, f"conflicting dimensions: a Monte Carlo draws every parameter from a distribution, "
+                              f"but this one has {given[0]} (a grid dimension)")
+        values, source = _grid_values(where, p)
+    return Parameter(pname, key, path, axis, relative, "1" if relative else entry.unit, entry.unit, base, values, source)
+
+
+def _parse(data: dict, text: str, name: str, folder: Path | None, model: ModelFile | None) -> Sweep:
+    """The sweep of the sweep file ``data`` (parsed from ``text``), every table checked."""
+    if model is None:
+        model = _model_of(data, folder)
+    scen = _scenarios(data, model)
+    metrics = _metrics(data)
+    reference, t_end, dt, integrator, rec = _run_table(data, scen, model)
+    mc, samples, seed = _monte_carlo(data)
     params_in = data.get("parameters", {})
     if not isinstance(params_in, dict) or not params_in:
         raise _err("parameters", "must be a table of at least one parameter, e.g. [parameters.A_H]")
     kind = "monte-carlo" if mc is not None else "grid"
     seeds = np.random.SeedSequence(seed).spawn(len(params_in)) if mc is not None else [None] * len(params_in)
-    params, targets = [], {}
-    for (pname, p), ss in zip(params_in.items(), seeds):
-        where = f"parameters.{pname}"
-        if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_.\-]*", pname):
-            raise _err(where, "a parameter's name must start with a letter and hold letters, digits, _ . - only")
-        if pname in RESERVED_DIMS:
-            raise _err(where, f"conflicting dimensions: {pname!r} is the dataset's own dimension; choose another name")
-        p = _check_keys(where, p, PARAMETER_KEYS)
-        key = p.get("key", pname)
-        path, axis, base, entry = _resolve_key(f"{where}.key" if "key" in p else where, key, model)
-        for other, (opath, oaxis) in targets.items():
-            if opath == path and (axis is None or oaxis is None or axis == oaxis):
-                raise _err(where, f"conflicting dimensions: sets {key!r}, which parameters.{other} sets too")
-        targets[pname] = (path, axis)
-        relative = p.get("relative", False)
-        if not isinstance(relative, bool):
-            raise _err(f"{where}.relative", f"must be true or false, got {relative!r}")
-        given = [k for k in ("values", "range", "distribution") if k in p]
-        if len(given) != 1:
-            raise _err(where, "give exactly one of values (a list), range, distribution")
-        if given[0] == "distribution":
-            if mc is None:
-                raise _err(f"{where}.distribution", "needs a [monte_carlo] table (samples, seed)")
-            dk, a, b = _distribution(f"{where}.distribution", p["distribution"])
-            values = tuple(float(v) for v in _draw(dk, a, b, samples, np.random.default_rng(ss)))
-            source = f"{dk} ({DISTRIBUTIONS[dk][0]} {a:g}, {DISTRIBUTIONS[dk][1]} {b:g})"
-        else:
-            if mc is not None:
-                raise _err(where, f"conflicting dimensions: a Monte Carlo draws every parameter from a distribution, "
-                                  f"but this one has {given[0]} (a grid dimension)")
-            values, source = _grid_values(where, p)
-        params.append(Parameter(pname, key, path, axis, relative, "1" if relative else entry.unit, entry.unit, base,
-                                values, source))
+    targets = {}
+    params = [_parameter(pname, p, ss, model, mc, samples, targets) for (pname, p), ss in zip(params_in.items(), seeds)]
     sweep = Sweep(name, text, hashlib.sha256((text + "\0" + model.sha256).encode()).hexdigest(), model, tuple(scen),
                   tuple(params), kind, samples, seed, tuple(metrics), reference, t_end, dt, integrator, rec)
     _check_points(sweep)

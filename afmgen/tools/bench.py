@@ -142,88 +142,97 @@ def _casadi_step(case: _Case):
     return cs.Function("rk4_step", [w, t], [w + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
 
 
-def bench_scenario(model: ModelFile, scenario: str, quick: bool, tmp: Path) -> dict:
-    case = _Case(model, scenario)
-    repeats = 1 if quick else 3
-    n_long = 20_000 if quick else 200_000
-    n_short = 500 if quick else 2000
-    T_long, T_short = n_long * case.dt, n_short * case.dt
-    ref_long, ref_short = _reference(case, T_long), _reference(case, T_short)
+def _timed_row(case: _Case, name, n, wall, x_final, ref, mem, note=""):
+    """One row of a method that ran: its time per step and its tip's distance to the reference."""
+    return {
+        "method": name, "steps": n, "wall_s": wall, "ns_per_step": wall / n * 1e9,
+        "peak_python_heap_bytes": mem, "tip_diff_to_row1_m": None, "tip_diff_to_reference_m": _tip_diff(x_final, ref),
+        "x_final": np.asarray(x_final).tolist(), "note": note, "horizon_s": n * case.dt,
+    }
+
+
+def _generated_rows(case: _Case, n, ref, repeats) -> list[dict]:
+    """The generated loop with every fixed-step integrator stable at dt (first: the scenario's default)."""
     rows = []
-
-    def add(name, n, wall, x_final, ref, mem, note=""):
-        rows.append({
-            "method": name, "steps": n, "wall_s": wall, "ns_per_step": wall / n * 1e9,
-            "peak_python_heap_bytes": mem, "tip_diff_to_row1_m": None, "tip_diff_to_reference_m": _tip_diff(x_final, ref),
-            "x_final": np.asarray(x_final).tolist(), "note": note, "horizon_s": n * case.dt,
-        })
-
-    # 1. the generated loop, every integrator stable at dt (row 1: the scenario's default)
     integrators = [case.integrator] + [m for m in FIXED_STEP if m != case.integrator]
     for m in integrators:
         h, _ = stable_step(case.desc, m)
         if case.dt > h:
             rows.append({"method": f"generated C, {m}", "note": f"unstable at dt = {case.dt:g} s (bound {h:.3g} s)"})
             continue
-        wall, x = _median_time(lambda m=m: case.run_c(m, case.dt, n_long), repeats)
-        add(f"generated C, {m}", n_long, wall, x, ref_long, _peak_mem(lambda m=m: case.run_c(m, case.dt, 1000)))
+        wall, x = _median_time(lambda m=m: case.run_c(m, case.dt, n), repeats)
+        rows.append(_timed_row(case, f"generated C, {m}", n, wall, x, ref, _peak_mem(lambda m=m: case.run_c(m, case.dt, 1000))))
+    return rows
 
-    # 2. hand-written C RK4
-    if case.observer is None:
-        lib = _handwritten_lib(tmp)
-        par, K = _hw_params(case)
-        D = ctypes.POINTER(ctypes.c_double)
 
-        def hw():
-            x = case.x0.copy()
-            lib.hw_simulate(par.ctypes.data_as(D), K.ctypes.data_as(D), x.ctypes.data_as(D), case.dt, n_long)
-            return x
+def _handwritten_row(case: _Case, tmp: Path, n, ref, repeats) -> dict:
+    """The hand-written C RK4 (bench/handwritten.c), written for the state-feedback loops only."""
+    if case.observer is not None:
+        return {"method": "hand-written C, rk4", "note": "not written for the observer loops"}
+    lib = _handwritten_lib(tmp)
+    par, K = _hw_params(case)
+    D = ctypes.POINTER(ctypes.c_double)
 
-        wall, x = _median_time(hw, repeats)
-        add("hand-written C, rk4", n_long, wall, x, ref_long, 0)
-    else:
-        rows.append({"method": "hand-written C, rk4", "note": "not written for the observer loops"})
+    def hw():
+        x = case.x0.copy()
+        lib.hw_simulate(par.ctypes.data_as(D), K.ctypes.data_as(D), x.ctypes.data_as(D), case.dt, n)
+        return x
 
-    # 3. CasADi: the RK4 step per call from Python, and mapaccum over all steps
+    wall, x = _median_time(hw, repeats)
+    return _timed_row(case, "hand-written C, rk4", n, wall, x, ref, 0)
+
+
+def _rk4_note(case: _Case) -> str:
+    """The note of the RK4 rows at a dt beyond RK4's stability bound ("" within it)."""
+    h_rk4, _ = stable_step(case.desc, "rk4")
+    return "" if case.dt <= h_rk4 else f"RK4 is beyond its stability bound ({h_rk4:.3g} s) here: diverging"
+
+
+def _casadi_rows(case: _Case, n, ref, repeats, note) -> list[dict]:
+    """CasADi's RK4 step: once per call from a Python loop, and mapaccum over all ``n`` steps in one call."""
     step = _casadi_step(case)
 
     def per_call():
         x = case.x0
-        for k in range(n_short):
+        for k in range(n):
             x = step(x, k * case.dt)
         return np.array(x).ravel()
 
-    h_rk4, _ = stable_step(case.desc, "rk4")
-    rk4_note = "" if case.dt <= h_rk4 else f"RK4 is beyond its stability bound ({h_rk4:.3g} s) here: diverging"
     wall, x = _median_time(per_call, repeats)
-    add("CasADi Function per step (Python loop)", n_short, wall, x, ref_short, _peak_mem(per_call), rk4_note)
+    rows = [_timed_row(case, "CasADi Function per step (Python loop)", n, wall, x, ref, _peak_mem(per_call), note)]
     import casadi as cs  # noqa: PLC0415
 
-    acc = step.mapaccum("acc", n_short)
-    times = cs.DM(np.arange(n_short) * case.dt).T
+    acc = step.mapaccum("acc", n)
+    times = cs.DM(np.arange(n) * case.dt).T
 
     def mapacc():
         return np.array(acc(case.x0, times))[:, -1]
 
     wall, x = _median_time(mapacc, repeats)
-    add("CasADi mapaccum (one call)", n_short, wall, x, ref_short, _peak_mem(mapacc), rk4_note)
+    rows.append(_timed_row(case, "CasADi mapaccum (one call)", n, wall, x, ref, _peak_mem(mapacc), note))
+    return rows
 
-    # 4. numpy per-step RK4
+
+def _numpy_row(case: _Case, n_short, repeats, note) -> dict:
+    """The numpy closed loop stepped by a Python RK4 loop over a quarter of ``n_short`` steps (at least 100)."""
     from afmgen.run.numpy_loop import closed_loop, rk4  # noqa: PLC0415
 
-    f_np = closed_loop(model, scenario, case.p)
+    f_np = closed_loop(case.model, case.scenario, case.p)
     n_np = max(100, n_short // 4)
     wall, x = _median_time(lambda: rk4(f_np, case.x0, 0.0, case.dt, n_np), repeats)
-    add("numpy RK4 (Python loop)", n_np, wall, x, _reference(case, n_np * case.dt),
-        _peak_mem(lambda: rk4(f_np, case.x0, 0.0, case.dt, 50)), rk4_note)
+    return _timed_row(case, "numpy RK4 (Python loop)", n_np, wall, x, _reference(case, n_np * case.dt),
+                      _peak_mem(lambda: rk4(f_np, case.x0, 0.0, case.dt, 50)), note)
 
-    # 5. scipy solve_ivp on the generated RHS (through ctypes)
+
+def _scipy_rows(case: _Case, n, ref, budget) -> list[dict]:
+    """scipy's stiff solve_ivp methods on the generated RHS (through ctypes), each given up after ``budget`` RHS calls."""
     from scipy.integrate import solve_ivp  # noqa: PLC0415
 
+    T = n * case.dt
     scale = np.maximum(np.abs(case.x0), 1e-12)
     scale[3:6] = scale[9:12] = 1e-3
     scale[12:] = np.maximum(scale[12:], 1e-3)
-    budget = 20_000 if quick else 200_000
+    rows = []
     for method in ("Radau", "BDF", "LSODA"):
         calls = [0, 0.0]
 
@@ -236,7 +245,7 @@ def bench_scenario(model: ModelFile, scenario: str, quick: bool, tmp: Path) -> d
 
         def ivp(method=method):
             calls[0] = 0
-            return solve_ivp(f, (0.0, T_short), case.x0, method=method, rtol=1e-8, atol=1e-8 * scale)
+            return solve_ivp(f, (0.0, T), case.x0, method=method, rtol=1e-8, atol=1e-8 * scale)
 
         try:
             t0 = time.perf_counter()
@@ -244,17 +253,15 @@ def bench_scenario(model: ModelFile, scenario: str, quick: bool, tmp: Path) -> d
             wall = time.perf_counter() - t0
         except _Budget:
             rows.append({"method": f"scipy solve_ivp {method} (rtol 1e-8)",
-                         "note": f"gave up after {budget} RHS calls at t = {calls[1]:.3g} s of {T_short:.3g} s"})
+                         "note": f"gave up after {budget} RHS calls at t = {calls[1]:.3g} s of {T:.3g} s"})
             continue
-        add(f"scipy solve_ivp {method} (rtol 1e-8)", n_short, wall, sol.y[:, -1], ref_short, None,
-            note=f"adaptive: {sol.t.size - 1} steps, {sol.nfev} RHS calls; ns per dt of simulated time; one run")
+        rows.append(_timed_row(case, f"scipy solve_ivp {method} (rtol 1e-8)", n, wall, sol.y[:, -1], ref, None,
+                               note=f"adaptive: {sol.t.size - 1} steps, {sol.nfev} RHS calls; ns per dt of simulated time; one run"))
+    return rows
 
-    # 6. jitcode
-    if case.observer is None:
-        rows.append(_jitcode_row(case, T_short, n_short, ref_short, repeats))
-    else:
-        rows.append({"method": "jitcode", "note": "state-feedback scenarios only"})
 
+def _compare_to_row1(rows: list[dict]) -> None:
+    """Set each timed row's ratio and tip difference to the first timed row, then drop the final states."""
     first = next(r for r in rows if "wall_s" in r)
     for r in rows:
         if "wall_s" in r:
@@ -263,6 +270,27 @@ def bench_scenario(model: ModelFile, scenario: str, quick: bool, tmp: Path) -> d
             r["tip_diff_to_row1_m"] = _tip_diff(r["x_final"], first["x_final"]) if same_horizon else None
     for r in rows:
         r.pop("x_final", None)
+
+
+def bench_scenario(model: ModelFile, scenario: str, quick: bool, tmp: Path) -> dict:
+    """Rows of every method on ``scenario``, each compared to row 1 (the generated loop's default integrator)."""
+    case = _Case(model, scenario)
+    repeats = 1 if quick else 3
+    n_long = 20_000 if quick else 200_000
+    n_short = 500 if quick else 2000
+    T_long, T_short = n_long * case.dt, n_short * case.dt
+    ref_long, ref_short = _reference(case, T_long), _reference(case, T_short)
+    rows = _generated_rows(case, n_long, ref_long, repeats)
+    rows.append(_handwritten_row(case, tmp, n_long, ref_long, repeats))
+    rk4_note = _rk4_note(case)
+    rows += _casadi_rows(case, n_short, ref_short, repeats, rk4_note)
+    rows.append(_numpy_row(case, n_short, repeats, rk4_note))
+    rows += _scipy_rows(case, n_short, ref_short, 20_000 if quick else 200_000)
+    if case.observer is None:
+        rows.append(_jitcode_row(case, T_short, n_short, ref_short, repeats))
+    else:
+        rows.append({"method": "jitcode", "note": "state-feedback scenarios only"})
+    _compare_to_row1(rows)
     return {"scenario": scenario, "dt": case.dt, "default_integrator": case.integrator, "rows": rows,
             "build": _build_times(model, scenario, tmp)}
 

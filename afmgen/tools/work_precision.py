@@ -363,51 +363,49 @@ def _log(quiet, text):
         print(text, file=sys.stderr, flush=True)
 
 
-def bench_scenario(model: ModelFile, scenario: str, quick: bool = False, budget_s: float | None = None,
-                   tolerances=TOLERANCES, quiet: bool = False) -> dict:
-    """Rows of every method on ``scenario`` (see the module docstring) and its reference."""
-    budget_s = (QUICK_BUDGET_S if quick else BUDGET_S) if budget_s is None else budget_s
-    repeats = 1 if quick else 3
-    case = Case(model, scenario, QUICK_T_END if quick else None)
-    ref = reference(case, quiet)
-    x_ref = ref["x_t"]
+def _pilot_per_step(case: Case, integ: str, dt: float, record_every: int) -> float:
+    """Seconds per step of the generated ``integ`` at ``dt``, from a pilot run over a fiftieth of the horizon."""
+    t0 = time.perf_counter()
+    simulate(case.model, case.scenario, t_end=case.t_end / 50, dt=dt, integrator=integ, record_every=record_every)
+    return (time.perf_counter() - t0) / max(1, int(round(case.t_end / 50 / dt)))
+
+
+def _ladder_rows(case: Case, integ: str, ref: dict, budget_s: float, repeats: int, quiet: bool) -> tuple[list, list]:
+    """Rows of the generated fixed-step ``integ`` over the ladder of dt, and the dt it skipped (and why)."""
     rows, skipped = [], []
+    h_max, _ = stable_step(case.desc, integ)
+    per_step = None  # s per step measured on the last dt
+    for n in LADDER:
+        dt = case.h_grid / n
+        if dt > h_max:
+            skipped.append(f"{integ} dt = {dt:.3g} s (stability bound {h_max:.3g} s)")
+            continue
+        steps = int(round(case.t_end / dt))
+        if per_step is None:
+            per_step = _pilot_per_step(case, integ, dt, n)
+        if per_step * steps > budget_s:
+            rows.append(_row(case, f"generated {integ}", None, None, steps, dt=dt,
+                             note=f"not run: estimated {per_step * steps:.0f} s > budget {budget_s:g} s"))
+            break
+        _log(quiet, f"  generated {integ}, dt = {dt:.3g} s")
+        try:
+            wall, (x, steps) = _median_wall(lambda integ=integ, dt=dt: run_generated(case, integ, dt=dt), repeats)
+        except InputError as exc:  # beyond the stability bound: refused by simulate
+            skipped.append(f"{integ} dt = {dt:.3g} s ({exc})")
+            continue
+        except SimulationFault as exc:
+            rows.append(_row(case, f"generated {integ}", None, None, None, dt=dt, note=f"fault: {exc}"))
+            continue
+        per_step = wall / steps
+        same = integ == "dopri5" and ref["dt_s"] is not None and abs(dt - ref["dt_s"]) <= 1e-9 * dt
+        rows.append(_row(case, f"generated {integ}", None if same else relative_error(x, ref["x_t"]), wall, steps, dt=dt,
+                         note="the reference run itself" if same else ""))
+    return rows, skipped
 
-    def err(x):
-        return relative_error(x, x_ref)
 
-    # the generated fixed-step loop over a ladder of dt
-    fixed = ["rk4", "dopri5"] + (["imex"] if case.observer else [])
-    for integ in fixed:
-        h_max, _ = stable_step(case.desc, integ)
-        per_step = None  # s per step measured on the last dt
-        for n in LADDER:
-            dt = case.h_grid / n
-            if dt > h_max:
-                skipped.append(f"{integ} dt = {dt:.3g} s (stability bound {h_max:.3g} s)")
-                continue
-            steps = int(round(case.t_end / dt))
-            if per_step is None:  # a pilot over a fiftieth of the horizon
-                t0 = time.perf_counter()
-                simulate(case.model, case.scenario, t_end=case.t_end / 50, dt=dt, integrator=integ, record_every=n)
-                per_step = (time.perf_counter() - t0) / max(1, int(round(case.t_end / 50 / dt)))
-            if per_step * steps > budget_s:
-                rows.append(_row(case, f"generated {integ}", None, None, steps, dt=dt,
-                                 note=f"not run: estimated {per_step * steps:.0f} s > budget {budget_s:g} s"))
-                break
-            _log(quiet, f"  generated {integ}, dt = {dt:.3g} s")
-            try:
-                wall, (x, steps) = _median_wall(lambda integ=integ, dt=dt: run_generated(case, integ, dt=dt), repeats)
-            except InputError as exc:  # beyond the stability bound: refused by simulate
-                skipped.append(f"{integ} dt = {dt:.3g} s ({exc})")
-                continue
-            except SimulationFault as exc:
-                rows.append(_row(case, f"generated {integ}", None, None, None, dt=dt, note=f"fault: {exc}"))
-                continue
-            per_step = wall / steps
-            same = integ == "dopri5" and ref["dt_s"] is not None and abs(dt - ref["dt_s"]) <= 1e-9 * dt
-            rows.append(_row(case, f"generated {integ}", None if same else err(x), wall, steps, dt=dt,
-                             note="the reference run itself" if same else ""))
+def _adaptive_rows(case: Case, x_ref: np.ndarray, tolerances, repeats: int, quiet: bool) -> list[dict]:
+    """Rows of the generated adaptive methods (those for the scenario's loop) at every tolerance."""
+    rows = []
     for name in adaptive_methods():
         if case.observer is not None and not facts.INTEGRATOR[name].observers:
             continue  # a method for state-feedback loops only (auto)
@@ -418,30 +416,36 @@ def bench_scenario(model: ModelFile, scenario: str, quick: bool = False, budget_
             except (InputError, SimulationFault) as exc:
                 rows.append(_row(case, f"generated {name}", None, None, None, tol=tol, note=f"failed: {exc}"))
                 continue
-            rows.append(_row(case, f"generated {name}", err(x), wall, steps, tol=tol))
+            rows.append(_row(case, f"generated {name}", relative_error(x, x_ref), wall, steps, tol=tol))
+    return rows
 
-    # jitcode
-    if case.observer is None:
+
+def _jitcode_rows(case: Case, x_ref: np.ndarray, tolerances, budget_s: float, repeats: int, quiet: bool) -> list[dict]:
+    """Rows of jitcode's dopri5 at every tolerance up to the first over budget (state-feedback loops only)."""
+    if case.observer is not None:
+        return [_row(case, "jitcode dopri5", None, None, None,
+                     note="not built: the existing bench writes jitcode's loop for state feedback only")]
+    try:
+        ode, compile_s = jitcode_ode(case)
+    except ImportError:
+        return [_row(case, "jitcode dopri5", None, None, None, note="jitcode not installed")]
+    rows = []
+    for tol in tolerances:
+        _log(quiet, f"  jitcode dopri5, tol {tol:g}")
         try:
-            ode, compile_s = jitcode_ode(case)
-        except ImportError:
-            ode = None
-            rows.append(_row(case, "jitcode dopri5", None, None, None, note="jitcode not installed"))
-        for tol in tolerances if ode is not None else ():
-            _log(quiet, f"  jitcode dopri5, tol {tol:g}")
-            try:
-                wall, x = _median_wall(lambda tol=tol: run_jitcode(case, ode, tol, budget_s), repeats)
-            except _Budget as exc:
-                rows.append(_row(case, "jitcode dopri5", None, None, None, tol=tol,
-                                 note=f"stopped at budget {budget_s:g} s, t = {exc.args[0]:.3g} s"))
-                break
-            rows.append(_row(case, "jitcode dopri5", err(x), wall, None, tol=tol,
-                             note=f"compilation {compile_s:.1f} s, not timed"))
-    else:
-        rows.append(_row(case, "jitcode dopri5", None, None, None,
-                         note="not built: the existing bench writes jitcode's loop for state feedback only"))
+            wall, x = _median_wall(lambda tol=tol: run_jitcode(case, ode, tol, budget_s), repeats)
+        except _Budget as exc:
+            rows.append(_row(case, "jitcode dopri5", None, None, None, tol=tol,
+                             note=f"stopped at budget {budget_s:g} s, t = {exc.args[0]:.3g} s"))
+            break
+        rows.append(_row(case, "jitcode dopri5", relative_error(x, x_ref), wall, None, tol=tol,
+                         note=f"compilation {compile_s:.1f} s, not timed"))
+    return rows
 
-    # scipy
+
+def _scipy_rows(case: Case, x_ref: np.ndarray, tolerances, budget_s: float, repeats: int, quiet: bool) -> list[dict]:
+    """Rows of scipy's LSODA, Radau and BDF at every tolerance up to each one's first over budget."""
+    rows = []
     for method in ("LSODA", "Radau", "BDF"):
         for tol in tolerances:
             _log(quiet, f"  scipy {method}, tol {tol:g}")
@@ -455,9 +459,13 @@ def bench_scenario(model: ModelFile, scenario: str, quick: bool = False, budget_
             except RuntimeError as exc:
                 rows.append(_row(case, f"scipy {method}", None, None, None, tol=tol, note=str(exc)))
                 continue
-            rows.append(_row(case, f"scipy {method}", err(x), wall, steps, tol=tol, note=f"{calls} RHS calls"))
+            rows.append(_row(case, f"scipy {method}", relative_error(x, x_ref), wall, steps, tol=tol, note=f"{calls} RHS calls"))
+    return rows
 
-    # cvodes
+
+def _cvodes_rows(case: Case, x_ref: np.ndarray, tolerances, budget_s: float, repeats: int, quiet: bool) -> list[dict]:
+    """Rows of CVODES at every tolerance up to the first whose pilot over 1/20 of the horizon predicts over budget."""
+    rows = []
     for tol in tolerances:
         _log(quiet, f"  cvodes, tol {tol:g}")
         pilot_t = case.t_end / 20
@@ -469,8 +477,27 @@ def bench_scenario(model: ModelFile, scenario: str, quick: bool = False, budget_
                              note=f"not run: estimated {estimate:.0f} s from the first 1/20 > budget {budget_s:g} s"))
             break
         wall, (x, steps) = _median_wall(lambda tol=tol: run_cvodes(case, tol), repeats)
-        rows.append(_row(case, "cvodes", err(x), wall, steps, tol=tol))
+        rows.append(_row(case, "cvodes", relative_error(x, x_ref), wall, steps, tol=tol))
+    return rows
 
+
+def bench_scenario(model: ModelFile, scenario: str, quick: bool = False, budget_s: float | None = None,
+                   tolerances=TOLERANCES, quiet: bool = False) -> dict:
+    """Rows of every method on ``scenario`` (see the module docstring) and its reference."""
+    budget_s = (QUICK_BUDGET_S if quick else BUDGET_S) if budget_s is None else budget_s
+    repeats = 1 if quick else 3
+    case = Case(model, scenario, QUICK_T_END if quick else None)
+    ref = reference(case, quiet)
+    x_ref = ref["x_t"]
+    rows, skipped = [], []
+    for integ in ["rk4", "dopri5"] + (["imex"] if case.observer else []):
+        integ_rows, integ_skipped = _ladder_rows(case, integ, ref, budget_s, repeats, quiet)
+        rows += integ_rows
+        skipped += integ_skipped
+    rows += _adaptive_rows(case, x_ref, tolerances, repeats, quiet)
+    rows += _jitcode_rows(case, x_ref, tolerances, budget_s, repeats, quiet)
+    rows += _scipy_rows(case, x_ref, tolerances, budget_s, repeats, quiet)
+    rows += _cvodes_rows(case, x_ref, tolerances, budget_s, repeats, quiet)
     return {"scenario": scenario, "t_end_s": case.t_end, "grid_s": case.h_grid, "rows": rows, "skipped": skipped,
             "default": {"integrator": case.integrator, "dt_s": case.dt},
             "reference": {k: v for k, v in ref.items() if k != "x_t"} | {"peak_x_t_m": float(np.max(np.abs(x_ref)))},
