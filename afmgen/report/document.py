@@ -10,6 +10,7 @@ the thesis.
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -100,7 +101,7 @@ def build(model: ModelFile, out: Path, quick: bool = False) -> Path:
     views = A.instrument_views(model, t_end) if "nonlinear" in model.scenarios else []
     inst_fig = F.instrument_figure(views, fig_dir, model=model) if views else None
 
-    text = _render(model, out, results, figure_groups, sweep, eps_figs, comp_fig, roa, roa_fig, t_end)
+    text = _render(_Sections(model, out, results, figure_groups, sweep, eps_figs, comp_fig, roa, roa_fig, t_end))
     text += _instrument_section(model, out, views, inst_fig)
     say("report: robustness sweeps (Hamaker constants, Monte Carlo) ...")
     text += robustness_section(model, out, quick)
@@ -146,20 +147,35 @@ def _instrument_section(model: ModelFile, out: Path, views: list[dict], fig: Pat
     return "\n".join(L) + "\n"
 
 
-def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig, t_end) -> str:
-    L = ["# afmgen: the thesis' results, reproduced", "",
-         f"Model file `{model.name}` (sha256 `{model.sha256[:16]}…`), Table 3.2 start, horizon {t_end * 1e3:g} ms. "
-         "All numbers below were measured by this run.", ""]
-    # claims table
-    L += ["## Claims checked", "", "| claim (thesis) | measured | verdict |", "|---|---|---|"]
+@dataclass
+class _Sections:
+    """What the report's main sections are rendered from: the runs, the sweeps and their figures."""
+    model: ModelFile
+    out: Path
+    results: dict
+    groups: dict
+    sweep: dict
+    eps_figs: list[Path]
+    comp_fig: Path
+    roa: dict
+    roa_fig: Path
+    t_end: float
+
+
+def _settling_claim(model: ModelFile, results: dict) -> str:
+    """The claims-table row on convergence within a few milliseconds (2 % settling times)."""
     settle = {}
     for sc in model.scenarios:
         r = results[(sc, "zero")]
         settle[sc] = [A.settling_time(r.t, r.e1[:, i]) for i in range(3)]
     worst = max(max(v) for v in settle.values())
-    L.append("| convergence \"within a few milliseconds\" (ch. 3-5) | 2 % settling times of e_1 per axis: "
-             + "; ".join(f"{sc} " + "/".join(f"{s * 1e6:.0f}" for s in v) + " µs" for sc, v in settle.items())
-             + f" | {'holds' if worst < 5e-3 else 'does not hold'}: slowest {worst * 1e6:.0f} µs |")
+    return ("| convergence \"within a few milliseconds\" (ch. 3-5) | 2 % settling times of e_1 per axis: "
+            + "; ".join(f"{sc} " + "/".join(f"{s * 1e6:.0f}" for s in v) + " µs" for sc, v in settle.items())
+            + f" | {'holds' if worst < 5e-3 else 'does not hold'}: slowest {worst * 1e6:.0f} µs |")
+
+
+def _roa_verdict(model: ModelFile, roa: dict) -> str:
+    """Whether raising the initial conditions breaks the linear controller but not the nonlinear one."""
     b, grid = roa["boundary"], roa["grid"]
     ini = model.initial
     h0, l0 = ini.x_t[2] * 1e9, ini.x_t[0] * 1e9  # Table 3.2 height and lateral start [nm]
@@ -177,27 +193,44 @@ def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig
     near = b["linear_only_fails_nm"]
     if near:
         verdict += f"; closer to the sample than Table 3.2, only the linear controller fails, at x_tz,0 = {near} nm"
+    return verdict
+
+
+def _roa_claim(model: ModelFile, roa: dict) -> str:
+    """The claims-table row on raised initial conditions (the region-of-attraction grid)."""
+    grid = roa["grid"]
+    verdict = _roa_verdict(model, roa)
     counts = {c: {o: sum(1 for k, v in grid.items() if k[0] == c and v == o) for o in sorted(set(grid.values()))}
               for c in ("linear", "nonlinear")}
-    L.append("| \"when the initial conditions were raised … the system would go unstable with the linear controller\" (3.4) | "
-             f"grid x_tz,0 ∈ {roa['heights_nm']} nm × x_tx,0 ∈ {roa['laterals_nm']} nm from Table 3.2 (x_tz above "
-             f"z_b = {axes_from_model(model.plant)[1].z_b * 1e9:.4g} nm; {_roa_accuracy(roa)}): "
-             f"outcomes linear {counts['linear']}, nonlinear {counts['nonlinear']} | {verdict} |")
+    return ("| \"when the initial conditions were raised … the system would go unstable with the linear controller\" (3.4) | "
+            f"grid x_tz,0 ∈ {roa['heights_nm']} nm × x_tx,0 ∈ {roa['laterals_nm']} nm from Table 3.2 (x_tz above "
+            f"z_b = {axes_from_model(model.plant)[1].z_b * 1e9:.4g} nm; {_roa_accuracy(roa)}): "
+            f"outcomes linear {counts['linear']}, nonlinear {counts['nonlinear']} | {verdict} |")
+
+
+def _optimality_claim(sweep: dict) -> list[str]:
+    """The claims-table row on near-optimality (J_c/V_s as epsilon shrinks), if any nonlinear run has J_c."""
     rows = [r for r in sweep["table"] if r["controller"] == "nonlinear" and "J_c" in r]
     if len(rows) == 1:
         r = rows[0]
-        L.append("| near-optimality, J_c → V_s(e_0) as ε → 0 (Theorem 4.2.1) | "
-                 f"ε = {r['epsilon']:g}: J_c/V_s = {r['J_c'] / r['V_s']:.4f} | one ε only: "
-                 "the nonlinear runs at the other ε did not complete (ε table below), so no trend can be read |")
-    elif rows:
-        gap = [abs(r["J_c"] / r["V_s"] - 1) for r in rows]
-        shrinks = all(b_ < a_ for a_, b_ in zip(gap, gap[1:]))
-        verdict = "|J_c/V_s − 1| shrinks at every step of ε toward 0" if shrinks else "|J_c/V_s − 1| does not shrink monotonically with ε"
-        L.append("| near-optimality, J_c → V_s(e_0) as ε → 0 (Theorem 4.2.1) | "
-                 + "; ".join(f"ε = {r['epsilon']:g}: J_c/V_s = {r['J_c'] / r['V_s']:.4f}" for r in rows)
-                 + f" | {verdict}"
-                 + f" ({rows[0]['J_c'] / rows[0]['V_s']:.4g} → {rows[-1]['J_c'] / rows[-1]['V_s']:.4g})"
-                 + ("" if abs(rows[-1]["J_c"] / rows[-1]["V_s"] - 1) < 0.05 else "; not within 5 % of 1 at the smallest ε") + " |")
+        return ["| near-optimality, J_c → V_s(e_0) as ε → 0 (Theorem 4.2.1) | "
+                f"ε = {r['epsilon']:g}: J_c/V_s = {r['J_c'] / r['V_s']:.4f} | one ε only: "
+                "the nonlinear runs at the other ε did not complete (ε table below), so no trend can be read |"]
+    if not rows:
+        return []
+    gap = [abs(r["J_c"] / r["V_s"] - 1) for r in rows]
+    shrinks = all(b_ < a_ for a_, b_ in zip(gap, gap[1:]))
+    verdict = "|J_c/V_s − 1| shrinks at every step of ε toward 0" if shrinks else "|J_c/V_s − 1| does not shrink monotonically with ε"
+    return ["| near-optimality, J_c → V_s(e_0) as ε → 0 (Theorem 4.2.1) | "
+            + "; ".join(f"ε = {r['epsilon']:g}: J_c/V_s = {r['J_c'] / r['V_s']:.4f}" for r in rows)
+            + f" | {verdict}"
+            + f" ({rows[0]['J_c'] / rows[0]['V_s']:.4g} → {rows[-1]['J_c'] / rows[-1]['V_s']:.4g})"
+            + ("" if abs(rows[-1]["J_c"] / rows[-1]["V_s"] - 1) < 0.05 else "; not within 5 % of 1 at the smallest ε") + " |"]
+
+
+def _recovery_claims(model: ModelFile, results: dict) -> list[str]:
+    """The claims-table rows on output feedback recovering state feedback, one per observer scenario."""
+    L = []
     sf = results.get(("nonlinear", "raster"))
     for sc in ("combined-hgo", "cascaded-ehgo"):
         if sc in model.scenarios and sf is not None:
@@ -212,39 +245,66 @@ def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig
                      "max abs(x_t^OF − x_t^SF) = " + "/".join(f"{v * 1e9:.3g}" for v in d) + " nm (x/y/z) against peaks "
                      + "/".join(f"{v * 1e9:.3g}" for v in peak)
                      + f" nm | {'recovers (within 2 % per axis)' if ok else 'differs by more than 2 % of the state-feedback peak'} |")
+    return L
+
+
+def _claims(s: _Sections) -> list[str]:
+    """The section "Claims checked": one table row per claim of the thesis."""
+    L = ["## Claims checked", "", "| claim (thesis) | measured | verdict |", "|---|---|---|"]
+    L.append(_settling_claim(s.model, s.results))
+    L.append(_roa_claim(s.model, s.roa))
+    L += _optimality_claim(s.sweep)
+    L += _recovery_claims(s.model, s.results)
     L.append("")
-    # sweep table
-    L += ["## Sweeps", "", "### ε comparison (Figs. 3.11, 4.11; z_1,0 = 0)", "",
-          "| controller | ε | dt [s] | settling x/y/z [µs] | J_c | V_s(e_0) | note |", "|---|---|---|---|---|---|---|"]
-    for r in sweep["table"]:
-        st = "/".join(f"{s * 1e6:.0f}" for s in r.get("settling_s", [])) or "–"
-        dt = "–" if r["dt"] is None else f"{r['dt']:.2g}"
-        if "J_c" in r:
-            jc, vs = f"{r['J_c']:.4g}", f"{r['V_s']:.4g}"
-        elif r["error"]:
-            jc = vs = "–"
-        else:  # J_c and V_s are defined for the nonlinear design (4.19) only
-            jc = vs = "n/a (cost (4.19) of the nonlinear design)"
-        L.append(f"| {r['controller']} | {r['epsilon']:g} | {dt} | {st} | {jc} | {vs} | {r['error'] or ''} |")
-    L += ["", *[f"![{p.stem}]({_rel(p, out)})" for p in eps_figs], "", "### Controller comparison (Fig. 4.12)", "",
-          f"![controller comparison]({_rel(comp_fig, out)})", "", "### Region of attraction", "",
-          f"![region of attraction]({_rel(roa_fig, out)})", ""]
+    return L
+
+
+def _sweep_row(r: dict) -> str:
+    """One row of the epsilon comparison table."""
+    st = "/".join(f"{s * 1e6:.0f}" for s in r.get("settling_s", [])) or "–"
+    dt = "–" if r["dt"] is None else f"{r['dt']:.2g}"
+    if "J_c" in r:
+        jc, vs = f"{r['J_c']:.4g}", f"{r['V_s']:.4g}"
+    elif r["error"]:
+        jc = vs = "–"
+    else:  # J_c and V_s are defined for the nonlinear design (4.19) only
+        jc = vs = "n/a (cost (4.19) of the nonlinear design)"
+    return f"| {r['controller']} | {r['epsilon']:g} | {dt} | {st} | {jc} | {vs} | {r['error'] or ''} |"
+
+
+def _sweeps(s: _Sections) -> list[str]:
+    """The section "Sweeps": the epsilon table, the comparison and region-of-attraction figures."""
+    b, grid = s.roa["boundary"], s.roa["grid"]
+    L = ["## Sweeps", "", "### ε comparison (Figs. 3.11, 4.11; z_1,0 = 0)", "",
+         "| controller | ε | dt [s] | settling x/y/z [µs] | J_c | V_s(e_0) | note |", "|---|---|---|---|---|---|---|"]
+    L += [_sweep_row(r) for r in s.sweep["table"]]
+    L += ["", *[f"![{p.stem}]({_rel(p, s.out)})" for p in s.eps_figs], "", "### Controller comparison (Fig. 4.12)", "",
+          f"![controller comparison]({_rel(s.comp_fig, s.out)})", "", "### Region of attraction", "",
+          f"![region of attraction]({_rel(s.roa_fig, s.out)})", ""]
     for c in ("linear", "nonlinear"):
         bad = sorted({(k[1], v) for k, v in grid.items() if k[0] == c and v != "converged"})
         L.append(f"- {c}: converges at every lateral offset for x_tz,0 ∈ {b[c]['converges_for_heights_nm']} nm; "
                  f"otherwise (height nm, outcome): {bad or 'none'}.")
     L.append("")
-    # figures per scenario
-    L += ["## Figures per scenario (raster reference)", ""]
-    for sc, files in groups.items():
-        meta = results[(sc, "raster")].meta
+    return L
+
+
+def _scenario_figures(s: _Sections) -> list[str]:
+    """The section of figures per scenario (raster reference), with each run's settings."""
+    L = ["## Figures per scenario (raster reference)", ""]
+    for sc, files in s.groups.items():
+        meta = s.results[(sc, "raster")].meta
         L += [f"### {sc}", "", f"Controller {meta['controller']}, observer {meta['observer'] or 'none'}, "
               f"{meta['integrator']} dt = {meta['dt']:g} s, generated code sha256 `{meta['code_sha256'][:16]}…`.", ""]
-        L += [f"![{p.stem}]({_rel(p, out)})" for p in files] + [""]
-    # parameters, hashes, deviations
+        L += [f"![{p.stem}]({_rel(p, s.out)})" for p in files] + [""]
+    return L
+
+
+def _parameters(model: ModelFile) -> list[str]:
+    """The section "Parameter set": the plant's parameters, K_t, z_b and the initial state."""
     p = model.plant
     axes, tip = axes_from_model(model.plant)
-    L += ["## Parameter set", "", "| symbol | value | unit |", "|---|---|---|"]
+    L = ["## Parameter set", "", "| symbol | value | unit |", "|---|---|---|"]
     for k, unit in (("m_t", "kg"), ("m_p", "kg"), ("k_t_star", "N/m"), ("k_p", "N/m"), ("c_t", "N s/m"), ("c_p", "N s/m"),
                     ("T", "N/V"), ("r_t", "m"), ("A_H", "J"), ("R_H", "J m^6"), ("epsilon", "1")):
         v = getattr(p, k)
@@ -252,9 +312,28 @@ def _render(model, out, results, groups, sweep, eps_figs, comp_fig, roa, roa_fig
         L.append(f"| {k} | {shown} | {unit} |")
     L += [f"| K_t = K_t*/ε² | {axes[0].k_t:g} | N/m |", f"| z_b | {tip.z_b:.5g} | m |",
           f"| initial state (x_t, v_t, x_p, v_p) | {', '.join(f'{x:.3g}' for x in initial_state(model)[[0, 3, 6, 9]])} | SI |", ""]
-    L += ["## Generated-code hashes", "", "| scenario | code sha256 |", "|---|---|"]
+    return L
+
+
+def _hashes_and_deviations(model: ModelFile, results: dict) -> list[str]:
+    """The sections on the generated-code hashes and the deviations from the printed thesis."""
+    L = ["## Generated-code hashes", "", "| scenario | code sha256 |", "|---|---|"]
     for sc in model.scenarios:
         L.append(f"| {sc} | `{results[(sc, 'raster')].meta['code_sha256']}` |")
     L += ["", "## Deviations from the printed thesis", "", *[f"- {d}" for d in deviations(model)],
           "", "Details: docs/design.md, docs/observers.md.", ""]
+    return L
+
+
+def _render(s: _Sections) -> str:
+    """The report's main text, from the title to the deviations from the thesis."""
+    model = s.model
+    L = ["# afmgen: the thesis' results, reproduced", "",
+         f"Model file `{model.name}` (sha256 `{model.sha256[:16]}…`), Table 3.2 start, horizon {s.t_end * 1e3:g} ms. "
+         "All numbers below were measured by this run.", ""]
+    L += _claims(s)
+    L += _sweeps(s)
+    L += _scenario_figures(s)
+    L += _parameters(model)
+    L += _hashes_and_deviations(model, s.results)
     return "\n".join(L)

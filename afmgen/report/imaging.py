@@ -37,11 +37,12 @@ def _frame(model, scenario, sample, size, pixels, rate, mode):
     return scan(model, scenario, sample, size, pixels, rate, mode)
 
 
-def max_line_rate(model: ModelFile, scenario: str, sample, size, pixels, mode: str, lo: float = 10.0,
-                  hi: float = 2e4, iterations: int = 5) -> float | None:
-    """The largest line rate [Hz] in [lo, hi] at which the frame's RMS height error stays
-    below RMS_LIMIT, by bisection in log rate (None if even ``lo`` fails). A frame's
+def max_line_rate(model: ModelFile, scenario: str, sample, size, pixels, mode: str,
+                  bounds: tuple[float, float] = (10.0, 2e4), iterations: int = 5) -> float | None:
+    """The largest line rate [Hz] in ``bounds`` = (lo, hi) at which the frame's RMS height error
+    stays below RMS_LIMIT, by bisection in log rate (None if even ``lo`` fails). A frame's
     simulated time is its lines over the rate, so the search scans two lines."""
+    lo, hi = bounds
     pixels = (pixels[0], 2)
     def ok(rate):
         try:
@@ -79,15 +80,9 @@ def _in_parallel(fn, jobs: list) -> list:
         return list(pool.map(fn, jobs))
 
 
-def section(model: ModelFile, out: Path, quick: bool = False) -> str:
-    """The Markdown section, with its images written into ``out``/figures."""
-    if model.scan is None:
-        return ""
-    fig_dir = out / "figures"
-    scenarios = [s for s in (("nonlinear", "combined-hgo") if quick else tuple(model.scenarios)) if s in model.scenarios]
-    samples = _samples(quick)
-    pixels, rate = ((16, 2), 50.0) if quick else ((32, 4), 50.0)
-    rows, frames, jobs = [], {}, []
+def _frame_jobs(model: ModelFile, scenarios: list[str], samples: dict, pixels, rate: float, quick: bool) -> list:
+    """The section's frames to scan: every scenario, sample and mode (no lattice for observers or when quick)."""
+    jobs = []
     for sc in scenarios:
         observer = model.scenarios[sc].observer is not None
         for name, (sample, size) in samples.items():
@@ -95,14 +90,34 @@ def section(model: ModelFile, out: Path, quick: bool = False) -> str:
                 continue
             for mode in ("gap", "force"):  # the observer loops cost more per pixel: smaller frames
                 jobs.append((model, sc, name, sample, size, (16, 2) if observer else pixels, rate, mode))
+    return jobs
+
+
+def _scan_frames(jobs: list) -> tuple[list, dict]:
+    """The frames scanned in parallel: table rows (with metrics or the error) and the frames that ran."""
+    rows, frames = [], {}
     for (sc, name, mode), f, err in _in_parallel(_frame_job, jobs):
         if f is None:
             rows.append((sc, name, mode, {}, err))
         else:
             frames[(sc, name, mode)] = f
             rows.append((sc, name, mode, f.metrics, ""))
-    tip = axes_from_model(model.plant)[1]
-    dz = (tip.R_H / (30 * 1.5 * tip.A_H)) ** (1 / 6) - tip.z_b
+    return rows, frames
+
+
+def _metrics_row(sc: str, name: str, mode: str, m: dict, note: str) -> str:
+    """One row of the frames' metrics table."""
+    if not m:
+        return f"| {sc} | {name} | {mode} | – | – | – | – | {note} |"
+    step = f"{m['step_height'] * 1e9:.4f}" if "step_height" in m else "–"
+    xt = (f"{m['material_crosstalk'] * 1e12:.3g} / {m['material_crosstalk_z_piezo'] * 1e12:.3g}"
+          if "material_crosstalk" in m else "–")
+    return (f"| {sc} | {name} | {mode} | {m['rms_height_error'] * 1e12:.3g} | {m['trace_retrace_rms'] * 1e12:.3g} | "
+            f"{step} | {xt} | |")
+
+
+def _metrics_table(pixels, rate: float, rows: list) -> list[str]:
+    """The section's heading, what the frames are, and their metrics table."""
     L = ["", "## Imaging", "",
          f"Frames of {pixels[0]} x {pixels[1]} pixels at {rate:g} lines/s over a 0.335 nm step (60 x 20 nm), a 5 nm "
          "square lattice of 100 pm (40 x 20 nm) and a flat sample whose right half has 1.5 x A_H (40 x 20 nm), in gap "
@@ -112,18 +127,36 @@ def section(model: ModelFile, out: Path, quick: bool = False) -> str:
          "The image is the z reference; the z-piezo position is in the crosstalk column too (docs/imaging.md).", "",
          "| scenario | sample | mode | RMS height error [pm] | trace-retrace RMS [pm] | step height [nm] | "
          "crosstalk image / z-piezo [pm] | note |", "|---|---|---|---|---|---|---|---|"]
-    for sc, name, mode, m, note in rows:
-        if not m:
-            L.append(f"| {sc} | {name} | {mode} | – | – | – | – | {note} |")
-            continue
-        step = f"{m['step_height'] * 1e9:.4f}" if "step_height" in m else "–"
-        xt = (f"{m['material_crosstalk'] * 1e12:.3g} / {m['material_crosstalk_z_piezo'] * 1e12:.3g}"
-              if "material_crosstalk" in m else "–")
-        L.append(f"| {sc} | {name} | {mode} | {m['rms_height_error'] * 1e12:.3g} | {m['trace_retrace_rms'] * 1e12:.3g} | "
-                 f"{step} | {xt} | |")
+    L += [_metrics_row(*row) for row in rows]
+    return L
+
+
+def _equilibrium_shift(model: ModelFile) -> float:
+    """z_b(1.5 A_H) − z_b(A_H) [m]: how far the local force equilibrium moves on the second material."""
+    tip = axes_from_model(model.plant)[1]
+    return (tip.R_H / (30 * 1.5 * tip.A_H)) ** (1 / 6) - tip.z_b
+
+
+def _hamaker_answer(model: ModelFile, verdict: list) -> list[str]:
+    """Whether the observer loops' gap-mode z-piezo responds less to the Hamaker change than the laws'."""
+    sf = [v for v in verdict if model.scenarios[v[0]].observer is None]
+    of = [v for v in verdict if model.scenarios[v[0]].observer is not None]
+    if not (sf and of):
+        return []
+    best_sf, best_of = min(v[1] for v in sf), min(v[1] for v in of)
+    answer = ("yes" if best_of < best_sf else "no")
+    return ["", f"Do the observer loops withstand the Hamaker change better? **{answer}**: in gap mode the "
+            f"smallest z-piezo response of the observer loops is {best_of * 1e12:.3g} pm against "
+            f"{best_sf * 1e12:.3g} pm for the laws that assume (2.4). In force mode every loop images the "
+            "change of the equilibrium itself, as an instrument must; it is the physics, not a control error."]
+
+
+def _hamaker_lines(model: ModelFile, scenarios: list[str], frames: dict) -> list[str]:
+    """The observers against the laws on the two-material sample, with the closed-form equilibrium shift."""
     # the observers against the laws: the force mode's image should move by the change of z_b
     # (the physics), the gap mode's z-piezo not at all (the loop's rejection of the unknown force)
-    L += ["", f"The local force equilibrium moves by z_b(1.5 A_H) − z_b(A_H) = {dz * 1e12:.4g} pm (closed form).", ""]
+    dz = _equilibrium_shift(model)
+    L = ["", f"The local force equilibrium moves by z_b(1.5 A_H) − z_b(A_H) = {dz * 1e12:.4g} pm (closed form).", ""]
     verdict = []
     for sc in scenarios:
         g, f = frames.get((sc, "domains", "gap")), frames.get((sc, "domains", "force"))
@@ -135,32 +168,32 @@ def section(model: ModelFile, out: Path, quick: bool = False) -> str:
         L.append("|---|---|---|---|")
         for sc, zp, fm in verdict:
             L.append(f"| {sc} | {model.scenarios[sc].observer or 'none (assumes (2.4))'} | {zp * 1e12:.3g} | {fm * 1e12:.4g} |")
-        sf = [v for v in verdict if model.scenarios[v[0]].observer is None]
-        of = [v for v in verdict if model.scenarios[v[0]].observer is not None]
-        if sf and of:
-            best_sf, best_of = min(v[1] for v in sf), min(v[1] for v in of)
-            answer = ("yes" if best_of < best_sf else "no")
-            L += ["", f"Do the observer loops withstand the Hamaker change better? **{answer}**: in gap mode the "
-                  f"smallest z-piezo response of the observer loops is {best_of * 1e12:.3g} pm against "
-                  f"{best_sf * 1e12:.3g} pm for the laws that assume (2.4). In force mode every loop images the "
-                  "change of the equilibrium itself, as an instrument must; it is the physics, not a control error."]
-    # fastest line rate, state feedback (an observer frame costs several seconds)
-    if not quick:
-        step_sample, size = samples["step"]
-        L += ["", f"Fastest line rate keeping the RMS height error under {RMS_LIMIT * 1e12:g} pm on the step "
-              f"({pixels[0]} x 2 px, bisection in log rate between 10 Hz and 20 kHz, five halvings: a factor of 1.27; – : not even at 10 Hz):", "",
-              "| scenario | gap mode [Hz] | force mode [Hz] |", "|---|---|---|"]
-        searched = [sc for sc in scenarios if model.scenarios[sc].observer is None]
-        rates = dict(_in_parallel(_rate_job, [(model, sc, step_sample, size, pixels, m)
-                                              for sc in searched for m in ("gap", "force")])) if searched else {}
-        for sc in scenarios:
-            if sc not in searched:
-                L.append(f"| {sc} | not searched | not searched |")
-                continue
-            r = [rates[(sc, m)] for m in ("gap", "force")]
-            L.append(f"| {sc} | {'–' if r[0] is None else f'{r[0]:.3g}'} | {'–' if r[1] is None else f'{r[1]:.3g}'} |")
-        L += ["", "The observer loops were not searched: each of their frames costs several seconds, and the "
-              "search runs seven."]
+        L += _hamaker_answer(model, verdict)
+    return L
+
+
+def _line_rate_lines(model: ModelFile, scenarios: list[str], samples: dict, pixels) -> list[str]:
+    """The fastest line rate on the step per state-feedback scenario and mode (observers not searched)."""
+    step_sample, size = samples["step"]
+    L = ["", f"Fastest line rate keeping the RMS height error under {RMS_LIMIT * 1e12:g} pm on the step "
+         f"({pixels[0]} x 2 px, bisection in log rate between 10 Hz and 20 kHz, five halvings: a factor of 1.27; – : not even at 10 Hz):", "",
+         "| scenario | gap mode [Hz] | force mode [Hz] |", "|---|---|---|"]
+    searched = [sc for sc in scenarios if model.scenarios[sc].observer is None]
+    rates = dict(_in_parallel(_rate_job, [(model, sc, step_sample, size, pixels, m)
+                                          for sc in searched for m in ("gap", "force")])) if searched else {}
+    for sc in scenarios:
+        if sc not in searched:
+            L.append(f"| {sc} | not searched | not searched |")
+            continue
+        r = [rates[(sc, m)] for m in ("gap", "force")]
+        L.append(f"| {sc} | {'–' if r[0] is None else f'{r[0]:.3g}'} | {'–' if r[1] is None else f'{r[1]:.3g}'} |")
+    L += ["", "The observer loops were not searched: each of their frames costs several seconds, and the "
+          "search runs seven."]
+    return L
+
+
+def _images(frames: dict, fig_dir: Path) -> list[str]:
+    """The chosen frames written as pictures into ``fig_dir``, as Markdown image links."""
     imgs = []
     for key in (("nonlinear", "step", "gap"), ("nonlinear", "step", "force"), ("nonlinear", "domains", "force"),
                 ("combined-hgo", "domains", "gap"), ("nonlinear", "lattice", "gap")):
@@ -168,5 +201,22 @@ def section(model: ModelFile, out: Path, quick: bool = False) -> str:
         if f is not None:
             path = picture(f, fig_dir / f"scan_{'_'.join(key)}.png")
             imgs.append(f"![{' '.join(key)}](figures/{path.name})")
-    L += ["", *imgs, ""]
+    return imgs
+
+
+def section(model: ModelFile, out: Path, quick: bool = False) -> str:
+    """The Markdown section, with its images written into ``out``/figures."""
+    if model.scan is None:
+        return ""
+    fig_dir = out / "figures"
+    scenarios = [s for s in (("nonlinear", "combined-hgo") if quick else tuple(model.scenarios)) if s in model.scenarios]
+    samples = _samples(quick)
+    pixels, rate = ((16, 2), 50.0) if quick else ((32, 4), 50.0)
+    rows, frames = _scan_frames(_frame_jobs(model, scenarios, samples, pixels, rate, quick))
+    L = _metrics_table(pixels, rate, rows)
+    L += _hamaker_lines(model, scenarios, frames)
+    # fastest line rate, state feedback (an observer frame costs several seconds)
+    if not quick:
+        L += _line_rate_lines(model, scenarios, samples, pixels)
+    L += ["", *_images(frames, fig_dir), ""]
     return "\n".join(L) + "\n"

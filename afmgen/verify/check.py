@@ -200,21 +200,20 @@ def _point(p: dict) -> str:
     return ", ".join(f"{k} {_fmt(val)}" for k, val in p.items())
 
 
-def report_text(v: Verification, figures: dict[str, str]) -> str:
-    c, d = v.conditions, v.conditions.domain
-    out = [f"# afmgen verify: {v.model.name}", ""]
-    out.append("Conventions, norms and the search method: `docs/verify.md`. psi(e) = ||W_e e||, "
-               "psi_f(z_f) = ||W_z z_f||, W = diag(1 / half-widths of D).")
-    out.append("")
-    out.append(f"## Domain D ({d.source})")
-    out.append("")
+def _domain_lines(d) -> list[str]:
+    """The section on the domain D: its half-widths per axis."""
+    out = [f"## Domain D ({d.source})", ""]
     out.append("| axis | e_1 [m] | e_2 [m/s] | z_1 [N] | z_2 [N/s] |")
     out.append("|---|---|---|---|---|")
     for a, name in enumerate(C.AXES):
         out.append(f"| {name} | ±{d.e1[a]:.4g} | ±{d.e2[a]:.4g} | ±{d.z1[a]:.4g} | ±{d.z2[a]:.4g} |")
     out.append("")
-    out.append("## Conditions")
-    out.append("")
+    return out
+
+
+def _conditions_table(c) -> list[str]:
+    """The heading of the conditions and their one-row-each table."""
+    out = ["## Conditions", ""]
     out.append("Kind: *necessary* (failing it, the loop is unstable or the design breaks) or *sufficient-only* "
                "(a bound of the proof; failing it, the loop may still work). `afmgen verify` exits 1 when a necessary "
                "condition fails; with `--strict` also when a sufficient-only one does (docs/verify.md).")
@@ -225,53 +224,74 @@ def report_text(v: Verification, figures: dict[str, str]) -> str:
         consts = "; ".join(f"{k} = {_fmt(val)}" for k, val in r.constants.items())
         out.append(f"| {r.id} {r.title} | {r.kind} | {'PASS' if r.passed else '**FAIL**'} | {consts} | {r.method} |")
     out.append("")
-    for r in c.results:
-        out.append(f"### {r.id}: {r.title} — {'PASS' if r.passed else 'FAIL'}")
-        out.append("")
-        out.append(f"$$ {r.statement} $$")
-        out.append("")
-        out.append(f"- kind: {r.kind} ({C.KIND[r.id][1]})")
-        if r.expression:
-            out.append("Middle term on the z axis (numbers to 4 digits):")
-            out.append("")
-            out.append(f"$$ {r.expression} $$")
-            out.append("")
-        for k, val in r.constants.items():
-            w = r.worst.get(k)
-            out.append(f"- {k} = {_fmt(val)}" + (f" (worst point: {_point(w)})" if w else ""))
-        for k, br in r.found.items():
-            cert = br.certificate
-            if cert is not None:
-                rel = ">=" if r.bounds[[b.name for b in r.bounds].index(k)].kind == "inf" else "<="
-                if cert.status == "proved":
-                    out.append(f"- {k} on z: **proved** ratio {rel} {_fmt(cert.constant)} on D by interval branch and "
-                               f"bound ({cert.cells} cells)")
-                elif cert.status == "counterexample":
-                    out.append(f"- {k} on z: **certified counterexample** to ratio {rel} {_fmt(cert.constant)} at "
-                               f"e_1 = {cert.point[0]:.6g} m, e_2 = {cert.point[1]:.6g} m/s ({cert.cells} cells)")
-                else:
-                    out.append(f"- {k} on z: not decided by interval branch and bound within {cert.cells} cells "
-                               f"(ratio {rel} {_fmt(cert.constant)}); the verdict rests on the search")
-            if br.exact:
-                out.append(f"- {k}, per axis: exact {', '.join(f'{a} {_fmt(x)}' for a, x in br.exact.items())}; "
-                           f"sampled {', '.join(f'{a} {_fmt(x)}' for a, x in br.sampled.items())}")
-        out.append(f"- method: {r.method}")
-        if r.detail:
-            out.append(f"- why it fails: {r.detail}")
-        if r.matrix is not None:
-            out.append("")
-            out.append("Blocks A_2^k B_2 (6x3 each; rows z_1 x, y, z then z_2 x, y, z; columns u_x, u_y, u_z):")
-            out.append("")
-            for k in range(r.matrix.shape[1] // 3):
-                blk = r.matrix[:, 3 * k : 3 * k + 3]
-                rows = " \\\\ ".join(" & ".join(f"{x:.3g}" for x in row) for row in blk)
-                out.append(f"$$ A_2^{{{k}}} B_2 = \\begin{{bmatrix}} {rows} \\end{{bmatrix}} $$")
-        if r.figure and r.figure in figures:
-            out.append("")
-            out.append(f"![Figure {r.figure}]({figures[r.figure]})")
-        out.append("")
-    out.append("## Theorem 4.2.2: epsilon*")
+    return out
+
+
+def _certificate_line(r: C.Result, k: str, cert) -> str:
+    """One bound's interval branch-and-bound outcome on the z axis."""
+    rel = ">=" if r.bounds[[b.name for b in r.bounds].index(k)].kind == "inf" else "<="
+    if cert.status == "proved":
+        return (f"- {k} on z: **proved** ratio {rel} {_fmt(cert.constant)} on D by interval branch and "
+                f"bound ({cert.cells} cells)")
+    if cert.status == "counterexample":
+        return (f"- {k} on z: **certified counterexample** to ratio {rel} {_fmt(cert.constant)} at "
+                f"e_1 = {cert.point[0]:.6g} m, e_2 = {cert.point[1]:.6g} m/s ({cert.cells} cells)")
+    return (f"- {k} on z: not decided by interval branch and bound within {cert.cells} cells "
+            f"(ratio {rel} {_fmt(cert.constant)}); the verdict rests on the search")
+
+
+def _found_lines(r: C.Result) -> list[str]:
+    """What was found for each bound: its certificate and its exact and sampled values per axis."""
+    out = []
+    for k, br in r.found.items():
+        if br.certificate is not None:
+            out.append(_certificate_line(r, k, br.certificate))
+        if br.exact:
+            out.append(f"- {k}, per axis: exact {', '.join(f'{a} {_fmt(x)}' for a, x in br.exact.items())}; "
+                       f"sampled {', '.join(f'{a} {_fmt(x)}' for a, x in br.sampled.items())}")
+    return out
+
+
+def _matrix_lines(matrix) -> list[str]:
+    """The blocks A_2^k B_2 of a condition's matrix, one display equation each."""
+    out = ["", "Blocks A_2^k B_2 (6x3 each; rows z_1 x, y, z then z_2 x, y, z; columns u_x, u_y, u_z):", ""]
+    for k in range(matrix.shape[1] // 3):
+        blk = matrix[:, 3 * k : 3 * k + 3]
+        rows = " \\\\ ".join(" & ".join(f"{x:.3g}" for x in row) for row in blk)
+        out.append(f"$$ A_2^{{{k}}} B_2 = \\begin{{bmatrix}} {rows} \\end{{bmatrix}} $$")
+    return out
+
+
+def _condition_lines(r: C.Result, figures: dict[str, str]) -> list[str]:
+    """One condition's subsection: statement, constants, findings, method and figure."""
+    out = [f"### {r.id}: {r.title} — {'PASS' if r.passed else 'FAIL'}", ""]
+    out.append(f"$$ {r.statement} $$")
     out.append("")
+    out.append(f"- kind: {r.kind} ({C.KIND[r.id][1]})")
+    if r.expression:
+        out.append("Middle term on the z axis (numbers to 4 digits):")
+        out.append("")
+        out.append(f"$$ {r.expression} $$")
+        out.append("")
+    for k, val in r.constants.items():
+        w = r.worst.get(k)
+        out.append(f"- {k} = {_fmt(val)}" + (f" (worst point: {_point(w)})" if w else ""))
+    out.extend(_found_lines(r))
+    out.append(f"- method: {r.method}")
+    if r.detail:
+        out.append(f"- why it fails: {r.detail}")
+    if r.matrix is not None:
+        out.extend(_matrix_lines(r.matrix))
+    if r.figure and r.figure in figures:
+        out.append("")
+        out.append(f"![Figure {r.figure}]({figures[r.figure]})")
+    out.append("")
+    return out
+
+
+def _epsilon_lines(c) -> list[str]:
+    """The section on Theorem 4.2.2: the bound epsilon* and its constants."""
+    out = ["## Theorem 4.2.2: epsilon*", ""]
     out.append("Composite Lyapunov function nu = (1 - d) V_s + d W with V_s = e'P_s e and W = z_f'P_f z_f "
                "(Kokotovic, Khalil & O'Reilly, ch. 7; Khalil, *Nonlinear Systems*, Thm 11.3). Along (2.11) in "
                "(e, z_f): dV_s/dt <= -alpha_1 psi^2 + beta_1 psi psi_f and dW/dt <= -(alpha_2/eps) psi_f^2 + "
@@ -285,8 +305,12 @@ def report_text(v: Verification, figures: dict[str, str]) -> str:
                + ("" if c.eps_star is not None else " (on some axis alpha_1 <= 0: V_s is not a Lyapunov function of the "
                   "slow loop on D there, and the bound does not exist)"))
     out.append("")
-    out.append("## Closed-loop spectra")
-    out.append("")
+    return out
+
+
+def _spectra_table(spectra: dict) -> list[str]:
+    """The section on closed-loop spectra: method note and one row per scenario and axis."""
+    out = ["## Closed-loop spectra", ""]
     out.append("Jacobian of the generated loop at the equilibrium (CasADi AD). Method 1: 40-digit QR (mpmath) per axis; "
                "method 2: exact rational characteristic polynomial, Routh's array, abscissa by bisection. "
                "A verdict needs both to agree (to 1e-6) and the sign of max Re to survive relative perturbations "
@@ -298,7 +322,7 @@ def report_text(v: Verification, figures: dict[str, str]) -> str:
     out.append("| scenario | axis | verdict | max Re (mp) [1/s] | max Re (Routh) [1/s] | Re>0 roots (Routh) | sensitivity [1/s] "
                "| LAPACK [1/s] | separation | union |")
     out.append("|---|---|---|---|---|---|---|---|---|---|")
-    for sc, s in v.spectra.items():
+    for sc, s in spectra.items():
         if isinstance(s, str):
             out.append(f"| {sc} | – | n/a: {s} | | | | | | | |")
             continue
@@ -309,19 +333,40 @@ def report_text(v: Verification, figures: dict[str, str]) -> str:
             out.append(f"| {sc} | {a.axis} | {a.verdict} | {a.max_re_mp:.6g} | {a.max_re_routh:.6g} | {rh_n} | "
                        f"{a.sensitivity:.2g} | {a.max_re_lapack:.4g} | {sep} | {uni} |")
     out.append("")
+    return out
+
+
+def _spectrum_kind_table(spectra: dict) -> list[str]:
+    """Each scenario's spectrum as a condition: kind, loop verdict, RK4 step and time-scale gaps."""
     sk, sr = C.SPECTRUM_KIND
-    out.append(f"Each scenario's spectrum is a condition of kind {sk} ({sr}); its id is "
-               f"`{C.spectrum_id('SCENARIO')}`.")
+    out = [f"Each scenario's spectrum is a condition of kind {sk} ({sr}); its id is "
+           f"`{C.spectrum_id('SCENARIO')}`."]
     out.append("")
     out.append("| scenario | kind | loop | largest stable RK4 step [s] | time-scale gaps (ratios of consecutive |lambda| > 10) |")
     out.append("|---|---|---|---|---|")
-    for sc, s in v.spectra.items():
+    for sc, s in spectra.items():
         if isinstance(s, Spectrum):
             out.append(f"| {sc} | {sk} | {s.verdict} | {s.rk4_step:.4g} | "
                        f"{', '.join(f'{x:.3g}' for x in s.time_scales)} |")
         else:
             out.append(f"| {sc} | {sk} | n/a | | |")
     out.append("")
+    return out
+
+
+def report_text(v: Verification, figures: dict[str, str]) -> str:
+    c = v.conditions
+    out = [f"# afmgen verify: {v.model.name}", ""]
+    out.append("Conventions, norms and the search method: `docs/verify.md`. psi(e) = ||W_e e||, "
+               "psi_f(z_f) = ||W_z z_f||, W = diag(1 / half-widths of D).")
+    out.append("")
+    out.extend(_domain_lines(c.domain))
+    out.extend(_conditions_table(c))
+    for r in c.results:
+        out.extend(_condition_lines(r, figures))
+    out.extend(_epsilon_lines(c))
+    out.extend(_spectra_table(v.spectra))
+    out.extend(_spectrum_kind_table(v.spectra))
     out.append("```")
     out.append(table(v))
     out.append("```")

@@ -641,6 +641,82 @@ class Conditions:
     terms: list[AxisTerms] | None
 
 
+def _not_evaluated(eps: float, err: str | None) -> list[Result]:
+    """The domain conditions and the epsilon* bound as failed results when there is no design."""
+    out = [Result(cid, title, stmt, "", False, {}, {}, "not evaluated", f"no design: {err}", fig)
+           for cid, title, stmt, fig, *_ in DOMAIN_CONDITIONS]
+    out.append(Result("4.2.2 (eps*)", "epsilon below the bound epsilon* of Theorem 4.2.2", "", "", False,
+                      {"epsilon": eps, "epsilon*": float("nan")}, {}, "not evaluated", f"no design: {err}"))
+    return out
+
+
+def _search_method(bounds, brs: list[BoundResult]) -> str:
+    """How a domain condition's bounds were searched: sampling, exact axes, certificates, dropped samples."""
+    dropped = sum(br.worst.dropped for br in brs)
+    n_exact = sorted({a for br in brs for a in br.exact})
+    certs = [f"{b.name} on z {br.certificate.status} ({br.certificate.cells} cells)" for b, br in zip(bounds, brs)
+             if br.certificate is not None]
+    return (f"per-axis dense sampling ({brs[0].worst.samples} points) + L-BFGS-B from the 6 worst"
+            + (f"; exact pencil eigenvalues on {', '.join(n_exact)} (quadratic forms)" if n_exact else "")
+            + (f"; interval branch and bound: {', '.join(certs)}" if certs else "")
+            + (f"; {dropped} samples not finite (dropped)" if dropped else ""))
+
+
+def _domain_result(cond, ats, exact_ats, grid, tip, found: dict[str, BoundResult]) -> Result:
+    """One condition of DOMAIN_CONDITIONS searched on the domain; its bounds are recorded in ``found``."""
+    cid, title, stmt, fig, middle, bounds = cond
+    consts, worst, ok = {}, {}, True
+    for b in bounds:
+        br = _bound(b, ats, grid, exact_ats, tip)
+        found[f"{cid}:{b.name}"] = br
+        consts[b.name] = -br.value if b.flip else br.value
+        worst[b.name] = {"axis": br.worst.axis, **br.worst.point}
+        ok &= br.meets
+    brs = [found[f"{cid}:{b.name}"] for b in bounds]
+    method = _search_method(bounds, brs)
+    detail = "" if ok else "; ".join(
+        f"{b.name} = {consts[b.name]:.4g} (worst point {worst[b.name]})" for b, br in zip(bounds, brs) if not br.meets)
+    return Result(cid, title, stmt, _display(bound_term(middle, ats[2]), ats[2]), ok, consts, worst, method,
+                  detail, fig, bounds, {b.name: found[f"{cid}:{b.name}"] for b in bounds})
+
+
+def _epsilon_star(found: dict[str, BoundResult], ats, exact_ats, grid,
+                  eps: float) -> tuple[Result, dict[str, float], float | None]:
+    """Theorem 4.2.2's condition epsilon < epsilon*, with the per-axis constants and epsilon*."""
+    # Theorem 4.2.2: composite Lyapunov function nu = (1-d) V_s + d W, W = z_f'P_f z_f
+    # (Kokotovic, Khalil & O'Reilly ch. 7; Khalil, Nonlinear Systems, Thm 11.3):
+    # eps* = alpha_1 alpha_2 / (alpha_1 gamma + beta_1 beta_2), with V_s = e'P_s e, i.e.
+    # twice the thesis' gradient in alpha_1 and beta_1. The axes are decoupled, so the
+    # argument is made per axis (each has its own nu) and eps* is the smallest of the three.
+    per = {"alpha_1": (found["A.4.2:alpha_1"], -2.0), "alpha_2": (found["A.5.1:alpha_2"], 1.0),
+           "beta_1": (found["A.5.3:beta_1"], 2.0)}
+    for b in EPS_BOUNDS:
+        per[b.name] = (_bound(b, ats, grid, exact_ats), 1.0)
+    c: dict[str, float] = {}
+    stars = {}
+    for name in AXES:
+        k = {key: f * br.exact.get(name, br.sampled[name]) for key, (br, f) in per.items()}
+        c.update({f"{key} ({name})": val for key, val in k.items()})
+        ok_a = k["alpha_1"] > 0 and k["alpha_2"] > 0
+        stars[name] = k["alpha_1"] * k["alpha_2"] / (k["alpha_1"] * k["gamma"] + k["beta_1"] * k["beta_2"]) if ok_a else None
+        c[f"epsilon* ({name})"] = stars[name] if ok_a else float("nan")
+    missing = [a for a, x in stars.items() if x is None]
+    eps_star = None if missing else min(stars.values())
+    ok = eps_star is not None and eps < eps_star
+    why = (f"epsilon = {eps:g} is not below epsilon* = {eps_star:.4g}" if eps_star is not None else
+           f"epsilon* does not exist on the {', '.join(missing)} axis: alpha_1 <= 0 there (A.4.2 fails, dV_s/dt is not "
+           "negative definite) or alpha_2 <= 0 (A.5.1)")
+    res = Result(
+        "4.2.2 (eps*)", "epsilon below the bound epsilon* of Theorem 4.2.2",
+        r"\epsilon < \epsilon^* = \min_{axes} \frac{\alpha_1 \alpha_2}{\alpha_1 \gamma + \beta_1 \beta_2}", "", ok,
+        {"epsilon": eps, "epsilon*": eps_star if eps_star is not None else float("nan"),
+         **{f"epsilon* ({a})": c[f"epsilon* ({a})"] for a in AXES}}, {},
+        "composite Lyapunov bound per axis (KKO ch. 7 / Khalil Thm 11.3) from the constants above; "
+        "beta_2, gamma searched like them",
+        "" if ok else why)
+    return res, c, eps_star
+
+
 def check(model: ModelFile, grid: int | None = None, progress: Callable[[str], None] | None = None,
           certify: bool = False) -> Conditions:
     """Every condition of Appendices A and B on the model's domain, and epsilon*.
@@ -660,69 +736,18 @@ def check(model: ModelFile, grid: int | None = None, progress: Callable[[str], N
     results.append(rank_condition(model))
     eps = model.plant.epsilon
     if mats is None:
-        for cid, title, stmt, fig, *_ in DOMAIN_CONDITIONS:
-            results.append(Result(cid, title, stmt, "", False, {}, {}, "not evaluated", f"no design: {err}", fig))
-        results.append(Result("4.2.2 (eps*)", "epsilon below the bound epsilon* of Theorem 4.2.2", "", "", False,
-                              {"epsilon": eps, "epsilon*": float("nan")}, {}, "not evaluated", f"no design: {err}"))
+        results.extend(_not_evaluated(eps, err))
         return Conditions(dom, _ordered(results), eps, None, {}, None)
     widths = [(dom.e1[a], dom.e2[a], dom.z1[a], dom.z2[a]) for a in range(3)]
     ats = [axis_terms(axes[a], tip, mats, a, widths[a]) for a in range(3)]
     exact_ats = [axis_terms(axes[a], tip, mats, a, widths[a], exact=True) for a in range(3)]
     found: dict[str, BoundResult] = {}
-    for cid, title, stmt, fig, middle, bounds in DOMAIN_CONDITIONS:
-        say(f"verify: {cid} ...")
-        consts, worst, ok = {}, {}, True
-        for b in bounds:
-            br = _bound(b, ats, grid, exact_ats, tip if certify else None)
-            found[f"{cid}:{b.name}"] = br
-            consts[b.name] = -br.value if b.flip else br.value
-            worst[b.name] = {"axis": br.worst.axis, **br.worst.point}
-            ok &= br.meets
-        brs = [found[f"{cid}:{b.name}"] for b in bounds]
-        dropped = sum(br.worst.dropped for br in brs)
-        n_exact = sorted({a for br in brs for a in br.exact})
-        certs = [f"{b.name} on z {br.certificate.status} ({br.certificate.cells} cells)" for b, br in zip(bounds, brs)
-                 if br.certificate is not None]
-        method = (f"per-axis dense sampling ({brs[0].worst.samples} points) + L-BFGS-B from the 6 worst"
-                  + (f"; exact pencil eigenvalues on {', '.join(n_exact)} (quadratic forms)" if n_exact else "")
-                  + (f"; interval branch and bound: {', '.join(certs)}" if certs else "")
-                  + (f"; {dropped} samples not finite (dropped)" if dropped else ""))
-        detail = "" if ok else "; ".join(
-            f"{b.name} = {consts[b.name]:.4g} (worst point {worst[b.name]})" for b, br in zip(bounds, brs) if not br.meets)
-        results.append(Result(cid, title, stmt, _display(bound_term(middle, ats[2]), ats[2]), ok, consts, worst, method,
-                              detail, fig, bounds, {b.name: found[f"{cid}:{b.name}"] for b in bounds}))
-    # Theorem 4.2.2: composite Lyapunov function nu = (1-d) V_s + d W, W = z_f'P_f z_f
-    # (Kokotovic, Khalil & O'Reilly ch. 7; Khalil, Nonlinear Systems, Thm 11.3):
-    # eps* = alpha_1 alpha_2 / (alpha_1 gamma + beta_1 beta_2), with V_s = e'P_s e, i.e.
-    # twice the thesis' gradient in alpha_1 and beta_1. The axes are decoupled, so the
-    # argument is made per axis (each has its own nu) and eps* is the smallest of the three.
+    for cond in DOMAIN_CONDITIONS:
+        say(f"verify: {cond[0]} ...")
+        results.append(_domain_result(cond, ats, exact_ats, grid, tip if certify else None, found))
     say("verify: epsilon* ...")
-    per = {"alpha_1": (found["A.4.2:alpha_1"], -2.0), "alpha_2": (found["A.5.1:alpha_2"], 1.0),
-           "beta_1": (found["A.5.3:beta_1"], 2.0)}
-    for b in EPS_BOUNDS:
-        per[b.name] = (_bound(b, ats, grid, exact_ats), 1.0)
-    c: dict[str, float] = {}
-    stars = {}
-    for name in AXES:
-        k = {key: f * br.exact.get(name, br.sampled[name]) for key, (br, f) in per.items()}
-        c.update({f"{key} ({name})": val for key, val in k.items()})
-        ok_a = k["alpha_1"] > 0 and k["alpha_2"] > 0
-        stars[name] = k["alpha_1"] * k["alpha_2"] / (k["alpha_1"] * k["gamma"] + k["beta_1"] * k["beta_2"]) if ok_a else None
-        c[f"epsilon* ({name})"] = stars[name] if ok_a else float("nan")
-    missing = [a for a, x in stars.items() if x is None]
-    eps_star = None if missing else min(stars.values())
-    ok = eps_star is not None and eps < eps_star
-    why = (f"epsilon = {eps:g} is not below epsilon* = {eps_star:.4g}" if eps_star is not None else
-           f"epsilon* does not exist on the {', '.join(missing)} axis: alpha_1 <= 0 there (A.4.2 fails, dV_s/dt is not "
-           "negative definite) or alpha_2 <= 0 (A.5.1)")
-    results.append(Result(
-        "4.2.2 (eps*)", "epsilon below the bound epsilon* of Theorem 4.2.2",
-        r"\epsilon < \epsilon^* = \min_{axes} \frac{\alpha_1 \alpha_2}{\alpha_1 \gamma + \beta_1 \beta_2}", "", ok,
-        {"epsilon": eps, "epsilon*": eps_star if eps_star is not None else float("nan"),
-         **{f"epsilon* ({a})": c[f"epsilon* ({a})"] for a in AXES}}, {},
-        "composite Lyapunov bound per axis (KKO ch. 7 / Khalil Thm 11.3) from the constants above; "
-        "beta_2, gamma searched like them",
-        "" if ok else why))
+    eps_result, c, eps_star = _epsilon_star(found, ats, exact_ats, grid, eps)
+    results.append(eps_result)
     return Conditions(dom, _ordered(results), eps, eps_star, c, ats)
 
 
