@@ -22,8 +22,6 @@ pay for it.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 DPS = 50  # decimal digits of every intermediate
@@ -139,12 +137,6 @@ def round_sig(M, digits: int) -> np.ndarray:
         return np.array([[round_decimal(M[i, j], digits) for j in range(M.cols)] for i in range(M.rows)], dtype=float)
     arr = np.asarray(M, dtype=float)
     return np.array([round_decimal(v, digits) for v in arr.ravel().tolist()], dtype=float).reshape(arr.shape)
-
-
-def matrix(rows: list[list[Any]]):
-    """An mpmath matrix of exact numbers (doubles, ints or mpf)."""
-    mp = mpmath()
-    return mp.matrix([[mp.mpf(v) if not isinstance(v, mp.mpf) else v for v in r] for r in rows])
 
 
 def balance(A) -> tuple[np.ndarray, np.ndarray]:
