@@ -170,6 +170,7 @@ LIMITS = Layout("limits", [
     Slot("state_bound", 1, "m", "the run stops when |x_t| or |x_p| exceeds it"),
 ], "the run's stop conditions", macro="LIMIT", count="NLIMITS")
 
+
 def sampled_counts(n_ctrl_status: int) -> Layout:
     """The counts of a firmware-in-the-loop run: the controller's status codes, then per axis
     the substeps whose held command is beyond the amplifier's range and those at its slew limit."""
