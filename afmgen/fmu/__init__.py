@@ -83,7 +83,8 @@ def model_identifier(scenario: str, kind: str, float32: bool) -> str:
 
 
 def _exporter_fingerprint() -> str:
-    files = sorted((PACKAGE_DIR / "fmu").glob("*.py")) + sorted((TEMPLATE_DIR / "fmu").glob("*.j2"))
+    files = (sorted((PACKAGE_DIR / "fmu").glob("*.py")) + sorted((TEMPLATE_DIR / "fmu").glob("*.j2"))
+             + [TEMPLATE_DIR / "loop_core.c.j2"])  # fmi2Functions.c.j2 imports the stepping library
     return source_fingerprint(*files)
 
 

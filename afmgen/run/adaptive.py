@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from afmgen import abi
 from afmgen.design import matfun
 from afmgen.design.matfun import ladder
 from afmgen.design.stability import axis_blocks
@@ -86,7 +87,7 @@ def reference_breaks(p: np.ndarray, t0: float, t1: float, settle: float | None =
     raster (afmgen.physics.model.raster_reference) has them at multiples of a quarter line
     period; a scan frame (scan_reference, ``settle`` given) at its start and at every half
     line after it. The zero reference has none."""
-    amp, period, step = float(p[0]), float(p[1]), float(p[2])
+    amp, period, step = (float(v) for v in abi.reference(p))
     if amp == 0.0 and step == 0.0:
         return np.zeros(0)
     if settle is None:

@@ -124,9 +124,10 @@ _PRINTER = memo("afmgen.run.build.printer")  # "sha256" -> the printer's fingerp
 
 
 # What decides the printed code besides the description: the templates, the code
-# generator, and the tables and helpers it prints from (status codes, integrator ids and
-# tableaux, internal units, the axis split of the IMEX solve).
-PRINTER_SOURCES = ("codegen/*.py", "modelfile/facts.py", "modelfile/tableaux.py", "design/firmware.py", "design/stability.py")
+# generator, and the tables and helpers it prints from (the C-Python ABI, status codes,
+# integrator ids and tableaux, internal units, the axis split of the IMEX solve).
+PRINTER_SOURCES = ("codegen/*.py", "abi.py", "modelfile/facts.py", "modelfile/tableaux.py", "design/firmware.py",
+                   "design/stability.py")
 
 
 def _printer_fingerprint() -> str:

@@ -294,6 +294,7 @@ def _meta(req: RunRequest, fw: _Options, code_sha256: str, loop: _Loop, got: _Ro
     model, sc, desc, Ts, done = req.model, req.model.scenario(req.scenario), req.desc, req.Ts, got.done
     chan, substeps, u_max, p = loop.channels, loop.substeps, loop.u_max, loop.p
     peaks, counts, layout = now["peaks"], now["counts"], now["counts_layout"]
+    ctrl = layout.offset("ctrl")  # the controller's status codes, counted from here
     adc = fw.adc
     substep_points = max(done * substeps, 1)
     return {
@@ -304,7 +305,7 @@ def _meta(req: RunRequest, fw: _Options, code_sha256: str, loop: _Loop, got: _Ro
                     "delay_samples": fw.delay, "noise_std": dict(fw.noise), "seed": fw.seed,
                     "adc": {"bits": adc.bits, "range": adc.range_m, "lsb": adc.lsb_m} if adc else None,
                     "channels": chan, "plant_substeps": substeps, "plant_step": Ts / substeps,
-                    "ctrl_status_counts": {s.name: int(counts[int(s)]) for s in CtrlStatus}},
+                    "ctrl_status_counts": {s.name: int(counts[ctrl + int(s)]) for s in CtrlStatus}},
         "u_max": u_max.tolist(),
         "units": {**META_UNITS, "sampled.Ts": "s", "sampled.plant_step": "s", "sampled.adc.range": "m",
                   "sampled.adc.lsb": "m", "sampled.noise_std": "SI of the channel (m, m/s)"},
@@ -314,8 +315,8 @@ def _meta(req: RunRequest, fw: _Options, code_sha256: str, loop: _Loop, got: _Ro
         # peaks over every plant substep (e_1, f_ts) and every command (u)
         "peak_abs_e1": peaks[abi.PEAKS.slice("e1")].tolist(), "peak_abs_u": peaks[abi.PEAKS.slice("u")].tolist(),
         "peak_abs_f_ts": float(peaks[abi.PEAKS.offset("f_ts")]),
-        "saturated_steps": [int(counts[CtrlStatus.SATURATED])] * 3 if sc.observer else [0, 0, 0],
-        "saturated_fraction": [counts[CtrlStatus.SATURATED] / max(done + 1, 1)] * 3 if sc.observer else [0.0] * 3,
+        "saturated_steps": [int(counts[ctrl + CtrlStatus.SATURATED])] * 3 if sc.observer else [0, 0, 0],
+        "saturated_fraction": [counts[ctrl + CtrlStatus.SATURATED] / max(done + 1, 1)] * 3 if sc.observer else [0.0] * 3,
         # the amplifier's output follows the plant's state in the recorded x
         **amplifier_meta(model, facts.N_X if desc.loop.n_a else None, counts[layout.slice("amp")],
                          counts[layout.slice("slew")], substep_points),

@@ -27,8 +27,7 @@ Z_B = 1.7019044643598913e-09  # m
 X0 = np.array([3.0e-09, 3.0e-09, 3.0e-09, 0.0, 0.0, 0.0, 3.1e-09, 3.1e-09, 3.1e-09, 0.0, 0.0, 0.0])
 P_RASTER = np.array([5.0e-09, 0.001, 1.0e-09, np.inf, np.inf, np.inf, 10.0, 10.0, 10.0])  # raster, no law bound, the amplifier's range (V)
 P_ZERO = np.array([0.0, 0.001, 0.0, np.inf, np.inf, np.inf, 10.0, 10.0, 10.0])
-LIMITS = np.array([2.0e-10, 0.001])  # contact gap m, state bound m
-
+LIMITS = np.array([2.0e-10, 0.001])  # limits[]: contact_gap m, state_bound m
 _D = ctypes.POINTER(ctypes.c_double)
 _L = ctypes.POINTER(ctypes.c_longlong)
 

@@ -41,7 +41,8 @@ static double take(const uint8_t** data, size_t* size) {
 int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   double w[UP(_SIM_NW)], out[UP(_SIM_NW)], u[UP(_SIM_NU)], p[UP(_SIM_NP)], xf[UP(_SIM_NW)];
   double rt[8], rx[8 * UP(_SIM_NW)], ru[8 * UP(_SIM_NU)], rf[8];
-  const double limits[2] = {UP(_SIM_CONTACT_GAP), UP(_SIM_STATE_BOUND)};
+  const double limits[UP(_SIM_NLIMITS)] = {[UP(_SIM_LIMIT_CONTACT_GAP)] = UP(_SIM_CONTACT_GAP),
+                                          [UP(_SIM_LIMIT_STATE_BOUND)] = UP(_SIM_STATE_BOUND)};
   long long rows, steps, n;
   double t, dt;
   int i, status, finite = 1;

@@ -49,7 +49,8 @@ int failing_control(KERNEL_ARGS) { return spend(&calls_ctrl, &budget_ctrl) ? 1 :
 
 int main(void) {
   static double x1[UP(_SIM_NW)], xf[UP(_SIM_NW)], rt[8], rx[8 * UP(_SIM_NW)], ru[8 * UP(_SIM_NU)], rf[8];
-  const double limits[2] = {UP(_SIM_CONTACT_GAP), UP(_SIM_STATE_BOUND)};
+  const double limits[UP(_SIM_NLIMITS)] = {[UP(_SIM_LIMIT_CONTACT_GAP)] = UP(_SIM_CONTACT_GAP),
+                                          [UP(_SIM_LIMIT_STATE_BOUND)] = UP(_SIM_STATE_BOUND)};
   const double dt = 1e-3 * UP(_SIM_DT); /* one step of every method stays finite, even euler on the cascade */
   long long rows, steps;
   long per_step;
