@@ -220,7 +220,7 @@ def context(j: dict, fns: dict[str, cs.Function]) -> dict:
         default_integrator=j["fixed_integrator"],
         scan=j.get("scan"), n_surface=len(j.get("surface", [])),
         contact_gap=c_literal(opts["contact_gap"]), state_bound=c_literal(opts["state_bound"]),
-        limits=[c_literal(opts[slot.name]) for slot in abi.LIMITS.slots],  # the limits vector, in its layout's order
+        limits=[c_literal(v) for v in abi.LIMITS.vector(contact_gap=opts["contact_gap"], state_bound=opts["state_bound"])],
         csv_columns=csv_columns(j), csv_header=",".join(n for c in csv_columns(j) for n in c["names"]),
     )
 
