@@ -382,8 +382,12 @@ def c_prototype(f: Function, prefix: str, scan: bool) -> str:
 
 # ---- ctypes ------------------------------------------------------------------------------
 
-_SCALARS = {"double": ctypes.c_double, "int": ctypes.c_int, "long long": ctypes.c_longlong,
-            "unsigned long long": ctypes.c_ulonglong, "size_t": ctypes.c_size_t}
+# The C scalar types and their ctypes names (one table: the in-process binding takes the
+# types, the generated wrapper prints the names; c_longlong is spelled as such, not as the
+# c_long it aliases on LP64 platforms)
+_PY_SCALARS = {"double": "ctypes.c_double", "int": "ctypes.c_int", "long long": "ctypes.c_longlong",
+               "unsigned long long": "ctypes.c_ulonglong", "size_t": "ctypes.c_size_t"}
+_SCALARS = {c: getattr(ctypes, name.split(".")[1]) for c, name in _PY_SCALARS.items()}
 _STRUCTURES = memo("abi.structures")  # (struct, scan) -> its ctypes Structure (one class per layout)
 
 
@@ -438,8 +442,7 @@ def fill(s: Struct, scan: bool, **values):
 
 # ---- Python text (the generated wrapper needs numpy and ctypes only) ----------------------
 
-_PY_SCALARS = {"double": "ctypes.c_double", "int": "ctypes.c_int", "long long": "ctypes.c_longlong",
-               "unsigned long long": "ctypes.c_ulonglong", "size_t": "ctypes.c_size_t"}
+
 
 
 def py_ctype(ctype: str) -> str:

@@ -290,12 +290,6 @@ def _refuse_unstable(desc: Described, integrator: str, dt: float, force: bool, c
     return h_stable
 
 
-def _abscissa(J: np.ndarray) -> float:
-    from afmgen.design.stability import eigenvalues  # noqa: PLC0415  (mpmath, only on a cache miss)
-
-    return max(float(ev.real.max()) for ev in eigenvalues(J))
-
-
 def _largest_stable_step(J: np.ndarray, L: np.ndarray, integrator: str) -> float:
     from afmgen.design.stability import largest_stable_step  # noqa: PLC0415  (mpmath, only on a cache miss)
 
@@ -310,10 +304,9 @@ def stable_step(desc: Described, integrator: str) -> tuple[float, float]:
     code = stability_fingerprint()
     key = desc.loop_sha256
     method = facts.INTEGRATOR[integrator]
+    a = cached([key, code, "abscissa"], lambda: safety.abscissa(desc))
     if method.name == "etd3":  # J itself is integrated exactly: the linearised loop is stable at every step
-        a = cached([key, code, "abscissa"], lambda: _abscissa(J))
         return float("inf"), float(a)
     integrator = method.fixed or integrator  # DOPRI54 steps with the dopri5 tableau
     h = cached([key, code, "largest_stable_step", integrator], lambda: _largest_stable_step(J, L, integrator))
-    a = cached([key, code, "abscissa"], lambda: _abscissa(J))
     return float(h), float(a)
