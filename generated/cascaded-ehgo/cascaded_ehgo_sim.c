@@ -725,6 +725,14 @@ static int cascaded_ehgo_etd3_rows(cascaded_ehgo_work* wk, const double* S, cons
   return CASCADED_EHGO_SIM_OK;
 }
 
+/* What one etd3 trial leaves for the next: N at the start (and whether it is current),
+ * the stages' remainders, the result and its error norm. */
+typedef struct {
+  int mode[3];
+  int have_nn;
+  double nn[30], na[30], nb[30], u3[30], err;
+} cascaded_ehgo_etd3_scratch;
+
 /* One trial step of ETD3RK from (t, x) with the tables M (its level) and Mh (the half
  * step): the result u3, the stages' remainders na, nb (nn given), and its error norm. */
 static int cascaded_ehgo_etd3_trial(cascaded_ehgo_work* wk, const double* M, const double* Mh, size_t kind, const int* mode,
@@ -766,11 +774,32 @@ static int cascaded_ehgo_etd3_down(double err) {
   return down;
 }
 
+/* The common start of every etd3 trial: the step budget, the remainder N(t, x) once per
+ * start point (its modes with it), then the trial from (t, x) over h with the tables M. */
+static int cascaded_ehgo_etd3_attempt(cascaded_ehgo_work* wk, const double* M, size_t kind, double t, double h, const double* x,
+                                const double* p, double rtol, const double* atol, long long max_steps,
+                                long long* counts, cascaded_ehgo_etd3_scratch* s) {
+  int status;
+  if (counts[CASCADED_EHGO_SIM_COUNT_ACCEPTED] + counts[CASCADED_EHGO_SIM_COUNT_REJECTED] >= max_steps) return CASCADED_EHGO_SIM_STEP_BUDGET;
+  if (!s->have_nn) {
+    if (cascaded_ehgo_modes(wk, t, x, p, s->mode) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
+    if (cascaded_ehgo_remainder(wk, t, x, p, s->mode, s->nn) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
+    ++counts[CASCADED_EHGO_SIM_COUNT_EVALUATIONS];
+    s->have_nn = 1;
+  }
+  status = cascaded_ehgo_etd3_trial(wk, M, M + CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN, kind, s->mode, t, h, x, s->nn, p, rtol, atol,
+                              s->na, s->nb, s->u3, &s->err);
+  if (status != CASCADED_EHGO_SIM_OK) return status;
+  counts[CASCADED_EHGO_SIM_COUNT_EVALUATIONS] += 2;
+  return CASCADED_EHGO_SIM_OK;
+}
+
 static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, double* x, double* ctl, long long* counts,
                             double rtol, const double* atol, long long max_steps, const double* tab,
                             const double* tab_last, int n_levels, int level_min, const double* breaks,
                             long long n_breaks, const double* p, const double* limits, long long hand) {
-  double nn[30], na[30], nb[30], u3[30], err_in;
+  cascaded_ehgo_etd3_scratch s; /* the current trial (s.have_nn: N at the start point is current) */
+  double err_in;
   double rows[(CASCADED_EHGO_ETD_RMAX - 1) * 30]; /* the rows inside a step over several spans */
   long long k;
   const int up = level_min < 0 ? -level_min : 0; /* table levels above the output span */
@@ -778,11 +807,12 @@ static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, 
   const long long full = 1LL << finest;          /* an output span in units of the finest step */
   const size_t kind = (size_t)(n_levels + 1) * CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN; /* J's tables, then L's */
   const double up_err = 0.091125; /* (0.9 / 2)^3: the estimate allows twice the step */
-  int mode[3] = {0, 0, 0};
   double t = ctl[CASCADED_EHGO_SIM_CTL_T];
   long long kb = 0;
-  int level = (int)ctl[CASCADED_EHGO_SIM_CTL_ETD_LEVEL], have_nn = 0, i, status;
+  int level = (int)ctl[CASCADED_EHGO_SIM_CTL_ETD_LEVEL], i, status;
   if (finest < 1 || up > 6) return CASCADED_EHGO_SIM_BAD_ARGUMENT; /* up <= 6: R <= ETD_RMAX */
+  s.mode[0] = s.mode[1] = s.mode[2] = 0;
+  s.have_nn = 0;
   if (level < level_min) level = level_min;
   if (level > finest) level = finest;
   while (o->g < o->n_out) {
@@ -810,17 +840,9 @@ static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, 
       if (lv < 0) {
         const double h = span * (double)R;
         const double* M = T + (size_t)(lv + up) * CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN;
-        if (counts[CASCADED_EHGO_SIM_COUNT_ACCEPTED] + counts[CASCADED_EHGO_SIM_COUNT_REJECTED] >= max_steps) return CASCADED_EHGO_SIM_STEP_BUDGET;
-        if (!have_nn) {
-          if (cascaded_ehgo_modes(wk, t0, x, p, mode) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
-          if (cascaded_ehgo_remainder(wk, t0, x, p, mode, nn) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
-          ++counts[CASCADED_EHGO_SIM_COUNT_EVALUATIONS];
-          have_nn = 1;
-        }
-        status = cascaded_ehgo_etd3_trial(wk, M, M + CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN, kind, mode, t0, h, x, nn, p, rtol, atol,
-                                    na, nb, u3, &err);
+        status = cascaded_ehgo_etd3_attempt(wk, M, kind, t0, h, x, p, rtol, atol, max_steps, counts, &s);
         if (status != CASCADED_EHGO_SIM_OK) return status;
-        counts[CASCADED_EHGO_SIM_COUNT_EVALUATIONS] += 2;
+        err = s.err;
         if (!(err <= 1.0)) {
           ++counts[CASCADED_EHGO_SIM_COUNT_REJECTED];
           level = lv + cascaded_ehgo_etd3_down(err);
@@ -828,7 +850,7 @@ static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, 
           continue; /* the same start, a shorter step (a level >= 0: within the span) */
         }
         status = cascaded_ehgo_etd3_rows(wk, T + (size_t)up * CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN,
-                                   M + CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN, kind, mode, t0, x, nn, na, nb, R, span, p, rtol,
+                                   M + CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN, kind, s.mode, t0, x, s.nn, s.na, s.nb, R, span, p, rtol,
                                    atol, rows, &err_in);
         if (status != CASCADED_EHGO_SIM_OK) return status;
         ++counts[CASCADED_EHGO_SIM_COUNT_EVALUATIONS];
@@ -850,8 +872,8 @@ static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, 
           }
           ctl[CASCADED_EHGO_SIM_CTL_INTERVALS] += 1.0;
         }
-        for (i = 0; i < 30; ++i) x[i] = u3[i];
-        have_nn = 0;
+        for (i = 0; i < 30; ++i) x[i] = s.u3[i];
+        s.have_nn = 0;
         t = o->t_out[o->g];
         ctl[CASCADED_EHGO_SIM_CTL_T] = t;
         status = cascaded_ehgo_check(x, limits);
@@ -870,17 +892,9 @@ static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, 
       const long long unit = 1LL << (finest - level);
       const double h = span * (double)unit / (double)full, tl = t0 + span * (double)pos / (double)full;
       const double* M = T + (size_t)(level + up) * CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN;
-      if (counts[CASCADED_EHGO_SIM_COUNT_ACCEPTED] + counts[CASCADED_EHGO_SIM_COUNT_REJECTED] >= max_steps) return CASCADED_EHGO_SIM_STEP_BUDGET;
-      if (!have_nn) {
-        if (cascaded_ehgo_modes(wk, tl, x, p, mode) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
-        if (cascaded_ehgo_remainder(wk, tl, x, p, mode, nn) != CASCADED_EHGO_SIM_OK) return CASCADED_EHGO_SIM_KERNEL_ERROR;
-        ++counts[CASCADED_EHGO_SIM_COUNT_EVALUATIONS];
-        have_nn = 1;
-      }
-      status = cascaded_ehgo_etd3_trial(wk, M, M + CASCADED_EHGO_ETD_M * CASCADED_EHGO_ETD_NN, kind, mode, tl, h, x, nn, p, rtol, atol,
-                                  na, nb, u3, &err);
+      status = cascaded_ehgo_etd3_attempt(wk, M, kind, tl, h, x, p, rtol, atol, max_steps, counts, &s);
       if (status != CASCADED_EHGO_SIM_OK) return status;
-      counts[CASCADED_EHGO_SIM_COUNT_EVALUATIONS] += 2;
+      err = s.err;
       if (!(err <= 1.0)) { /* rejected: down as many levels as the estimate asks, at least one */
         ++counts[CASCADED_EHGO_SIM_COUNT_REJECTED];
         level += cascaded_ehgo_etd3_down(err);
@@ -888,8 +902,8 @@ static int cascaded_ehgo_run_etd3(cascaded_ehgo_work* wk, cascaded_ehgo_out* o, 
         continue;
       }
       ++counts[CASCADED_EHGO_SIM_COUNT_ACCEPTED];
-      for (i = 0; i < 30; ++i) x[i] = u3[i];
-      have_nn = 0;
+      for (i = 0; i < 30; ++i) x[i] = s.u3[i];
+      s.have_nn = 0;
       pos += unit;
       t = pos == full ? o->t_out[o->g] : t0 + span * (double)pos / (double)full;
       ctl[CASCADED_EHGO_SIM_CTL_T] = t;

@@ -719,6 +719,14 @@ static int combined_hgo_etd3_rows(combined_hgo_work* wk, const double* S, const 
   return COMBINED_HGO_SIM_OK;
 }
 
+/* What one etd3 trial leaves for the next: N at the start (and whether it is current),
+ * the stages' remainders, the result and its error norm. */
+typedef struct {
+  int mode[3];
+  int have_nn;
+  double nn[27], na[27], nb[27], u3[27], err;
+} combined_hgo_etd3_scratch;
+
 /* One trial step of ETD3RK from (t, x) with the tables M (its level) and Mh (the half
  * step): the result u3, the stages' remainders na, nb (nn given), and its error norm. */
 static int combined_hgo_etd3_trial(combined_hgo_work* wk, const double* M, const double* Mh, size_t kind, const int* mode,
@@ -760,11 +768,32 @@ static int combined_hgo_etd3_down(double err) {
   return down;
 }
 
+/* The common start of every etd3 trial: the step budget, the remainder N(t, x) once per
+ * start point (its modes with it), then the trial from (t, x) over h with the tables M. */
+static int combined_hgo_etd3_attempt(combined_hgo_work* wk, const double* M, size_t kind, double t, double h, const double* x,
+                                const double* p, double rtol, const double* atol, long long max_steps,
+                                long long* counts, combined_hgo_etd3_scratch* s) {
+  int status;
+  if (counts[COMBINED_HGO_SIM_COUNT_ACCEPTED] + counts[COMBINED_HGO_SIM_COUNT_REJECTED] >= max_steps) return COMBINED_HGO_SIM_STEP_BUDGET;
+  if (!s->have_nn) {
+    if (combined_hgo_modes(wk, t, x, p, s->mode) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
+    if (combined_hgo_remainder(wk, t, x, p, s->mode, s->nn) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
+    ++counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS];
+    s->have_nn = 1;
+  }
+  status = combined_hgo_etd3_trial(wk, M, M + COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN, kind, s->mode, t, h, x, s->nn, p, rtol, atol,
+                              s->na, s->nb, s->u3, &s->err);
+  if (status != COMBINED_HGO_SIM_OK) return status;
+  counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS] += 2;
+  return COMBINED_HGO_SIM_OK;
+}
+
 static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, double* x, double* ctl, long long* counts,
                             double rtol, const double* atol, long long max_steps, const double* tab,
                             const double* tab_last, int n_levels, int level_min, const double* breaks,
                             long long n_breaks, const double* p, const double* limits, long long hand) {
-  double nn[27], na[27], nb[27], u3[27], err_in;
+  combined_hgo_etd3_scratch s; /* the current trial (s.have_nn: N at the start point is current) */
+  double err_in;
   double rows[(COMBINED_HGO_ETD_RMAX - 1) * 27]; /* the rows inside a step over several spans */
   long long k;
   const int up = level_min < 0 ? -level_min : 0; /* table levels above the output span */
@@ -772,11 +801,12 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
   const long long full = 1LL << finest;          /* an output span in units of the finest step */
   const size_t kind = (size_t)(n_levels + 1) * COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN; /* J's tables, then L's */
   const double up_err = 0.091125; /* (0.9 / 2)^3: the estimate allows twice the step */
-  int mode[3] = {0, 0, 0};
   double t = ctl[COMBINED_HGO_SIM_CTL_T];
   long long kb = 0;
-  int level = (int)ctl[COMBINED_HGO_SIM_CTL_ETD_LEVEL], have_nn = 0, i, status;
+  int level = (int)ctl[COMBINED_HGO_SIM_CTL_ETD_LEVEL], i, status;
   if (finest < 1 || up > 6) return COMBINED_HGO_SIM_BAD_ARGUMENT; /* up <= 6: R <= ETD_RMAX */
+  s.mode[0] = s.mode[1] = s.mode[2] = 0;
+  s.have_nn = 0;
   if (level < level_min) level = level_min;
   if (level > finest) level = finest;
   while (o->g < o->n_out) {
@@ -804,17 +834,9 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
       if (lv < 0) {
         const double h = span * (double)R;
         const double* M = T + (size_t)(lv + up) * COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN;
-        if (counts[COMBINED_HGO_SIM_COUNT_ACCEPTED] + counts[COMBINED_HGO_SIM_COUNT_REJECTED] >= max_steps) return COMBINED_HGO_SIM_STEP_BUDGET;
-        if (!have_nn) {
-          if (combined_hgo_modes(wk, t0, x, p, mode) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
-          if (combined_hgo_remainder(wk, t0, x, p, mode, nn) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
-          ++counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS];
-          have_nn = 1;
-        }
-        status = combined_hgo_etd3_trial(wk, M, M + COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN, kind, mode, t0, h, x, nn, p, rtol, atol,
-                                    na, nb, u3, &err);
+        status = combined_hgo_etd3_attempt(wk, M, kind, t0, h, x, p, rtol, atol, max_steps, counts, &s);
         if (status != COMBINED_HGO_SIM_OK) return status;
-        counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS] += 2;
+        err = s.err;
         if (!(err <= 1.0)) {
           ++counts[COMBINED_HGO_SIM_COUNT_REJECTED];
           level = lv + combined_hgo_etd3_down(err);
@@ -822,7 +844,7 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
           continue; /* the same start, a shorter step (a level >= 0: within the span) */
         }
         status = combined_hgo_etd3_rows(wk, T + (size_t)up * COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN,
-                                   M + COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN, kind, mode, t0, x, nn, na, nb, R, span, p, rtol,
+                                   M + COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN, kind, s.mode, t0, x, s.nn, s.na, s.nb, R, span, p, rtol,
                                    atol, rows, &err_in);
         if (status != COMBINED_HGO_SIM_OK) return status;
         ++counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS];
@@ -844,8 +866,8 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
           }
           ctl[COMBINED_HGO_SIM_CTL_INTERVALS] += 1.0;
         }
-        for (i = 0; i < 27; ++i) x[i] = u3[i];
-        have_nn = 0;
+        for (i = 0; i < 27; ++i) x[i] = s.u3[i];
+        s.have_nn = 0;
         t = o->t_out[o->g];
         ctl[COMBINED_HGO_SIM_CTL_T] = t;
         status = combined_hgo_check(x, limits);
@@ -864,17 +886,9 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
       const long long unit = 1LL << (finest - level);
       const double h = span * (double)unit / (double)full, tl = t0 + span * (double)pos / (double)full;
       const double* M = T + (size_t)(level + up) * COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN;
-      if (counts[COMBINED_HGO_SIM_COUNT_ACCEPTED] + counts[COMBINED_HGO_SIM_COUNT_REJECTED] >= max_steps) return COMBINED_HGO_SIM_STEP_BUDGET;
-      if (!have_nn) {
-        if (combined_hgo_modes(wk, tl, x, p, mode) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
-        if (combined_hgo_remainder(wk, tl, x, p, mode, nn) != COMBINED_HGO_SIM_OK) return COMBINED_HGO_SIM_KERNEL_ERROR;
-        ++counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS];
-        have_nn = 1;
-      }
-      status = combined_hgo_etd3_trial(wk, M, M + COMBINED_HGO_ETD_M * COMBINED_HGO_ETD_NN, kind, mode, tl, h, x, nn, p, rtol, atol,
-                                  na, nb, u3, &err);
+      status = combined_hgo_etd3_attempt(wk, M, kind, tl, h, x, p, rtol, atol, max_steps, counts, &s);
       if (status != COMBINED_HGO_SIM_OK) return status;
-      counts[COMBINED_HGO_SIM_COUNT_EVALUATIONS] += 2;
+      err = s.err;
       if (!(err <= 1.0)) { /* rejected: down as many levels as the estimate asks, at least one */
         ++counts[COMBINED_HGO_SIM_COUNT_REJECTED];
         level += combined_hgo_etd3_down(err);
@@ -882,8 +896,8 @@ static int combined_hgo_run_etd3(combined_hgo_work* wk, combined_hgo_out* o, dou
         continue;
       }
       ++counts[COMBINED_HGO_SIM_COUNT_ACCEPTED];
-      for (i = 0; i < 27; ++i) x[i] = u3[i];
-      have_nn = 0;
+      for (i = 0; i < 27; ++i) x[i] = s.u3[i];
+      s.have_nn = 0;
       pos += unit;
       t = pos == full ? o->t_out[o->g] : t0 + span * (double)pos / (double)full;
       ctl[COMBINED_HGO_SIM_CTL_T] = t;

@@ -687,6 +687,14 @@ static int pd_etd3_rows(pd_work* wk, const double* S, const double* Sh, size_t k
   return PD_SIM_OK;
 }
 
+/* What one etd3 trial leaves for the next: N at the start (and whether it is current),
+ * the stages' remainders, the result and its error norm. */
+typedef struct {
+  int mode[3];
+  int have_nn;
+  double nn[12], na[12], nb[12], u3[12], err;
+} pd_etd3_scratch;
+
 /* One trial step of ETD3RK from (t, x) with the tables M (its level) and Mh (the half
  * step): the result u3, the stages' remainders na, nb (nn given), and its error norm. */
 static int pd_etd3_trial(pd_work* wk, const double* M, const double* Mh, size_t kind, const int* mode,
@@ -728,11 +736,32 @@ static int pd_etd3_down(double err) {
   return down;
 }
 
+/* The common start of every etd3 trial: the step budget, the remainder N(t, x) once per
+ * start point (its modes with it), then the trial from (t, x) over h with the tables M. */
+static int pd_etd3_attempt(pd_work* wk, const double* M, size_t kind, double t, double h, const double* x,
+                                const double* p, double rtol, const double* atol, long long max_steps,
+                                long long* counts, pd_etd3_scratch* s) {
+  int status;
+  if (counts[PD_SIM_COUNT_ACCEPTED] + counts[PD_SIM_COUNT_REJECTED] >= max_steps) return PD_SIM_STEP_BUDGET;
+  if (!s->have_nn) {
+    if (pd_modes(wk, t, x, p, s->mode) != PD_SIM_OK) return PD_SIM_KERNEL_ERROR;
+    if (pd_remainder(wk, t, x, p, s->mode, s->nn) != PD_SIM_OK) return PD_SIM_KERNEL_ERROR;
+    ++counts[PD_SIM_COUNT_EVALUATIONS];
+    s->have_nn = 1;
+  }
+  status = pd_etd3_trial(wk, M, M + PD_ETD_M * PD_ETD_NN, kind, s->mode, t, h, x, s->nn, p, rtol, atol,
+                              s->na, s->nb, s->u3, &s->err);
+  if (status != PD_SIM_OK) return status;
+  counts[PD_SIM_COUNT_EVALUATIONS] += 2;
+  return PD_SIM_OK;
+}
+
 static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long* counts,
                             double rtol, const double* atol, long long max_steps, const double* tab,
                             const double* tab_last, int n_levels, int level_min, const double* breaks,
                             long long n_breaks, const double* p, const double* limits, long long hand) {
-  double nn[12], na[12], nb[12], u3[12], err_in;
+  pd_etd3_scratch s; /* the current trial (s.have_nn: N at the start point is current) */
+  double err_in;
   double rows[(PD_ETD_RMAX - 1) * 12]; /* the rows inside a step over several spans */
   long long k;
   const int up = level_min < 0 ? -level_min : 0; /* table levels above the output span */
@@ -740,11 +769,12 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
   const long long full = 1LL << finest;          /* an output span in units of the finest step */
   const size_t kind = (size_t)(n_levels + 1) * PD_ETD_M * PD_ETD_NN; /* J's tables, then L's */
   const double up_err = 0.091125; /* (0.9 / 2)^3: the estimate allows twice the step */
-  int mode[3] = {0, 0, 0};
   double t = ctl[PD_SIM_CTL_T];
   long long kb = 0;
-  int level = (int)ctl[PD_SIM_CTL_ETD_LEVEL], have_nn = 0, i, status;
+  int level = (int)ctl[PD_SIM_CTL_ETD_LEVEL], i, status;
   if (finest < 1 || up > 6) return PD_SIM_BAD_ARGUMENT; /* up <= 6: R <= ETD_RMAX */
+  s.mode[0] = s.mode[1] = s.mode[2] = 0;
+  s.have_nn = 0;
   if (level < level_min) level = level_min;
   if (level > finest) level = finest;
   while (o->g < o->n_out) {
@@ -772,17 +802,9 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
       if (lv < 0) {
         const double h = span * (double)R;
         const double* M = T + (size_t)(lv + up) * PD_ETD_M * PD_ETD_NN;
-        if (counts[PD_SIM_COUNT_ACCEPTED] + counts[PD_SIM_COUNT_REJECTED] >= max_steps) return PD_SIM_STEP_BUDGET;
-        if (!have_nn) {
-          if (pd_modes(wk, t0, x, p, mode) != PD_SIM_OK) return PD_SIM_KERNEL_ERROR;
-          if (pd_remainder(wk, t0, x, p, mode, nn) != PD_SIM_OK) return PD_SIM_KERNEL_ERROR;
-          ++counts[PD_SIM_COUNT_EVALUATIONS];
-          have_nn = 1;
-        }
-        status = pd_etd3_trial(wk, M, M + PD_ETD_M * PD_ETD_NN, kind, mode, t0, h, x, nn, p, rtol, atol,
-                                    na, nb, u3, &err);
+        status = pd_etd3_attempt(wk, M, kind, t0, h, x, p, rtol, atol, max_steps, counts, &s);
         if (status != PD_SIM_OK) return status;
-        counts[PD_SIM_COUNT_EVALUATIONS] += 2;
+        err = s.err;
         if (!(err <= 1.0)) {
           ++counts[PD_SIM_COUNT_REJECTED];
           level = lv + pd_etd3_down(err);
@@ -790,7 +812,7 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
           continue; /* the same start, a shorter step (a level >= 0: within the span) */
         }
         status = pd_etd3_rows(wk, T + (size_t)up * PD_ETD_M * PD_ETD_NN,
-                                   M + PD_ETD_M * PD_ETD_NN, kind, mode, t0, x, nn, na, nb, R, span, p, rtol,
+                                   M + PD_ETD_M * PD_ETD_NN, kind, s.mode, t0, x, s.nn, s.na, s.nb, R, span, p, rtol,
                                    atol, rows, &err_in);
         if (status != PD_SIM_OK) return status;
         ++counts[PD_SIM_COUNT_EVALUATIONS];
@@ -812,8 +834,8 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
           }
           ctl[PD_SIM_CTL_INTERVALS] += 1.0;
         }
-        for (i = 0; i < 12; ++i) x[i] = u3[i];
-        have_nn = 0;
+        for (i = 0; i < 12; ++i) x[i] = s.u3[i];
+        s.have_nn = 0;
         t = o->t_out[o->g];
         ctl[PD_SIM_CTL_T] = t;
         status = pd_check(x, limits);
@@ -832,17 +854,9 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
       const long long unit = 1LL << (finest - level);
       const double h = span * (double)unit / (double)full, tl = t0 + span * (double)pos / (double)full;
       const double* M = T + (size_t)(level + up) * PD_ETD_M * PD_ETD_NN;
-      if (counts[PD_SIM_COUNT_ACCEPTED] + counts[PD_SIM_COUNT_REJECTED] >= max_steps) return PD_SIM_STEP_BUDGET;
-      if (!have_nn) {
-        if (pd_modes(wk, tl, x, p, mode) != PD_SIM_OK) return PD_SIM_KERNEL_ERROR;
-        if (pd_remainder(wk, tl, x, p, mode, nn) != PD_SIM_OK) return PD_SIM_KERNEL_ERROR;
-        ++counts[PD_SIM_COUNT_EVALUATIONS];
-        have_nn = 1;
-      }
-      status = pd_etd3_trial(wk, M, M + PD_ETD_M * PD_ETD_NN, kind, mode, tl, h, x, nn, p, rtol, atol,
-                                  na, nb, u3, &err);
+      status = pd_etd3_attempt(wk, M, kind, tl, h, x, p, rtol, atol, max_steps, counts, &s);
       if (status != PD_SIM_OK) return status;
-      counts[PD_SIM_COUNT_EVALUATIONS] += 2;
+      err = s.err;
       if (!(err <= 1.0)) { /* rejected: down as many levels as the estimate asks, at least one */
         ++counts[PD_SIM_COUNT_REJECTED];
         level += pd_etd3_down(err);
@@ -850,8 +864,8 @@ static int pd_run_etd3(pd_work* wk, pd_out* o, double* x, double* ctl, long long
         continue;
       }
       ++counts[PD_SIM_COUNT_ACCEPTED];
-      for (i = 0; i < 12; ++i) x[i] = u3[i];
-      have_nn = 0;
+      for (i = 0; i < 12; ++i) x[i] = s.u3[i];
+      s.have_nn = 0;
       pos += unit;
       t = pos == full ? o->t_out[o->g] : t0 + span * (double)pos / (double)full;
       ctl[PD_SIM_CTL_T] = t;
