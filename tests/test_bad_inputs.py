@@ -31,14 +31,18 @@ CASES = [
     ("too-fast scan, sampled", FAST_SCAN, ["simulate", "nonlinear", "--sampled", "--reference", "raster",
                                            "--out", "{out}/r.npz"], 2, r"reference\.raster: .* needs at least 15\.3 V"),
     ("unstable Ts at generate", SLOW_FIRMWARE, ["generate", "--out", "{out}/gen", "linear"], 2,
-     r"generate: linear: the sampled loop at Ts = 1e-06 s is unstable \(spectral radius 102\.7\); the largest stable "
-     r"Ts is 7\.48e-09 s; use --force"),
+     r"generate: linear: the sampled loop at Ts = 1e-06 s is unstable \(spectral radius 102\.7; its growing mode: .*\); "
+     r"the continuous law sampled at Ts: the largest stable Ts is 7\.48e-09 s .*; use --force"),
     ("unstable Ts in the loop", SLOW_FIRMWARE, ["simulate", "linear", "--sampled", "--out", "{out}/r.npz"], 2,
      r"build: linear: the sampled loop at Ts = 1e-06 s is unstable .* largest stable Ts is 7\.48e-09 s"),
     ("soft cantilever at generate", SOFT, ["generate", "--out", "{out}/gen", "nonlinear"], 2,
-     r"generate: nonlinear: the linearised closed loop is unstable \(spectral abscissa 1\.355e\+06 1/s\)"),
+     r"generate: nonlinear: the continuous closed loop is unstable \(spectral abscissa 1\.355e\+06 1/s; its growing "
+     r"mode: .* on [xyz]\); the composite design of \[controller\.nonlinear\] does not stabilise this plant at "
+     r"plant\.epsilon = 0\.1: .*; change the plant's cantilever \(plant\.k_t_star\) or the weights of "
+     r"\[controller\.nonlinear\]; use --force"),
     ("soft cantilever at simulate", SOFT, ["simulate", "linear", "--out", "{out}/r.npz"], 2,
-     r"build: linear: the linearised closed loop is unstable \(spectral abscissa 7\.299e\+05 1/s\)"),
+     r"build: linear: the continuous closed loop is unstable \(spectral abscissa 7\.299e\+05 1/s; its growing mode: "
+     r"[^;]*\); the composite design of \[controller\.linear\]"),
     ("tip radius in nm", _model(("r_t = 150e-9 ", "r_t = 150 ")), ["simulate", "pd", "--out", "{out}/r.npz"], 2,
      r"plant\.r_t: 150 m is outside the plausible tip radius in \(0, 1e-05\] m: given in nm\? 150 nm = 1\.5e-07 m"),
     ("initial tip position in nm", _model(("x_t = 3e-9 ", "x_t = 3 ")), ["generate", "--out", "{out}/gen"], 2,

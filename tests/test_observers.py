@@ -171,7 +171,7 @@ def test_literal_observers_are_refused_as_unstable(scenario):
 
     text = DEFAULT_MODEL.read_text().replace("literal = false", "literal = true")
     lit = parse_model(text, name="literal.toml")
-    with pytest.raises(InputError, match="the linearised closed loop is unstable"):
+    with pytest.raises(InputError, match="the continuous closed loop is unstable"):
         simulate(lit, scenario, t_end=1e-6)
 
 

@@ -19,7 +19,8 @@ from afmgen.modelfile import load_model, with_changes
 
 TS = 1e-6
 MESSAGE = re.compile(r"(?:(?<![\w-])(?P<scenario>[a-z][\w-]*): )?the sampled loop at Ts = (?P<Ts>\S+) s is unstable "
-                     r"\(spectral radius (?P<radius>\S+)\); the largest stable Ts is (?P<bound>\S+) s")
+                     r"\(spectral radius (?P<radius>[^;]+); its growing mode: [^;]+\); the continuous law sampled at Ts: "
+                     r"the largest stable Ts is (?P<bound>\S+) s")
 
 
 @pytest.fixture(scope="module")
@@ -53,14 +54,30 @@ def _numbers(text, model, scenario, named=True):
     return m
 
 
-def test_generate_command_refuses_and_writes_nothing(one_us_file, tmp_path, capsys):
+def test_generate_command_names_every_unsafe_scenario_and_writes_the_safe_ones(one_us_file, tmp_path, capsys):
+    """At [firmware] Ts = 1 us the thesis laws' sampled loops are unstable; the cascade
+    keeps its own Ts and is safe: each refused scenario gets its line with its numbers,
+    the safe one is written, exit 2."""
     out = tmp_path / "D"
     code, stdout, err = run_cli(["generate", "--model", one_us_file, "--out", out], capsys)
+    model = load_model(one_us_file)
+    safe = [n for n in SCENARIOS if spectral_radius(describe(model, n), model.scenario(n).Ts) < 1]
+    assert safe == ["cascaded-ehgo"]
     assert code == 2
-    assert stdout == "" and len(err.strip().splitlines()) == 1, err
-    assert "--force" in err
-    first = SCENARIOS[0]  # every scenario is checked before anything is generated: the first unsafe one is named
-    _numbers(err, load_model(one_us_file), first)
+    assert stdout.splitlines() == [f"generated D/{n}/ (15 files)" for n in safe]
+    lines = err.strip().splitlines()
+    assert len(lines) == len(SCENARIOS) - len(safe), err
+    for line, n in zip(lines, [n for n in SCENARIOS if n not in safe]):
+        assert line.startswith(f"afmgen: generate: {n}: ") and line.endswith("use --force to generate it anyway")
+        _numbers(line, model, n)
+    assert sorted(p.name for p in out.iterdir()) == safe
+
+
+def test_generate_command_refuses_one_scenario_and_writes_nothing(one_us_file, tmp_path, capsys):
+    out = tmp_path / "D"
+    code, stdout, err = run_cli(["generate", "--model", one_us_file, "--out", out, "pd"], capsys)
+    assert code == 2 and stdout == "" and len(err.strip().splitlines()) == 1, err
+    _numbers(err, load_model(one_us_file), "pd")
     assert not out.exists()
 
 
@@ -101,10 +118,12 @@ def test_build_refuses_an_unstable_loop_unless_forced(one_us, model):
     assert a > 0
     with pytest.raises(InputError) as exc:
         ensure_built(desc)
-    assert str(exc.value) == (f"build: combined-hgo: the linearised closed loop is unstable (spectral abscissa "
-                              f"{a:.4g} 1/s); use --force to build it anyway")
+    assert str(exc.value).startswith(f"build: combined-hgo: the continuous closed loop is unstable (spectral abscissa "
+                                     f"{a:.4g} 1/s; its growing mode: ")
+    assert str(exc.value).endswith("; the observer is the cause: the state-feedback loop of the same law (nonlinear) is "
+                                   "stable; see [observer.combined] (eps_h, literal); use --force to build it anyway")
     built = ensure_built(desc, force=True)
-    assert "WARNING: generated with --force: the linearised closed loop is unstable" in \
+    assert "WARNING: generated with --force: the continuous closed loop is unstable" in \
         (built.path / "combined_hgo_sim.h").read_text()
 
 

@@ -23,6 +23,7 @@ def run(args) -> int:
     from afmgen.design.description import describe  # noqa: PLC0415
     from afmgen.design.safety import refuse  # noqa: PLC0415
     from afmgen.run.build import checked  # noqa: PLC0415
+    from afmgen.errors import InputError  # noqa: PLC0415
     from afmgen.modelfile import load_model  # noqa: PLC0415
 
     out = out_folder(args.out, DEFAULT_OUT)
@@ -30,16 +31,25 @@ def run(args) -> int:
     names = args.scenarios or list(model.scenarios)
     for n in names:
         model.scenario(n)  # InputError naming the known scenarios
-    # Stability of every scenario first (numbers from the derived-results cache), then
-    # everything generated, before anything is written.
-    warnings = {n: refuse(checked(describe(model, n)), "generate", args.force) for n in names}
-    trees = {n: generate(model, n, force=args.force) for n in names}
+    # Stability of every scenario first (numbers from the derived-results cache): every
+    # refused scenario is named, the others are generated, before anything is written.
+    warnings, refused = {}, []
+    for n in names:
+        try:
+            warnings[n] = refuse(checked(describe(model, n)), "generate", args.force)
+        except InputError as exc:
+            refused.append(str(exc))
+    trees = {n: generate(model, n, force=args.force) for n in warnings}
     for n, files in trees.items():
         write_tree(files, out / n)
         print(f"generated {out.name}/{n}/ ({len(files)} files)")
         if warnings[n]:
             print(f"afmgen: {n}: {warnings[n]}", file=sys.stderr)
-    return 0
+    if len(refused) == 1 and not trees:
+        raise InputError(refused[0])
+    for line in refused:
+        print(f"afmgen: {line}", file=sys.stderr)
+    return 2 if refused else 0
 
 
 COMMAND = Command("generate", "write ./generated/<scenario>/ for every scenario", run, add_arguments, parents=(MODEL, OUT),

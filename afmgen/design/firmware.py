@@ -337,74 +337,100 @@ def _rounded(M: mp.matrix, dtype) -> mp.matrix:
     return mp.matrix([[mp.mpf(float(dtype(float(M[i, j])))) for j in range(M.cols)] for i in range(M.rows)])
 
 
-def sampled_loop(desc: Described, Ts: float, dtype=None) -> list[mp.matrix]:
+def sampled_loop(desc: Described, Ts: float, dtype=None, amplifier: bool = True, force: bool = True) -> list[mp.matrix]:
     """One-sample maps of the linearised sampled loop, one per axis (mpmath matrices).
 
     State feedback: x_{k+1} = (A_d + B_d K) x_k. Output feedback, with
     s_k = [x_k, xhat_{k-1}, u_{k-1}, y_{k-1}]: y_k = C x_k, xhat_k from the discretised
     observer, u_k = K_x xhat_k (saturation inactive), x_{k+1} = A_d x_k + B_d u_k.
-    The plant is discretised exactly with u held (zero-order hold). ``dtype``
+    The plant is discretised exactly with u held (zero-order hold). With an amplifier
+    bandwidth f_c (docs/amplifier.md) the plant's state on each axis gains the amplifier's
+    output u_a, du_a/dt = 2 pi f_c (u - u_a), and the piezo sees u_a: the DAC holds the
+    command, the lag acts inside the period (``amplifier`` false leaves it out, to tell
+    what it costs). ``force`` false leaves out the tip force's slope f_ts'(0). ``dtype``
     (np.float64, np.float32) rounds the observer coefficients as the C holds them.
     """
     fm = desc.firmware.maps
-    A, B = plant_linear(desc)
+    A, B = plant_linear(desc, force)
     k_f = fts_slope(desc.tip)
+    amp = desc.model.amplifier
+    lag = amplifier and amp.dynamic
+    nx = 5 if lag else 4  # the plant's states per axis (x_t, v_t, x_p, v_p[, u_a])
     out = []
     with mp.workdps(_DPS):
         for a in range(3):
             ix = axis_index(12, a)
-            Mp = np.zeros((5, 5))
+            Mp = np.zeros((nx + 1, nx + 1))
             Mp[:4, :4] = A[np.ix_(ix, ix)]
-            Mp[:4, 4] = B[ix, a]
-            E = _expm_top(Mp, Ts, 4)
-            Ad, Bd = E[:, 0:4], E[:, 4:5]
+            if lag:
+                w_a = 2 * np.pi * amp.bandwidth[a]
+                Mp[:4, 4] = B[ix, a]
+                Mp[4, 4], Mp[4, 5] = -w_a, w_a
+            else:
+                Mp[:4, 4] = B[ix, a]
+            E = _expm_top(Mp, Ts, nx)
+            Ad, Bd = E[:, 0:nx], E[:, nx : nx + 1]
             if not fm.observer:
-                K = fm.K_y[a, ix].copy()
-                if a == 2:
+                K = np.zeros(nx)
+                K[:4] = fm.K_y[a, ix]
+                if a == 2 and force:
                     K[0] += fm.k_F[2] * k_f  # f_ts linearised: d f_ts / d x_tz at 0
                 out.append(Ad + Bd * mp.matrix([K.tolist()]))
                 continue
             n_o, n_y = fm.A_o.shape[0], len(fm.y_index)
             io, iy = axis_index(n_o, a), axis_index(n_y, a)
             no, ny = len(io), len(iy)
-            C = mp.zeros(ny, 4)
+            C = mp.zeros(ny, nx)
             for r, j in enumerate(iy):
                 C[r, ix.index(fm.y_index[j])] = 1
             blk = {k: _rounded(v, dtype) for k, v in discretise_axis(fm, Ts, a).items()}
             Kx = mp.matrix([fm.K_x[a, io].tolist()])
-            n = 4 + no + 1 + ny
+            n = nx + no + 1 + ny
             # s_k -> xhat_k = G_1 C x + Phi xhat + G_u u_prev + (G_0 - G_1) y_prev
             X = mp.zeros(no, n)
-            blocks_ = [(0, blk["G_1"] * C), (4, blk["Phi"]), (4 + no, blk["G_u"]), (4 + no + 1, blk["G_0"] - blk["G_1"])]
+            blocks_ = [(0, blk["G_1"] * C), (nx, blk["Phi"]), (nx + no, blk["G_u"]), (nx + no + 1, blk["G_0"] - blk["G_1"])]
             for c0, Bk in blocks_:
                 for i in range(no):
                     for j in range(Bk.cols):
                         X[i, c0 + j] = Bk[i, j]
             U = Kx * X
-            AdS = mp.zeros(4, n)
-            for i in range(4):
-                for j in range(4):
+            AdS = mp.zeros(nx, n)
+            for i in range(nx):
+                for j in range(nx):
                     AdS[i, j] = Ad[i, j]
             Xnext = AdS + Bd * U
             M = mp.zeros(n, n)
             for j in range(n):
-                for i in range(4):
+                for i in range(nx):
                     M[i, j] = Xnext[i, j]
                 for i in range(no):
-                    M[4 + i, j] = X[i, j]
-                M[4 + no, j] = U[0, j]
+                    M[nx + i, j] = X[i, j]
+                M[nx + no, j] = U[0, j]
             for r in range(ny):
-                for j in range(4):
-                    M[4 + no + 1 + r, j] = C[r, j]
+                for j in range(nx):
+                    M[nx + no + 1 + r, j] = C[r, j]
             out.append(M)
     return out
 
 
-def spectral_radius(desc: Described, Ts: float, dtype=None) -> float:
-    """Largest |eigenvalue| of the linearised sampled loop at sample period Ts [s]."""
-    loops = sampled_loop(desc, Ts, dtype)
+def spectral_radius(desc: Described, Ts: float, dtype=None, amplifier: bool = True, force: bool = True) -> float:
+    """Largest |eigenvalue| of the linearised sampled loop at sample period Ts [s]
+    (``amplifier``, ``force``: as for :func:`sampled_loop`)."""
+    return dominant_mode(desc, Ts, dtype, amplifier, force)[2]
+
+
+def dominant_mode(desc: Described, Ts: float, dtype=None, amplifier: bool = True,
+                  force: bool = True) -> tuple[int, complex, float]:
+    """(axis, eigenvalue, its modulus) of the largest |eigenvalue| of the linearised
+    sampled loop (the modulus rounded once from 50 digits)."""
+    loops = sampled_loop(desc, Ts, dtype, amplifier, force)
+    best, axis, size = mp.mpc(0), 0, mp.mpf(-1)
     with mp.workdps(_DPS):
-        return max(float(max(abs(e) for e in mp.eig(M, left=False, right=False))) for M in loops)
+        for a, M in enumerate(loops):
+            for e in mp.eig(M, left=False, right=False):
+                if abs(e) > size:
+                    best, axis, size = e, a, abs(e)
+        return axis, complex(best), float(size)
 
 
 def largest_stable_Ts(desc: Described, Ts_min: float = 1e-11, Ts_max: float = 1e-5) -> float:

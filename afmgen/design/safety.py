@@ -7,8 +7,10 @@
     radius of the linearised sampled loop (:func:`afmgen.design.firmware.spectral_radius`,
     double coefficients) is < 1.
 
-If either fails, the verdict's message names the scenario, the failing number and the
-largest stable Ts (:func:`afmgen.design.firmware.largest_stable_Ts`, searched only then).
+If either fails, the verdict's message names the scenario, the failing number, the
+growing mode and its cause with the key to turn (:mod:`afmgen.design.diagnosis`; for the
+sampled continuous law also the largest stable Ts,
+:func:`afmgen.design.firmware.largest_stable_Ts`, searched only then).
 
 Each number is asked of ``store(parts, compute)``, a cache of values derived from the
 description (``afmgen.run.build.checked`` passes the derived-results cache, under the same
@@ -73,7 +75,8 @@ def stability_fingerprint() -> str:
     """Fingerprint of the code that computes the stability numbers (part of their cache
     keys, so that editing it invalidates them)."""
     if "sha256" not in _FINGERPRINT:
-        files = (PACKAGE_DIR / "design" / "stability.py", PACKAGE_DIR / "design" / "firmware.py")
+        files = (PACKAGE_DIR / "design" / "stability.py", PACKAGE_DIR / "design" / "firmware.py",
+                 PACKAGE_DIR / "design" / "diagnosis.py")
         _FINGERPRINT["sha256"] = source_fingerprint(*files)
     return _FINGERPRINT["sha256"]
 
@@ -127,17 +130,20 @@ def check(desc, store: Store | None = None, firmware: bool = True) -> Verdict:
     a = float(store([key, code, "abscissa"], lambda: abscissa(desc)))
     r = float(store([key, code, "sampled_radius", repr(Ts)], lambda: _radius(desc, Ts))) if firmware else None
     reason, h = "", None
-    if not firmware:
-        if not a < 0:
-            reason = f"the linearised closed loop is unstable (spectral abscissa {a:.4g} 1/s)"
-    elif not (a < 0 and r < 1):
-        h = float(store([key, code, "largest_stable_Ts", repr(TS_MIN), repr(TS_MAX)],
-                        lambda: _largest_Ts(desc)))
-        if not a < 0:
-            reason = (f"the linearised closed loop is unstable (spectral abscissa {a:.4g} 1/s); "
-                      f"{_bound_text(h)}")
-        else:
-            reason = f"the sampled loop at Ts = {Ts:g} s is unstable (spectral radius {r:.4g}); {_bound_text(h)}"
+    if not a < 0:  # the continuous loop: Ts has nothing to do with it
+        from afmgen.design.diagnosis import continuous_reason  # noqa: PLC0415  (only for an unsafe design)
+
+        full = desc.description() if hasattr(desc, "description") else desc  # a run-time record: the whole design
+        reason = continuous_reason(full, a)
+    elif firmware and not r < 1:
+        from afmgen.design.diagnosis import sampled_reason  # noqa: PLC0415
+
+        def bound() -> str:
+            nonlocal h
+            h = float(store([key, code, "largest_stable_Ts", repr(TS_MIN), repr(TS_MAX)], lambda: _largest_Ts(desc)))
+            return _bound_text(h)
+
+        reason = sampled_reason(desc, Ts, r, bound)
     verdict = Verdict(name, Ts, a, r, h, reason)
     _VERDICTS[memo] = verdict
     return verdict
