@@ -134,6 +134,12 @@ BAD_INPUT = [
     (["simulate", "pd", "--integrator", "rk4", "--rtol", "1e-6"], "afmgen: --rtol: only with an adaptive integrator"),
     (["simulate", "pd", "--max-steps", "0"], "argument --max-steps: must be an integer >= 1, got '0'"),
     (["generate", "--out", "no/such/gen"], "afmgen: --out: folder 'no/such' does not exist"),
+    # a negative number in e-notation is the option's value, refused by its range check
+    (["simulate", "nonlinear", "--t-end", "-1e-3"], "afmgen: error: argument --t-end: must be a finite number > 0 (s), got '-1e-3'"),
+    (["simulate", "nonlinear", "--dt", "-1e-9"], "afmgen: error: argument --dt: must be a finite number > 0 (s), got '-1e-9'"),
+    (["simulate", "pd", "--atol", "-1E-9"], "afmgen: --atol: must be a finite number >= 0 m, got -1e-09"),
+    (["simulate", "pd", "--rtol", "-.5"], "afmgen: --rtol: must be a number in [1e-13, 1)"),
+    (["simulate", "pd", "--t-end", "-inf"], "afmgen: error: argument --t-end: must be a finite number > 0 (s), got '-inf'"),
 ]
 
 
@@ -234,3 +240,43 @@ def test_generate_with_a_bad_model_writes_nothing(tmp_path, capsys):
     code, _, err = run_cli(["generate", "--model", bad, "--out", out], capsys)
     assert code == 2 and "observer.cascaded.rho: must be a finite number > 1" in err
     assert not out.exists()
+
+
+def _numeric_options():
+    """(command, option) of every option of every command that takes one value."""
+    from afmgen.cli import _COMMANDS, _parser
+
+    sub = next(a for a in _parser()._actions if a.dest == "command")
+    for name in _COMMANDS:
+        for action in sub.choices[name]._actions:
+            if action.option_strings and action.nargs is None and action.type is not None:
+                yield name, action.option_strings[0]
+
+
+@pytest.mark.parametrize("command, option", list(_numeric_options()))
+def test_negative_e_notation_is_a_value_for_every_command(command, option, capsys):
+    """`--opt -1e-3` hands -1e-3 to the option (its own check then speaks), in every
+    command; argparse by itself reads it as an unknown option ("expected one argument")."""
+    from afmgen.cli import _parser
+
+    positional = {"simulate": ["pd"], "scan": ["pd"], "fmu": ["pd"], "plot": ["run.npz"], "sweep": ["s.toml"]}
+    argv = [command, *positional.get(command, []), option, "-1e-3"]
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:
+        err = capsys.readouterr().err
+        assert exc.code == 2
+        assert "expected one argument" not in err and f"argument {option}: " in err, err
+    else:
+        assert getattr(args, option.lstrip("-").replace("-", "_")) == -1e-3
+
+
+def test_negative_numbers_and_options_told_apart():
+    from afmgen.cli import _parser
+
+    args = _parser().parse_args(["simulate", "pd", "--rtol", "-2.5E+3", "--atol=-1e-9", "--quiet"])
+    assert (args.rtol, args.atol, args.quiet) == (-2.5e3, -1e-9, True)
+    args = _parser().parse_args(["plot", "r.npz", "--window", "-1e-3,2e-3"])
+    assert args.window == "-1e-3,2e-3"
+    with pytest.raises(SystemExit):  # -e is not a number: an unknown option still is one
+        _parser().parse_args(["simulate", "pd", "-e"])

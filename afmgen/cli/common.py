@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 import tempfile
 from collections.abc import Callable
@@ -24,9 +25,25 @@ from afmgen.modelfile.schema import load_model
 INTERRUPTED = 130  # exit code of Ctrl-C, as a shell reports it
 
 
+# A value that starts with a minus sign but is a number, or a comma-separated list of
+# numbers (--window -1e-3,2e-3): -1, -1.5, -.5, -1e-3, -2E+6, -inf, -nan. argparse alone
+# takes only -1 and -1.5 for values and reads -1e-3 as an unknown option.
+_NUMBER = r"(?:(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?|inf(?:inity)?|nan)"
+NEGATIVE_NUMBER = re.compile(rf"-{_NUMBER}(?:,[-+]?{_NUMBER})*", re.IGNORECASE)
+
+
 class Parser(argparse.ArgumentParser):
+    """The parser of ``afmgen`` and of each command: its errors are one line with exit
+    code 2, and a negative number in any notation is a value (``--t-end -1e-3`` reaches
+    the option's own range check) since no option of afmgen looks like a number."""
+
     def error(self, message):  # one line, exit code 2
         self.exit(2, f"afmgen: error: {message}\n")
+
+    def _parse_optional(self, arg_string):
+        if NEGATIVE_NUMBER.fullmatch(arg_string) and arg_string not in self._option_string_actions:
+            return None  # a positional string: the value of the option before it
+        return super()._parse_optional(arg_string)
 
 
 @dataclass(frozen=True)
