@@ -65,6 +65,23 @@ CASES = [
     ("unwritable folder: figures", None, ["figures", "--out", UNWRITABLE], 2, r"--out: "),
     ("unwritable folder: report", None, ["report", "--out", UNWRITABLE], 2, r"--out: "),
     ("unwritable folder: bench", None, ["bench", "--out", UNWRITABLE], 2, r"--out: "),
+    # command line and API
+    ("negative --t-end in e-notation", None, ["simulate", "nonlinear", "--t-end", "-1e-3", "--out", "{out}/r.npz"], 2,
+     r"^afmgen: error: argument --t-end: must be a finite number > 0 \(s\), got '-1e-3'$"),
+    ("negative --dt in e-notation", None, ["simulate", "nonlinear", "--dt", "-1e-9", "--out", "{out}/r.npz"], 2,
+     r"^afmgen: error: argument --dt: must be a finite number > 0 \(s\), got '-1e-9'$"),
+    ("negative --size in e-notation", None, ["scan", "pd", "--sample", "step", "--size", "-1e-6", "--pixels", "8",
+                                             "--line-rate", "1e3", "--out", "{out}/scan"], 2,
+     r"argument --size: must be X\[,Y\], finite numbers > 0 in m, got '-1e-6'"),
+    ("raster amplitude in nm", _model(("amplitude_x = 5e-9 ", "amplitude_x = 5 ")),
+     ["simulate", "nonlinear", "--reference", "raster", "--out", "{out}/r.npz"], 2,
+     r"reference\.raster: amplitude_x = 5 m is beyond what the amplifier can drive on x at any line_period: holding "
+     r"x_p = amplitude_x alone needs k_p A/T = 3e\+06 V, amplifier\.u_max = 10 V \(amplitude_x must be below "
+     r"1\.667e-05 m\): given in nm\? 5 nm = 5e-09 m$"),
+    ("raster amplitude beyond the amplifier", _model(("amplitude_x = 5e-9 ", "amplitude_x = 2e-5 ")),
+     ["simulate", "nonlinear", "--sampled", "--reference", "raster", "--out", "{out}/r.npz"], 2,
+     r"amplitude_x = 2e-05 m is beyond what the amplifier can drive .* needs k_p A/T = 12 V, .* must be below "
+     r"1\.667e-05 m\); use a smaller amplitude_x or a larger amplifier\.u_max$"),
 ]
 
 

@@ -280,3 +280,36 @@ def test_negative_numbers_and_options_told_apart():
     assert args.window == "-1e-3,2e-3"
     with pytest.raises(SystemExit):  # -e is not a number: an unknown option still is one
         _parser().parse_args(["simulate", "pd", "-e"])
+
+
+@pytest.mark.parametrize("amplitude, tail", [
+    (5000.0, ": given in nm? 5000 nm = 5e-06 m"),
+    (0.5, ": given in um? 0.5 um = 5e-07 m"),
+    (1e-4, "(amplitude_x must be below 1.667e-05 m); use a smaller amplitude_x or a larger amplifier.u_max"),
+])
+def test_raster_amplitude_no_line_period_can_drive(amplitude, tail):
+    """k_p A / T > amplifier.u_max: no line period helps (T u_max / k_p = 10 * 10 / 6e6 m
+    is the largest amplitude); a whole-number amplitude gets the unit it was likely meant in."""
+    from afmgen.modelfile import with_changes
+    from afmgen.run.request import check_raster_voltage
+
+    variant = with_changes(load_model(), {("reference", "raster", "amplitude_x"): amplitude}, "wide")
+    with pytest.raises(InputError) as info:
+        check_raster_voltage(variant)
+    msg = str(info.value)
+    assert msg.startswith(f"reference.raster: amplitude_x = {amplitude:g} m is beyond what the amplifier can drive")
+    assert f"needs k_p A/T = {6e6 * amplitude / 10:.4g} V" in msg
+    assert msg.endswith(tail) and "inf" not in msg and "\n" not in msg
+
+
+def test_raster_too_fast_still_names_the_shortest_line_period():
+    """An amplitude the amplifier can hold, scanned too fast: the shortest line period,
+    4 A c_p / (T u_max - k_p A) = 4 * 5e-7 * 150 / (100 - 3) s."""
+    from afmgen.modelfile import with_changes
+    from afmgen.run.request import check_raster_voltage
+
+    variant = with_changes(load_model(), {("reference", "raster", "amplitude_x"): 5e-7,
+                                          ("reference", "raster", "line_period"): 2e-6}, "fast")
+    with pytest.raises(InputError) as info:
+        check_raster_voltage(variant)
+    assert str(info.value).endswith(f"use line_period >= {4 * 5e-7 * 150 / (100 - 3):.3g} s or a smaller amplitude_x")

@@ -259,18 +259,43 @@ def _check_reference(model: ModelFile, reference, raster_check: bool) -> None:
         check_raster_voltage(model)
 
 
+# Units a raster amplitude may have been written in by mistake, tried in this order for the
+# hint of an amplitude no amplifier setting can drive. Only a value of at least
+# AMPLITUDE_IN_OTHER_UNIT m gets one: below it the amplitude is a real length in m.
+AMPLITUDE_UNITS = (("nm", 1e-9), ("um", 1e-6), ("mm", 1e-3))
+AMPLITUDE_IN_OTHER_UNIT = 1e-3  # m
+SMALLEST_AMPLITUDE = 1e-9  # m: a hint never suggests a scan narrower than this
+
+
 def check_raster_voltage(model: ModelFile) -> None:
     """InputError when the raster of the model file needs more voltage on x than the
     amplifier delivers (:func:`afmgen.physics.model.raster_voltage_need`, a lower bound):
-    no controller can follow that scan, so it is refused before any computation."""
+    no controller can follow that scan, so it is refused before any computation. The
+    message names the shortest line period that works, or, when holding the piezotube at
+    x_p = amplitude_x alone needs more than the amplifier delivers, says that no line
+    period can work, gives the largest amplitude, and asks whether the amplitude was
+    written in nm (um, mm)."""
     ras, u_amp = model.raster, model.amplifier.u_max[0]
-    need = raster_voltage_need(model.plant, ras.amplitude_x, ras.line_period)
-    if need > u_amp:
-        shortest = shortest_line_period(model.plant, ras.amplitude_x, u_amp)
+    A, period = ras.amplitude_x, ras.line_period
+    need = raster_voltage_need(model.plant, A, period)
+    if not need > u_amp:
+        return
+    shortest = shortest_line_period(model.plant, A, u_amp)
+    if np.isfinite(shortest):
         raise InputError(
-            f"reference.raster: line_period = {ras.line_period:g} s with amplitude_x = {ras.amplitude_x:g} m needs at "
+            f"reference.raster: line_period = {period:g} s with amplitude_x = {A:g} m needs at "
             f"least {need:.4g} V on x ((k_p A + c_p 4 A/line_period)/T), beyond amplifier.u_max = {u_amp:g} V; "
             f"use line_period >= {shortest:.3g} s or a smaller amplitude_x")
+    k_p, T = model.plant.k_p[0], model.plant.T[0]
+    head = (f"reference.raster: amplitude_x = {A:g} m is beyond what the amplifier can drive on x at any line_period: "
+            f"holding x_p = amplitude_x alone needs k_p A/T = {k_p * A / T:.4g} V, amplifier.u_max = {u_amp:g} V "
+            f"(amplitude_x must be below {T * u_amp / k_p:.4g} m)")
+    if A >= AMPLITUDE_IN_OTHER_UNIT:
+        for unit, factor in AMPLITUDE_UNITS:
+            a = A * factor
+            if a >= SMALLEST_AMPLITUDE and not raster_voltage_need(model.plant, a, period) > u_amp:
+                raise InputError(f"{head}: given in {unit}? {A:g} {unit} = {a:g} m")
+    raise InputError(f"{head}; use a smaller amplitude_x or a larger amplifier.u_max")
 
 
 def _limits(sim) -> np.ndarray:
