@@ -111,6 +111,30 @@ def test_default_out_is_next_to_the_run(runs, capsys, tmp_path):
     assert [ax.get_label() for ax in fig.axes] == ["u:x", "u:y", "u:z", "tip:x", "tip:y", "tip:z"]
 
 
+@pytest.mark.parametrize("scenario", ["pd", CASCADE])
+def test_figure_of_a_result_in_memory(runs, scenario):
+    """`figure(result)` with what `afmgen.simulate` returns draws the same panels and the
+    same lines as `figure` of the .npz that `write_npz` wrote of it."""
+    res, path = runs[scenario]
+    from_result, from_file = P.figure(res, window=WINDOW), P.figure(path, window=WINDOW)
+    assert [ax.get_label() for ax in from_result.axes] == [ax.get_label() for ax in from_file.axes]
+    for a, b in zip(from_result.axes, from_file.axes):
+        assert len(a.get_lines()) == len(b.get_lines()) > 0
+        for la, lb in zip(a.get_lines(), b.get_lines()):
+            assert np.array_equal(la.get_xdata(), lb.get_xdata()) and np.array_equal(la.get_ydata(), lb.get_ydata())
+    assert from_result.get_suptitle() == from_file.get_suptitle()
+    tip_x = next(ax for ax in from_result.axes if ax.get_label() == "tip:x")
+    mask = (res.t >= WINDOW[0]) & (res.t <= WINDOW[1])
+    assert np.array_equal(tip_x.get_lines()[0].get_ydata(), res.x_t[mask, 0] * 1e9)  # nm
+    if scenario == CASCADE:  # the model file is found by name and hash: the sigma_1 panel against M_p^-1 K_t x_t
+        assert any(ax.get_label().startswith("estimates/sigma_1") and len(ax.get_lines()) >= 2 for ax in from_result.axes)
+
+
+def test_figure_of_something_else_is_a_type_error():
+    with pytest.raises(TypeError, match=r"^figure: run must be a Result, a Run or the path of an \.npz, got int$"):
+        P.figure(42)
+
+
 def _faulted(model):
     """A tip thrown at the sample (as in test_simulation): jump-to-contact mid-run."""
     x0 = initial_state(model)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import textwrap
 import zipfile
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ from afmgen.errors import InputError  # noqa: E402
 from afmgen.files import check_out_file, write_atomic  # noqa: E402
 from afmgen.paths import DEFAULT_MODEL  # noqa: E402
 from afmgen.physics.model import raster_reference  # noqa: E402
+from afmgen.run.result import Result  # noqa: E402
 
 AXES = ("x", "y", "z")
 US = 1e6  # s -> µs
@@ -136,9 +138,10 @@ def peaking_annotations(ax) -> list:
 
 @dataclass
 class Run:
-    """A saved run: its arrays (SI), meta, and the tip error with where it came from."""
+    """A saved run (or a :class:`afmgen.run.result.Result` in memory, ``path`` None): its
+    arrays (SI), meta, and the tip error with where it came from."""
 
-    path: Path
+    path: Path | None
     arrays: dict[str, np.ndarray]
     meta: dict
     e_1: np.ndarray | None  # (N, 3) m, or None when it cannot be known
@@ -234,6 +237,18 @@ def load_run(path: str | Path) -> Run:
     return Run(path, arrays, meta, e_1, source, x_ref, model)
 
 
+def run_of(result: Result) -> Run:
+    """The :class:`Run` of a Result in memory (what ``afmgen.simulate`` and
+    ``simulate_sampled`` return): the arrays its .npz would hold, its meta and its
+    recorded tip error. InputError when it has no recorded rows."""
+    arrays = {k: np.asarray(a, dtype=float) for k, a in result.arrays().items() if k in _COLUMNS or k in _OPTIONAL}
+    if len(arrays["t"]) == 0:
+        raise InputError(f"run: the result of {result.meta.get('scenario', '?')} has no recorded rows")
+    model = _model_file(None, result.meta) if "sigma_1" in arrays else None
+    x_ref, e_1, source = _tip_error(arrays, result.meta, model)
+    return Run(None, arrays, result.meta, e_1, source, x_ref, model)
+
+
 _RASTER = ("amplitude_x", "line_period", "line_step_y")
 
 
@@ -262,15 +277,16 @@ def _tip_error(a: dict, meta: dict, model) -> tuple[np.ndarray | None, np.ndarra
     return None, None, f"e_1 unknown ({why}): x_t shown instead"
 
 
-def _model_file(path: Path, meta: dict):
+def _model_file(path: Path | None, meta: dict):
     """The run's model file (ModelFile), if a file of that name and sha256 is beside the
-    run, in the working folder or in the repository's models/; else None."""
+    run (when it has a file), in the working folder or in the repository's models/; else
+    None."""
     from afmgen.modelfile.schema import load_model  # noqa: PLC0415  (only for old files)
 
     name, sha = meta.get("model_file"), meta.get("model_sha256")
     if not isinstance(name, str) or not isinstance(sha, str) or not name or Path(name).name != name:
         return None  # a file name, not a path (a variant of with_changes, "thesis.toml [label]", finds no file)
-    for folder in (path.parent, Path.cwd(), DEFAULT_MODEL.parent):
+    for folder in ([] if path is None else [path.parent]) + [Path.cwd(), DEFAULT_MODEL.parent]:
         candidate = folder / name
         try:
             if candidate.is_file() and hashlib.sha256(candidate.read_bytes()).hexdigest() == sha:
@@ -440,14 +456,20 @@ def title(run: Run, window=None) -> str:
     return "\n".join(lines)
 
 
-def figure(run: Run | str | Path, window: tuple[float, float] | None = None, channels=None) -> Figure:
-    """The figure of a run (a :class:`Run` or an .npz path): one row per panel, the three
+def figure(run: Result | Run | str | Path, window: tuple[float, float] | None = None, channels=None) -> Figure:
+    """The figure of a run (a Result as ``afmgen.simulate`` returns it, a :class:`Run`, or
+    the path of an .npz that ``write_npz`` wrote): one row per panel, the three
     axes (x, y, z) side by side where the quantity has them; lines in panel units, x in µs,
     limited to ``window`` [s] (default: the run's span). Each axes is labelled with its
     panel name (``ax.get_label()``: "tip:x", "force", "estimates/xhat_t:z", ...); its
     lines are the panel's curves in order, then the fault marker of a truncated run (whose
     default x range ends 3 % of the span after the fault)."""
-    run = run if isinstance(run, Run) else load_run(run)
+    if isinstance(run, Result):
+        run = run_of(run)
+    elif isinstance(run, (str, os.PathLike)):
+        run = load_run(run)
+    elif not isinstance(run, Run):
+        raise TypeError(f"figure: run must be a Result, a Run or the path of an .npz, got {type(run).__name__}")
     t0, t1 = _check_window(run, window)
     channels = _check_channels(run, channels)
     rows = panels(run, channels)
