@@ -53,6 +53,12 @@ _API = {
 __all__ = ["__version__", *_API]
 
 
+def __dir__() -> list[str]:
+    """The public API (``__all__``): the lazy names are no module attributes until used,
+    so ``dir(afmgen)`` (and completion in a shell) would not show them otherwise."""
+    return sorted(__all__)
+
+
 def __getattr__(name: str):
     if name in _API:
         import importlib  # noqa: PLC0415

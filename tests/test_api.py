@@ -56,3 +56,15 @@ def test_same_bytes_under_another_name_is_another_description(tmp_path):
     b = afmgen.describe(afmgen.load_model(tmp_path / "b.toml"), "pd")
     assert (a.json()["model_file"], b.json()["model_file"]) == ("a.toml", "b.toml")
     assert a.sha256 != b.sha256 and a.design is b.design  # the design itself is shared: same numbers
+
+
+def test_dir_lists_the_public_api():
+    """dir(afmgen) is the public API: every lazy name of __all__, each of which resolves,
+    and nothing private."""
+    names = dir(afmgen)
+    assert names == sorted(afmgen.__all__)
+    assert {"simulate", "simulate_sampled", "simulate_many", "load_model", "describe", "generate", "verify", "Result",
+            "write_npz", "InputError", "__version__"} <= set(names)
+    assert not any(n.startswith("_") and n != "__version__" for n in names)
+    for name in names:
+        getattr(afmgen, name)
