@@ -4,6 +4,7 @@ import runpy
 import sys
 
 import numpy as np
+import pytest
 
 import afmgen
 from conftest import ROOT
@@ -68,3 +69,22 @@ def test_dir_lists_the_public_api():
     assert not any(n.startswith("_") and n != "__version__" for n in names)
     for name in names:
         getattr(afmgen, name)
+
+
+def test_summary_times_the_build_and_the_run_apart(model):
+    """The run summary's speed is of the steps alone: a run's wall time is its build
+    (compiling or loading the loop, setting it up) plus its steps, and steps/s divides
+    by the second only."""
+    import dataclasses
+
+    from afmgen.report.summary import summary
+
+    res = afmgen.simulate(model, "pd", t_end=1e-5, integrator="rk4", record_every=100)
+    assert res.build_s > 0 and res.run_s > 0 and res.build_s + res.run_s == pytest.approx(res.wall_s, rel=1e-12)
+    timed = dataclasses.replace(res, wall_s=3.0, build_s=2.5)  # 10_000 steps in 0.5 s of stepping
+    assert timed.run_s == 0.5
+    last = summary(timed).splitlines()[-1]
+    assert last == f"steps 10000, rows {len(res.t)}, build 2.500 s, run 0.500 s, 2.000e+04 steps/s (of the run)"
+    sampled = afmgen.simulate_sampled(model, "pd", t_end=2e-6)
+    assert sampled.build_s > 0 and sampled.build_s + sampled.run_s == pytest.approx(sampled.wall_s, rel=1e-12)
+    assert summary(sampled).splitlines()[-1].startswith(f"samples {sampled.steps}, rows {len(sampled.t)}, build ")

@@ -81,7 +81,8 @@ def summary(result: Result) -> str:
     raster run also the tracking error over the scan (:func:`line_tracking`: RMS and max
     of |e_1| on x and y per line, turnarounds excluded) for the last line and as a range
     over the lines, and a note when the final row sits at a step of the reference (a y
-    step landing at t_end is the step's own error, not a steady-state one)."""
+    step landing at t_end is the step's own error, not a steady-state one). The speed is
+    that of the steps alone: the build (compiling or loading the loop) is timed apart."""
     e1 = result.e1
     meta = result.meta
     lines = [f"scenario {meta['scenario']} ({meta['controller']}), reference {meta['reference']}, "
@@ -106,7 +107,7 @@ def summary(result: Result) -> str:
         lines.append(f"* {'xyz'[i]}: {notes[i]}")
     if raster:
         lines += _tracking_lines(line_tracking(result), meta["reference_parameters"]["line_period"])
-    rate = result.steps / result.wall_s if result.wall_s > 0 else float("inf")
+    rate = result.steps / result.run_s if result.run_s > 0 else float("inf")  # the steps alone, not the build
     if smp:
         counts = ", ".join(f"{k} {v}" for k, v in smp["ctrl_status_counts"].items() if v)
         lines.append(f"controller saturation |u| <= [{', '.join(f'{v:.4g}' for v in meta['u_max'])}] V; "
@@ -137,7 +138,8 @@ def summary(result: Result) -> str:
     if not smp:
         lines.append(f"largest stable step of {meta['integrator']}: {meta['largest_stable_step']:.4g} s")
     what = "samples" if smp else "steps"
-    lines.append(f"{what} {result.steps}, rows {len(result.t)}, wall {result.wall_s:.3f} s, {rate:.3e} {what}/s")
+    lines.append(f"{what} {result.steps}, rows {len(result.t)}, build {result.build_s:.3f} s, run {result.run_s:.3f} s, "
+                 f"{rate:.3e} {what}/s (of the run)")
     return "\n".join(lines)
 
 

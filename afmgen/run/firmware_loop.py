@@ -216,6 +216,7 @@ def _run(req: RunRequest, fw: _Options) -> Result:
     status = lib.init(handle, ctypes.byref(setup))
     if status == SimStatus.BAD_ARGUMENT:
         raise InputError("--sampled: the driver refused its arguments (noise, ADC, delay or u_max out of range)")
+    run0 = time.perf_counter()  # built, loaded and set up: the samples start
     got = _drive(lib, handle, req, status, n_xa, len(chan))
     now = _point(lib, handle, n_xa, len(chan))
     if got.status == SimStatus.OK:  # the sample the run stands at (t_end), the last row
@@ -233,7 +234,7 @@ def _run(req: RunRequest, fw: _Options) -> Result:
     extra = {"u_held": cat["u"][:, 3:6] if len(t) else np.zeros((0, 3)), "y": cat["y"],
              "ctrl_status": cat["s"].astype(np.int32)}
     result = Result(t=t, x=cat["x"], u=cat["u"][:, 0:3] if len(t) else np.zeros((0, 3)), f_ts=cat["f"], ref=ref,
-                    meta=meta, wall_s=wall, steps=got.done, extra=extra)
+                    meta=meta, wall_s=wall, build_s=run0 - wall0, steps=got.done, extra=extra)
     if got.status != SimStatus.OK:
         meta["fault"] = {"t": now["t"], "sample": now["k"], "state": now["x"].tolist()}
         raise SimulationFault(fault_text("sampled simulation", got.status, now["t"], f"sample {now['k']}", now["x"],

@@ -36,9 +36,15 @@ class Result:
     f_ts: np.ndarray  # (N,) N
     ref: np.ndarray  # (N, 6): x_1* (m), x_2* (m/s)
     meta: dict = field(default_factory=dict)
-    wall_s: float = 0.0
+    wall_s: float = 0.0  # s: the whole run, build included
     steps: int = 0
     extra: dict = field(default_factory=dict)  # more (N, ...) arrays of the .npz, e.g. a sampled run's y
+    build_s: float = 0.0  # s: the part of wall_s before the first step (compile or load the loop, set it up)
+
+    @property
+    def run_s(self) -> float:
+        """Wall time of the steps alone [s]: ``wall_s`` without ``build_s``."""
+        return max(self.wall_s - self.build_s, 0.0)
 
     @property
     def x_t(self):

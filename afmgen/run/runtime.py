@@ -184,9 +184,11 @@ def run(req: RunRequest) -> Result:
     wall0 = time.perf_counter()
     built = ensure_built(req.desc, force=req.force, quick=req.quick_build)
     loop = _loop(req, _load_wrapper(built))
+    run0 = time.perf_counter()  # built, loaded and set up: the steps start
     r = (_run_adaptive if req.adaptive else _run_fixed)(req, loop)
     wall = time.perf_counter() - wall0
     result = _result(req, built, loop, r, wall)
+    result.build_s = run0 - wall0
     if r.status != SimStatus.OK:
         f = r.fault
         result.meta["fault"] = {"t": f["t"], "step": f["step"], "state": f["state"].tolist()}
