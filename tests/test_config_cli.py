@@ -313,3 +313,27 @@ def test_raster_too_fast_still_names_the_shortest_line_period():
     with pytest.raises(InputError) as info:
         check_raster_voltage(variant)
     assert str(info.value).endswith(f"use line_period >= {4 * 5e-7 * 150 / (100 - 3):.3g} s or a smaller amplitude_x")
+
+
+MODELS = DEFAULT_MODEL.parent.parent / "tests" / "models"
+
+
+@pytest.mark.parametrize("model_file, flags, code", [("verify_undamped", (), 1), ("verify_eps_high", ("--strict",), 1),
+                                                     ("verify_eps_high", (), 0)])
+def test_verify_quiet_says_one_line_when_it_fails(tmp_path, capsys, model_file, flags, code):
+    """`verify --quiet` prints nothing when it passes and one line on stderr naming the
+    conditions behind exit 1 (those of verify.json's failing lists that count) and the report."""
+    import json
+
+    out = tmp_path / "v"
+    got, stdout, err = run_cli(["verify", "--model", MODELS / f"{model_file}.toml", "--out", out, "--grid", "41",
+                                "--quiet", *flags], capsys)
+    assert got == code, err
+    assert stdout == ""
+    if code == 0:
+        assert err == ""
+        return
+    failing = json.loads((out / "verify.json").read_text())["failing"]
+    kind = "sufficient-only" if flags else "necessary"
+    ids = failing[kind]
+    assert err == f"afmgen: verify: {len(ids)} {kind} conditions fail ({', '.join(ids)}); report: {out / 'report.md'}\n"

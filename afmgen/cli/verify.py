@@ -3,6 +3,7 @@ checked (docs/verify.md)."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from afmgen.cli.common import MODEL, OUT, Command, in_current_folder, out_folder, positive_int
@@ -21,7 +22,8 @@ def add_arguments(v) -> None:
                    help="exit 1 also when a sufficient-only condition fails (default: only necessary ones count)")
     v.add_argument("--expect", metavar="FILE",
                    help="TOML file, allowed_to_fail = [condition ids]: conditions that may fail without exit 1")
-    v.add_argument("--quiet", action="store_true", help="no progress, no table")
+    v.add_argument("--quiet", action="store_true",
+                   help="no progress, no table: only a line on stderr naming the conditions that fail (exit 1)")
 
 
 def run(args) -> int:
@@ -38,7 +40,24 @@ def run(args) -> int:
     if not args.quiet:
         print(table(result))
         print(f"report: {path}")
-    return exit_code(result, strict=args.strict, expect=expect)
+    code = exit_code(result, strict=args.strict, expect=expect)
+    if code and args.quiet:  # the table says it otherwise
+        print(f"afmgen: verify: {_failed(result, args.strict, expect)}; report: {path}", file=sys.stderr)
+    return code
+
+
+def _failed(result, strict: bool, expect) -> str:
+    """The conditions that make verify exit 1, in words: the failing necessary ones (with
+    --strict the sufficient-only ones too), less those the expect file allows."""
+    from afmgen.verify import conditions as C  # noqa: PLC0415
+
+    kinds = (C.NECESSARY, C.SUFFICIENT) if strict else (C.NECESSARY,)
+    parts = []
+    for kind in kinds:
+        ids = [cid for cid in result.failing(kind) if cid not in (expect or ())]
+        if ids:
+            parts.append(f"{len(ids)} {kind} condition{'s' if len(ids) > 1 else ''} fail ({', '.join(ids)})")
+    return "; ".join(parts)
 
 
 COMMAND = Command("verify", "check the design's assumptions (Appendices A, B) and the loops' spectra", run, add_arguments,
