@@ -337,3 +337,23 @@ def test_verify_quiet_says_one_line_when_it_fails(tmp_path, capsys, model_file, 
     kind = "sufficient-only" if flags else "necessary"
     ids = failing[kind]
     assert err == f"afmgen: verify: {len(ids)} {kind} conditions fail ({', '.join(ids)}); report: {out / 'report.md'}\n"
+
+
+def test_simulate_out_says_what_it_wrote(tmp_path, capsys):
+    out = tmp_path / "r.npz"
+    code, stdout, err = run_cli(["simulate", "pd", "--t-end", "1e-5", "--integrator", "rk4", "--record-every", "1000",
+                                 "--out", out, "--quiet"], capsys)
+    assert code == 0, err
+    assert stdout == f"wrote {out} (11 rows)\n" and len(np.load(out)["t"]) == 11  # t = 0, 1 us, ..., 10 us
+
+
+def test_simulate_out_of_a_faulted_run_says_what_it_wrote(tmp_path, capsys):
+    """The rows up to a fault are written and said so on stdout; stderr keeps its one line."""
+    m = tmp_path / "contact.toml"
+    m.write_text(_with("x_t = 3e-9 ", "x_t = [3e-9, 3e-9, 1e-9] ").replace("v_t = 0.0 ", "v_t = [0.0, 0.0, -5.0] "))
+    out = tmp_path / "f.npz"
+    code, stdout, err = run_cli(["simulate", "nonlinear", "--model", m, "--t-end", "1e-6", "--integrator", "rk4",
+                                 "--dt", "1e-12", "--record-every", "100", "--out", out, "--quiet"], capsys)
+    assert code == 3 and len(err.strip().splitlines()) == 1 and "jump-to-contact" in err
+    rows = len(np.load(out)["t"])
+    assert rows == 6 and stdout == f"wrote {out} ({rows} rows, up to the fault)\n"  # steps 0, 100, ..., 500 (fault at 501)

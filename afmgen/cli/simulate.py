@@ -60,7 +60,7 @@ def add_arguments(s: argparse.ArgumentParser) -> None:
     s.add_argument("--force", action="store_true",
                    help="run even if --dt is beyond the method's stability bound (with --sampled: even if the "
                         "sampled loop is unstable at Ts)")
-    s.add_argument("--quiet", action="store_true", help="no summary")
+    s.add_argument("--quiet", action="store_true", help="no summary (the line naming the --out file stays)")
     sd = s.add_argument_group("sampled-data run (the firmware controller at its Ts in the loop; docs/sampled.md)")
     sd.add_argument("--sampled", action="store_true",
                     help="run the generated firmware controller <s>_ctrl.c at [firmware] Ts, zero-order hold")
@@ -122,11 +122,14 @@ def run(args) -> int:
     except SimulationFault as fault:
         if args.out is not None and fault.result is not None:
             write_npz(fault.result, args.out)  # rows up to the fault, meta.truncated = true
+            print(f"wrote {args.out} ({len(fault.result.t)} rows, up to the fault)")
         raise
     if args.out is not None:
         write_npz(res, args.out)
     if not args.quiet:
         print(summary(res))
+    if args.out is not None:
+        print(f"wrote {args.out} ({len(res.t)} rows)")
     for flag in res.meta["flags"]:
         print(f"afmgen: flagged: {flag}", file=sys.stderr)
     return FLAGGED if res.meta["flags"] else 0
