@@ -82,6 +82,10 @@ CASES = [
      ["simulate", "nonlinear", "--sampled", "--reference", "raster", "--out", "{out}/r.npz"], 2,
      r"amplitude_x = 2e-05 m is beyond what the amplifier can drive .* needs k_p A/T = 12 V, .* must be below "
      r"1\.667e-05 m\); use a smaller amplitude_x or a larger amplifier\.u_max$"),
+    ("fmu without --kind", None, ["fmu", "pd", "--out", "{out}/fmu"], 2,
+     r"^afmgen: --kind: required, one of controller, plant, closed-loop$"),
+    ("fmu of an unknown kind", None, ["fmu", "pd", "--kind", "observer", "--out", "{out}/fmu"], 2,
+     r"^afmgen: --kind: must be one of controller, plant, closed-loop, got 'observer'$"),
 ]
 
 

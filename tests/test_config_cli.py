@@ -357,3 +357,34 @@ def test_simulate_out_of_a_faulted_run_says_what_it_wrote(tmp_path, capsys):
     assert code == 3 and len(err.strip().splitlines()) == 1 and "jump-to-contact" in err
     rows = len(np.load(out)["t"])
     assert rows == 6 and stdout == f"wrote {out} ({rows} rows, up to the fault)\n"  # steps 0, 100, ..., 500 (fault at 501)
+
+
+def test_afmgen_alone_prints_the_usage_line():
+    """`afmgen` without a command: the usage line (naming every command) and what is
+    missing, exit 2, through the real interpreter's exit."""
+    from afmgen.cli import _COMMANDS
+
+    r = _subprocess_cli()
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr == (f"usage: afmgen [-h] [--version] {{{','.join(_COMMANDS)}}} ...\n"
+                        "afmgen: error: a command is required (afmgen --help says what each does)\n")
+
+
+@pytest.mark.parametrize("args, message", [
+    ([], "afmgen: --kind: required, one of controller, plant, closed-loop\n"),
+    (["--kind", "observer"], "afmgen: --kind: must be one of controller, plant, closed-loop, got 'observer'\n"),
+])
+def test_fmu_kind_names_its_choices(args, message, tmp_path, capsys):
+    code, _, err = run_cli(["fmu", "pd", "--out", tmp_path / "f", *args], capsys)
+    assert code == 2 and err == message
+    assert not (tmp_path / "f").exists()
+
+
+def test_fmu_kind_choices_in_help_are_the_exporters(capsys, monkeypatch):
+    from afmgen.cli.fmu import KINDS
+    from afmgen.fmu import KINDS as EXPORTED
+
+    monkeypatch.setenv("COLUMNS", "200")  # help on unwrapped lines
+    assert KINDS == EXPORTED
+    code, out, _ = run_cli(["fmu", "--help"], capsys)
+    assert code == 0 and "--kind {controller,plant,closed-loop}" in out and "required: what the FMU holds" in out

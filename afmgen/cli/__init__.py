@@ -23,7 +23,7 @@ _COMMANDS = {c.name: c for c in (simulate.COMMAND, bench.COMMAND, report.COMMAND
 def _parser() -> argparse.ArgumentParser:
     p = Parser(prog="afmgen", description="AFM near-optimal control: generate C, simulate, verify.")
     p.add_argument("--version", action="version", version=f"afmgen {__version__}")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
+    sub = p.add_subparsers(dest="command", parser_class=Parser)  # none given: main says so
     for c in _COMMANDS.values():
         s = sub.add_parser(c.name, help=c.help, parents=list(c.parents), epilog=f"OUT: {c.out}" if c.out else None)
         if c.add_arguments is not None:
@@ -32,5 +32,9 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.command is None:  # `afmgen` alone: the usage line, then what is missing (exit 2, as argparse)
+        usage = " ".join(parser.format_usage().split())
+        parser.exit(2, f"{usage}\nafmgen: error: a command is required (afmgen --help says what each does)\n")
     return run_command(_COMMANDS[args.command].run, args)
