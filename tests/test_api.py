@@ -88,3 +88,27 @@ def test_summary_times_the_build_and_the_run_apart(model):
     sampled = afmgen.simulate_sampled(model, "pd", t_end=2e-6)
     assert sampled.build_s > 0 and sampled.build_s + sampled.run_s == pytest.approx(sampled.wall_s, rel=1e-12)
     assert summary(sampled).splitlines()[-1].startswith(f"samples {sampled.steps}, rows {len(sampled.t)}, build ")
+
+
+API_DOC = (ROOT / "docs" / "api.md").read_text()
+
+
+def test_api_doc_names_what_afmgen_exports():
+    """docs/api.md's list of the exported names is afmgen.__all__ (less the errors, named
+    together, and __version__)."""
+    import re
+
+    listed = API_DOC.split("lists them:", 1)[1].split("and the errors", 1)[0]
+    names = set(re.findall(r"`(\w+)`", listed))
+    errors = {"AfmgenError", "InputError", "BuildError", "SimulationFault"}
+    assert names == set(afmgen.__all__) - errors - {"__version__"}
+
+
+def test_api_doc_plotting_example_runs(tmp_path, monkeypatch, model):
+    """The example under "Plotting a run" runs as written and draws the asked panels."""
+    block = API_DOC.split("## Plotting a run", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
+    monkeypatch.chdir(tmp_path)
+    scope = {"afmgen": afmgen, "model": model}
+    exec(compile(block, "docs/api.md", "exec"), scope)
+    assert (tmp_path / "nonlinear.png").stat().st_size > 10_000
+    assert [ax.get_label() for ax in scope["fig"].axes] == ["tip:x", "tip:y", "tip:z", "u:x", "u:y", "u:z"]
