@@ -134,6 +134,12 @@ BAD_INPUT = [
     (["simulate", "pd", "--integrator", "rk4", "--rtol", "1e-6"], "afmgen: --rtol: only with an adaptive integrator"),
     (["simulate", "pd", "--max-steps", "0"], "argument --max-steps: must be an integer >= 1, got '0'"),
     (["generate", "--out", "no/such/gen"], "afmgen: --out: folder 'no/such' does not exist"),
+    # a negative number in e-notation is the option's value, refused by its range check
+    (["simulate", "nonlinear", "--t-end", "-1e-3"], "afmgen: error: argument --t-end: must be a finite number > 0 (s), got '-1e-3'"),
+    (["simulate", "nonlinear", "--dt", "-1e-9"], "afmgen: error: argument --dt: must be a finite number > 0 (s), got '-1e-9'"),
+    (["simulate", "pd", "--atol", "-1E-9"], "afmgen: --atol: must be a finite number >= 0 m, got -1e-09"),
+    (["simulate", "pd", "--rtol", "-.5"], "afmgen: --rtol: must be a number in [1e-13, 1)"),
+    (["simulate", "pd", "--t-end", "-inf"], "afmgen: error: argument --t-end: must be a finite number > 0 (s), got '-inf'"),
 ]
 
 
@@ -234,3 +240,151 @@ def test_generate_with_a_bad_model_writes_nothing(tmp_path, capsys):
     code, _, err = run_cli(["generate", "--model", bad, "--out", out], capsys)
     assert code == 2 and "observer.cascaded.rho: must be a finite number > 1" in err
     assert not out.exists()
+
+
+def _numeric_options():
+    """(command, option) of every option of every command that takes one value."""
+    from afmgen.cli import _COMMANDS, _parser
+
+    sub = next(a for a in _parser()._actions if a.dest == "command")
+    for name in _COMMANDS:
+        for action in sub.choices[name]._actions:
+            if action.option_strings and action.nargs is None and action.type is not None:
+                yield name, action.option_strings[0]
+
+
+@pytest.mark.parametrize("command, option", list(_numeric_options()))
+def test_negative_e_notation_is_a_value_for_every_command(command, option, capsys):
+    """`--opt -1e-3` hands -1e-3 to the option (its own check then speaks), in every
+    command; argparse by itself reads it as an unknown option ("expected one argument")."""
+    from afmgen.cli import _parser
+
+    positional = {"simulate": ["pd"], "scan": ["pd"], "fmu": ["pd"], "plot": ["run.npz"], "sweep": ["s.toml"]}
+    argv = [command, *positional.get(command, []), option, "-1e-3"]
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:
+        err = capsys.readouterr().err
+        assert exc.code == 2
+        assert "expected one argument" not in err and f"argument {option}: " in err, err
+    else:
+        assert getattr(args, option.lstrip("-").replace("-", "_")) == -1e-3
+
+
+def test_negative_numbers_and_options_told_apart():
+    from afmgen.cli import _parser
+
+    args = _parser().parse_args(["simulate", "pd", "--rtol", "-2.5E+3", "--atol=-1e-9", "--quiet"])
+    assert (args.rtol, args.atol, args.quiet) == (-2.5e3, -1e-9, True)
+    args = _parser().parse_args(["plot", "r.npz", "--window", "-1e-3,2e-3"])
+    assert args.window == "-1e-3,2e-3"
+    with pytest.raises(SystemExit):  # -e is not a number: an unknown option still is one
+        _parser().parse_args(["simulate", "pd", "-e"])
+
+
+@pytest.mark.parametrize("amplitude, tail", [
+    (5000.0, ": given in nm? 5000 nm = 5e-06 m"),
+    (0.5, ": given in um? 0.5 um = 5e-07 m"),
+    (1e-4, "(amplitude_x must be below 1.667e-05 m); use a smaller amplitude_x or a larger amplifier.u_max"),
+])
+def test_raster_amplitude_no_line_period_can_drive(amplitude, tail):
+    """k_p A / T > amplifier.u_max: no line period helps (T u_max / k_p = 10 * 10 / 6e6 m
+    is the largest amplitude); a whole-number amplitude gets the unit it was likely meant in."""
+    from afmgen.modelfile import with_changes
+    from afmgen.run.request import check_raster_voltage
+
+    variant = with_changes(load_model(), {("reference", "raster", "amplitude_x"): amplitude}, "wide")
+    with pytest.raises(InputError) as info:
+        check_raster_voltage(variant)
+    msg = str(info.value)
+    assert msg.startswith(f"reference.raster: amplitude_x = {amplitude:g} m is beyond what the amplifier can drive")
+    assert f"needs k_p A/T = {6e6 * amplitude / 10:.4g} V" in msg
+    assert msg.endswith(tail) and "inf" not in msg and "\n" not in msg
+
+
+def test_raster_too_fast_still_names_the_shortest_line_period():
+    """An amplitude the amplifier can hold, scanned too fast: the shortest line period,
+    4 A c_p / (T u_max - k_p A) = 4 * 5e-7 * 150 / (100 - 3) s."""
+    from afmgen.modelfile import with_changes
+    from afmgen.run.request import check_raster_voltage
+
+    variant = with_changes(load_model(), {("reference", "raster", "amplitude_x"): 5e-7,
+                                          ("reference", "raster", "line_period"): 2e-6}, "fast")
+    with pytest.raises(InputError) as info:
+        check_raster_voltage(variant)
+    assert str(info.value).endswith(f"use line_period >= {4 * 5e-7 * 150 / (100 - 3):.3g} s or a smaller amplitude_x")
+
+
+MODELS = DEFAULT_MODEL.parent.parent / "tests" / "models"
+
+
+@pytest.mark.parametrize("model_file, flags, code", [("verify_undamped", (), 1), ("verify_eps_high", ("--strict",), 1),
+                                                     ("verify_eps_high", (), 0)])
+def test_verify_quiet_says_one_line_when_it_fails(tmp_path, capsys, model_file, flags, code):
+    """`verify --quiet` prints nothing when it passes and one line on stderr naming the
+    conditions behind exit 1 (those of verify.json's failing lists that count) and the report."""
+    import json
+
+    out = tmp_path / "v"
+    got, stdout, err = run_cli(["verify", "--model", MODELS / f"{model_file}.toml", "--out", out, "--grid", "41",
+                                "--quiet", *flags], capsys)
+    assert got == code, err
+    assert stdout == ""
+    if code == 0:
+        assert err == ""
+        return
+    failing = json.loads((out / "verify.json").read_text())["failing"]
+    kind = "sufficient-only" if flags else "necessary"
+    ids = failing[kind]
+    assert err == f"afmgen: verify: {len(ids)} {kind} conditions fail ({', '.join(ids)}); report: {out / 'report.md'}\n"
+
+
+def test_simulate_out_says_what_it_wrote(tmp_path, capsys):
+    out = tmp_path / "r.npz"
+    code, stdout, err = run_cli(["simulate", "pd", "--t-end", "1e-5", "--integrator", "rk4", "--record-every", "1000",
+                                 "--out", out, "--quiet"], capsys)
+    assert code == 0, err
+    assert stdout == f"wrote {out} (11 rows)\n" and len(np.load(out)["t"]) == 11  # t = 0, 1 us, ..., 10 us
+
+
+def test_simulate_out_of_a_faulted_run_says_what_it_wrote(tmp_path, capsys):
+    """The rows up to a fault are written and said so on stdout; stderr keeps its one line."""
+    m = tmp_path / "contact.toml"
+    m.write_text(_with("x_t = 3e-9 ", "x_t = [3e-9, 3e-9, 1e-9] ").replace("v_t = 0.0 ", "v_t = [0.0, 0.0, -5.0] "))
+    out = tmp_path / "f.npz"
+    code, stdout, err = run_cli(["simulate", "nonlinear", "--model", m, "--t-end", "1e-6", "--integrator", "rk4",
+                                 "--dt", "1e-12", "--record-every", "100", "--out", out, "--quiet"], capsys)
+    assert code == 3 and len(err.strip().splitlines()) == 1 and "jump-to-contact" in err
+    rows = len(np.load(out)["t"])
+    assert rows == 6 and stdout == f"wrote {out} ({rows} rows, up to the fault)\n"  # steps 0, 100, ..., 500 (fault at 501)
+
+
+def test_afmgen_alone_prints_the_usage_line():
+    """`afmgen` without a command: the usage line (naming every command) and what is
+    missing, exit 2, through the real interpreter's exit."""
+    from afmgen.cli import _COMMANDS
+
+    r = _subprocess_cli()
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr == (f"usage: afmgen [-h] [--version] {{{','.join(_COMMANDS)}}} ...\n"
+                        "afmgen: error: a command is required (afmgen --help says what each does)\n")
+
+
+@pytest.mark.parametrize("args, message", [
+    ([], "afmgen: --kind: required, one of controller, plant, closed-loop\n"),
+    (["--kind", "observer"], "afmgen: --kind: must be one of controller, plant, closed-loop, got 'observer'\n"),
+])
+def test_fmu_kind_names_its_choices(args, message, tmp_path, capsys):
+    code, _, err = run_cli(["fmu", "pd", "--out", tmp_path / "f", *args], capsys)
+    assert code == 2 and err == message
+    assert not (tmp_path / "f").exists()
+
+
+def test_fmu_kind_choices_in_help_are_the_exporters(capsys, monkeypatch):
+    from afmgen.cli.fmu import KINDS
+    from afmgen.fmu import KINDS as EXPORTED
+
+    monkeypatch.setenv("COLUMNS", "200")  # help on unwrapped lines
+    assert KINDS == EXPORTED
+    code, out, _ = run_cli(["fmu", "--help"], capsys)
+    assert code == 0 and "--kind {controller,plant,closed-loop}" in out and "required: what the FMU holds" in out
