@@ -30,6 +30,7 @@ from afmgen import abi
 from afmgen.run.firmware_loop import simulate_sampled
 from afmgen import fmu as F
 from afmgen.design.loop import plant_linear
+from afmgen.modelfile.facts import ADAPTIVE, FIXED_STEP, INTEGRATOR_ID
 from afmgen.run.runtime import reference_parameters, saturation_bound
 from conftest import SCENARIOS, run_cli
 
@@ -145,6 +146,47 @@ def test_closed_loop_reproduces_simulate(model, fmus, scenario, reference):
     np.testing.assert_allclose(r["time"], res.t, rtol=1e-12, atol=0)
     scale = np.max(np.abs(want), axis=0)
     assert np.max(np.abs(got - want) / scale) <= 1e-9
+
+
+@pytest.mark.parametrize("integrator", FIXED_STEP)
+def test_closed_loop_runs_every_integrator_it_offers(model, fmus, integrator):
+    """Each value the closed loop's `integrator` parameter allows (its min..max in the XML)
+    is a fixed-step method, and the FMU run with it gives afmgen.simulate's rows with the
+    same method (zero reference, 40 rows of 500 steps from Table 3.2)."""
+    path = fmus[("nonlinear", "closed-loop")]
+    md, _ = _vr(path)
+    var = next(v for v in md.modelVariables if v.name == "integrator")
+    assert (int(var.min), int(var.max)) == (0, len(FIXED_STEP) - 1) and FIXED_STEP[int(var.start)] == "rk4"
+    d = afmgen.describe(model, "nonlinear")
+    dt, every, n = d.scenario.options.dt, 500, 40
+    res = afmgen.simulate(model, "nonlinear", reference="zero", t_end=n * every * dt, record_every=every,
+                          integrator=integrator, force=True)  # euler is beyond its stability bound at dt
+    start = {"amplitude_x": 0.0, "line_step_y": 0.0, "integrator": FIXED_STEP.index(integrator)}
+    names = [f"{c}_{a}" for c in ("x_t", "v_t", "x_p", "v_p") for a in "xyz"] + ["u_x", "u_y", "u_z"]
+    r = simulate_fmu(str(path), stop_time=n * every * dt, output_interval=every * dt, start_values=start, output=names)
+    want = np.hstack([res.x_t, res.v_t, res.x_p, res.v_p, res.u])
+    got = np.array([r[nm] for nm in names]).T
+    assert got.shape == want.shape == (n + 1, 15)
+    assert np.max(np.abs(got - want) / np.max(np.abs(want), axis=0)) <= 1e-9
+
+
+@pytest.mark.parametrize("integrator", ADAPTIVE)
+def test_closed_loop_refuses_an_adaptive_integrator_with_a_message(fmus, integrator):
+    """The adaptive methods of afmgen simulate are not offered: setting one is an fmi2Error
+    at the end of initialisation, with a log line naming the values that work."""
+    log = _Log()
+    md, vr = _vr(fmus[("nonlinear", "closed-loop")])
+    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmus[("nonlinear", "closed-loop")])),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="cl")
+    s.instantiate(callbacks=log.callbacks)
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.setInteger([vr["integrator"]], [INTEGRATOR_ID[integrator]])
+    with pytest.raises(FMICallException):
+        s.exitInitializationMode()
+    want = f"integrator = {INTEGRATOR_ID[integrator]}: must be one of 0 euler, 1 heun, 2 rk4, 3 dopri5, 4 imex"
+    assert any(st == 3 and m.startswith(want) for st, m in log.messages), log.messages  # 3: fmi2Error
+    s.freeInstance()
 
 
 def test_controller_fmu_is_the_firmware_law(model, fmus):

@@ -35,7 +35,7 @@ from afmgen.design import safety
 from afmgen.design.description import Description
 from afmgen.errors import BuildError, InputError
 from afmgen.files import source_fingerprint, write_atomic
-from afmgen.fmu.variables import KINDS, UNITS, Variable, offsets, variables
+from afmgen.fmu.variables import KINDS, UNITS, Variable, fixed_step_names, offsets, variables
 from afmgen.paths import PACKAGE_DIR, TEMPLATE_DIR
 from afmgen.run.build import CFLAGS, checked, compiler_identity, run_compiler
 from afmgen.modelfile import facts
@@ -162,7 +162,8 @@ def render(desc: Description, kind: str, float32: bool = False, warning: str = "
         r_set=[_SETTABLE.get((v.causality, v.variability if v.causality == "parameter" else None), 0) for v in reals],
         i_start=[str(int(v.start)) if v.start is not None else "0" for v in ints],
         i_set=[_SETTABLE.get((v.causality, v.variability if v.causality == "parameter" else None), 0) for v in ints],
-        sim_status=status_rows(facts.SimStatus), integrator_names=", ".join(f"{m.id} {m.name}" for m in facts.INTEGRATORS),
+        sim_status=status_rows(facts.SimStatus), integrator_names=fixed_step_names(), n_fixed=len(facts.FIXED_STEP),
+        adaptive_names=", ".join(facts.ADAPTIVE),
     )
     env = environment()
     files["fmi2Functions.c"] = env.get_template("fmu/fmi2Functions.c.j2").render(**ctx)

@@ -52,6 +52,8 @@ class Variable:
     description: str
     group: str
     vr: int = -1
+    min: int | None = None  # Integer only: the allowed range, in modelDescription.xml
+    max: int | None = None
 
 
 def _unit(u: str) -> str:
@@ -203,13 +205,23 @@ def closed_loop_variables(desc: Description) -> list[Variable]:
     out += _x0_parameters(desc, j["n_w"])
     out.append(_real("dt", "parameter", "fixed", "exact", desc.scenario.options.dt, "s",
                      "integrator step; a communication step must be a whole number of dt", "dt"))
-    names = ", ".join(f"{m.id} {m.name}" for m in facts.INTEGRATORS)
-    out.append(Variable("integrator", "Integer", "parameter", "fixed", "exact",
-                        facts.INTEGRATOR_ID[desc.scenario.fixed_integrator], None, f"fixed-step method: {names}",
-                        "integrator"))
+    default = desc.scenario.fixed_integrator
+    out.append(Variable("integrator", "Integer", "parameter", "fixed", "exact", facts.INTEGRATOR_ID[default], None,
+                        f"fixed-step method: {fixed_step_names()} (default {default}, the scenario's fixed-step "
+                        "method; the adaptive methods of afmgen simulate are not available here)", "integrator",
+                        min=0, max=len(facts.FIXED_STEP) - 1))
     out += _limits(desc)
     out += _constants(desc)
     return out
+
+
+def fixed_step_names() -> str:
+    """The closed loop's integrator values, "0 euler, 1 heun, ...": the fixed-step methods
+    (ids 0 .. len(FIXED_STEP) - 1). A communication step runs whole steps of dt; the
+    adaptive methods choose their own steps, from tables the FMU does not hold."""
+    fixed = [m for m in facts.INTEGRATORS if not m.adaptive]
+    assert [m.id for m in fixed] == list(range(len(fixed)))  # the FMU checks 0 <= integrator < len(fixed)
+    return ", ".join(f"{m.id} {m.name}" for m in fixed)
 
 
 def variables(desc: Description, kind: str, float32: bool = False) -> list[Variable]:
