@@ -16,6 +16,8 @@ from afmgen.run import adaptive as ad
 from afmgen.run import runtime
 from afmgen.run.runtime import reference_parameters, simulate, simulator
 from afmgen.modelfile.facts import SimStatus
+from afmgen.modelfile.schema import load_model
+from conftest import ROOT, SCENARIOS
 
 
 def _run(model, scenario, integrator, t_out, rtol, atol_m, ctl=None, x0=None, limits=None, **kw):
@@ -342,3 +344,59 @@ def test_rejected_long_steps_end_in_step_underflow(model):
     out = simr.run_adaptive(desc.x0, t_out, t_out[-1], "etd3", 1e-12, ad.atol_vector(desc, 1e-21, observer=False), ctl,
                             etd=etd, p=reference_parameters(model, "zero"))
     assert out["status"] == SimStatus.STEP_UNDERFLOW and out["steps"] == 0 and out["rejected"] >= 1
+
+
+def _model_file(tmp_path, name, old, new):
+    """The thesis model file with one edit, written to tmp_path/name, and loaded."""
+    text = (ROOT / "models" / "thesis.toml").read_text()
+    assert old in text, old
+    path = tmp_path / name
+    path.write_text(text.replace(old, new, 1))
+    return path, load_model(path)
+
+
+def test_amplifier_voltage_tolerance_is_its_effect_on_the_piezotube(tmp_path):
+    """With [amplifier] bandwidth = 1e5 Hz, the amplifier output's atol is the error that
+    moves the piezotube by atol: K_p / T, times omega_a / omega_p for an amplifier faster
+    than the piezotube (docs/integrators.md), here from the model file's numbers."""
+    _, m = _model_file(tmp_path, "bw.toml", "# bandwidth = 1e5            #", "bandwidth = 1e5              #")
+    desc = describe(m, "combined-hgo")
+    omega_a, omega_p = 2 * np.pi * 1e5, np.sqrt(6e6 / 3.75e-3)  # 1/s: the amplifier's pole, the piezotube's
+    atol = ad.atol_vector(desc, 1e-17, observer=False)
+    np.testing.assert_allclose(atol[-3:], 1e-17 * 6e6 / 10.0 * omega_a / omega_p, rtol=1e-12)
+    np.testing.assert_allclose(atol[:12], 1e-17 * np.repeat([1.0, np.sqrt(1.0 / 0.1**2 / 2e-12), 1.0,
+                                                             np.sqrt(1.0 / 0.1**2 / 2e-12)], 3), rtol=1e-12)
+
+
+def test_amplifier_bandwidth_runs_with_the_default_integrators(tmp_path):
+    """The model file's own example [amplifier] bandwidth = 1e5 Hz: every scenario the
+    safety gate lets through runs its default method over the whole Table 3.2 run, and
+    its tip is within 2 rtol (the scenario's) of the tip's peak of a dopri54 reference at
+    rtol 1e-11 (combined-hgo: 1e-10 over the first 20 us, its observer's peaking and the
+    saturation, where the reference costs 1e6 steps).
+
+    The bound: rtol holds each step's error; the defaults' global error on the thesis
+    runs is 0.007 to 1.5 rtol (docs/integrators.md), so 2 rtol. The reference is checked
+    against itself at a ten times looser rtol, to a tenth of the bound. (Before, etd3 stopped
+    at t = 0 with a step size underflow on combined-hgo.)"""
+    _, m = _model_file(tmp_path, "bw.toml", "# bandwidth = 1e5            #", "bandwidth = 1e5              #")
+    refused = set()
+    for sc in SCENARIOS:
+        try:
+            res = simulate(m, sc)
+        except InputError as e:
+            assert "linearised closed loop is unstable" in str(e), str(e)
+            refused.add(sc)
+            continue
+        assert res.meta["status"] == "ok" and res.meta["integrator"] == m.scenarios[sc].options.integrator
+        kw = dict(t_end=2e-5, record_every=50) if sc == "combined-hgo" else {}
+        run = simulate(m, sc, **kw) if kw else res
+        tight = 1e-10 if sc == "combined-hgo" else 1e-11
+        ref = simulate(m, sc, integrator="dopri54", rtol=tight, **kw)
+        loose = simulate(m, sc, integrator="dopri54", rtol=10 * tight, **kw)
+        peak = np.abs(ref.x_t).max()
+        bound = 2 * run.meta["rtol"]
+        assert np.abs(loose.x_t - ref.x_t).max() / peak <= 0.1 * bound, sc
+        assert np.abs(run.x_t - ref.x_t).max() / peak <= bound, sc
+    assert refused == {"pd", "cascaded-ehgo"}  # unstable with the amplifier's lag: the gate's call, not the integrators'
+

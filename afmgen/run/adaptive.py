@@ -53,22 +53,46 @@ def atol_vector(desc: Description, atol: float, observer: bool = True) -> np.nda
     """Absolute tolerance of each state from ``atol`` [m], the one for positions: a
     position error atol on axis i is, at the tip's natural angular frequency
     omega_i = sqrt(K_t,i / M_t,i), a velocity error atol omega_i and an acceleration error
-    atol omega_i^2; an amplifier voltage gets the voltage that deflects the piezotube by
-    atol at rest (K_p,i atol / T_i). ``observer=False`` leaves the observer's estimates
-    out of the error control (atol = inf): the exponential method integrates their
-    dynamics, which are linear, exactly, and their integration error reaches the plant
-    only through u, where the plant's states measure it (docs/integrators.md)."""
+    atol omega_i^2; an amplifier voltage gets the error that moves the piezotube by atol
+    (:func:`amplifier_volts`). ``observer=False`` leaves the observer's estimates out of
+    the error control (atol = inf): the exponential method integrates their dynamics,
+    which are linear, exactly, and their integration error reaches the plant only through
+    u, where the plant's states measure it (docs/integrators.md)."""
     out = []
     n_obs = desc.loop.n_o
+    k_amp = desc.loop.n_w - desc.loop.n_s - desc.loop.n_a  # the amplifier's outputs, one per axis
     for k, unit in enumerate(state_units(desc)):
         if not observer and facts.N_X <= k < facts.N_X + n_obs:
             out.append(np.inf)
             continue
+        if unit == "V":
+            out.append(atol * amplifier_volts(desc, k - k_amp))
+            continue
         ax = desc.axes[k % 3] if k < desc.loop.n_w - desc.loop.n_s else desc.axes[2]
         omega = math.sqrt(float(ax.k_t) / float(ax.m_t))
-        scale = {"m": 1.0, "m/s": omega, "m/s^2": omega**2, "V": float(ax.k_p) / float(ax.T)}[unit]
-        out.append(atol * scale)
+        out.append(atol * {"m": 1.0, "m/s": omega, "m/s^2": omega**2}[unit])
     return np.array(out)
+
+
+def amplifier_volts(desc: Description, i: int) -> float:
+    """V per m: the error of the amplifier's output u_a on axis i that moves the
+    piezotube by 1 m. An error d of u_a reaches the plant as the piezotube's acceleration
+    b d (b = T_i / M_p,i, read off J) for as long as the amplifier takes to forget it,
+    1 / omega_a (omega_a = 2 pi bandwidth, its pole in J): a velocity kick b d / omega_a,
+    which moves the piezotube by b d / (omega_a omega_p) (omega_p = sqrt(K_p,i / M_p,i)).
+    An amplifier slower than the piezotube holds the error for longer than the piezotube
+    takes to follow it: the static deflection b d / omega_p^2 = T_i d / K_p,i. Together:
+    omega_p max(omega_a, omega_p) / b = (K_p,i / T_i) max(1, omega_a / omega_p). (The static rule alone, K_p,i / T_i, is
+    omega_a / omega_p times tighter for a fast amplifier, 15.7 for 100 kHz on the thesis'
+    piezotube: the command's saturation in the first 1e-17 s of an observer run, while
+    the estimates peak, then asks for a shorter step than the exponential method has.)"""
+    J = desc.loop.J
+    k_amp = desc.loop.n_w - desc.loop.n_s - desc.loop.n_a
+    b = float(J[facts.N_X - 3 + i, k_amp + i])  # m/s^2 per V: d v_p / d u_a
+    omega_a = -float(J[k_amp + i, k_amp + i])  # 1/s
+    ax = desc.axes[i]
+    omega_p = math.sqrt(b * float(ax.k_p) / float(ax.T))  # K_p / M_p = b K_p / T
+    return float(ax.k_p) / float(ax.T) * max(1.0, omega_a / omega_p)  # omega_p^2 / b = K_p / T
 
 
 def output_times(n_steps: int, dt: float, record_every: int) -> np.ndarray:
