@@ -4,6 +4,8 @@ runs, chunk invariance, and the faults of error control."""
 
 from __future__ import annotations
 
+import re
+
 import mpmath as mp
 import numpy as np
 import pytest
@@ -17,7 +19,7 @@ from afmgen.run import runtime
 from afmgen.run.runtime import reference_parameters, simulate, simulator
 from afmgen.modelfile.facts import SimStatus
 from afmgen.modelfile.schema import load_model
-from conftest import ROOT, SCENARIOS
+from conftest import ROOT, SCENARIOS, run_cli
 
 
 def _run(model, scenario, integrator, t_out, rtol, atol_m, ctl=None, x0=None, limits=None, **kw):
@@ -400,3 +402,21 @@ def test_amplifier_bandwidth_runs_with_the_default_integrators(tmp_path):
         assert np.abs(run.x_t - ref.x_t).max() / peak <= bound, sc
     assert refused == {"pd", "cascaded-ehgo"}  # unstable with the amplifier's lag: the gate's call, not the integrators'
 
+
+def test_unstable_loop_with_force_runs_to_its_fault(tmp_path, capsys):
+    """A soft cantilever (k_t_star 0.02 N/m) makes the linearised loop of nonlinear
+    unstable, so no step of dopri54 is stable on it, and its step bound was 0 ("bad
+    argument to the C loop" at t = 0). With --force the run goes on (dopri54 bounded by the
+    loop's decaying modes) to the normal fault report: exit 3, one line with the time and
+    the state. auto, dopri54 and etd3 reach the same contact, at the same time."""
+    path, _ = _model_file(tmp_path, "soft.toml", "k_t_star = 1.0 ", "k_t_star = 0.02 ")
+    times = []
+    for integrator in (None, "dopri54", "etd3"):
+        argv = ["simulate", "nonlinear", "--model", str(path), "--force", "--quiet"]
+        code, _, err = run_cli(argv + (["--integrator", integrator] if integrator else []), capsys)
+        assert code == 3 and err.count("\n") == 1 and "Traceback" not in err, err
+        hit = re.search(r"^afmgen: simulation: jump-to-contact: .* at t = ([0-9.e+-]+) s \(step \d+\); x_t = \[.*\] m, "
+                        r"gap z_b \+ x_tz = 2e-10 m, x_p = \[", err)
+        assert hit, err
+        times.append(float(hit.group(1)))
+    assert 1e-3 < times[0] < 1.1e-3 and max(times) - min(times) <= 1e-4 * times[0], times

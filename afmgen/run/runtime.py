@@ -22,6 +22,7 @@ import numpy as np
 
 from afmgen import abi
 from afmgen.cache import memo
+from afmgen.design.safety import stability_fingerprint
 from afmgen.errors import InputError, SimulationFault
 from afmgen.physics.model import raster_reference, scan_reference
 from afmgen.run import adaptive as ad
@@ -324,8 +325,7 @@ class _Etd:
 
 def _etd_setup(req: RunRequest, t_out: np.ndarray) -> _Etd:
     ctl = np.zeros(abi.CTL.size)
-    h_max = H_MAX_SAFETY * req.h_stable if np.isfinite(req.h_stable) else np.inf
-    setup = _Etd(ctl, h_max)
+    setup = _Etd(ctl, dopri54_h_max(req))
     if req.integrator not in ("etd3", "auto"):
         return setup
     desc, span = req.desc, req.record_every * req.dt
@@ -341,6 +341,36 @@ def _etd_setup(req: RunRequest, t_out: np.ndarray) -> _Etd:
     if req.integrator == "etd3":  # auto: h_max stays dopri54's, for its turns
         setup.h_max = span * 2.0**up
     return setup
+
+
+def dopri54_h_max(req: RunRequest) -> float:
+    """DOPRI54's largest step [s]: H_MAX_SAFETY times its stability bound on the linearised
+    loop (inf where there is none). A loop that is unstable at the equilibrium (run with
+    --force) has no stable step at all: a step of any size on a growing mode grows with
+    it, as the loop itself does. Its bound is then the one of its decaying modes
+    (:func:`decaying_step`), where a step too long is the method's fault, not the loop's."""
+    h = req.h_stable
+    if h > 0.0:
+        return H_MAX_SAFETY * h if np.isfinite(h) else np.inf
+    desc = req.desc
+    key = [desc.loop_sha256, stability_fingerprint(), "largest_stable_step_decaying", "dopri5"]
+    return H_MAX_SAFETY * float(cached(key, lambda: decaying_step(desc.loop.J, "dopri5")))
+
+
+def decaying_step(J: np.ndarray, method: str) -> float:
+    """The largest stable step [s] of the explicit tableau ``method`` on the eigenvalues of
+    J with a negative real part (40 digits, afmgen.design.stability); inf if there are none."""
+    from afmgen.design import stability  # noqa: PLC0415  (mpmath)
+
+    lams = np.concatenate(stability.eigenvalues(J))
+    lams = lams[lams.real < 0.0]
+    if not len(lams):
+        return float("inf")
+
+    def stable(h):
+        return max(abs(stability.stability_polynomial(method, h * lam)) for lam in lams) <= 1 + 1e-12
+
+    return float(stability.largest_stable(stable, 1e-13, 1e-5))
 
 
 def _run_adaptive(req: RunRequest, loop: _Loop) -> _Driven:
