@@ -387,7 +387,7 @@ def test_amplifier_bandwidth_runs_with_the_default_integrators(tmp_path):
         try:
             res = simulate(m, sc)
         except InputError as e:
-            assert "linearised closed loop is unstable" in str(e), str(e)
+            assert "continuous closed loop is unstable" in str(e) and "the amplifier's lag is the cause" in str(e), str(e)
             refused.add(sc)
             continue
         assert res.meta["status"] == "ok" and res.meta["integrator"] == m.scenarios[sc].options.integrator

@@ -63,6 +63,14 @@ CASES = [
      r"--delay: must be an integer number of samples in \[0, 64\], got 65"),
     ("sampled option without --sampled", None, ["simulate", "linear", "--delay", "1", "--out", "{out}/r.npz"], 2,
      r"--delay: applies to a sampled-data run only \(add --sampled\)"),
+    ("forced observer run, unsafe saturation source", SOFT, ["simulate", "combined-hgo", "--force", "--t-end", "1e-5",
+                                                             "--out", "{out}/r.npz"], 2,
+     r"output_feedback\.saturation_source: .* of the nonlinear run, which cannot run: build: nonlinear: the continuous "
+     r"closed loop is unstable .* \(--force does not apply to that run\)"),
+    ("amplifier too slow for pd", _model(("# bandwidth = 1e5 ", "bandwidth = 1e5 #")), ["generate", "--out", "{out}/gen", "pd"], 2,
+     r"generate: pd: the continuous closed loop is unstable \(spectral abscissa .* 1/s; its growing mode: .*\); the "
+     r"amplifier's lag is the cause \(amplifier\.bandwidth = 100000 Hz; .*\); it is stable from .* times that "
+     r"bandwidth \(amplifier\.bandwidth >= .* Hz\); use --force"),
     ("unwritable folder: simulate", None, ["simulate", "linear", "--out", UNWRITABLE + "/r.npz"], 2, r"--out: "),
     ("unwritable folder: generate", None, ["generate", "--out", UNWRITABLE], 2, r"--out: "),
     ("unwritable folder: verify", None, ["verify", "--out", UNWRITABLE], 2, r"--out: "),

@@ -94,7 +94,12 @@ def saturation_bound(model: ModelFile, reference: str, quick_build: bool = False
     src = record(model, sec.saturation_source)
 
     def peak():
-        return simulate(model, src.name, reference=reference, quick_build=quick_build).meta["peak_abs_u"]
+        try:
+            return simulate(model, src.name, reference=reference, quick_build=quick_build).meta["peak_abs_u"]
+        except InputError as exc:  # an unsafe source: forcing it would give no peak to read
+            why = str(exc).removesuffix("; use --force to build it anyway")
+            raise InputError(f"output_feedback.saturation_source: the observers' saturation bound (5.10) is the peak |u| "
+                             f"of the {src.name} run, which cannot run: {why} (--force does not apply to that run)") from None
 
     return sec.saturation_margin * np.array(cached([cache_key(src), "peak_u_every_step", reference], peak), dtype=float)
 
