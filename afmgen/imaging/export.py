@@ -120,5 +120,6 @@ def summary(frame) -> str:
                      f"(true {k['step_width_10_90_true'] * 1e9:.3g} nm)")
     if "material_crosstalk" in k:
         lines.append(f"material crosstalk {k['material_crosstalk']:.4g} m (apparent height change across the boundary)")
-    lines.append(f"steps {m['steps']}, wall {m['wall_s']:.2f} s")
+    lines.append(f"steps {m['steps']}, wall {m['frame_s']:.2f} s for the frame (loop {m['wall_s']:.2f} s, tip dilation "
+                 f"{m['dilation_s']:.2f} s, the rest building or loading the loop and the metrics; files not included)")
     return "\n".join(lines)

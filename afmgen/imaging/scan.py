@@ -13,6 +13,7 @@ channel too. Conventions and approximations: docs/imaging.md.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,9 +21,9 @@ import numpy as np
 from afmgen import abi
 from afmgen.design.loop import SCAN_MODES
 from afmgen.errors import InputError
-from afmgen.imaging.dilation import dilate, footprint_radius
+from afmgen.imaging.dilation import footprint_radius, timed_dilate
 from afmgen.imaging.samples import Sample
-from afmgen.physics.model import raster_voltage_need, shortest_line_period
+from afmgen.physics.model import axes_from_model, raster_voltage_need, shortest_line_period
 from afmgen.run.request import resolve
 from afmgen.run.runtime import Result, run, saturation_bound
 from afmgen.modelfile.types import ModelFile
@@ -133,15 +134,17 @@ def scan(model: ModelFile, scenario: str, sample: Sample, size, pixels, line_rat
     "force", ``dt`` [s] the step of a fixed-step method (default: the scenario's; the
     adaptive etd3 and auto take the row spacing, half a pixel, as etd3's largest step),
     ``integrator`` the method (default: the scenario's)."""
+    t0 = time.perf_counter()
     pl = plan(model, scenario, sample, size, pixels, line_rate, mode, dt)
     sc = model.scenario(scenario)
-    h_dil = dilate(sample.height, sample.dx, sample.dy, model.plant.r_t)
+    h_dil, dilation_s = timed_dilate(sample.height, sample.dx, sample.dy, model.plant.r_t, progress=progress)
     grid = np.stack([h_dil, sample.a_A, sample.a_R])
     geometry = (sample.x0, sample.y0 + pl["y_mid"], sample.dx, sample.dy)  # in the loop's coordinates
     u_max = saturation_bound(model, "zero") if sc.observer else np.full(3, np.inf)
     p = abi.p_vector([pl["X"] / 2, pl["T"], pl["Y"] / pl["M"]], u_max, model.amplifier.u_max, settle=pl["settle"])
     req = resolve(model, scenario, t_end=pl["rows"] * pl["k"] * pl["dt"], dt=pl["dt"], record_every=pl["k"],
                   progress=progress, force=force, scan=(mode, grid, geometry, p), integrator=integrator)
+    _check_start(model, sc, grid, geometry, req.x0, pl["y_mid"])
     res = run(req)
     if len(res.t) != pl["rows"] + 1:
         raise InputError(f"scan: the loop recorded {len(res.t)} rows for {pl['rows'] + 1} pixel times")
@@ -160,9 +163,10 @@ def scan(model: ModelFile, scenario: str, sample: Sample, size, pixels, line_rat
             "model_file": model.name, "model_sha256": model.sha256, "size": [pl["X"], pl["Y"]],
             "pixels": [pl["N"], pl["M"]], "line_rate": float(line_rate), "dt": pl["dt"], "settle": pl["settle"],
             "r_t": model.plant.r_t, "sample": {k: (list(v) if isinstance(v, tuple) else v) for k, v in sample.params.items()},
-            "sample_name": sample.name, "wall_s": res.wall_s, "steps": res.steps,
+            "sample_name": sample.name, "wall_s": res.wall_s, "dilation_s": dilation_s, "steps": res.steps,
             "reach": footprint_radius(sample.height, model.plant.r_t),
-            "units": {"size": "m", "line_rate": "Hz", "dt": "s", "settle": "s", "r_t": "m", "reach": "m"}}
+            "units": {"size": "m", "line_rate": "Hz", "dt": "s", "settle": "s", "r_t": "m", "reach": "m", "wall_s": "s",
+                      "dilation_s": "s", "frame_s": "s"}}
     if mode == "force":
         meta["force_loop"] = {"force_setpoint": model.scan.force_setpoint, "k_i": model.scan.k_i, "k_p": model.scan.k_p}
     frame = Frame(channels, units, titles, pl["x"], pl["y"], truth[0].reshape(pl["M"], pl["N"]),
@@ -170,7 +174,23 @@ def scan(model: ModelFile, scenario: str, sample: Sample, size, pixels, line_rat
     from afmgen.imaging.metrics import frame_metrics  # noqa: PLC0415
 
     frame.metrics = frame_metrics(frame)
+    meta["frame_s"] = time.perf_counter() - t0  # the whole frame: checks, dilation, build or its cache, run, metrics
     return frame
+
+
+def _check_start(model: ModelFile, sc, grid: np.ndarray, geometry, x0: np.ndarray, y_mid: float) -> None:
+    """InputError when the tip would start in contact: the tip-dilated surface under its
+    initial lateral position (x0[0], x0[1]) [m, the loop's coordinates] comes within
+    simulation.contact_gap of its initial height z_b + x0[2] [m]. A tall feature near
+    where the tip starts does this; the run would stop at its first step."""
+    under = float(surface_at(grid[:1], geometry, [x0[0]], [x0[1]])[0, 0])
+    z_b = axes_from_model(model.plant)[1].z_b
+    if z_b + x0[2] - under <= sc.options.contact_gap:
+        raise InputError(f"--sample: the tip-dilated surface is {under:.3g} m high where the tip starts "
+                         f"(x = {x0[0]:.3g} m, y = {x0[1] - y_mid:.3g} m from the frame's centre), within "
+                         f"simulation.contact_gap = {sc.options.contact_gap:g} m of the tip's starting height z_b + "
+                         f"initial.x_t[z] = {z_b + x0[2]:.3g} m: the tip would start in contact; use a lower feature "
+                         f"or move it away from the start (a larger sample and frame)")
 
 
 def _row_channels(model: ModelFile, observer: str | None, mode: str, res: Result, under: np.ndarray) -> dict:
