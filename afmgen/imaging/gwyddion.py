@@ -11,6 +11,7 @@ downwards, so the image appears as the frame was scanned: first line on top.
 from __future__ import annotations
 
 import io
+import math
 from pathlib import Path
 
 import numpy as np
@@ -70,22 +71,73 @@ def read_field(path: Path) -> tuple[np.ndarray, float, float]:
         units = (f["xy_unit"], f["z_unit"])
         data, xreal, yreal = f["data"], f["xreal"], f["yreal"]
     else:
-        import gwyfile  # noqa: PLC0415
-
-        try:
-            obj = gwyfile.load(str(path))
-        except Exception as exc:  # noqa: BLE001  (gwyfile raises bare exceptions on bad files)
-            raise InputError(f"--sample: {path.name}: not a readable .gwy file ({exc})") from None
-        keys = sorted(k for k in obj if k.endswith("/data") and k.count("/") == 2)
-        if not keys:
-            raise InputError(f"--sample: {path.name}: no data field (/N/data) in the .gwy file")
-        field = obj[keys[0]]
-        data, xreal, yreal = np.asarray(field.data, dtype=float), float(field.xreal), float(field.yreal)
-        units = tuple((u.unitstr if u is not None else "") for u in (field.si_unit_xy, field.si_unit_z))
+        data, xreal, yreal, units = _read_gwy_field(path)
     if units != ("m", "m"):
         raise InputError(f"--sample: {path.name}: the field's units are {units[0] or 'none'} (lateral) and "
                          f"{units[1] or 'none'} (height); a topography in m is needed")
     return data, xreal, yreal
+
+
+GWY_MAGIC = b"GWYP"
+
+
+def gwy_problem(raw: bytes) -> str | None:
+    """What makes ``raw`` unreadable as a .gwy file, before it is parsed (None if nothing
+    shows): the GWYP signature, then the top container's name and byte count, which a
+    truncated copy no longer holds."""
+    if not raw.startswith(GWY_MAGIC):
+        return "not a Gwyddion .gwy file: it does not begin with the GWYP signature"
+    end = raw.find(b"\0", 4, 4 + 256)
+    if end < 0 and b"GwyContainer".startswith(raw[4:]):
+        return f"the file is cut short: {len(raw)} bytes end inside its header"
+    if end < 0 or raw[4:end] != b"GwyContainer":
+        return "a damaged .gwy file: no GwyContainer after the GWYP signature"
+    if len(raw) < end + 5:
+        return f"the file is cut short: {len(raw)} bytes end inside its header"
+    need = end + 5 + int.from_bytes(raw[end + 1 : end + 5], "little")
+    if len(raw) < need:
+        return f"the file is cut short: {len(raw)} bytes of the {need} its header announces (an incomplete copy?)"
+    return None
+
+
+def _read_gwy_field(path: Path) -> tuple[np.ndarray, float, float, tuple[str, str]]:
+    """(height (ny, nx), xreal, yreal, (lateral unit, height unit)) of the first data field
+    (/N/data, the smallest N) of a .gwy file; InputError saying what is wrong with a file
+    that is not one, is cut short or holds a damaged field."""
+    import gwyfile  # noqa: PLC0415
+
+    def bad(what: str) -> InputError:
+        return InputError(f"--sample: {path.name}: {what}")
+
+    raw = path.read_bytes()
+    problem = gwy_problem(raw)
+    if problem:
+        raise bad(problem)
+    try:
+        obj = gwyfile.objects.GwyContainer.frombuffer(raw[4:])
+    except Exception as exc:  # noqa: BLE001  (gwyfile raises bare errors, often without a message, on bad bytes)
+        raise bad(f"a damaged .gwy file, its contents cannot be parsed ({type(exc).__name__}"
+                  f"{': ' + str(exc) if str(exc) else ''})") from None
+    keys = sorted((k for k in obj if k.endswith("/data") and k.count("/") == 2 and k.split("/")[1].isdigit()),
+                  key=lambda k: int(k.split("/")[1]))
+    if not keys:
+        raise bad("no data field (/N/data) in the .gwy file")
+    field = obj[keys[0]]
+    if not isinstance(field, gwyfile.objects.GwyDataField):
+        raise bad(f"{keys[0]} is not a data field (GwyDataField) in the .gwy file")
+    try:
+        xres, yres, values = int(field["xres"]), int(field["yres"]), np.asarray(field["data"], dtype=float)
+        xreal, yreal = float(field["xreal"]), float(field["yreal"])
+    except (KeyError, TypeError, ValueError):
+        raise bad(f"the data field {keys[0]} lacks xres, yres, xreal, yreal or its data") from None
+    if xres < 1 or yres < 1 or values.size != xres * yres:
+        raise bad(f"the data field {keys[0]} holds {values.size} values for xres x yres = {xres} x {yres} "
+                  f"(a damaged or incomplete file)")
+    if not (math.isfinite(xreal) and math.isfinite(yreal) and xreal > 0 and yreal > 0):
+        raise bad(f"the data field {keys[0]} has a physical size xreal x yreal = {xreal:g} x {yreal:g}; both must be "
+                  f"finite and > 0 (m)")
+    units = tuple((u.unitstr if u is not None else "") for u in (field.si_unit_xy, field.si_unit_z))
+    return values.reshape(yres, xres), xreal, yreal, units
 
 
 def write_gwy(path: Path, channels: list[dict], meta: dict[str, str]) -> None:
