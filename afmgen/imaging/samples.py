@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -139,14 +139,26 @@ def parse_spec(spec: str, size: tuple[float, float] | None = None) -> Sample:
         return load(path, size)
     kind, _, rest = spec.partition(":")
     values: dict[str, Any] = {}
-    for item in filter(None, rest.split(",")):
-        key, eq, text = item.partition("=")
-        if not eq:
-            raise InputError(f"--sample: expected KIND:key=value,..., got {spec!r}")
+    # key=value items, commas between them; size and points also take X,Y or [X,Y]
+    items = [i.strip() for i in rest.replace("[", "").replace("]", "").split(",") if i.strip()]
+    key = None
+    for item in items:
+        name, eq, text = item.partition("=")
+        if eq:
+            key = name.strip()
+            if key in values:
+                raise InputError(f"--sample: {key} given twice in {spec!r}")
+            values[key] = []
+        elif key in ("size", "points") and len(values[key]) == 1:
+            text = item  # the Y of size=X,Y or points=NX,NY
+        else:
+            raise InputError(f"--sample: expected KIND:key=value,... (size=X,Y and points=NX,NY take two), got {spec!r}")
         try:
-            values[key.strip()] = int(text) if key.strip() in ("count", "seed", "points") else float(text)
+            values[key].append(int(text) if key in ("count", "seed", "points") else float(text))
         except ValueError:
-            raise InputError(f"--sample: {key.strip()} must be a number, got {text!r}") from None
+            what = "an integer" if key in ("count", "seed", "points") else "a number"
+            raise InputError(f"--sample: {key} must be {what}, got {text!r}") from None
+    values = {k: (v[0] if len(v) == 1 else tuple(v)) for k, v in values.items()}
     return build(kind, values)
 
 
@@ -170,9 +182,10 @@ def load(path: Path, size: tuple[float, float] | None = None) -> Sample:
             raise InputError(f"--sample: {path.name}: {extra[0]}: unknown section (allowed: sample)")
         values = {k: v for k, v in sec.items() if k != "kind"}
         try:
-            return build(sec["kind"], values)
+            s = build(sec["kind"], values)
         except InputError as exc:
             raise InputError(f"--sample: {path.name}: {exc}") from None
+        return replace(s, params={**s.params, "file": path.name})
     if suffix == ".npy":
         if size is None:
             raise InputError("--sample-size: a .npy height map needs its size X,Y in m")

@@ -82,6 +82,42 @@ def _positive(name: str, value, unit: str) -> float:
     return float(value)
 
 
+_LENGTHS = (("nm", 1e-9), ("um", 1e-6))  # the units a frame size given by mistake is likely in
+
+
+def _covers(sample: Sample, X: float, Y: float, M: int) -> bool:
+    """Whether the sample covers a frame X x Y [m] of M lines (its last line is at (M - 1)/M Y)."""
+    W, H = sample.size
+    return X <= W * (1 + 1e-12) and Y * (M - 1) / M <= H * (1 + 1e-12)
+
+
+def _outside_hint(sample: Sample, X: float, Y: float, M: int) -> str:
+    """What to change when the frame X x Y [m] is larger than the sample: the frame's unit
+    when it looks given in nm or um, else how to enlarge a built-in sample or a sample
+    file (the same grid spacing), or to scan a smaller frame of a measured one."""
+    if X >= 1e-3 or Y >= 1e-3:  # no AFM frame is a millimetre wide
+        units = [(u, f) for u, f in _LENGTHS if min(X, Y) * f >= 1e-9] or [_LENGTHS[-1]]  # a frame of a nm or more
+        unit, f = next(((u, f) for u, f in units if _covers(sample, X * f, Y * f, M)), units[0])
+        given = f"{X:g} {unit}" if X == Y else f"{X:g} {unit} x {Y:g} {unit}"
+        metres = f"{X * f:g} m" if X == Y else f"{X * f:g} m x {Y * f:g} m"
+        return f"given in {unit}? {given} = {metres}"
+    p = sample.params
+    W, H = sample.size
+    w, h = max(W, X), max(H, Y)
+    nx, ny = (math.ceil(w / sample.dx * (1 - 1e-9)) + 1, math.ceil(h / sample.dy * (1 - 1e-9)) + 1)
+    grid = f"the same {sample.dx:.3g} m x {sample.dy:.3g} m grid" if sample.dx != sample.dy else f"the same {sample.dx:.3g} m grid"
+    if p.get("kind") == "file":
+        return f"scan a smaller --size (the measured sample covers {W:g} m x {H:g} m)"
+    if "file" in p:
+        return f"enlarge the sample in {p['file']}: size = [{w:g}, {h:g}] and points = [{nx}, {ny}] in its [sample] table ({grid})"
+    from afmgen.imaging.samples import KINDS  # noqa: PLC0415
+
+    kind = p["kind"]
+    own = [f"{k}={p[k]!r}" for k, (d, _) in KINDS[kind].items() if p[k] != d]
+    spec = ",".join([*own, f"size={w:g},{h:g}", f"points={nx},{ny}"])
+    return f"enlarge the sample: --sample {kind}:{spec} ({grid})"
+
+
 def plan(model: ModelFile, scenario: str, sample: Sample, size, pixels, line_rate: float, mode: str,
          dt: float | None = None) -> dict:
     """The frame's timing and geometry, checked (InputError naming the argument): the
@@ -102,8 +138,9 @@ def plan(model: ModelFile, scenario: str, sample: Sample, size, pixels, line_rat
     dt_req = _positive("--dt", sc.options.dt if dt is None else dt, "s")
     # the sample must cover the frame, at the resolution of its pixels
     W, H = sample.size
-    if X > W * (1 + 1e-12) or Y * (M - 1) / M > H * (1 + 1e-12):
-        raise InputError(f"--size: the frame {X:g} m x {Y:g} m is outside the sample ({W:g} m x {H:g} m)")
+    if not _covers(sample, X, Y, M):
+        raise InputError(f"--size: the frame {X:g} m x {Y:g} m is outside the sample ({W:g} m x {H:g} m): "
+                         f"{_outside_hint(sample, X, Y, M)}")
     if sample.dx > X / N * (1 + 1e-9) or sample.dy > Y / M * (1 + 1e-9):
         raise InputError(f"--sample: its grid ({sample.dx:.3g} m x {sample.dy:.3g} m) is coarser than the scan's pixels "
                          f"({X / N:.3g} m x {Y / M:.3g} m): give the sample more points or the scan fewer pixels")
