@@ -1,5 +1,6 @@
-"""Writing a frame: DIR/scan.gwy (every channel, trace and retrace), one .gsf per channel,
-scan.npz, and scan.png (true surface, image and error side by side)."""
+"""Writing a frame: DIR/scan.gwy (every channel, trace and retrace, and a ``Height``
+channel for AFMReader and TopoStats), one .gsf per channel, scan.npz, and scan.png (true
+surface, image and error side by side)."""
 
 from __future__ import annotations
 
@@ -33,6 +34,16 @@ def fields(frame) -> list[dict]:
     return out
 
 
+HEIGHT_TITLE = "Height"  # the channel title AFMReader and TopoStats ask for
+
+
+def height_field(frame) -> dict:
+    """The topography trace again, titled ``Height`` (ASCII, metres): the channel that
+    AFMReader's and TopoStats' .gwy loaders look up by that title."""
+    return {"name": "height", "title": HEIGHT_TITLE, "unit": "m", "data": frame.channels["topography"][0],
+            **_field_geometry(frame)}
+
+
 def metadata(frame) -> dict[str, str]:
     """The frame's metadata as Gwyddion strings (units in the key names or values)."""
     m = frame.meta
@@ -47,10 +58,11 @@ def metadata(frame) -> dict[str, str]:
 
 
 def write(frame, folder: Path) -> list[Path]:
-    """Write scan.gwy, scan_<channel>.gsf, scan.npz and scan.png into ``folder``."""
+    """Write scan.gwy (the fields, then ``Height``), scan_<channel>.gsf, scan.npz and
+    scan.png into ``folder``."""
     folder = Path(folder)
     fl = fields(frame)
-    write_gwy(folder / "scan.gwy", fl, metadata(frame))
+    write_gwy(folder / "scan.gwy", [*fl, height_field(frame)], metadata(frame))
     paths = [folder / "scan.gwy"]
     for f in fl:
         path = folder / f"scan_{f['name']}.gsf"
