@@ -65,6 +65,26 @@ CASES = [
     ("unwritable folder: figures", None, ["figures", "--out", UNWRITABLE], 2, r"--out: "),
     ("unwritable folder: report", None, ["report", "--out", UNWRITABLE], 2, r"--out: "),
     ("unwritable folder: bench", None, ["bench", "--out", UNWRITABLE], 2, r"--out: "),
+    # imaging
+    ("scan frame given in nm", None, ["scan", "nonlinear", "--sample", "step", "--size", "40", "--pixels", "16",
+                                      "--line-rate", "200", "--out", "{out}/s"], 2,
+     r"^afmgen: --size: the frame 40 m x 40 m is outside the sample \(4e-08 m x 4e-08 m\): given in nm\? 40 nm = 4e-08 m$"),
+    ("scan frame beyond the default sample", None, ["scan", "nonlinear", "--sample", "step:height=6.7e-10", "--size", "6e-8,2e-8",
+                                                    "--pixels", "16", "--line-rate", "200", "--out", "{out}/s"], 2,
+     r"^afmgen: --size: the frame 6e-08 m x 2e-08 m is outside the sample \(4e-08 m x 4e-08 m\): enlarge the sample: "
+     r"--sample step:height=6\.7e-10,size=6e-08,4e-08,points=301,201 \(the same 2e-10 m grid\)$"),
+    ("scan sample size of three numbers", None, ["scan", "nonlinear", "--sample", "step:size=2e-7,1e-7,3", "--size", "4e-8",
+                                                 "--pixels", "16", "--line-rate", "200", "--out", "{out}/s"], 2,
+     r"^afmgen: --sample: expected KIND:key=value,\.\.\. \(size=X,Y and points=NX,NY take two\), got 'step:size=2e-7,1e-7,3'$"),
+    ("scan sample points not integers", None, ["scan", "nonlinear", "--sample", "step:points=[201,100.5]", "--size", "4e-8",
+                                               "--pixels", "16", "--line-rate", "200", "--out", "{out}/s"], 2,
+     r"^afmgen: --sample: points must be an integer, got '100\.5'$"),
+    ("scan default particle: tip starts in contact", None, ["scan", "nonlinear", "--sample", "particle", "--size", "4e-8",
+                                                           "--pixels", "16,4", "--line-rate", "200", "--dt", "1e-8",
+                                                           "--out", "{out}/s"], 2,
+     r"^afmgen: --sample: the tip-dilated surface is 9\.5e-09 m high where the tip starts \(x = 3e-09 m, y = -1\.2e-08 m "
+     r"from the frame's centre\), within simulation\.contact_gap = 2e-10 m of the tip's starting height z_b \+ "
+     r"initial\.x_t\[z\] = 4\.7e-09 m: the tip would start in contact; use a lower feature or move it away from the start"),
 ]
 
 
