@@ -3,9 +3,10 @@
 
 from __future__ import annotations
 
+import gc
 import sys
 
-from afmgen.cli.common import OUT_REQUIRED, Command, out_folder, parent, positive_int
+from afmgen.cli.common import INTERRUPTED, OUT_REQUIRED, Command, out_folder, parent, positive_int
 from afmgen.errors import InputError
 
 # a parent, so that the sweep file comes before --out among the required arguments (as in
@@ -40,7 +41,7 @@ def _print_summary(sweep, out, done):
 def run(args) -> int:
     from afmgen.sweep.engine import run_sweep  # noqa: PLC0415
     from afmgen.sweep.spec import load_sweep  # noqa: PLC0415
-    from afmgen.sweep.store import STORE, check_resumable, load  # noqa: PLC0415
+    from afmgen.sweep.store import STORE, check_resumable, missing  # noqa: PLC0415
 
     if args.workers is not None and args.scheduler is not None:
         raise InputError("--workers: applies to the local default only (a cluster has its own workers)")
@@ -51,12 +52,18 @@ def run(args) -> int:
     try:
         done = run_sweep(sweep, out, scheduler=args.scheduler, resume=args.resume, progress=sys.stderr.isatty(),
                          workers=args.workers)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # one line, the exit code of Ctrl-C
         if (out / STORE).exists():
-            n = int(load(out)["done"].sum())
+            n = sweep.size - len(missing(sweep, out))
             print(f"afmgen: interrupted: {n} of {sweep.size} runs stored in {out / STORE}; "
                   f"complete it with --resume", file=sys.stderr)
-        raise
+        else:
+            print("afmgen: interrupted before anything was stored", file=sys.stderr)
+        # Ctrl-C promises the prompt back at once; the process ends now, and the final
+        # garbage collection over every loaded library's objects (about a second on a
+        # busy machine) would free nothing the end of the process does not
+        gc.freeze()
+        return INTERRUPTED
     ds = _print_summary(sweep, out, done)
     if args.plot:
         from afmgen.sweep.plot import figures  # noqa: PLC0415

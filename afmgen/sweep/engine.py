@@ -15,15 +15,28 @@ writer of the store: each finished batch is written at once (``afmgen.sweep.stor
 so an interruption loses only the batches in flight. A batch lost with its worker is
 rerun: Dask reschedules it, and the local pool is restarted with the batches not yet
 stored.
+
+Ctrl-C (SIGINT) stops a sweep at once: the driver stores the batches already back (it
+defers the signal while it writes one, so a batch is stored whole or not at all), stops
+the local pool's workers (SIGTERM, then SIGKILL after ``STOP_GRACE_S``: a worker inside
+a long C call cannot stop sooner), writes the CSV and raises KeyboardInterrupt; signals
+that follow while it stops are ignored. The workers themselves ignore SIGINT (it reaches
+the whole process group of a terminal).
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import math
 import multiprocessing
+import multiprocessing.connection
+import multiprocessing.forkserver
+import multiprocessing.resource_tracker
 import os
+import signal
 import sys
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -35,7 +48,7 @@ from afmgen.errors import InputError
 from afmgen.modelfile.facts import INTEGRATOR
 from afmgen.sweep import store
 from afmgen.sweep.spec import Sweep, variant_label
-from afmgen.sweep.worker import STATUS_NAMES, Batch, run_batch
+from afmgen.sweep.worker import STATUS_NAMES, Batch, pool_init, pool_ready, pool_task, run_batch
 
 MIN_BATCH_S = 0.1  # s: the shortest task worth its scheduling overhead
 MAX_BATCH_S = 5.0  # s: the longest, so that an interruption loses little and the load spreads
@@ -54,6 +67,7 @@ BUILD_COST_S = 1.0  # s: estimated cost of describing and compiling a variant, o
 QUICK_RUN_S = 0.1
 CONNECT_TIMEOUT_S = 5  # s: waiting for a scheduler before --scheduler is reported unreachable
 LOCAL_RESTARTS = 3  # times the local pool is restarted after losing a worker
+STOP_GRACE_S = 0.25  # s: a stopped local worker's time to unwind its batch before SIGKILL
 
 
 def plan(sweep: Sweep, todo, workers: int) -> list[Batch]:
@@ -101,11 +115,35 @@ class LocalPool:
 
     def _ensure(self):
         if self._pool is None:
-            self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx)
+            # the fork server starts with SIGINT blocked, and so does every worker it forks
+            # (the mask is inherited): Ctrl-C reaches the whole process group, even while
+            # the server imports the worker's modules, and only the driver acts on it. The
+            # resource tracker first: starting it unblocks SIGINT in the caller.
+            multiprocessing.resource_tracker.ensure_running()
+            old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            try:
+                multiprocessing.forkserver.ensure_running()
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old)
+            # wait here, where an interruption is harmless, until the server has imported
+            # the worker's modules: the workers are then started at once (with the
+            # interruption deferred: a worker started for a pool already gone fails loudly)
+            probe = self._ctx.Process(target=pool_ready, daemon=True)
+            probe.start()
+            probe.join()
+            self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx, initializer=pool_init)
         return self._pool
 
+    def start(self):
+        """Start the pool, before batches are submitted."""
+        self._ensure()
+
     def submit(self, fn, batch):
-        return self._ensure().submit(fn, batch)
+        return self._ensure().submit(pool_task, fn, batch)
+
+    def finished(self, futures) -> list:
+        """The futures of ``futures`` whose results are here (to store on an interruption)."""
+        return [f for f in futures if f.done() and not f.cancelled() and f.exception(timeout=0) is None]
 
     def as_completed(self, futures):
         return cf.as_completed(futures)
@@ -121,9 +159,28 @@ class LocalPool:
     def worker_pids(self) -> list[int]:
         return list(self._pool._processes) if self._pool is not None else []
 
+    def _stop_workers(self):
+        """SIGTERM every worker; SIGKILL those still running ``STOP_GRACE_S`` later."""
+        procs = list(self._pool._processes.values())
+        for p in procs:
+            with contextlib.suppress(OSError):
+                os.kill(p.pid, signal.SIGTERM)
+        waiting = {p.sentinel: p for p in procs}
+        deadline = time.monotonic() + STOP_GRACE_S
+        while waiting and (left := deadline - time.monotonic()) > 0:
+            for s in multiprocessing.connection.wait(list(waiting), left):
+                waiting.pop(s)
+        for p in waiting.values():
+            with contextlib.suppress(OSError):
+                os.kill(p.pid, signal.SIGKILL)
+
     def close(self, cancel: bool = False):
+        """Shut the pool down: after its work (``cancel`` False), or at once, its workers
+        stopped and what they ran dropped (``cancel`` True: an interruption or an error)."""
         if self._pool is not None:
-            self._pool.shutdown(wait=not cancel, cancel_futures=True)
+            if cancel:
+                self._stop_workers()
+            self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
 
@@ -163,6 +220,12 @@ class DaskCluster:
     def lost_worker(self, exc: BaseException) -> bool:
         return False  # Dask reruns the tasks of a lost worker itself
 
+    def start(self):
+        pass  # the cluster is up
+
+    def finished(self, futures) -> list:
+        return []  # the results of a cluster's tasks are on its workers: an interruption keeps what is stored
+
     def worker_pids(self) -> list[int]:
         return list(self.client.run(os.getpid).values())
 
@@ -198,12 +261,59 @@ class Outcome:
     batches: int = 0
 
 
-def execute(sweep: Sweep, folder: Path, ex, resume: bool = False, progress: bool = False, on_batch=None) -> Outcome:
+class Interruption:
+    """SIGINT in the driver while a sweep runs (main thread only, and only where SIGINT
+    has Python's default handler): KeyboardInterrupt at once, except in a ``deferred``
+    block (a batch written, so that it is stored whole; workers started), then right
+    after it; once raised, the signals that follow are ignored until the sweep has stopped."""
+
+    def __init__(self):
+        self.writing = self.pending = self.stopping = False
+        self._previous = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+    def _handler(self, signum, frame):
+        if self.stopping:
+            return
+        if self.writing:
+            self.pending = True
+            return
+        self.stopping = True
+        raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def deferred(self):
+        """A block an interruption must not cut (a batch written, workers started): it
+        takes effect at the end of the block."""
+        self.writing = True
+        try:
+            yield
+        finally:
+            self.writing = False
+        if self.pending and not self.stopping:
+            self.stopping = True
+            raise KeyboardInterrupt
+
+
+def execute(sweep: Sweep, folder: Path, ex, resume: bool = False, progress: bool = False, on_batch=None,
+            interruption: Interruption | None = None) -> Outcome:
     """Run the runs of ``sweep`` that ``folder``'s store lacks on ``ex`` (see
     :func:`executor`), writing each finished batch. ``on_batch(outcome, ex)`` is called
-    after each write (the tests interrupt a sweep and kill workers from it)."""
+    after each write (the tests interrupt a sweep and kill workers from it). On
+    KeyboardInterrupt the batches whose results are here are stored before it propagates."""
     t0 = time.perf_counter()
     folder = Path(folder)
+    guard = interruption or Interruption()
     if not store.check_resumable(sweep, folder, resume):
         folder.mkdir(parents=True, exist_ok=True)
         store.create(sweep, folder)
@@ -216,24 +326,32 @@ def execute(sweep: Sweep, folder: Path, ex, resume: bool = False, progress: bool
         from tqdm import tqdm  # noqa: PLC0415
 
         bar = tqdm(total=sweep.size, initial=out.already, unit="run", desc=sweep.name, file=sys.stderr)
+    futures: dict = {}
+
+    def store_batch(fut):
+        results = fut.result()
+        with guard.deferred():
+            writer.write(results)
+        del pending[futures[fut]]
+        out.written += len(results)
+        out.batches += 1
+        for _, metrics, message in results:
+            name = STATUS_NAMES[metrics["status"]]
+            out.counts[name] += 1
+            if message:
+                out.messages.setdefault(name, message)
+        if bar is not None:
+            bar.update(len(results))
+
     restarts = 0
     try:
         while pending:
-            futures = {ex.submit(run_batch, b): i for i, b in pending.items()}
+            ex.start()
+            with guard.deferred():
+                futures = {ex.submit(run_batch, b): i for i, b in pending.items()}
             try:
                 for fut in ex.as_completed(futures):
-                    results = fut.result()
-                    writer.write(results)
-                    del pending[futures[fut]]
-                    out.written += len(results)
-                    out.batches += 1
-                    for _, metrics, message in results:
-                        name = STATUS_NAMES[metrics["status"]]
-                        out.counts[name] += 1
-                        if message:
-                            out.messages.setdefault(name, message)
-                    if bar is not None:
-                        bar.update(len(results))
+                    store_batch(fut)
                     if on_batch is not None:
                         on_batch(out, ex)
             except Exception as exc:
@@ -241,6 +359,13 @@ def execute(sweep: Sweep, folder: Path, ex, resume: bool = False, progress: bool
                     raise
                 restarts += 1
                 ex.restart()  # the batches not yet stored go to a fresh pool
+    except KeyboardInterrupt:
+        guard.stopping = True
+        for fut in ex.finished(futures):  # back, not yet stored: kept
+            if futures[fut] in pending:
+                store_batch(fut)
+        ex.close(cancel=True)
+        raise
     except BaseException:
         ex.close(cancel=True)
         raise
@@ -258,13 +383,17 @@ def run_sweep(sweep: Sweep, folder: str | Path, scheduler: str | None = None, re
     folder = Path(folder)
     if (folder / store.STORE).exists():
         store.check_resumable(sweep, folder, resume)  # before a cluster is started
-    ex = executor(scheduler, workers)
-    try:
-        return execute(sweep, folder, ex, resume=resume, progress=progress, on_batch=on_batch)
-    finally:
-        ex.close()
-        if (folder / store.STORE).exists():
-            store.write_csv(folder)
+    with Interruption() as guard:
+        ex = executor(scheduler, workers)
+        try:
+            return execute(sweep, folder, ex, resume=resume, progress=progress, on_batch=on_batch, interruption=guard)
+        except KeyboardInterrupt:
+            guard.stopping = True
+            raise
+        finally:
+            ex.close()
+            if (folder / store.STORE).exists():
+                store.write_csv(folder)
 
 
 def status_counts(ds) -> dict[str, int]:

@@ -21,6 +21,9 @@ import csv
 import io
 import json
 import math
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -90,12 +93,19 @@ def template(sweep: Sweep):
 
 
 def create(sweep: Sweep, folder: Path) -> Path:
-    """Write the empty store of ``sweep`` in ``folder`` (with a copy of the sweep file)."""
+    """Write the empty store of ``sweep`` in ``folder`` (with a copy of the sweep file):
+    made in a temporary folder beside it and renamed into place, so an interruption
+    leaves either no store or a whole one."""
     path = folder / STORE
     ds = template(sweep)
     encoding = {v: {"chunks": ds[v].shape} for v in ds.data_vars}
-    ds.to_zarr(path, mode="w-", zarr_format=2, consolidated=False, encoding=encoding)
     write_atomic(folder / SWEEP_COPY, lambda f: f.write(sweep.text.encode()))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{STORE}.", dir=folder))
+    try:
+        ds.to_zarr(tmp / STORE, mode="w-", zarr_format=2, consolidated=False, encoding=encoding)
+        os.rename(tmp / STORE, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     return path
 
 
@@ -163,7 +173,7 @@ def load(folder: str | Path):
     path = Path(folder) / STORE
     if not path.is_dir():
         raise InputError(f"{str(folder)!r}: no sweep store ({STORE}) in this folder")
-    ds = xr.open_zarr(str(path), consolidated=False, zarr_format=2).load()
+    ds = xr.open_zarr(str(path), consolidated=False, zarr_format=2, chunks=None).load()
     order = ["done", "status", *(m for m in METRICS if m in ds.data_vars)]
     return ds[order + [v for v in ds.data_vars if v not in order]]
 
@@ -188,18 +198,21 @@ def csv_text(ds) -> str:
     w.writerow(head)
     grid_dims = [d for d in ds["status"].dims]
     status = ds["status"].values
+    scenarios = ds["scenario"].values
+    coords = {n: (grid_dims.index(ds[n].dims[0]), ds[n].values) for n in params}
+    values = {m: (ds[m].values, "axis" in ds[m].dims) for m in metrics}
     for idx in np.ndindex(status.shape):
-        at = dict(zip(grid_dims, idx))
-        row = [str(ds["scenario"].values[at["scenario"]])]
+        row = [str(scenarios[idx[0]])]
         if "run" in ds.dims:
             row.append(str(idx[1]))
         for n in params:
-            (d,) = ds[n].dims
-            row.append(_fmt(ds[n].values[at[d]]))
+            d, vals = coords[n]
+            row.append(_fmt(vals[idx[d]]))
         row.append(STATUS_NAMES.get(int(status[idx]), str(int(status[idx]))))
         for m in metrics:
-            v = ds[m].values[idx]
-            row += [_fmt(x) for x in v] if "axis" in ds[m].dims else [_fmt(v) if v.dtype != bool else str(bool(v))]
+            arr, per_axis = values[m]
+            v = arr[idx]
+            row += [_fmt(x) for x in v] if per_axis else [_fmt(v) if v.dtype != bool else str(bool(v))]
         w.writerow(row)
     return buf.getvalue()
 

@@ -12,6 +12,8 @@ refused run is a result (its status), never an exception out of the batch.
 
 from __future__ import annotations
 
+import os
+import signal
 import time
 from dataclasses import dataclass
 
@@ -140,6 +142,47 @@ def run_batch(batch: Batch) -> list[tuple[int, dict, str]]:
     except InputError:
         variant = None
     return [(flat, *run_one(batch, variant, initial)) for flat, initial in batch.runs]
+
+
+# The local pool's workers (afmgen.sweep.engine.LocalPool). Ctrl-C reaches every process
+# of the terminal's process group; the workers ignore it (and so do the compilers they
+# start), and the driver alone decides: it stops them with SIGTERM. A worker stopped in
+# Python code unwinds its batch first (a compiler it waits for is killed, temporary cache
+# folders and files are removed); one inside a C call dies at once by SIGKILL after a
+# short grace. Nothing of a stopped batch is stored: the driver writes only whole batches.
+STOPPED_EXIT = 143  # a stopped worker's exit status (128 + SIGTERM)
+_IN_TASK = [False]
+
+
+class Stopped(BaseException):
+    """The driver stopped this worker (SIGTERM) while it ran a batch."""
+
+
+def _on_sigterm(signum, frame):
+    if _IN_TASK[0]:
+        raise Stopped
+    os._exit(STOPPED_EXIT)
+
+
+def pool_init() -> None:
+    """The initializer of a local pool's worker process."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _on_sigterm)
+
+
+def pool_ready() -> None:
+    """Nothing: a process forked to learn that the fork server is ready."""
+
+
+def pool_task(fn, batch: Batch):
+    """``fn(batch)`` in a local pool's worker; a stopped worker exits when its batch has unwound."""
+    _IN_TASK[0] = True
+    try:
+        return fn(batch)
+    except Stopped:
+        os._exit(STOPPED_EXIT)
+    finally:
+        _IN_TASK[0] = False
 
 
 def timed_batch(batch: Batch) -> tuple[list[tuple[int, dict, str]], float]:
