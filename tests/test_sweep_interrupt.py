@@ -1,6 +1,8 @@
 """afmgen sweep and Ctrl-C: the command, in its own process group as in a terminal, stops
 within 2 s of SIGINT with one line and exit code 130, keeps every finished run, leaves no
-process behind, and ``--resume`` completes a dataset identical to an uninterrupted one."""
+process behind, and ``--resume`` completes a dataset identical to an uninterrupted one.
+The store carries consolidated metadata, so ``xarray.open_zarr`` opens it without a
+warning, during a sweep and after it."""
 
 import os
 import re
@@ -8,9 +10,11 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 
 import numpy as np
 import pytest
+import xarray as xr
 import zarr
 
 from conftest import ROOT, run_cli
@@ -99,3 +103,11 @@ def test_ctrl_c_stops_at_once_and_resume_completes(reference, tmp_path, capsys):
     assert f"12 runs ({12 - n} now, {n} stored before)" in printed
     assert load(out).identical(ref)
 
+
+def test_open_zarr_reads_the_store_without_a_warning(reference):
+    _, folder, ref = reference
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a warning fails the test
+        ds = xr.open_zarr(folder / "sweep.zarr").load()
+    assert ds.identical(ref)
+    assert "peak_abs_e1" in zarr.open_consolidated(str(folder / "sweep.zarr"), zarr_format=2)

@@ -1,6 +1,7 @@
 """Sweep stage, the results: an xarray dataset kept in a zarr store, written as runs finish.
 
-Layout (``DIR/sweep.zarr``, zarr format 2, readable by ``xarray.open_zarr``): dimensions
+Layout (``DIR/sweep.zarr``, zarr format 2 with consolidated metadata, so that
+``xarray.open_zarr`` reads it in one step and without a warning): dimensions
 ``scenario``, then one per swept parameter (a grid, its values as coordinates) or
 ``run`` (a Monte Carlo, each parameter's draws as a coordinate on ``run``), and ``axis``
 (x, y, z) for the per-axis metrics. Every metric is a variable with its ``units``;
@@ -8,8 +9,10 @@ Layout (``DIR/sweep.zarr``, zarr format 2, readable by ``xarray.open_zarr``): di
 ``done`` says which runs are stored. The sweep file, its hash, the model file's name and
 hash and the run settings are attributes.
 
-The store is created in full before the first run (every value NaN / not run), then each
-finished batch writes its runs' values and, last, their ``done`` flags. Each chunk is
+The store is created in full before the first run (every value NaN / not run), its
+metadata consolidated then (``.zmetadata``: runs write chunks only, never metadata, so it
+stays true), then each finished batch writes its runs' values and, last, their ``done``
+flags. Each chunk is
 replaced atomically (the zarr local store writes a temporary file and renames it), so an
 interruption loses only the runs that were not yet written, and ``--resume`` reruns
 exactly the runs whose ``done`` is false.
@@ -102,7 +105,7 @@ def create(sweep: Sweep, folder: Path) -> Path:
     write_atomic(folder / SWEEP_COPY, lambda f: f.write(sweep.text.encode()))
     tmp = Path(tempfile.mkdtemp(prefix=f".{STORE}.", dir=folder))
     try:
-        ds.to_zarr(tmp / STORE, mode="w-", zarr_format=2, consolidated=False, encoding=encoding)
+        ds.to_zarr(tmp / STORE, mode="w-", zarr_format=2, consolidated=True, encoding=encoding)
         os.rename(tmp / STORE, path)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -173,7 +176,8 @@ def load(folder: str | Path):
     path = Path(folder) / STORE
     if not path.is_dir():
         raise InputError(f"{str(folder)!r}: no sweep store ({STORE}) in this folder")
-    ds = xr.open_zarr(str(path), consolidated=False, zarr_format=2, chunks=None).load()
+    consolidated = (path / ".zmetadata").is_file()  # a store of an older afmgen has none
+    ds = xr.open_zarr(str(path), consolidated=consolidated, zarr_format=2, chunks=None).load()
     order = ["done", "status", *(m for m in METRICS if m in ds.data_vars)]
     return ds[order + [v for v in ds.data_vars if v not in order]]
 
