@@ -65,6 +65,15 @@ CASES = [
     ("unwritable folder: figures", None, ["figures", "--out", UNWRITABLE], 2, r"--out: "),
     ("unwritable folder: report", None, ["report", "--out", UNWRITABLE], 2, r"--out: "),
     ("unwritable folder: bench", None, ["bench", "--out", UNWRITABLE], 2, r"--out: "),
+    # sweep
+    ("sweep --axis without --plot", None, ["sweep", str(ROOT / "examples" / "sweep_small.toml"), "--out", "{out}/s",
+                                           "--axis", "z"], 2,
+     r"^afmgen: --axis: chooses what the figures show; add --plot, or draw them later with `afmgen plot OUT --axis AXIS`$"),
+    ("sweep --axis not an axis", None, ["sweep", str(ROOT / "examples" / "sweep_small.toml"), "--out", "{out}/s",
+                                        "--plot", "--axis", "w"], 2,
+     r"argument --axis: invalid choice: 'w' \(choose from 'x', 'y', 'z', 'max'\)"),
+    ("plot --axis of a saved run", None, ["plot", "{out}/run.npz", "--axis", "z"], 2,
+     r"^afmgen: --axis: applies to a sweep's folder \(`afmgen sweep --out DIR`\), not to a saved run$"),
 ]
 
 

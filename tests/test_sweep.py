@@ -230,3 +230,52 @@ def test_auto_over_an_observer_scenario_is_refused(tmp_path, capsys):
     assert code == 2 and stdout == "" and not (tmp_path / "out").exists()
     assert err == ("afmgen: bad.toml: run.integrator: auto is for state-feedback loops; combined-hgo has an observer "
                    "(use etd3)\n"), err
+
+
+AXIS_SWEEP = """
+scenarios = ["nonlinear"]
+[run]
+t_end = 5e-4
+[parameters.A_H]
+key = "plant.A_H"
+relative = true
+values = [0.5, 4.0]
+[parameters.height]
+key = "initial.x_t.z"
+values = [1e-9, 3e-9]
+"""
+
+
+def test_plot_axis_z_shows_the_z_values(tmp_path, capsys):
+    from afmgen.cli import sweep as cli_sweep
+    from afmgen.sweep import plot
+
+    assert cli_sweep.AXIS_CHOICES == plot.AXIS_CHOICES
+    f = tmp_path / "axis.toml"
+    f.write_text(AXIS_SWEEP)
+    out = tmp_path / "axis"
+    code, printed, err = run_cli(["sweep", f, "--out", out, "--plot", "--axis", "z"], capsys)
+    assert code == 0, err
+    assert f"wrote {out / 'figures' / 'maps_A_H_height_z.png'}" in printed
+    assert (out / "figures" / "maps_A_H_height_z.png").stat().st_size > 10_000
+    assert not (out / "figures" / "maps_A_H_height.png").exists()
+    ds = load(out)
+    st = ds["settling_time"].values[0]  # (A_H, height, axis) [s]
+    # x and y start 3 nm off and settle alike everywhere, so the largest axis hides z
+    assert np.all(st[..., 2] < st[..., 0]) and np.ptp(st[..., 0]) == 0 and np.ptp(st[..., 2]) > 1e-5
+    for axis, k in (("z", 2), ("x", 0), ("max", None)):
+        fig, name = plot.draw(ds, axis)
+        assert name == ("maps_A_H_height.png" if axis == "max" else f"maps_A_H_height_{axis}.png")
+        panels = {a.get_title(): a for a in fig.axes if a.get_title()}
+        for metric, scale, unit in (("settling time", 1e6, "µs"), ("peak abs e1", 1e9, "nm")):
+            what = f"{metric}, {axis} axis" if k is not None else f"max over axes of {metric}"
+            (title,) = [t for t in panels if t.endswith(f"{what} [{unit}]")]
+            var = ds[metric.replace(" ", "_")].values[0]
+            want = (var[..., k] if k is not None else var.max(axis=-1)) * scale
+            if title.startswith("nonlinear: log10 "):
+                want = np.log10(want)
+            (mesh,) = panels[title].collections
+            assert np.allclose(np.asarray(mesh.get_array()).reshape(want.shape), want, rtol=1e-12, atol=0), (axis, metric)
+        assert f"per-axis metrics: {'max over x, y, z' if axis == 'max' else axis + ' axis'}" in fig.texts[0].get_text()
+    code, printed, _ = run_cli(["plot", out], capsys)  # the default view: the largest axis, as before
+    assert code == 0 and "maps_A_H_height.png" in printed

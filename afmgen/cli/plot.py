@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from afmgen.cli.common import OUT, Command, check_file_out, check_writable
+from afmgen.cli.sweep import AXIS_CHOICES
 from afmgen.errors import InputError
 
 
@@ -14,6 +15,9 @@ def add_arguments(pl) -> None:
     pl.add_argument("--window", metavar="T0,T1", help="show only t in [T0, T1] seconds")
     pl.add_argument("--channels", metavar="LIST",
                     help="comma-separated panels: tip,piezo,error,u,force,estimates (default: all the run has)")
+    pl.add_argument("--axis", choices=AXIS_CHOICES,
+                    help="a sweep's folder: what per-axis metrics (settling time, peaks, ...) show: one axis, x, y "
+                         "or z (figures named with it), or max, the largest of the three (default)")
 
 
 def _plot_sweep(args) -> int:
@@ -25,7 +29,7 @@ def _plot_sweep(args) -> int:
             raise InputError(f"{name}: applies to a saved run, not to a sweep's folder")
     ds = load(args.run)
     check_writable(Path(args.run), "RUN")
-    for path in figures(ds, args.run):
+    for path in figures(ds, args.run, axis=args.axis or "max"):
         print(f"wrote {path}")
     return 0
 
@@ -35,6 +39,8 @@ def run(args) -> int:
 
     if Path(args.run).is_dir():
         return _plot_sweep(args)
+    if args.axis is not None:
+        raise InputError("--axis: applies to a sweep's folder (`afmgen sweep --out DIR`), not to a saved run")
     out = default_out(args.run) if args.out is None else args.out
     check_file_out(out)
     out = check_plot_out(out)

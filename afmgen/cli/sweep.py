@@ -9,6 +9,9 @@ import sys
 from afmgen.cli.common import INTERRUPTED, OUT_REQUIRED, Command, out_folder, parent, positive_int
 from afmgen.errors import InputError
 
+# afmgen.sweep.plot.AXIS_CHOICES, repeated so that building the parser imports no sweep stage
+AXIS_CHOICES = ("x", "y", "z", "max")
+
 # a parent, so that the sweep file comes before --out among the required arguments (as in
 # `afmgen sweep FILE.toml --out DIR` and its usage error)
 FILE = parent("file", metavar="FILE.toml", help="sweep file: scenarios, parameters, run settings, metrics")
@@ -20,6 +23,9 @@ def add_arguments(sw) -> None:
                          "workers (default: a process pool over every core, no cluster)")
     sw.add_argument("--resume", action="store_true", help="complete the sweep stored in OUT: run only the missing runs")
     sw.add_argument("--plot", action="store_true", help="also draw the standard views into OUT/figures")
+    sw.add_argument("--axis", choices=AXIS_CHOICES,
+                    help="with --plot: what per-axis metrics (settling time, peaks, ...) show: one axis, x, y or z "
+                         "(figures named with it), or max, the largest of the three (default)")
     sw.add_argument("--workers", type=positive_int, help="local default only: worker processes (default: every core)")
 
 
@@ -45,6 +51,9 @@ def run(args) -> int:
 
     if args.workers is not None and args.scheduler is not None:
         raise InputError("--workers: applies to the local default only (a cluster has its own workers)")
+    if args.axis is not None and not args.plot:
+        raise InputError("--axis: chooses what the figures show; add --plot, or draw them later with "
+                         "`afmgen plot OUT --axis AXIS`")
     sweep = load_sweep(args.file)  # every point validated before anything is written
     out = out_folder(args.out)
     if (out / STORE).exists():
@@ -68,7 +77,7 @@ def run(args) -> int:
     if args.plot:
         from afmgen.sweep.plot import figures  # noqa: PLC0415
 
-        for path in figures(ds, out):
+        for path in figures(ds, out, axis=args.axis or "max"):
             print(f"wrote {path}")
     return 0
 
