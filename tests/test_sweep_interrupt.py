@@ -94,6 +94,9 @@ def test_ctrl_c_stops_at_once_and_resume_completes(reference, tmp_path, capsys):
         time.sleep(0.05)
     assert not _group_alive(proc.pid)
     part = load(out)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the consolidated metadata holds for a partial store too
+        assert xr.open_zarr(out / "sweep.zarr").load().identical(part)
     done = part["done"].values
     assert int(done.sum()) == n
     assert np.array_equal(part["peak_abs_e1"].values[done], ref["peak_abs_e1"].values[done])
