@@ -1,7 +1,8 @@
 """Sweep stage, the driver: plan batches, hand them to an executor, store what comes back.
 
 One code path serves every place a sweep runs. :func:`executor` gives an object with
-``submit(fn, batch)``, ``as_completed(futures)``, ``workers`` and ``close()``:
+``start()``, ``submit(fn, batch)``, ``as_completed(futures)``, ``finished(futures)``,
+``lost_worker(exc)``, ``worker_pids()``, ``workers`` and ``close(cancel)``:
 
 * the local default, a process pool over every core (``concurrent.futures``, started by
   a fork server, so the workers start from a clean interpreter); no cluster, no server;
@@ -161,7 +162,7 @@ class LocalPool:
 
     def _stop_workers(self):
         """SIGTERM every worker; SIGKILL those still running ``STOP_GRACE_S`` later."""
-        procs = list(self._pool._processes.values())
+        procs = list((self._pool._processes or {}).values())
         for p in procs:
             with contextlib.suppress(OSError):
                 os.kill(p.pid, signal.SIGTERM)
@@ -268,7 +269,7 @@ class Interruption:
     after it; once raised, the signals that follow are ignored until the sweep has stopped."""
 
     def __init__(self):
-        self.writing = self.pending = self.stopping = False
+        self.deferring = self.pending = self.stopping = False
         self._previous = None
 
     def __enter__(self):
@@ -285,7 +286,7 @@ class Interruption:
     def _handler(self, signum, frame):
         if self.stopping:
             return
-        if self.writing:
+        if self.deferring:
             self.pending = True
             return
         self.stopping = True
@@ -295,11 +296,11 @@ class Interruption:
     def deferred(self):
         """A block an interruption must not cut (a batch written, workers started): it
         takes effect at the end of the block."""
-        self.writing = True
+        self.deferring = True
         try:
             yield
         finally:
-            self.writing = False
+            self.deferring = False
         if self.pending and not self.stopping:
             self.stopping = True
             raise KeyboardInterrupt
