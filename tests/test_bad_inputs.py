@@ -118,6 +118,15 @@ CASES = [
      r"^afmgen: --sample: the tip-dilated surface is 9\.5e-09 m high where the tip starts \(x = 3e-09 m, y = -1\.2e-08 m "
      r"from the frame's centre\), within simulation\.contact_gap = 2e-10 m of the tip's starting height z_b \+ "
      r"initial\.x_t\[z\] = 4\.7e-09 m: the tip would start in contact; use a lower feature or move it away from the start"),
+    # sweep
+    ("sweep --axis without --plot", None, ["sweep", str(ROOT / "examples" / "sweep_small.toml"), "--out", "{out}/s",
+                                           "--axis", "z"], 2,
+     r"^afmgen: --axis: chooses what the figures show; add --plot, or draw them later with `afmgen plot OUT --axis AXIS`$"),
+    ("sweep --axis not an axis", None, ["sweep", str(ROOT / "examples" / "sweep_small.toml"), "--out", "{out}/s",
+                                        "--plot", "--axis", "w"], 2,
+     r"argument --axis: invalid choice: 'w' \(choose from 'x', 'y', 'z', 'max'\)"),
+    ("plot --axis of a saved run", None, ["plot", "{out}/run.npz", "--axis", "z"], 2,
+     r"^afmgen: --axis: applies to a sweep's folder \(`afmgen sweep --out DIR`\), not to a saved run$"),
 ]
 
 
