@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from afmgen import abi
 from afmgen.run.build import CFLAGS, compile_tree, compiler, ensure_built
 from afmgen.modelfile import ModelFile, load_model
 from afmgen.modelfile.facts import FIXED_STEP
@@ -103,15 +104,23 @@ def _tip_diff(a, b) -> float:
     return float(np.max(np.abs(np.asarray(a)[0:3] - np.asarray(b)[0:3])))
 
 
+# The hand-written peer's entry point (bench/handwritten.c), bound like the generated ones.
+HANDWRITTEN = abi.Function("simulate", "int", (
+    abi.Member("const double*", "par", "the plant's parameters per axis, then the force's"),
+    abi.Member("const double*", "K", "the law's gains"),
+    abi.Member("double*", "x", "in: the start state, out: the final one"),
+    abi.Member("double", "dt", "the step (s)"),
+    abi.Member("long long", "n", "steps to take"),
+))
+
+
 def _handwritten_lib(tmp: Path):
     src = BENCH_DIR / "handwritten.c"
     files = {"handwritten.c": src.read_text()}
     (tmp / "handwritten.c").write_text(files["handwritten.c"])
     compile_tree(tmp, files, tmp / "libhw.so", tmp / "hw.log")
     lib = ctypes.CDLL(str(tmp / "libhw.so"))
-    D = ctypes.POINTER(ctypes.c_double)
-    lib.hw_simulate.argtypes = [D, D, D, ctypes.c_double, ctypes.c_longlong]
-    lib.hw_simulate.restype = ctypes.c_int
+    abi.bind(lib, "hw_", HANDWRITTEN)
     return lib
 
 
