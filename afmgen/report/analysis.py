@@ -109,19 +109,22 @@ def epsilon_sweep(model: ModelFile, t_end: float = 2e-3, epsilons=EPSILONS) -> d
     return {"runs": runs, "results": done, "table": table}
 
 
-def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_end: float = 1e-3) -> dict:
+def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_end: float = 1e-3,
+                         controllers=("linear", "nonlinear")) -> dict:
     """Linear vs nonlinear control from Table 3.2 with the initial tip height x_tz,0
     (toward the sample down to near contact, and away) and the lateral offset x_tx,0
     varied. A run converges when no fault (jump-to-contact, divergence) stopped it and
     every axis' tip error ends within 2 % of its start, or of 1 nm if it started smaller. A run that
     fails at the model's step is repeated at 5x and then 25x smaller steps and counts as
     failed only if it fails at the smallest (``refined``: the earlier outcomes); with an
-    adaptive default integrator (error-controlled) the first outcome is final."""
+    adaptive default integrator (error-controlled) the first outcome is final.
+    ``controllers``: the scenarios run (the report leaves out one it refused); the
+    comparisons of the two (``linear_only_fails_nm``, ...) need both."""
     heights_nm = heights_nm if heights_nm is not None else (-1.4, -1.2, -1.0, -0.8, -0.5, 0.5, 1, 3, 10, 30, 100, 300, 1000)
     laterals_nm = laterals_nm if laterals_nm is not None else (0.0, 3.0, 30.0, 300.0, 3000.0)
     base = initial_state(model)
     runs = []
-    for c in ("linear", "nonlinear"):
+    for c in controllers:
         for h in heights_nm:
             for lat in laterals_nm:
                 x0 = base.copy()
@@ -148,7 +151,7 @@ def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_
     dt0 = model.simulation.dt
     outcome = {r.label: outcome_of(*done[r.label]) for r in runs}
     refined = {}
-    adaptive = all(facts.INTEGRATOR[model.scenario(c).options.integrator].adaptive for c in ("linear", "nonlinear"))
+    adaptive = all(facts.INTEGRATOR[model.scenario(c).options.integrator].adaptive for c in controllers)
     for factor in () if adaptive else (5, 25):
         retry = [Run(r.label, r.model, r.scenario, r.t_end, dt=dt0 / factor, x0=r.x0, record_every=200 * factor)
                  for r in runs if outcome[r.label] != "converged"]
@@ -165,8 +168,8 @@ def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_
     refined = {tuple(k.split("|")): v for k, v in refined.items()}
     boundary = {}
     fails = {c: {h for h in heights_nm if any(grid[(c, float(h), float(lat))] != "converged" for lat in laterals_nm)}
-             for c in ("linear", "nonlinear")}
-    for c in ("linear", "nonlinear"):
+             for c in controllers}
+    for c in controllers:
         ok_heights = [h for h in heights_nm if all(grid[(c, float(h), float(lat))] == "converged" for lat in laterals_nm)]
         bad_low = [h for h in heights_nm if h < 0 and any(grid[(c, float(h), float(lat))] != "converged" for lat in laterals_nm)]
         bad_high = [h for h in heights_nm if h > 0 and any(grid[(c, float(h), float(lat))] != "converged" for lat in laterals_nm)]
@@ -177,12 +180,64 @@ def region_of_attraction(model: ModelFile, heights_nm=None, laterals_nm=None, t_
             "lowest_failing_high_height_nm": min(bad_high) if bad_high else None,
             "failing_heights_nm": sorted(fails[c]),
         }
-    boundary["linear_only_fails_nm"] = sorted(fails["linear"] - fails["nonlinear"])
-    boundary["nonlinear_only_fails_nm"] = sorted(fails["nonlinear"] - fails["linear"])
+    if {"linear", "nonlinear"} <= set(controllers):
+        boundary["linear_only_fails_nm"] = sorted(fails["linear"] - fails["nonlinear"])
+        boundary["nonlinear_only_fails_nm"] = sorted(fails["nonlinear"] - fails["linear"])
     return {"heights_nm": list(heights_nm), "laterals_nm": list(laterals_nm), "grid": grid, "boundary": boundary,
-            "refined": refined, "dt": dt0, "dt_finest": None if adaptive else dt0 / 25,
-            "integrators": [model.scenario(c).options.integrator for c in ("linear", "nonlinear")],
-            "rtol": [model.scenario(c).options.rtol for c in ("linear", "nonlinear")] if adaptive else None}
+            "refined": refined, "dt": dt0, "dt_finest": None if adaptive else dt0 / 25, "controllers": list(controllers),
+            "integrators": [model.scenario(c).options.integrator for c in controllers],
+            "rtol": [model.scenario(c).options.rtol for c in controllers] if adaptive else None}
+
+
+# --------------------------------------------------------------------------- accuracy of fixed-step runs
+
+# A scenario integrated at a fixed step (no error control: the cascade's rk4, docs/integrators.md)
+# is not accurate to a tolerance; its numbers are given with their spread over the step halved
+# and halved again.
+STEP_DIVISORS = (1, 2, 4)
+
+
+def fixed_step(model: ModelFile, scenario: str) -> bool:
+    """Whether the scenario's default integrator takes fixed steps (no error control)."""
+    return not facts.INTEGRATOR[model.scenario(scenario).options.integrator].adaptive
+
+
+def step_ladder(model: ModelFile, scenario: str, reference: str, t_end: float, record_every: int,
+                base: Result | None = None) -> list[Result]:
+    """The scenario's run at its step dt (``base``, if it was made already) and again at
+    dt/2 and dt/4 (STEP_DIVISORS), each recording a row every ``record_every`` steps of dt
+    (so at the same times: ``trajectory_distance`` compares them row by row)."""
+    dt = model.scenario(scenario).options.dt
+    runs = []
+    for k in STEP_DIVISORS:
+        if k == 1 and base is not None:
+            runs.append(base)
+            continue
+        runs.append(simulate(model, scenario, reference=reference, t_end=t_end, dt=dt / k, record_every=record_every * k))
+    return runs
+
+
+def ladder_steps(runs: list[Result]) -> list[float]:
+    """The steps [s] of a ``step_ladder``."""
+    return [float(r.meta["dt"]) for r in runs]
+
+
+def spread(values) -> np.ndarray:
+    """The spread of a number over a ladder of runs: max over k of |v_k - v_0| (elementwise;
+    ``values[0]`` is the number at the scenario's own step). Infinite when a value is infinite
+    (not settled) in some runs but not in all."""
+    v = np.asarray(values, dtype=float)
+    with np.errstate(invalid="ignore"):
+        d = np.abs(v[1:] - v[0])
+    d = np.where(np.isnan(d), np.where(np.all(np.isinf(v), axis=0), 0.0, np.inf), d)
+    return np.max(d, axis=0)
+
+
+def ladder_trajectory_spread(runs: list[Result]) -> list[np.ndarray]:
+    """max |x_t(dt_k) - x_t(dt_k+1)| over the run per axis, relative to the peak |x_t| of the
+    finest run: one array per neighbouring pair of the ladder."""
+    peak = np.maximum(np.abs(runs[-1].x_t).max(axis=0), np.finfo(float).tiny)
+    return [trajectory_distance(a, b) / peak for a, b in zip(runs, runs[1:])]
 
 
 def trajectory_distance(a: Result, b: Result, t_min: float = 0.0) -> np.ndarray:

@@ -175,11 +175,12 @@ def comparison_figure(results: dict[str, Result], out: Path, model: ModelFile | 
 
 def roa_figure(roa: dict, out: Path, z_b_nm: float, model: ModelFile | None = None) -> Path:
     heights, lats = roa["heights_nm"], roa["laterals_nm"]
-    fig = Figure(figsize=(13, 4.4), layout="constrained")
-    axs = fig.subplots(1, 2, sharey=True)
+    controllers = roa.get("controllers", ("linear", "nonlinear"))  # the report leaves out a refused one
+    fig = Figure(figsize=(6.5 * len(controllers), 4.4), layout="constrained")
+    axs = np.atleast_1d(fig.subplots(1, len(controllers), sharey=True))
     colors = {"converged": "tab:green", "contact": "tab:red", "diverged": "tab:purple", "not converged": "tab:orange", "failed": "k"}
     handles = {}
-    for ax, c in zip(axs, ("linear", "nonlinear")):
+    for ax, c in zip(axs, controllers):
         for outcome, col in colors.items():
             pts = [(lat, h) for h in heights for lat in lats if roa["grid"][(c, float(h), float(lat))] == outcome]
             if pts:
@@ -194,7 +195,7 @@ def roa_figure(roa: dict, out: Path, z_b_nm: float, model: ModelFile | None = No
         ax.grid(alpha=0.3, which="both")
     order = [o for o in colors if o in handles]
     fig.legend([handles[o] for o in order], order, loc="outside right upper", fontsize=8, title="outcome", title_fontsize=8)
-    fig.suptitle(f"region of attraction: linear vs nonlinear control\n{_tag(model)}")
+    fig.suptitle(f"region of attraction: {' vs '.join(controllers)} control\n{_tag(model)}")
     return _save(fig, out / "region_of_attraction.png")
 
 
