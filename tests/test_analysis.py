@@ -83,3 +83,40 @@ def test_trajectory_distance_on_common_times(model):
     a = simulate(model, "nonlinear", t_end=1e-5, record_every=100, integrator="rk4")  # the same steps
     b = simulate(model, "nonlinear", t_end=1e-5, record_every=50, integrator="rk4")
     assert np.all(A.trajectory_distance(a, b) == 0)
+
+
+def test_the_cascade_is_run_again_at_half_and_a_quarter_of_its_step(model):
+    """cascaded-ehgo has no error control (rk4 at 2e-9 s): its ladder is three real runs, at
+    2e-9, 1e-9 and 5e-10 s, recorded at the same times; the spread of its trajectory is computed
+    from them, and over the first 100 µs (the saturated peaking transient) it is far from the
+    fourth-order convergence of a smooth solution: halving the step changes x_t,z by more than
+    5 % of its peak, twice."""
+    from afmgen.report.document import with_spread
+    from afmgen.run.runtime import simulate
+
+    assert A.fixed_step(model, "cascaded-ehgo") and not A.fixed_step(model, "nonlinear")
+    runs = A.step_ladder(model, "cascaded-ehgo", "zero", 1e-4, 50)
+    assert A.ladder_steps(runs) == [2e-9, 1e-9, 5e-10]
+    half = simulate(model, "cascaded-ehgo", t_end=1e-4, dt=1e-9, record_every=100, integrator="rk4")
+    assert np.array_equal(half.x, runs[1].x) and np.array_equal(half.t, runs[1].t)
+    assert np.allclose(runs[0].t, runs[2].t, rtol=0, atol=1e-15) and not np.array_equal(runs[0].x, runs[1].x)
+    peak = np.abs(runs[2].x_t).max(axis=0)
+    want = [np.abs(a.x_t - b.x_t).max(axis=0) / peak for a, b in zip(runs, runs[1:])]
+    got = A.ladder_trajectory_spread(runs)
+    for g, w in zip(got, want):
+        assert np.allclose(g, w, rtol=1e-12, atol=0)
+    assert got[0][2] > 0.05 and got[1][2] > 0.05
+    # a number with its spread: the peak |e_1| of each run, the largest difference from the first
+    peaks = [np.array(r.meta["peak_abs_e1"]) for r in runs]
+    assert np.array_equal(A.spread(peaks), np.maximum(np.abs(peaks[1] - peaks[0]), np.abs(peaks[2] - peaks[0])))
+    assert A.spread(peaks)[2] > 0
+    text = with_spread(peaks, 1e9, "nm", runs)
+    d = A.spread(peaks) * 1e9
+    assert text == ("/".join(f"{v:.3g}" for v in peaks[0] * 1e9) + " nm (± " + "/".join(f"{v:.2g}" for v in d)
+                    + " nm over dt = 2e-09/1e-09/5e-10 s)")
+
+
+def test_spread_of_numbers_that_may_be_infinite():
+    """Not settled (inf) in every run: no spread; in some runs only: an infinite one."""
+    v = [[1.0, np.inf, np.inf, 2.0], [1.5, np.inf, 3.0, 2.0], [0.75, np.inf, np.inf, 2.0]]
+    assert list(A.spread(v)) == [0.5, 0.0, np.inf, 0.0]

@@ -22,6 +22,7 @@ def _model(*edits):
 FAST_SCAN = _model(("amplitude_x = 5e-9 ", "amplitude_x = 5e-7 "), ("line_period = 1e-3 ", "line_period = 2e-6 "))
 SLOW_FIRMWARE = _model(("\nTs = 1e-9 ", "\nTs = 1e-6 "))
 SOFT = _model(("k_t_star = 1.0 ", "k_t_star = 0.02 "))
+SOFTEST = _model(("k_t_star = 1.0 ", "k_t_star = 0.001 "))  # every scenario's loop unstable
 
 # (case, model text or None for the thesis file, arguments with {out} and {model}, exit code, stderr pattern)
 CASES = [
@@ -65,6 +66,10 @@ CASES = [
     ("unwritable folder: figures", None, ["figures", "--out", UNWRITABLE], 2, r"--out: "),
     ("unwritable folder: report", None, ["report", "--out", UNWRITABLE], 2, r"--out: "),
     ("unwritable folder: bench", None, ["bench", "--out", UNWRITABLE], 2, r"--out: "),
+    # report
+    ("report with no stable scenario", SOFTEST, ["report", "--quick", "--out", "{out}/rep"], 2,
+     r"model\.toml: report: no scenario can run: linear: the linearised closed loop is unstable \(spectral abscissa "
+     r"[0-9.e+]+ 1/s\); nonlinear: .*; pd: .*; combined-hgo: .*; cascaded-ehgo: .*; fix the model file \(its \[plant\]"),
 ]
 
 

@@ -1,4 +1,10 @@
-"""``afmgen report``: figures, sweeps and the thesis' claims checked, as DIR/report.md."""
+"""``afmgen report``: figures, sweeps and the thesis' claims checked, as DIR/report.md.
+
+Exit codes: 0 every scenario ran; 1 the report was written without the scenarios it could
+not run (each named on stderr with its reason, and in the report's "Scenarios left out");
+2 bad input, or no scenario of the model can run (nothing written); 3 every scenario's run
+faulted (nothing written).
+"""
 
 from __future__ import annotations
 
@@ -23,5 +29,6 @@ def run(args) -> int:
     return 0
 
 
-COMMAND = Command("report", "figures, sweeps and the thesis' claims checked, as DIR/report.md", run, add_arguments,
+COMMAND = Command("report", "figures, sweeps and the thesis' claims checked, as DIR/report.md (exit 1: some "
+                  "scenario left out, named on stderr)", run, add_arguments,
                   parents=(MODEL, OUT), out=f"output folder (default: {in_current_folder(DEFAULT_OUT)})")
