@@ -1,10 +1,10 @@
-# afmgen: the two commands of the README are `make demo` and `make test`.
+# afmgen: the two commands of the README are `make demo` and `make test`; `make report` is the full report.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install tools fw-tools firmware generate test demo bench clean
+.PHONY: install tools fw-tools firmware generate test demo report bench clean
 
 # Idempotent: creates .venv at the repo root and installs afmgen (editable) once, and
 # again only when pyproject.toml changes.
@@ -43,8 +43,16 @@ test: install tools fw-tools
 	$(BIN)/ruff check afmgen tests examples
 	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
+# The main job in under two minutes on two cores (no system packages): the scenarios, one scan,
+# one small sweep, the claims table and the figures (examples/demo.py).
 demo: install generate
 	$(BIN)/python examples/demo.py
+
+# The full report: the design's assumptions checked (out/verify/), then out/report.md with the
+# region of attraction, the robustness sweeps (a 1000-run Monte Carlo) and the imaging section.
+report: install generate
+	$(BIN)/afmgen verify --out out/verify
+	$(BIN)/afmgen report --out out
 
 bench: install
 	$(BIN)/python -m pip install --quiet -e '.[test,bench]'
