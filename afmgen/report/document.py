@@ -438,8 +438,8 @@ def _claims(s: _Sections) -> list[str]:
         L += [f"{', '.join(names)} run{'s' if len(names) == 1 else ''} at a fixed step without error control "
               "(docs/integrators.md): its numbers are given with their spread, the largest difference from the run at "
               "its own step over the same run at half and a quarter of the step (the dt listed)."
-              + (" The robustness and imaging sections run it at its own step only: its numbers there are determined "
-                 "to the same few per cent." if s.full else ""), ""]
+              + (" The robustness and imaging sections run it at its own step only: read its numbers there to the "
+                 "accuracy its figures section states (the difference of x_t between the steps)." if s.full else ""), ""]
     return L
 
 
