@@ -130,8 +130,8 @@ CASES = [
      r"^afmgen: --axis: applies to a sweep's folder \(`afmgen sweep --out DIR`\), not to a saved run$"),
     # report
     ("report with no stable scenario", SOFTEST, ["report", "--quick", "--out", "{out}/rep"], 2,
-     r"model\.toml: report: no scenario can run: linear: the linearised closed loop is unstable \(spectral abscissa "
-     r"[0-9.e+]+ 1/s\); nonlinear: .*; pd: .*; combined-hgo: .*; cascaded-ehgo: .*; fix the model file \(its \[plant\]"),
+     r"model\.toml: report: no scenario can run: linear: the continuous closed loop is unstable \(spectral abscissa "
+     r"[0-9.e+]+ 1/s; its growing mode: [^)]+\); .*; nonlinear: .*; pd: .*; combined-hgo: .*; cascaded-ehgo: .*; fix the model file \(its \[plant\]"),
 ]
 
 

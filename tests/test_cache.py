@@ -169,6 +169,8 @@ def test_clear_memos_empties_every_registered_memo(model, fresh_memos):
 # Module-level names that are mutated and are not registered memos, each with its reason.
 ALLOWED_STATE = {
     ("cache.py", "_MEMOS"): "the registry of the memos itself",
+    ("sweep/worker.py", "_IN_TASK"): "a pool worker's signal state (is a batch running?), read by its SIGTERM "
+                                      "handler: not a derived value, and clearing it would be wrong",
 }
 ALLOWED_CACHE_DECORATORS: dict[tuple[str, str], str] = {}  # none: every per-process memo is registered
 _MUTATORS = {"add", "append", "clear", "discard", "extend", "insert", "pop", "popitem", "remove", "setdefault", "update"}

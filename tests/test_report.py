@@ -22,14 +22,15 @@ def test_report_carries_on_without_the_unstable_scenarios(tmp_path, capsys):
     for sc in UNSTABLE:
         mine = [ln for ln in lines if ln.startswith(f"report: {sc}: refused: ")]
         assert len(mine) == 1, err
-        assert re.fullmatch(rf"report: {sc}: refused: the linearised closed loop is unstable \(spectral abscissa "
-                            r"[0-9.e+]+ 1/s\); left out of the report", mine[0]), mine[0]
+        assert re.fullmatch(rf"report: {sc}: refused: the continuous closed loop is unstable \(spectral abscissa "
+                            r"[0-9.e+]+ 1/s; its growing mode: [^)]+\); the composite design of \[controller\.\w+\] "
+                            r"does not stabilise this plant .*; left out of the report", mine[0]), mine[0]
     assert lines[-1] == (f"afmgen: report: wrote {out / 'report.md'} without 4 of 5 scenarios (linear, nonlinear, "
                          "combined-hgo, cascaded-ehgo: each named above with its reason, and in the report)")
     text = (out / "report.md").read_text()
     table = text.split("## Scenarios left out", 1)[1].split("## Claims checked", 1)[0]
     for sc in UNSTABLE:
-        assert re.search(rf"\| {sc} \| the linearised closed loop is unstable \(spectral abscissa", table), table
+        assert re.search(rf"\| {sc} \| the continuous closed loop is unstable \(spectral abscissa", table), table
     assert "| pd |" not in table
     # the stable scenario is reported, the others nowhere else
     assert re.search(r"settling times of e_1 per axis: pd \d+/\d+/\d+ µs \|", text)
@@ -50,6 +51,6 @@ def test_report_whose_every_run_faults_writes_nothing(tmp_path, capsys):
     lines = err.splitlines()
     assert re.fullmatch(r"report: pd: its raster-reference run failed: simulation: jump-to-contact: .*; left out of "
                         r"the report", [ln for ln in lines if ln.startswith("report: pd:")][0])
-    assert re.fullmatch(r"afmgen: low\.toml: report: no scenario ran to its end: linear: the linearised closed loop is "
+    assert re.fullmatch(r"afmgen: low\.toml: report: no scenario ran to its end: linear: the continuous closed loop is "
                         r"unstable .*; pd: its raster-reference run failed: simulation: jump-to-contact: .*", lines[-1])
     assert not out.exists()
