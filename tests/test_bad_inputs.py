@@ -113,7 +113,7 @@ CASES = [
     ("scan sample points not integers", None, ["scan", "nonlinear", "--sample", "step:points=[201,100.5]", "--size", "4e-8",
                                                "--pixels", "16", "--line-rate", "200", "--out", "{out}/s"], 2,
      r"^afmgen: --sample: points must be an integer, got '100\.5'$"),
-    ("scan default particle: tip starts in contact", None, ["scan", "nonlinear", "--sample", "particle", "--size", "4e-8",
+    ("scan 10 nm particle: tip starts in contact", None, ["scan", "nonlinear", "--sample", "particle:radius=5e-9", "--size", "4e-8",
                                                            "--pixels", "16,4", "--line-rate", "200", "--dt", "1e-8",
                                                            "--out", "{out}/s"], 2,
      r"^afmgen: --sample: the tip-dilated surface is 9\.5e-09 m high where the tip starts \(x = 3e-09 m, y = -1\.2e-08 m "

@@ -59,7 +59,7 @@ def test_dilation_equals_scipy_bit_for_bit(sample):
 
 @pytest.mark.parametrize("radius", [5e-9, 2e-9])
 def test_tall_particle_dilates_exactly_in_bounded_memory(radius, fresh_memos):
-    """The built-in particle (its default radius and 2 nm) on the default 201 x 201 grid,
+    """The built-in particle (10 nm tall, and its default radius 2 nm) on the default 201 x 201 grid,
     a reach of 170-270 grid points, which took scipy beyond any memory. Against the closed
     form, the sphere of radius r_t + r about the particle's centre (r above the plane)
     lowered by r_t, h_dil = r + sqrt((r_t + r)^2 - rho^2) - r_t (or the plane, 0), which
@@ -85,7 +85,7 @@ def test_tall_particle_dilates_exactly_in_bounded_memory(radius, fresh_memos):
 
 def test_tall_particle_scans_and_the_summary_says_where_the_time_went(tmp_path, capsys):
     out = tmp_path / "scan"
-    code, stdout, err = run_cli(["scan", "nonlinear", "--sample", "particle:radius=2e-9", "--size", "4e-8", "--pixels", "16,4",
+    code, stdout, err = run_cli(["scan", "nonlinear", "--sample", "particle", "--size", "4e-8", "--pixels", "16,4",
                                  "--line-rate", "200", "--dt", "1e-8", "--out", out], capsys)
     assert code == 0, err
     m = re.search(r"wall (\S+) s for the frame \(loop (\S+) s, tip dilation (\S+) s, the rest building or loading "

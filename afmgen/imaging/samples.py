@@ -49,7 +49,7 @@ KINDS: dict[str, dict[str, tuple[Any, str]]] = {
     "step": {"height": (3.35e-10, "m")},  # a monatomic graphite step, rising in +x at the centre
     "lattice": {"period": (5e-9, "m"), "amplitude": (5e-11, "m")},  # square lattice corrugation
     "defects": {"height": (2e-10, "m"), "radius": (1e-9, "m"), "count": (12, ""), "seed": (1, "")},
-    "particle": {"radius": (5e-9, "m")},  # a sphere on the flat surface, centred
+    "particle": {"radius": (2e-9, "m")},  # a sphere on the flat surface, centred (4 nm tall: scannable on the default frame)
     "rough": {"rms": (2e-10, "m"), "correlation": (2e-9, "m"), "seed": (1, "")},
     "domains": {"a_A": (1.5, "1"), "a_R": (1.0, "1")},  # right half: A_H and R_H scaled
 }
