@@ -79,7 +79,7 @@ def test_dlqr_names_the_force_slope_and_the_aliased_resonance(model):
     soft = with_changes(model, {**ONE_MHZ, ("plant", "k_t_star"): 0.8}, "k 0.8")
     desc = describe(soft, "linear")
     msg = _refusal(desc)
-    assert "the discrete-time LQR is designed without the tip force (F_ts = 0) and is stable without it" in msg
+    assert "the discrete-time LQR is designed without the tip force (F_ts = 0) and its loop is stable without it" in msg
     assert spectral_radius(desc, 1e-6, force=False) < 1 < spectral_radius(desc, 1e-6)
     f_t = math.sqrt(0.8 / 0.1**2 / 2e-12) / (2 * math.pi)  # K_t = k_t_star / eps^2, m_t of the thesis
     assert f"f_t Ts = {f_t * 1e-6:.3f} is near 1" in msg

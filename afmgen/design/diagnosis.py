@@ -202,9 +202,9 @@ def sampled_reason(desc, Ts: float, radius: float, bound: Callable[[], str]) -> 
         causes.append(f"the amplifier's lag is the cause (amplifier.bandwidth = {_per_axis(desc.model.amplifier.bandwidth)} "
                       "Hz; the loop without it is stable at this Ts: raise amplifier.bandwidth)")
     if fw.law == "dlqr":
-        if not desc.firmware.maps.observer and spectral_radius(desc, Ts, force=False) < 1:
-            causes.append("the discrete-time LQR is designed without the tip force (F_ts = 0) and is stable without "
-                          "it: the force's slope f_ts'(0) destabilises it")
+        if spectral_radius(desc, Ts, force=False) < 1:
+            causes.append("the discrete-time LQR is designed without the tip force (F_ts = 0) and its loop is stable "
+                          "without it: the force's slope f_ts'(0) destabilises it")
         alias = _aliasing(desc, Ts, axis)
         if alias:
             causes.append(alias)
@@ -212,5 +212,5 @@ def sampled_reason(desc, Ts: float, radius: float, bound: Callable[[], str]) -> 
         causes.append(f"the continuous law sampled at Ts: {bound()} (or firmware.law = \"dlqr\", a law designed at Ts)")
     if desc.firmware.maps.observer:
         causes.append(f"the firmware observer runs at firmware.eps_h_scale = {fw.eps_h_scale:g} times the thesis' eps_h "
-                      "(a larger scale slows it)")
+                      "(a larger scale slows the observer: a knob to try)")
     return f"{head}; " + "; ".join(causes)
