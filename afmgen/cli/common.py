@@ -75,32 +75,31 @@ def run_command(run: Callable[[argparse.Namespace], int], args: argparse.Namespa
 
 # --- argument types ---------------------------------------------------------------------
 
-def positive(unit: str):
-    """An argparse type: a finite number > 0 in ``unit``."""
+def typed(convert, ok, constraint: str, unreadable: str | None = None, pair: bool = False):
+    """An argparse type: ``convert`` the text (with ``pair``, one or two comma-separated
+    values, returned as (first, last)) and check each value with ``ok``; otherwise
+    "must be <constraint>, got '<text>'" (``unreadable``: the wording for a text that does
+    not convert, when it differs)."""
     def parse(text):
         try:
-            v = float(text)
+            vals = [convert(v) for v in text.split(",")] if pair else [convert(text)]
         except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a number > 0 ({unit}), got {text!r}") from None
-        if not (v > 0 and v < float("inf")):
-            raise argparse.ArgumentTypeError(f"must be a finite number > 0 ({unit}), got {text!r}")
-        return v
+            raise argparse.ArgumentTypeError(f"must be {unreadable or constraint}, got {text!r}") from None
+        if len(vals) not in (1, 2) or not all(ok(v) for v in vals):
+            raise argparse.ArgumentTypeError(f"must be {constraint}, got {text!r}")
+        return (vals[0], vals[-1]) if pair else vals[0]
 
     return parse
+
+
+def positive(unit: str):
+    """An argparse type: a finite number > 0 in ``unit``."""
+    return typed(float, lambda v: 0 < v < float("inf"), f"a finite number > 0 ({unit})", f"a number > 0 ({unit})")
 
 
 def integer(minimum: int):
     """An argparse type: an integer >= ``minimum``."""
-    def parse(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}") from None
-        if v < minimum:
-            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}")
-        return v
-
-    return parse
+    return typed(int, lambda v: v >= minimum, f"an integer >= {minimum}")
 
 
 seconds = positive("s")

@@ -3,35 +3,17 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
-from afmgen.cli.common import MODEL, OUT, SCENARIO, Command, in_current_folder, make_folder, out_folder, positive, seconds
+from afmgen.cli.common import MODEL, OUT, SCENARIO, Command, in_current_folder, make_folder, out_folder, positive, seconds, typed
 
 DEFAULT_OUT = Path("out") / "scan"
 
 
-def _pair_m(text):
-    parts = text.split(",")
-    try:
-        vals = [float(v) for v in parts]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be X[,Y], finite numbers > 0 in m, got {text!r}") from None
-    if len(vals) not in (1, 2) or not all(v > 0 and v < float("inf") for v in vals):
-        raise argparse.ArgumentTypeError(f"must be X[,Y], finite numbers > 0 in m, got {text!r}")
-    return (vals[0], vals[-1])
-
-
-def _pair_px(text):
-    parts = text.split(",")
-    try:
-        vals = [int(v) for v in parts]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be N[,M], integers >= 2, got {text!r}") from None
-    if len(vals) not in (1, 2) or not all(v >= 2 for v in vals):
-        raise argparse.ArgumentTypeError(f"must be N[,M], integers >= 2, got {text!r}")
-    return (vals[0], vals[-1])
+# --size X[,Y] [m] and --pixels N[,M]
+_pair_m = typed(float, lambda v: 0 < v < float("inf"), "X[,Y], finite numbers > 0 in m", pair=True)
+_pair_px = typed(int, lambda v: v >= 2, "N[,M], integers >= 2", pair=True)
 
 
 def add_arguments(sc) -> None:
