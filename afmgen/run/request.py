@@ -160,10 +160,8 @@ def _sampled(model: ModelFile, scenario: str, args: _UserArgs) -> RunRequest:
     sim, Ts = sc.options, float(sc.Ts)
     t_end = sim.t_end if args.t_end is None else args.t_end
     dt = sim.dt if args.dt is None else args.dt
-    if not (_is_number(t_end) and np.isfinite(t_end) and t_end >= Ts):
-        raise InputError(f"--t-end: must be a finite number >= Ts = {Ts:g} s, got {t_end!r}")
-    if not (_is_number(dt) and np.isfinite(dt) and dt > 0):
-        raise InputError(f"--dt: must be a finite number > 0 s, got {dt!r}")
+    _check_time("--t-end", t_end, Ts, f">= Ts = {Ts:g}")
+    _check_time("--dt", dt)
     if not t_end / Ts < 2**62:
         raise InputError(f"--t-end: the number of samples --t-end / Ts must be below 2**62, got {t_end / Ts:.3g}")
     _check_reference(model, args.reference, raster_check=True)
@@ -187,9 +185,7 @@ def _ensemble(model: ModelFile, scenario: str, args: _UserArgs, t_end: float, dt
         integrator = sc.fixed_integrator if sc.fixed_integrator in EXPLICIT else "rk4"
     if integrator not in EXPLICIT:
         raise InputError(f"--integrator: the ensemble runs the explicit methods {', '.join(EXPLICIT)}, got {integrator!r}")
-    record_every = args.record_every
-    if record_every is not None and (not isinstance(record_every, (int, np.integer)) or not 1 <= record_every < 2**62):
-        raise InputError(f"--record-every: must be None or an integer in [1, 2**62), got {record_every!r}")
+    record_every = _record_every(args.record_every, optional=True)
     n_steps = _n_steps(t_end, dt)
     desc = describe(model, scenario)
     if args.reference is not None:  # None: per-trajectory parameters, no named reference
@@ -203,10 +199,16 @@ def _is_number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
+def _check_time(name: str, val, least: float = 0.0, what: str = "") -> None:
+    """InputError unless ``val`` is a finite number of seconds > 0 and >= ``least``
+    (``what`` names that bound in the message)."""
+    if not (_is_number(val) and np.isfinite(val) and val > 0 and val >= least):
+        raise InputError(f"{name}: must be a finite number {what or '> 0'} s, got {val!r}")
+
+
 def _check_times(t_end, dt) -> None:
     for name, val in (("--t-end", t_end), ("--dt", dt)):
-        if not (isinstance(val, (int, float)) and np.isfinite(val) and val > 0):
-            raise InputError(f"{name}: must be a finite number > 0 s, got {val!r}")
+        _check_time(name, val)
     if dt > t_end:
         raise InputError(f"--dt: must be <= --t-end ({t_end} s), got {dt}")
 
@@ -246,10 +248,13 @@ def tolerances(sim, rtol, atol, max_steps) -> tuple[float, float, int]:
     return float(rtol), float(atol), max_steps
 
 
-def _record_every(value) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value < 2**62:
-        raise InputError(f"--record-every: must be an integer in [1, 2**62), got {value!r}")
-    return value
+def _record_every(value, optional: bool = False) -> int | None:
+    """The rows' spacing in steps, checked (``optional``: None is allowed, and kept)."""
+    if optional and value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value < 2**62:
+        raise InputError(f"--record-every: must be {'None or ' if optional else ''}an integer in [1, 2**62), got {value!r}")
+    return int(value)
 
 
 def _check_reference(model: ModelFile, reference, raster_check: bool) -> None:
