@@ -38,7 +38,7 @@ CASES = [
      r"build: linear: the sampled loop at Ts = 1e-06 s is unstable .* largest stable Ts is 7\.48e-09 s"),
     ("soft cantilever at generate", SOFT, ["generate", "--out", "{out}/gen", "nonlinear"], 2,
      r"generate: nonlinear: the continuous closed loop is unstable \(spectral abscissa 1\.355e\+06 1/s; its growing "
-     r"mode: .* on [xyz]\); the composite design of \[controller\.nonlinear\] does not stabilise this plant at "
+     r"mode: .* on [xyz]( and [xyz])*\); the composite design of \[controller\.nonlinear\] does not stabilise this plant at "
      r"plant\.epsilon = 0\.1: .*; change the plant's cantilever \(plant\.k_t_star\) or the weights of "
      r"\[controller\.nonlinear\]; use --force"),
     ("soft cantilever at simulate", SOFT, ["simulate", "linear", "--out", "{out}/r.npz"], 2,
@@ -66,12 +66,12 @@ CASES = [
      r"--delay: applies to a sampled-data run only \(add --sampled\)"),
     ("forced observer run, unsafe saturation source", SOFT, ["simulate", "combined-hgo", "--force", "--t-end", "1e-5",
                                                              "--out", "{out}/r.npz"], 2,
-     r"output_feedback\.saturation_source: .* of the nonlinear run, which cannot run: build: nonlinear: the continuous "
-     r"closed loop is unstable .* \(--force does not apply to that run\)"),
+     r"output_feedback\.saturation_source: .* of the nonlinear run, which cannot run: nonlinear: the continuous "
+     r"closed loop is unstable .* \(--force does not apply to it\)"),
     ("amplifier too slow for pd", _model(("# bandwidth = 1e5 ", "bandwidth = 1e5 #")), ["generate", "--out", "{out}/gen", "pd"], 2,
      r"generate: pd: the continuous closed loop is unstable \(spectral abscissa .* 1/s; its growing mode: .*\); the "
-     r"amplifier's lag is the cause \(amplifier\.bandwidth = 100000 Hz; .*\); it is stable from .* times that "
-     r"bandwidth \(amplifier\.bandwidth >= .* Hz\); use --force"),
+     r"amplifier's lag is the cause \(amplifier\.bandwidth = 100000 Hz; .*\); the continuous loop is stable from "
+     r"amplifier\.bandwidth = 1\.91e\+05 Hz \(1\.91 times it, searched to 2 %; .*\); use --force"),
     ("unwritable folder: simulate", None, ["simulate", "linear", "--out", UNWRITABLE + "/r.npz"], 2, r"--out: "),
     ("unwritable folder: generate", None, ["generate", "--out", UNWRITABLE], 2, r"--out: "),
     ("unwritable folder: verify", None, ["verify", "--out", UNWRITABLE], 2, r"--out: "),

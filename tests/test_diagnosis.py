@@ -38,11 +38,12 @@ def test_amplifier_lag_is_named_with_the_smallest_stable_bandwidth(model):
     amp = with_changes(model, {("amplifier", "bandwidth"): 1e5}, "100 kHz")
     msg = _refusal(describe(amp, "pd"))
     assert "Ts" not in msg  # a continuous loop has no sample period
-    m = re.search(r"the amplifier's lag is the cause \(amplifier\.bandwidth = 100000 Hz; .*\); it is stable from "
-                  r"(\S+) times that bandwidth \(amplifier\.bandwidth >= (\S+) Hz\)", msg)
+    m = re.search(r"the amplifier's lag is the cause \(amplifier\.bandwidth = 100000 Hz; .*\); the continuous loop is "
+                  r"stable from amplifier\.bandwidth = (\S+) Hz \((\S+) times it, searched to 2 %", msg)
     assert m, msg
-    f = float(m[2])
-    assert f == pytest.approx(1e5 * float(m[1]), rel=1e-2)
+    assert "its growing mode: 1.62 MHz on x and y)" in msg  # x and y have the same spectrum
+    f = float(m[1])
+    assert f == pytest.approx(1e5 * float(m[2]), rel=1e-2)
     for scale, stable in ((1.03, True), (0.97, False)):
         other = with_changes(model, {("amplifier", "bandwidth"): f * scale}, "other")
         assert (safety.abscissa(describe(other, "pd")) < 0) is stable

@@ -416,7 +416,7 @@ def _unstable_model(tmp_path):
     (["nonlinear", "--kind", "plant", "--float32"], "afmgen: --float32: applies to --kind controller only, got --kind plant"),
     (["nonlinear", "--kind", "controller", "--model", "UNSTABLE"],
      "afmgen: export: nonlinear: the sampled loop at Ts = 1e-06 s is unstable (spectral radius 61.69; its growing "
-     "mode: 500 kHz (aliased) on z); the continuous law sampled at Ts: the largest stable Ts is 2.36e-08 s (or "
+     "mode: 500 kHz (modulo the sample rate) on z); the continuous law sampled at Ts: the largest stable Ts is 2.36e-08 s (or "
      "firmware.law = \"dlqr\", a law designed at Ts); use --force to export it anyway"),
 ])
 def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, args, message):

@@ -94,7 +94,7 @@ def test_unstable_ts_is_refused_and_forced_runs_are_flagged_or_fault(model, tmp_
     code, _, err = run_cli(["simulate", "linear", "--sampled", "--model", path, "--t-end", "1e-4", "--out", out], capsys)
     assert code == 2 and not out.exists()
     assert err == ("afmgen: build: linear: the sampled loop at Ts = 1e-06 s is unstable (spectral radius 102.7; its "
-                   "growing mode: 500 kHz (aliased) on z); the continuous law sampled at Ts: the largest stable Ts is "
+                   "growing mode: 500 kHz (modulo the sample rate) on z); the continuous law sampled at Ts: the largest stable Ts is "
                    "7.48e-09 s (or firmware.law = \"dlqr\", a law designed at Ts); use --force to build it anyway\n")
     code, stdout, err = run_cli(["simulate", "linear", "--sampled", "--model", path, "--t-end", "1e-4", "--force"], capsys)
     assert code == 5 and "diverging: the controller sat at its bound on 0.99 of the samples" in err

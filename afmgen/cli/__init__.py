@@ -2,8 +2,10 @@
 ``figures``, ``report``, ``verify`` and ``bench``, one module each; ``common`` holds what
 they share. ``main`` is the only public name.
 
-Exit codes: 0 success, 2 bad input (one line, no traceback, nothing written),
-3 numerical fault during simulation, 4 build failure, 5 a simulation that ran but is
+Exit codes: 0 success, 1 a check that failed (``verify``) or a report written without
+some scenarios (``report``), 2 bad input or an unsafe design (one line each, no
+traceback; nothing written, except that ``generate`` writes the safe scenarios), 3
+numerical fault during simulation, 4 build failure, 5 a simulation that ran but is
 flagged (the amplifier saturated beyond ``[amplifier] max_saturated_fraction``).
 """
 

@@ -21,7 +21,7 @@ def add_arguments(g) -> None:
 def run(args) -> int:
     from afmgen.codegen import generate, write_tree  # noqa: PLC0415
     from afmgen.design.description import describe  # noqa: PLC0415
-    from afmgen.design.safety import refuse  # noqa: PLC0415
+    from afmgen.design.safety import refusal, refuse  # noqa: PLC0415
     from afmgen.run.build import checked  # noqa: PLC0415
     from afmgen.errors import InputError  # noqa: PLC0415
     from afmgen.modelfile import load_model  # noqa: PLC0415
@@ -35,10 +35,11 @@ def run(args) -> int:
     # refused scenario is named, the others are generated, before anything is written.
     warnings, refused = {}, []
     for n in names:
-        try:
-            warnings[n] = refuse(checked(describe(model, n)), "generate", args.force)
-        except InputError as exc:
-            refused.append(str(exc))
+        verdict = checked(describe(model, n))
+        if verdict.safe or args.force:
+            warnings[n] = refuse(verdict, "generate", args.force)
+        else:
+            refused.append(refusal(verdict, "generate"))
     trees = {n: generate(model, n, force=args.force) for n in warnings}
     for n, files in trees.items():
         write_tree(files, out / n)

@@ -58,8 +58,8 @@ def add_arguments(s: argparse.ArgumentParser) -> None:
                                               "(default: rtol * 1e-9 m)")
     s.add_argument("--max-steps", type=positive_int, help="adaptive integrators: budget of trial steps (default 1e9)")
     s.add_argument("--force", action="store_true",
-                   help="run even if --dt is beyond the method's stability bound (with --sampled: even if the "
-                        "sampled loop is unstable at Ts)")
+                   help="run even if the design's continuous loop is unstable or --dt is beyond the method's "
+                        "stability bound (with --sampled: even if the sampled loop is unstable at Ts)")
     s.add_argument("--quiet", action="store_true", help="no summary (the line naming the --out file stays)")
     sd = s.add_argument_group("sampled-data run (the firmware controller at its Ts in the loop; docs/sampled.md)")
     sd.add_argument("--sampled", action="store_true",

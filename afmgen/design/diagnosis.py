@@ -10,15 +10,15 @@ and the cause that a second computation confirms, with the model-file key to tur
     amplifier's output equal to the command, its rows of J eliminated; sampled: the plant
     without the amplifier's state). Stable without it: the lag is the cause, and the
     smallest bandwidth that is stable (the amplifier's rows of J scaled) is searched.
-  * otherwise the scenario's own law: a composite design (linear, nonlinear) is stable
-    for epsilon below epsilon* of Theorem 4.2.2, a sufficient bound that ``afmgen
-    verify`` computes (the thesis model itself is above it, so it is pointed to, not
-    blamed).
+  * otherwise the scenario's own law and its weights. For a composite design (linear,
+    nonlinear) ``afmgen verify``'s epsilon* of Theorem 4.2.2 is pointed to, not named as
+    the cause: it is a sufficient bound, and the thesis model itself (stable) is above it.
   * the sampled loop of a discrete-time LQR (``[firmware] law = "dlqr"``): it is designed
     without the tip force (F_ts = 0); stable without the force's slope f_ts'(0), the
     slope is the cause. A cantilever resonance above the Nyquist frequency and near a
     multiple of it is named too (there the sampled plant loses the mode).
-  * an observer loop: its firmware runs at ``eps_h_scale`` times the thesis' eps_h.
+  * an observer loop's firmware runs at ``eps_h_scale`` times the thesis' eps_h: for the
+    dlqr law, larger scales are tried and the smallest that is stable is named.
 
 Every number here is a diagnosis, never part of a design: nothing of it enters
 generated code.
@@ -36,7 +36,7 @@ BANDWIDTH_SCALE_MAX = 1e6  # the smallest stable bandwidth is searched up to thi
 
 
 def _hz(f: float) -> str:
-    for unit, s in (("MHz", 1e6), ("kHz", 1e3)):
+    for unit, s in (("GHz", 1e9), ("MHz", 1e6), ("kHz", 1e3)):
         if f >= s:
             return f"{f / s:.3g} {unit}"
     return f"{f:.3g} Hz"
@@ -48,21 +48,30 @@ def _per_axis(v, fmt: str = "g") -> str:
     return vals[0] if len(set(vals)) == 1 else ", ".join(vals)
 
 
-def mode_text(axis: int | None, lam: complex) -> str:
-    """'a mode of 3.2 kHz on z' / 'a real mode on z' for a continuous eigenvalue [1/s]."""
-    where = f" on {_AXES[axis]}" if axis is not None else ""
+def _on(axes: list[int]) -> str:
+    return f" on {' and '.join(_AXES[a] for a in axes)}" if axes else ""
+
+
+def mode_text(axes: list[int], lam: complex) -> str:
+    """'its growing mode: 3.2 kHz on z' / '...: real on x and y' for a continuous
+    eigenvalue [1/s] (axes: where it grows; empty when the axes are coupled)."""
+    where = _on(axes)
     f = abs(lam.imag) / (2 * math.pi)
     return f"its growing mode: {_hz(f)}{where}" if f > 1e-9 * abs(lam.real) else f"its growing mode: real{where}"
 
 
-def continuous_mode(J: np.ndarray) -> tuple[int | None, complex]:
-    """(axis or None when the axes are coupled, eigenvalue) of the largest real part."""
+def continuous_mode(J: np.ndarray) -> tuple[list[int], complex]:
+    """(the axes whose largest real part is the loop's, to 1e-9; empty when the axes are
+    coupled), the eigenvalue of the largest real part."""
     from afmgen.design.stability import eigenvalues  # noqa: PLC0415  (mpmath)
 
     blocks = eigenvalues(J)
-    a = max(range(len(blocks)), key=lambda i: blocks[i].real.max())
+    tops = [float(b.real.max()) for b in blocks]
+    a = int(np.argmax(tops))
     lam = complex(blocks[a][np.argmax(blocks[a].real)])
-    return (a if len(blocks) == 3 else None), lam
+    if len(blocks) != 3:
+        return [], lam
+    return [i for i, t in enumerate(tops) if abs(t - tops[a]) <= 1e-9 * abs(tops[a])], lam
 
 
 def _abscissa(J: np.ndarray) -> float:
@@ -78,12 +87,14 @@ def _amp_rows(desc) -> list[int]:
     return list(range(N_X + lp.n_o, N_X + lp.n_o + lp.n_a))
 
 
-def without_amplifier(J: np.ndarray, rows: list[int]) -> np.ndarray:
+def without_amplifier(J: np.ndarray, rows: list[int], w: np.ndarray) -> np.ndarray:
     """J with the amplifier's lag removed: u_a = the command. Its rows read
-    du_a/dt = w_a (u_cmd(w) - u_a) with u_cmd independent of u_a, so
-    u_cmd = u_a + (row)/w_a and the other states see u_cmd through their u_a columns."""
+    du_a/dt = w_a (u_cmd(w) - u_a), w_a = 2 pi bandwidth [1/s], with u_cmd independent of
+    u_a (checked: the amplifier block of J is -diag(w_a)), so d u_cmd/dw = row / w_a and
+    the other states see u_cmd through their u_a columns."""
     keep = [i for i in range(J.shape[0]) if i not in rows]
-    w = -np.diag(J[np.ix_(rows, rows)])  # w_a per axis (J[a, a] = -w_a)
+    if not np.allclose(J[np.ix_(rows, rows)], -np.diag(w), rtol=1e-12, atol=0):
+        raise ValueError("the amplifier's rows of J are not its lag alone: the command reads u_a")
     G = J[np.ix_(rows, keep)] / w[:, None]  # d u_cmd / d w_keep
     return J[np.ix_(keep, keep)] + J[np.ix_(keep, rows)] @ G
 
@@ -118,13 +129,14 @@ def amplifier_cause(desc) -> str:
     if not amp.dynamic:
         return ""
     J, rows = desc.loop.J, _amp_rows(desc)
-    if _abscissa(without_amplifier(J, rows)) >= 0:
+    if _abscissa(without_amplifier(J, rows, 2 * np.pi * np.asarray(amp.bandwidth, dtype=float))) >= 0:
         return ""
     bw = _per_axis(amp.bandwidth)
     s = smallest_stable_scale(J, rows)
-    fix = (f"it is stable from {s:.3g} times that bandwidth (amplifier.bandwidth >= "
-           f"{_per_axis([b * s for b in amp.bandwidth], '.3g')} Hz)") if s else (
-        f"only a bandwidth above {BANDWIDTH_SCALE_MAX:g} times this one could make this law stable")
+    top = _per_axis([b * BANDWIDTH_SCALE_MAX for b in amp.bandwidth], ".3g")
+    fix = (f"the continuous loop is stable from amplifier.bandwidth = {_per_axis([b * s for b in amp.bandwidth], '.3g')} "
+           f"Hz ({s:.3g} times it, searched to 2 %; a firmware's sampled loop is checked on its own)") if s else (
+        f"no bandwidth tried up to {top} Hz makes this law stable")
     return (f"the amplifier's lag is the cause (amplifier.bandwidth = {bw} Hz; the law is designed without it, and "
             f"the loop without the lag is stable); {fix}")
 
@@ -135,10 +147,10 @@ def observer_cause(desc) -> str:
     sc = desc.scenario
     if sc.observer is None:
         return ""
-    from afmgen.design.description import describe  # noqa: PLC0415
+    from afmgen.run.record import record  # noqa: PLC0415  (the sibling's loop, from the cache when it is there)
 
     siblings = [n for n, o in desc.model.scenarios.items() if o.controller == sc.controller and o.observer is None]
-    if not siblings or _abscissa(describe(desc.model, siblings[0]).loop.J) >= 0:
+    if not siblings or _abscissa(record(desc.model, siblings[0], desc.loop.scan).loop.J) >= 0:
         return ""
     return (f"the observer is the cause: the state-feedback loop of the same law ({siblings[0]}) is stable; "
             f"see [observer.{sc.observer}] (eps_h, literal)")
@@ -152,15 +164,13 @@ def design_cause(desc) -> str:
                 f"{desc.model.plant.epsilon:g}: its stability argument (Theorem 4.2.2) holds for epsilon below "
                 "epsilon*, a sufficient bound that afmgen verify computes; change the plant's cantilever "
                 "(plant.k_t_star) or the weights of [controller." + law + "]")
-    if law in desc.model.weights:
-        return f"the gains of [controller.{law}] do not stabilise this plant"
-    return "the design does not stabilise this plant"
+    return "the PD gains (4.21), tuned from the weights that [controller.pd] names, do not stabilise this plant"
 
 
 def continuous_reason(desc, abscissa: float) -> str:
     """The refusal of an unstable continuous loop: its numbers, its cause, what to turn."""
-    axis, lam = continuous_mode(desc.loop.J)
-    head = f"the continuous closed loop is unstable (spectral abscissa {abscissa:.4g} 1/s; {mode_text(axis, lam)})"
+    axes, lam = continuous_mode(desc.loop.J)
+    head = f"the continuous closed loop is unstable (spectral abscissa {abscissa:.4g} 1/s; {mode_text(axes, lam)})"
     return f"{head}; " + (amplifier_cause(desc) or observer_cause(desc) or design_cause(desc))
 
 
@@ -186,31 +196,52 @@ def _aliasing(desc, Ts: float, axis: int) -> str:
             "damp it (choose firmware.Ts with f_t Ts away from multiples of 1/2)")
 
 
+def _stable_eps_h_scale(desc, Ts: float) -> float | None:
+    """The smallest of 10, 100, 1000 times the firmware's eps_h_scale at which the dlqr
+    observer loop is stable at Ts (each a new design), or None."""
+    from afmgen.design.description import describe  # noqa: PLC0415
+    from afmgen.design.firmware import spectral_radius  # noqa: PLC0415
+    from afmgen.modelfile import with_changes  # noqa: PLC0415
+
+    base = desc.model.firmware.eps_h_scale
+    for k in (10.0, 100.0, 1000.0):
+        other = with_changes(desc.model, {("firmware", "eps_h_scale"): base * k}, "eps_h_scale")
+        if spectral_radius(describe(other, desc.scenario.name), Ts) < 1:
+            return base * k
+    return None
+
+
 def sampled_reason(desc, Ts: float, radius: float, bound: Callable[[], str]) -> str:
     """The refusal of an unstable sampled loop at Ts [s]: its numbers, its cause, what to
     turn. ``bound()`` gives the largest-stable-Ts clause (only for the continuous law)."""
     from afmgen.design.firmware import dominant_mode, spectral_radius  # noqa: PLC0415
 
-    axis, mu, _ = dominant_mode(desc, Ts)
+    axes, mu, _ = dominant_mode(desc, Ts)
     angle = abs(math.atan2(mu.imag, mu.real))
-    mode = "real" if angle < 1e-9 else f"{_hz(angle / (2 * math.pi * Ts))} (aliased)"
+    mode = "real" if angle < 1e-9 else f"{_hz(angle / (2 * math.pi * Ts))} (modulo the sample rate)"
     head = (f"the sampled loop at Ts = {Ts:g} s is unstable (spectral radius {radius_text(radius)}; its growing mode: "
-            f"{mode} on {_AXES[axis]})")
+            f"{mode}{_on(axes)})")
     fw = desc.model.firmware
+    observer = desc.firmware.maps.observer
     causes = []
     if desc.model.amplifier.dynamic and spectral_radius(desc, Ts, amplifier=False) < 1:
         causes.append(f"the amplifier's lag is the cause (amplifier.bandwidth = {_per_axis(desc.model.amplifier.bandwidth)} "
-                      "Hz; the loop without it is stable at this Ts: raise amplifier.bandwidth)")
+                      "Hz; the loop without it is stable at this Ts: a faster amplifier, or a design that includes it)")
     if fw.law == "dlqr":
         if spectral_radius(desc, Ts, force=False) < 1:
             causes.append("the discrete-time LQR is designed without the tip force (F_ts = 0) and its loop is stable "
-                          "without it: the force's slope f_ts'(0) destabilises it")
-        alias = _aliasing(desc, Ts, axis)
-        if alias:
-            causes.append(alias)
+                          "without it: the force's slope f_ts'(0) destabilises it (firmware.dlqr_weights, firmware.Ts)")
+        if observer:
+            k = _stable_eps_h_scale(desc, Ts)
+            causes.append(f"the loop is stable with firmware.eps_h_scale = {k:g} (now {fw.eps_h_scale:g}): a slower "
+                          "firmware observer" if k else
+                          f"firmware.eps_h_scale up to 1000 times {fw.eps_h_scale:g} does not make it stable")
     else:
         causes.append(f"the continuous law sampled at Ts: {bound()} (or firmware.law = \"dlqr\", a law designed at Ts)")
-    if desc.firmware.maps.observer:
-        causes.append(f"the firmware observer runs at firmware.eps_h_scale = {fw.eps_h_scale:g} times the thesis' eps_h "
-                      "(a larger scale slows the observer: a knob to try)")
+    alias = _aliasing(desc, Ts, axes[0])
+    if alias:
+        causes.append(alias)
+    if not causes:
+        causes.append(f"the discrete-time LQR of the weights [controller.{fw.dlqr_weights}] does not stabilise the "
+                      "sampled plant (firmware.dlqr_weights, firmware.Ts)")
     return f"{head}; " + "; ".join(causes)

@@ -362,12 +362,10 @@ def sampled_loop(desc: Described, Ts: float, dtype=None, amplifier: bool = True,
             ix = axis_index(12, a)
             Mp = np.zeros((nx + 1, nx + 1))
             Mp[:4, :4] = A[np.ix_(ix, ix)]
+            Mp[:4, 4] = B[ix, a]  # the piezo's voltage: u_a behind a lag, else the held command
             if lag:
                 w_a = 2 * np.pi * amp.bandwidth[a]
-                Mp[:4, 4] = B[ix, a]
                 Mp[4, 4], Mp[4, 5] = -w_a, w_a
-            else:
-                Mp[:4, 4] = B[ix, a]
             E = _expm_top(Mp, Ts, nx)
             Ad, Bd = E[:, 0:nx], E[:, nx : nx + 1]
             if not fm.observer:
@@ -420,17 +418,18 @@ def spectral_radius(desc: Described, Ts: float, dtype=None, amplifier: bool = Tr
 
 
 def dominant_mode(desc: Described, Ts: float, dtype=None, amplifier: bool = True,
-                  force: bool = True) -> tuple[int, complex, float]:
-    """(axis, eigenvalue, its modulus) of the largest |eigenvalue| of the linearised
-    sampled loop (the modulus rounded once from 50 digits)."""
+                  force: bool = True) -> tuple[list[int], complex, float]:
+    """(the axes whose largest |eigenvalue| is the loop's, to 1e-12; that eigenvalue; its
+    modulus) of the linearised sampled loop (the modulus rounded once from 50 digits)."""
     loops = sampled_loop(desc, Ts, dtype, amplifier, force)
-    best, axis, size = mp.mpc(0), 0, mp.mpf(-1)
     with mp.workdps(_DPS):
-        for a, M in enumerate(loops):
-            for e in mp.eig(M, left=False, right=False):
-                if abs(e) > size:
-                    best, axis, size = e, a, abs(e)
-        return axis, complex(best), float(size)
+        tops = []
+        for M in loops:
+            ev = mp.eig(M, left=False, right=False)
+            tops.append(max(ev, key=abs))
+        size = max(abs(e) for e in tops)
+        axes = [a for a, e in enumerate(tops) if abs(e) >= size * (1 - mp.mpf("1e-12"))]
+        return axes, complex(tops[axes[0]]), float(size)
 
 
 def largest_stable_Ts(desc: Described, Ts_min: float = 1e-11, Ts_max: float = 1e-5) -> float:

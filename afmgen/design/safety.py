@@ -14,7 +14,7 @@ sampled continuous law also the largest stable Ts,
 
 Each number is asked of ``store(parts, compute)``, a cache of values derived from the
 description (``afmgen.run.build.checked`` passes the derived-results cache, under the same
-keys as ``afmgen.run.runtime.stable_step``); without it they are computed here. The keys
+keys as ``afmgen.run.request.stable_step``); without it they are computed here. The keys
 are the loop's hash (``loop_sha256``: the firmware is made from the same numbers), so a
 check without the firmware neither computes it nor needs more of the description than
 its Jacobian ``loop.J``, which a run-time record (``afmgen.run.record``) has too. Either
@@ -43,8 +43,9 @@ Store = Callable[[list[str], Callable[[], Any]], Any]
 @dataclass(frozen=True)
 class Verdict:
     """Stability of one scenario's design: ``abscissa`` [1/s] of the continuous loop,
-    ``radius`` of the sampled loop at ``Ts`` [s], ``largest_stable_Ts`` [s] (None unless
-    unsafe; 0 if no Ts from TS_MIN up is stable) and, if unsafe, a one-line ``reason``."""
+    ``radius`` of the sampled loop at ``Ts`` [s], ``largest_stable_Ts`` [s] (searched only
+    for an unstable sampled loop of the continuous law, else None; 0 if no Ts from TS_MIN
+    up is stable) and, if unsafe, a one-line ``reason`` (:mod:`afmgen.design.diagnosis`)."""
 
     scenario: str
     Ts: float
@@ -75,8 +76,7 @@ def stability_fingerprint() -> str:
     """Fingerprint of the code that computes the stability numbers (part of their cache
     keys, so that editing it invalidates them)."""
     if "sha256" not in _FINGERPRINT:
-        files = (PACKAGE_DIR / "design" / "stability.py", PACKAGE_DIR / "design" / "firmware.py",
-                 PACKAGE_DIR / "design" / "diagnosis.py")
+        files = (PACKAGE_DIR / "design" / "stability.py", PACKAGE_DIR / "design" / "firmware.py")
         _FINGERPRINT["sha256"] = source_fingerprint(*files)
     return _FINGERPRINT["sha256"]
 
@@ -133,8 +133,7 @@ def check(desc, store: Store | None = None, firmware: bool = True) -> Verdict:
     if not a < 0:  # the continuous loop: Ts has nothing to do with it
         from afmgen.design.diagnosis import continuous_reason  # noqa: PLC0415  (only for an unsafe design)
 
-        full = desc.description() if hasattr(desc, "description") else desc  # a run-time record: the whole design
-        reason = continuous_reason(full, a)
+        reason = continuous_reason(desc, a)  # a run-time record has all it reads
     elif firmware and not r < 1:
         from afmgen.design.diagnosis import sampled_reason  # noqa: PLC0415
 
@@ -149,11 +148,17 @@ def check(desc, store: Store | None = None, firmware: bool = True) -> Verdict:
     return verdict
 
 
+def refusal(verdict: Verdict, what: str) -> str:
+    """The one line that refuses an unsafe ``verdict``; ``what``: the refused action
+    ("generate", "build", "export")."""
+    return f"{what}: {verdict.message}; use --force to {what} it anyway"
+
+
 def refuse(verdict: Verdict, what: str, force: bool) -> str:
-    """The banner warning of ``verdict`` ("" if safe); InputError (one line) if it is
-    unsafe and not ``force``. ``what``: the refused action ("generate", "build")."""
+    """The banner warning of ``verdict`` ("" if safe); InputError (:func:`refusal`) if it
+    is unsafe and not ``force``."""
     if verdict.safe:
         return ""
     if not force:
-        raise InputError(f"{what}: {verdict.message}; use --force to {what} it anyway")
+        raise InputError(refusal(verdict, what))
     return verdict.warning

@@ -26,7 +26,7 @@ from afmgen.design.safety import stability_fingerprint
 from afmgen.errors import InputError, SimulationFault
 from afmgen.physics.model import raster_reference, scan_reference
 from afmgen.run import adaptive as ad
-from afmgen.run.build import Built, cache_key, ensure_built
+from afmgen.run.build import Built, cache_key, checked, ensure_built
 from afmgen.run.derived import cached
 from afmgen.run.record import record
 from afmgen.run.request import (  # noqa: F401  (re-exported: the run stage's names before the request module)
@@ -94,12 +94,11 @@ def saturation_bound(model: ModelFile, reference: str, quick_build: bool = False
     src = record(model, sec.saturation_source)
 
     def peak():
-        try:
-            return simulate(model, src.name, reference=reference, quick_build=quick_build).meta["peak_abs_u"]
-        except InputError as exc:  # an unsafe source: forcing it would give no peak to read
-            why = str(exc).removesuffix("; use --force to build it anyway")
+        verdict = checked(src, firmware=False)
+        if not verdict.safe:  # forcing it would give no peak to read
             raise InputError(f"output_feedback.saturation_source: the observers' saturation bound (5.10) is the peak |u| "
-                             f"of the {src.name} run, which cannot run: {why} (--force does not apply to that run)") from None
+                             f"of the {src.name} run, which cannot run: {verdict.message} (--force does not apply to it)")
+        return simulate(model, src.name, reference=reference, quick_build=quick_build).meta["peak_abs_u"]
 
     return sec.saturation_margin * np.array(cached([cache_key(src), "peak_u_every_step", reference], peak), dtype=float)
 
