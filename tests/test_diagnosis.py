@@ -93,3 +93,18 @@ def test_observer_is_named_when_the_state_feedback_loop_is_stable(model):
     assert msg.startswith("generate: combined-hgo: the continuous closed loop is unstable")
     assert "the observer is the cause: the state-feedback loop of the same law (nonlinear) is stable" in msg
     assert safety.abscissa(describe(literal, "nonlinear")) < 0
+
+
+def test_dlqr_observer_names_the_smallest_stable_eps_h_scale(model):
+    """combined-hgo with the dlqr law at 1 MHz and the thesis' observer speed (eps_h_scale
+    = 1): unstable; the message names the smallest of 10, 100, 1000 that is stable, and a
+    new design at that scale (and at the one below it) confirms it."""
+    m = with_changes(model, {**ONE_MHZ, ("firmware", "eps_h_scale"): 1.0}, "1 MHz, thesis observer")
+    msg = _refusal(describe(m, "combined-hgo"))
+    found = re.search(r"the loop is stable with firmware\.eps_h_scale = (\S+) \(now 1\)", msg)
+    assert found, msg
+    k = float(found[1])
+    assert k in (10.0, 100.0, 1000.0)
+    for scale, stable in ((k, True), (k / 10, False)):
+        other = with_changes(model, {**ONE_MHZ, ("firmware", "eps_h_scale"): scale}, "scale")
+        assert (spectral_radius(describe(other, "combined-hgo"), 1e-6) < 1) is stable
