@@ -15,8 +15,9 @@ and the cause that a second computation confirms, with the model-file key to tur
     the cause: it is a sufficient bound, and the thesis model itself (stable) is above it.
   * the sampled loop of a discrete-time LQR (``[firmware] law = "dlqr"``): it is designed
     without the tip force (F_ts = 0); stable without the force's slope f_ts'(0), the
-    slope is the cause. A cantilever resonance above the Nyquist frequency and near a
-    multiple of it is named too (there the sampled plant loses the mode).
+    slope is the cause.
+  * a cantilever resonance above the Nyquist frequency and near a multiple of it, for
+    any law: there the sampled plant loses the mode.
   * an observer loop's firmware runs at ``eps_h_scale`` times the thesis' eps_h: for the
     dlqr law, larger scales are tried and the smallest that is stable is named.
 
@@ -75,9 +76,9 @@ def continuous_mode(J: np.ndarray) -> tuple[list[int], complex]:
 
 
 def _abscissa(J: np.ndarray) -> float:
-    from afmgen.design.stability import eigenvalues  # noqa: PLC0415
+    from afmgen.design.stability import abscissa  # noqa: PLC0415  (mpmath)
 
-    return max(float(ev.real.max()) for ev in eigenvalues(J))
+    return abscissa(J)
 
 
 def _amp_rows(desc) -> list[int]:

@@ -90,9 +90,9 @@ _VERDICTS = memo("afmgen.design.safety.verdicts")  # (loop sha256, Ts, firmware)
 
 def abscissa(desc) -> float:
     """Largest real part of the eigenvalues of the continuous loop's Jacobian [1/s]."""
-    from afmgen.design.stability import eigenvalues  # noqa: PLC0415  (mpmath, only on a cache miss)
+    from afmgen.design.stability import abscissa as of_matrix  # noqa: PLC0415  (mpmath, only on a cache miss)
 
-    return max(float(ev.real.max()) for ev in eigenvalues(desc.loop.J))
+    return of_matrix(desc.loop.J)
 
 
 def _radius(desc, Ts: float) -> float:

@@ -66,6 +66,11 @@ def eigenvalues(J: np.ndarray) -> list[np.ndarray]:
     return out
 
 
+def abscissa(J: np.ndarray) -> float:
+    """The spectral abscissa of J [1/s]: the largest real part of its eigenvalues."""
+    return max(float(ev.real.max()) for ev in eigenvalues(J))
+
+
 def stability_polynomial(method: str, z: complex) -> complex:
     """R(z) of an explicit tableau: one step of y' = lambda y multiplies y by R(h lambda)."""
     tab = _TABLEAU[method]
