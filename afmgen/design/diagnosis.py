@@ -82,10 +82,10 @@ def _abscissa(J: np.ndarray) -> float:
 
 
 def _amp_rows(desc) -> list[int]:
-    from afmgen.modelfile.facts import N_X  # noqa: PLC0415
+    from afmgen.modelfile.facts import amplifier_states  # noqa: PLC0415
 
-    lp = desc.loop
-    return list(range(N_X + lp.n_o, N_X + lp.n_o + lp.n_a))
+    s = amplifier_states(desc.loop)
+    return list(range(s.start, s.stop))
 
 
 def without_amplifier(J: np.ndarray, rows: list[int], w: np.ndarray) -> np.ndarray:

@@ -105,14 +105,21 @@ def spectral_radius(J: np.ndarray, L: np.ndarray, method: str, h: float) -> floa
         return max(_imex_radius(mp.matrix(Jb.tolist()), mp.matrix(Lb.tolist()), h) for _, Jb, Lb in _unique_blocks(J, L))
 
 
-def largest_stable_step(J: np.ndarray, L: np.ndarray, method: str, h_min: float = 1e-13, h_max: float = 1e-5) -> float:
+def largest_stable_step(J: np.ndarray, L: np.ndarray, method: str, h_min: float = 1e-13, h_max: float = 1e-5,
+                        decaying: bool = False) -> float:
     """Largest h such that the steps on a log grid from h_min up to h are all stable,
-    refined by bisection (relative precision ~1e-3); 0 if h_min is already unstable."""
+    refined by bisection (relative precision ~1e-3); 0 if h_min is already unstable.
+    ``decaying`` (explicit methods): over the eigenvalues with a negative real part only,
+    inf if there are none (the step bound of a loop that grows at the equilibrium)."""
     import mpmath as mp  # noqa: PLC0415
 
     tol = 1e-12
     if method != "imex":
         lams = np.concatenate(eigenvalues(J))
+        if decaying:
+            lams = lams[lams.real < 0.0]
+            if not len(lams):
+                return float("inf")
 
         def stable(h):
             return max(abs(stability_polynomial(method, h * lam)) for lam in lams) <= 1 + tol

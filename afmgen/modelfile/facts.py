@@ -147,6 +147,13 @@ ADAPTIVE: tuple[str, ...] = tuple(m.name for m in INTEGRATORS if m.adaptive)
 PLANT_STATES: tuple[tuple[str, str], ...] = (("x_t", "m"), ("v_t", "m/s"), ("x_p", "m"), ("v_p", "m/s"))
 PLANT_UNITS: tuple[str, ...] = tuple(u for _, u in PLANT_STATES for _ in range(3))
 N_X = len(PLANT_UNITS)
+
+
+def amplifier_states(loop) -> slice:
+    """Where the amplifier's outputs u_a (one per axis, V) sit in a loop's state w =
+    [x; xhat; u_a; zeta] (``loop``: its n_w, n_a and n_s; empty without a bandwidth)."""
+    k = loop.n_w - loop.n_s - loop.n_a
+    return slice(k, k + loop.n_a)
 REFERENCE_STATES: tuple[tuple[str, str], ...] = (("x_1*", "m"), ("x_2*", "m/s"))
 REFERENCE_UNITS: tuple[str, ...] = tuple(u for _, u in REFERENCE_STATES for _ in range(3))
 

@@ -60,7 +60,7 @@ def atol_vector(desc: Description, atol: float, observer: bool = True) -> np.nda
     u, where the plant's states measure it (docs/integrators.md)."""
     out = []
     n_obs = desc.loop.n_o
-    k_amp = desc.loop.n_w - desc.loop.n_s - desc.loop.n_a  # the amplifier's outputs, one per axis
+    k_amp = facts.amplifier_states(desc.loop).start  # the amplifier's outputs, one per axis
     for k, unit in enumerate(state_units(desc)):
         if not observer and facts.N_X <= k < facts.N_X + n_obs:
             out.append(np.inf)
@@ -87,7 +87,7 @@ def amplifier_volts(desc: Description, i: int) -> float:
     piezotube: the command's saturation in the first 1e-17 s of an observer run, while
     the estimates peak, then asks for a shorter step than the exponential method has.)"""
     J = desc.loop.J
-    k_amp = desc.loop.n_w - desc.loop.n_s - desc.loop.n_a
+    k_amp = facts.amplifier_states(desc.loop).start
     b = float(J[facts.N_X - 3 + i, k_amp + i])  # m/s^2 per V: d v_p / d u_a
     omega_a = -float(J[k_amp + i, k_amp + i])  # 1/s
     ax = desc.axes[i]

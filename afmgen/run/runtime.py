@@ -36,6 +36,7 @@ from afmgen.run.result import (  # noqa: F401  (re-exported: Result and its file
     META_UNITS, REFERENCE_KEYS, STATUS_TEXT, Result, amplifier_flags, amplifier_meta, check_out_path, fault_text,
     model_meta, write_npz,
 )
+from afmgen.modelfile import facts
 from afmgen.modelfile.facts import SimStatus
 from afmgen.modelfile.types import ModelFile
 
@@ -245,7 +246,7 @@ def _result(req: RunRequest, built: Built, loop: _Loop, r: _Driven, wall: float)
         "saturated_steps": f.saturated.tolist(),
         "saturated_fraction": (f.saturated / points).tolist(),
         # the amplifier: its range, bandwidth and slew rate, and the points beyond them
-        **amplifier_meta(req.model, amp_index(desc).start if desc.loop.n_a else None, f.amp_sat, f.slewed, points),
+        **amplifier_meta(req.model, facts.amplifier_states(desc.loop).start if desc.loop.n_a else None, f.amp_sat, f.slewed, points),
         **r.meta,
     }
     return Result(t=t, x=rec["x"], u=rec["u"], f_ts=rec["f_ts"], ref=ref, meta=meta, wall_s=wall, steps=r.steps)
@@ -298,7 +299,7 @@ def _run_fixed(req: RunRequest, loop: _Loop) -> _Driven:
                 fold.saturated -= (np.abs(u0) >= loop.u_max).astype(np.int64)
             u_amp = p_ref[abi.P.slice("u_amp")]
             fold.amp_sat -= (np.abs(u0) > u_amp).astype(np.int64)
-            fold.slewed -= _slew_limited(req.model, u0, out["x"][0][amp_index(req.desc)], u_amp).astype(np.int64)
+            fold.slewed -= _slew_limited(req.model, u0, out["x"][0][facts.amplifier_states(req.desc.loop)], u_amp).astype(np.int64)
         parts.append({k: out[k][keep] for k in ("t", "x", "u", "f_ts")})
         done += out["steps"]
         status = out["status"]
@@ -354,29 +355,20 @@ def dopri54_h_max(req: RunRequest) -> float:
     loop (inf where there is none). A loop that is unstable at the equilibrium (run with
     --force) has no stable step at all: a step of any size on a growing mode grows with
     it, as the loop itself does. Its bound is then the one of its decaying modes
-    (:func:`decaying_step`), where a step too long is the method's fault, not the loop's."""
+    (``afmgen.design.stability.largest_stable_step``), where a step too long is the
+    method's fault, not the loop's."""
     h = req.h_stable
     if h > 0.0:
         return H_MAX_SAFETY * h if np.isfinite(h) else np.inf
     desc = req.desc
     key = [desc.loop_sha256, stability_fingerprint(), "largest_stable_step_decaying", "dopri5"]
-    return H_MAX_SAFETY * float(cached(key, lambda: decaying_step(desc.loop.J, "dopri5")))
+    return H_MAX_SAFETY * float(cached(key, lambda: _decaying_step(desc.loop.J)))
 
 
-def decaying_step(J: np.ndarray, method: str) -> float:
-    """The largest stable step [s] of the explicit tableau ``method`` on the eigenvalues of
-    J with a negative real part (40 digits, afmgen.design.stability); inf if there are none."""
-    from afmgen.design import stability  # noqa: PLC0415  (mpmath)
+def _decaying_step(J: np.ndarray) -> float:
+    from afmgen.design.stability import largest_stable_step  # noqa: PLC0415  (mpmath)
 
-    lams = np.concatenate(stability.eigenvalues(J))
-    lams = lams[lams.real < 0.0]
-    if not len(lams):
-        return float("inf")
-
-    def stable(h):
-        return max(abs(stability.stability_polynomial(method, h * lam)) for lam in lams) <= 1 + 1e-12
-
-    return float(stability.largest_stable(stable, 1e-13, 1e-5))
+    return largest_stable_step(J, J, "dopri5", decaying=True)
 
 
 def _run_adaptive(req: RunRequest, loop: _Loop) -> _Driven:
@@ -422,12 +414,6 @@ def _run_adaptive(req: RunRequest, loop: _Loop) -> _Driven:
             "rejected_steps": rejected, "rhs_evaluations": evals, "max_steps": req.max_steps,
             "reference_breaks": len(breaks)}
     return _Driven(parts, status, steps, max(points, 1), fold, fault, meta)
-
-
-def amp_index(desc: Described) -> slice:
-    """Where the amplifier's output u_a sits in the loop's state w (empty without a bandwidth)."""
-    k = desc.loop.n_w - desc.loop.n_s - desc.loop.n_a
-    return slice(k, k + desc.loop.n_a)
 
 
 def _slew_limited(model: ModelFile, u: np.ndarray, u_a: np.ndarray, u_amp: np.ndarray) -> np.ndarray:
